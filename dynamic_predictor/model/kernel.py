@@ -1,0 +1,230 @@
+# SPDX-License-Identifier: Apache-2.0
+"""Taylor coefficients of the inverse-dynamics residual and their exact sensitivities.
+
+Given a step-start configuration ``q0`` and, in the step's chart (see :mod:`.chart`),
+polynomial coefficients of the position displacement ``x(t) = sum_j X[j] t^j`` (``X[0] = 0``
+normally), of the velocity ``v(t) = sum_j V[j] t^j`` and of the state-independent applied
+torque ``B(t)`` (:meth:`RobotModel.applied_torque_coefficients`), :class:`TaylorKernel`
+returns the Taylor coefficients ``E[0..K]`` of
+
+    E(t) = RNEA(q(x(t)), v(t), dv/dt(t)) + (k + kp) q(t) + (d + kd) v(t) - B(t),
+
+(``RNEA`` includes the armature; ``q(t)`` is the joint coordinate, ``theta0 + x``), the
+generalized force in chart coordinates (patent US 9,260,147, Appendix I: the residual is
+"everything but" the applied torques). Positions and velocities are independent polynomials
+(in the HOP method ``dx/dt`` differs slightly from ``v``); accelerations are ``dv/dt``.
+
+Sensitivities. Perturbing ``X[j]`` by ``delta e_i`` perturbs ``x(t)`` by ``delta t^j e_i``, so
+with the Taylor series ``Dq(t) = dE/dx(t)``, ``Dv(t) = dE/dv(t)`` and ``Ma(t) = dE/da(t)`` (the
+mass matrix along the trajectory), exactly
+
+    dE[k]/dX[j] = Dq[k-j],    dE[k]/dV[j] = Dv[k-j] + j Ma[k-j+1]
+
+(block lower-triangular Toeplitz; Appendix I's ``Y[0,k] + delta Y[1,k]`` forward mode). The
+kernel computes ``Dq, Dv, Ma`` by forward-mode tangents of the Taylor RNEA, one sweep per
+chart coordinate and kind, restricted to the joint's subtree and its ancestors.
+The cheap frozen alternative, :meth:`TaylorKernel.frozen_partials`, uses one
+``pinocchio.computeRNEADerivatives`` at the step start for the leading blocks only.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from . import chart as _chart
+from .robot_model import (
+    CONTINUOUS_JOINTS,
+    FREEFLYER,
+    KIND_PRISMATIC,
+    KIND_REVOLUTE,
+    PRISMATIC_JOINTS,
+    REVOLUTE_JOINTS,
+)
+
+try:
+    from . import _kernel
+except ImportError as exc:  # pragma: no cover - exercised only without a build
+    _kernel = None
+    _IMPORT_ERROR = exc
+else:
+    _IMPORT_ERROR = None
+
+__all__ = ["TaylorKernel", "Partials", "dense_sensitivities", "kernel_available"]
+
+
+def kernel_available():
+    """Return True if the compiled extension ``_kernel`` is importable."""
+    return _kernel is not None
+
+
+@dataclass
+class Partials:
+    """Taylor series of the partial derivatives of E(t), each of shape (K+1, nv, nv).
+
+    ``dq[k][i, j]`` is the k-th coefficient of dE_i/dx_j(t); likewise ``dv`` (velocity) and
+    ``da`` (acceleration: the mass matrix series including armature).
+    """
+
+    dq: np.ndarray
+    dv: np.ndarray
+    da: np.ndarray
+
+
+def dense_sensitivities(partials, n_x, n_v):
+    """Assemble dE[k]/dX[j] and dE[k]/dV[j] from :class:`Partials`.
+
+    Returns ``dE_dX`` of shape (K+1, nv, n_x, nv) and ``dE_dV`` of shape (K+1, nv, n_v, nv)
+    for X[0..n_x-1] and V[0..n_v-1] (Toeplitz rule in the module docstring).
+    """
+    K1, nv, _ = partials.dq.shape
+    dX = np.zeros((K1, nv, n_x, nv))
+    dV = np.zeros((K1, nv, n_v, nv))
+    for k in range(K1):
+        for j in range(min(k, n_x - 1) + 1):
+            dX[k, :, j, :] = partials.dq[k - j]
+        for j in range(n_v):
+            if j <= k:
+                dV[k, :, j, :] += partials.dv[k - j]
+            if 1 <= j <= k + 1:
+                dV[k, :, j, :] += j * partials.da[k - j + 1]
+    return dX, dV
+
+
+class TaylorKernel:
+    """Compiled Taylor-mode RNEA of a :class:`RobotModel` (see module docstring).
+
+    Keep one instance per thread: the compiled object owns its work arrays. The model's
+    springs, gains and armature are read at every call, the kinematic tree at construction.
+    """
+
+    def __init__(self, model):
+        """Extract the chart tree of ``model`` and build the compiled kernel."""
+        if _kernel is None:
+            raise ImportError(
+                "dynamic_predictor.model._kernel is not built; run scripts/build_kernel.sh"
+            ) from _IMPORT_ERROR
+        self.model = model
+        pm = model.pin_model
+        nv = pm.nv
+        parent = np.full(nv, -1, dtype=np.int32)
+        kind = np.zeros(nv, dtype=np.int32)
+        axis = np.zeros((nv, 3))
+        Rp = np.tile(np.eye(3), (nv, 1, 1))
+        pp = np.zeros((nv, 3))
+        mass = np.zeros(nv)
+        com = np.zeros((nv, 3))
+        inertia = np.zeros((nv, 3, 3))
+        last_body = {0: -1}  # Pinocchio joint -> kernel body carrying its inertia
+        self._theta_q = []  # (idx_v, idx_q, continuous)
+        for jid in range(1, pm.njoints):
+            jm = pm.joints[jid]
+            sn = jm.shortname()
+            iv = jm.idx_v
+            pl = pm.jointPlacements[jid]
+            Y = pm.inertias[jid]
+            if sn == FREEFLYER:
+                for b in range(6):
+                    parent[iv + b] = iv + b - 1 if b > 0 else last_body[pm.parents[jid]]
+                    kind[iv + b] = KIND_PRISMATIC if b < 3 else KIND_REVOLUTE
+                    axis[iv + b, b % 3] = 1.0
+                body = iv + 5
+                self._ff_placement = pl
+            else:
+                if sn in REVOLUTE_JOINTS:
+                    k, ax, cont = KIND_REVOLUTE, REVOLUTE_JOINTS[sn], False
+                elif sn in CONTINUOUS_JOINTS:
+                    k, ax, cont = KIND_REVOLUTE, CONTINUOUS_JOINTS[sn], True
+                elif sn in PRISMATIC_JOINTS:
+                    k, ax, cont = KIND_PRISMATIC, PRISMATIC_JOINTS[sn], False
+                else:
+                    raise ValueError(f"unsupported joint type {sn}")
+                if ax is None:
+                    ax = np.asarray(jm.axis, dtype=float)
+                parent[iv] = last_body[pm.parents[jid]]
+                kind[iv] = k
+                axis[iv] = ax
+                Rp[iv] = pl.rotation
+                pp[iv] = pl.translation
+                body = iv
+                self._theta_q.append((iv, jm.idx_q, cont))
+            last_body[jid] = body
+            mass[body] = Y.mass
+            com[body] = Y.lever
+            inertia[body] = Y.inertia
+        self._theta_q = np.array(self._theta_q, dtype=int).reshape(-1, 3)
+        self._simple = self._theta_q[self._theta_q[:, 2] == 0][:, :2]
+        self._cont = self._theta_q[self._theta_q[:, 2] == 1][:, :2]
+        self._impl = _kernel.TaylorRnea(
+            parent, kind, axis, Rp, pp, mass, com, inertia,
+            np.asarray(pm.armature, dtype=float), np.asarray(pm.gravity.linear, dtype=float),
+        )
+        self._data = pm.createData()
+
+    # ----------------------------------------------------------------------------------
+    def _prepare(self, q0):
+        q0 = np.asarray(q0, dtype=float)
+        th = np.zeros(self.model.nv)
+        if self._simple.size:
+            th[self._simple[:, 0]] = q0[self._simple[:, 1]]
+        if self._cont.size:
+            iq = self._cont[:, 1]
+            th[self._cont[:, 0]] = np.arctan2(q0[iq + 1], q0[iq])
+        if self.model.floating_base:
+            R, p = _chart.se3_from_freeflyer(q0[:7])
+            M = self._ff_placement * pin.SE3(R, p)
+            self._impl.set_placement(0, M.rotation, M.translation)
+        return th
+
+    def _b(self, B, order):
+        if B is None:
+            return np.zeros((1, self.model.nv))
+        return np.atleast_2d(B)
+
+    def residual(self, q0, X, V, B=None, order=None):
+        """Residual coefficients E[0..order], shape (order+1, nv).
+
+        ``X`` (N+1, nv) and ``V`` (M+1, nv) are chart coefficients, ``B`` the applied-torque
+        coefficients; ``order`` defaults to ``len(X) - 1``.
+        """
+        X = np.atleast_2d(X)
+        K = X.shape[0] - 1 if order is None else int(order)
+        m = self.model
+        return self._impl.residual(self._prepare(q0), X, np.atleast_2d(V), K,
+                                   m.feedback_stiffness, m.feedback_damping, self._b(B, K))
+
+    def residual_and_partials(self, q0, X, V, B=None, order=None):
+        """Return ``(E, Partials)``: residual coefficients and the exact partial series."""
+        X = np.atleast_2d(X)
+        K = X.shape[0] - 1 if order is None else int(order)
+        m = self.model
+        E, dq, dv, da = self._impl.residual_and_partials(
+            self._prepare(q0), X, np.atleast_2d(V), K, m.feedback_stiffness,
+            m.feedback_damping, self._b(B, K))
+        return E, Partials(dq, dv, da)
+
+    def frozen_partials(self, q0, v0, a0):
+        """Leading blocks (dE/dq, dE/dv, dE/da at t = 0) from one computeRNEADerivatives.
+
+        Pinocchio's derivatives at (q0, v0, a0) plus the spring/damper/actuator diagonals,
+        each (nv, nv). For a fixed base these equal the chart's ``Dq[0], Dv[0], Ma[0]``
+        exactly. For a free-flyer base ``da`` is exact and ``dq``/``dv`` differ from the
+        chart's leading blocks in the base columns by the chart's connection terms (the
+        derivatives of the map between chart and body-frame velocity, proportional to the
+        base velocity and base wrench) -- acceptable for a frozen (quasi-)Newton matrix,
+        use :meth:`residual_and_partials` when exactness matters.
+        """
+        m = self.model
+        dq, dv, da = pin.computeRNEADerivatives(m.pin_model, self._data, np.asarray(q0),
+                                                np.asarray(v0), np.asarray(a0))
+        dq = np.array(dq) + np.diag(m.feedback_stiffness)
+        dv = np.array(dv) + np.diag(m.feedback_damping)
+        da = np.array(da)
+        da = np.triu(da) + np.triu(da, 1).T
+        return dq, dv, da
+
+    @property
+    def work_counters(self):
+        """Number of residual sweeps and tangent sweeps run so far."""
+        return {"residual_sweeps": self._impl.n_residual_sweeps,
+                "tangent_sweeps": self._impl.n_tangent_sweeps}

@@ -1,0 +1,616 @@
+// SPDX-License-Identifier: Apache-2.0
+//
+// Implementation of the Taylor-mode RNEA (see taylor_rnea.hpp for conventions).
+#include "taylor_rnea.hpp"
+
+#include <cmath>
+#include <cstring>
+#include <stdexcept>
+#include <utility>
+
+namespace dp_kernel {
+
+namespace {
+
+// ---------------------------------------------------------------------------------------
+// Series primitives. A scalar series is L doubles (orders 0..L-1); a 3-vector series is
+// three consecutive scalar series (component-major). All products are truncated Cauchy
+// products (Griewank & Walther 2008, Table 13.1).
+// ---------------------------------------------------------------------------------------
+
+inline void conv_add(double* out, const double* a, const double* b, int L, double sign) {
+  for (int k = 0; k < L; ++k) {
+    double acc = 0.0;
+    for (int i = 0; i <= k; ++i) acc += a[i] * b[k - i];
+    out[k] += sign * acc;
+  }
+}
+
+inline void zero3(double* x, int L) { std::memset(x, 0, sizeof(double) * 3 * L); }
+
+inline void copy3(double* dst, const double* src, int L) {
+  std::memcpy(dst, src, sizeof(double) * 3 * L);
+}
+
+// out = R^T x (R row-major constant)
+inline void rt_mul(double* out, const double* R, const double* x, int L) {
+  for (int r = 0; r < 3; ++r) {
+    double* o = out + r * L;
+    const double a = R[0 * 3 + r], b = R[1 * 3 + r], c = R[2 * 3 + r];
+    for (int k = 0; k < L; ++k) o[k] = a * x[k] + b * x[L + k] + c * x[2 * L + k];
+  }
+}
+
+// out += R x
+inline void r_mul_add(double* out, const double* R, const double* x, int L) {
+  for (int r = 0; r < 3; ++r) {
+    double* o = out + r * L;
+    const double a = R[r * 3 + 0], b = R[r * 3 + 1], c = R[r * 3 + 2];
+    for (int k = 0; k < L; ++k) o[k] += a * x[k] + b * x[L + k] + c * x[2 * L + k];
+  }
+}
+
+// out += sign * (p x X) with p a constant vector
+inline void ccross_add(double* out, const double* p, const double* x, int L, double sign) {
+  const double* x0 = x;
+  const double* x1 = x + L;
+  const double* x2 = x + 2 * L;
+  for (int k = 0; k < L; ++k) {
+    out[k] += sign * (p[1] * x2[k] - p[2] * x1[k]);
+    out[L + k] += sign * (p[2] * x0[k] - p[0] * x2[k]);
+    out[2 * L + k] += sign * (p[0] * x1[k] - p[1] * x0[k]);
+  }
+}
+
+// out += sign * (x X p) with p a constant vector
+inline void crossc_add(double* out, const double* x, const double* p, int L, double sign) {
+  ccross_add(out, p, x, L, -sign);
+}
+
+// out += sign * (a X b), both series
+inline void cross_add(double* out, const double* a, const double* b, int L, double sign) {
+  const double* a0 = a;
+  const double* a1 = a + L;
+  const double* a2 = a + 2 * L;
+  const double* b0 = b;
+  const double* b1 = b + L;
+  const double* b2 = b + 2 * L;
+  conv_add(out, a1, b2, L, sign);
+  conv_add(out, a2, b1, L, -sign);
+  conv_add(out + L, a2, b0, L, sign);
+  conv_add(out + L, a0, b2, L, -sign);
+  conv_add(out + 2 * L, a0, b1, L, sign);
+  conv_add(out + 2 * L, a1, b0, L, -sign);
+}
+
+// out += sign * s * w (scalar series times 3-vector series), skipping component `skip`
+inline void svec_add(double* out, const double* s, const double* w, int L, double sign,
+                     int skip) {
+  for (int r = 0; r < 3; ++r) {
+    if (r == skip) continue;
+    conv_add(out + r * L, s, w + r * L, L, sign);
+  }
+}
+
+// out += sign * u * s (constant vector times scalar series)
+inline void usc_add(double* out, const double* u, const double* s, int L, double sign) {
+  for (int r = 0; r < 3; ++r) {
+    const double ur = sign * u[r];
+    if (ur == 0.0) continue;
+    for (int k = 0; k < L; ++k) out[r * L + k] += ur * s[k];
+  }
+}
+
+// out = I x (I row-major constant 3x3), i.e. overwrite
+inline void i_mul(double* out, const double* I, const double* x, int L) {
+  for (int r = 0; r < 3; ++r) {
+    double* o = out + r * L;
+    const double a = I[r * 3 + 0], b = I[r * 3 + 1], c = I[r * 3 + 2];
+    for (int k = 0; k < L; ++k) o[k] = a * x[k] + b * x[L + k] + c * x[2 * L + k];
+  }
+}
+
+// u . x (constant u) -> scalar series
+inline void udot(double* out, const double* u, const double* x, int L) {
+  for (int k = 0; k < L; ++k) out[k] = u[0] * x[k] + u[1] * x[L + k] + u[2] * x[2 * L + k];
+}
+
+// Rotation about axis u by the series angle theta(t), applied to y, in the general form
+//   out += a0 * (u.y) u + sA * A (*) perp + sB * B (*) (u x y),    perp = y - (u.y) u,
+// where (A, B) are (cos, sin) series or (sin, cos) series. The four uses are
+//   Rot^T y      : a0 = 1, A = c, sA = +1, B = s, sB = -1
+//   Rot y        : a0 = 1, A = c, sA = +1, B = s, sB = +1
+//   dRot^T/dth y : a0 = 0, A = s, sA = -1, B = c, sB = -1
+//   dRot/dth y   : a0 = 0, A = s, sA = -1, B = c, sB = +1
+// (Rodrigues: Rot y = (u.y)u + cos(th) perp + sin(th) u x y). `aligned` is the index of the
+// coordinate axis u is aligned with (-1 if none): perp and u x y vanish in that component.
+struct RotScratch {
+  std::vector<double> w, perp, cr;
+};
+
+inline void rot_gen(double* out, const double* y, const double* u, int aligned, double a0,
+                    const double* A, double sA, const double* B, double sB, int L,
+                    RotScratch& sc) {
+  double* w = sc.w.data();
+  double* perp = sc.perp.data();
+  double* cr = sc.cr.data();
+  udot(w, u, y, L);
+  for (int r = 0; r < 3; ++r)
+    for (int k = 0; k < L; ++k) perp[r * L + k] = y[r * L + k] - w[k] * u[r];
+  zero3(cr, L);
+  ccross_add(cr, u, y, L, 1.0);
+  if (a0 != 0.0) usc_add(out, u, w, L, a0);
+  svec_add(out, A, perp, L, sA, aligned);
+  svec_add(out, B, cr, L, sB, aligned);
+}
+
+int aligned_axis(const std::array<double, 3>& u) {
+  for (int a = 0; a < 3; ++a) {
+    const int b = (a + 1) % 3, c = (a + 2) % 3;
+    if (u[b] == 0.0 && u[c] == 0.0 && u[a] != 0.0) return a;
+  }
+  return -1;
+}
+
+}  // namespace
+
+// ---------------------------------------------------------------------------------------
+
+TaylorRnea::TaylorRnea(std::vector<Body> bodies, std::array<double, 3> gravity)
+    : bodies_(std::move(bodies)), gravity_(gravity) {
+  const int nb = nbodies();
+  int maxv = -1;
+  for (int b = 0; b < nb; ++b) {
+    if (bodies_[b].parent >= b) throw std::invalid_argument("bodies must be parent-first");
+    if (bodies_[b].vidx > maxv) maxv = bodies_[b].vidx;
+  }
+  nv_ = maxv + 1;
+  if (nv_ != nb) throw std::invalid_argument("each body must own exactly one chart coordinate");
+  subtree_.assign(nb, {});
+  ancestors_.assign(nb, {});
+  for (int b = 0; b < nb; ++b) {
+    for (int a = bodies_[b].parent; a >= 0; a = bodies_[a].parent) {
+      ancestors_[b].push_back(a);
+      subtree_[a].push_back(b);
+    }
+  }
+  for (int b = 0; b < nb; ++b) {
+    // subtree: root first, then descendants in increasing (parent-first) order
+    std::vector<int> st{b};
+    for (int d = b + 1; d < nb; ++d) {
+      for (int x : subtree_[b])
+        if (x == d) st.push_back(d);
+    }
+    subtree_[b] = st;
+  }
+  insub_.assign(nb, 0);
+}
+
+void TaylorRnea::set_placement(int b, const double* R, const double* p) {
+  if (b < 0 || b >= nbodies()) throw std::out_of_range("body index");
+  for (int i = 0; i < 9; ++i) bodies_[b].Rp[i] = R[i];
+  for (int i = 0; i < 3; ++i) bodies_[b].pp[i] = p[i];
+}
+
+void TaylorRnea::resize(int L) {
+  if (L == L_) return;
+  L_ = L;
+  const std::size_t nb = bodies_.size();
+  for (auto* v : {&th_, &thd_, &thdd_, &s_, &c_}) v->assign(nb * L, 0.0);
+  for (auto* v : {&om_, &vl_, &al_, &acl_, &fh_, &nh_, &f_, &n_, &dom_, &dvl_, &dal_, &dacl_,
+                  &df_, &dn_})
+    v->assign(nb * 3 * L, 0.0);
+}
+
+void TaylorRnea::load_joint_series(const double* theta0, const double* X, int nx,
+                                   const double* V, int nvc) {
+  const int L = L_;
+  const int nb = nbodies();
+  for (int b = 0; b < nb; ++b) {
+    const int i = bodies_[b].vidx;
+    double* th = &th_[b * L];
+    double* thd = &thd_[b * L];
+    double* thdd = &thdd_[b * L];
+    for (int k = 0; k < L; ++k) {
+      th[k] = (k < nx) ? X[k * nv_ + i] : 0.0;
+      thd[k] = (k < nvc) ? V[k * nv_ + i] : 0.0;
+      thdd[k] = (k + 1 < nvc) ? (k + 1) * V[(k + 1) * nv_ + i] : 0.0;
+    }
+    th[0] += theta0[i];
+    if (bodies_[b].type == kRevolute) {
+      // sin/cos recurrences: s' = c th', c' = -s th'  =>  k s_k = sum_j j th_j c_{k-j}
+      double* s = &s_[b * L];
+      double* c = &c_[b * L];
+      s[0] = std::sin(th[0]);
+      c[0] = std::cos(th[0]);
+      for (int k = 1; k < L; ++k) {
+        double as = 0.0, ac = 0.0;
+        for (int j = 1; j <= k; ++j) {
+          as += j * th[j] * c[k - j];
+          ac += j * th[j] * s[k - j];
+        }
+        s[k] = as / k;
+        c[k] = -ac / k;
+      }
+    }
+  }
+}
+
+void TaylorRnea::forward_pass() {
+  const int L = L_;
+  const int nb = nbodies();
+  std::vector<double> zero(3 * L, 0.0), grav(3 * L, 0.0);
+  for (int r = 0; r < 3; ++r) grav[r * L] = -gravity_[r];
+  std::vector<double> yo(3 * L), yv(3 * L), ya(3 * L), yac(3 * L), tmp(3 * L);
+  RotScratch sc{std::vector<double>(L), std::vector<double>(3 * L), std::vector<double>(3 * L)};
+
+  for (int b = 0; b < nb; ++b) {
+    const Body& B = bodies_[b];
+    const int P = B.parent;
+    const double* oP = P < 0 ? zero.data() : &om_[P * 3 * L];
+    const double* vP = P < 0 ? zero.data() : &vl_[P * 3 * L];
+    const double* aP = P < 0 ? zero.data() : &al_[P * 3 * L];
+    const double* acP = P < 0 ? grav.data() : &acl_[P * 3 * L];
+    // y = placement^{-1} acting on the parent motion
+    rt_mul(yo.data(), B.Rp.data(), oP, L);
+    copy3(tmp.data(), vP, L);
+    ccross_add(tmp.data(), B.pp.data(), oP, L, -1.0);
+    rt_mul(yv.data(), B.Rp.data(), tmp.data(), L);
+    rt_mul(ya.data(), B.Rp.data(), aP, L);
+    copy3(tmp.data(), acP, L);
+    ccross_add(tmp.data(), B.pp.data(), aP, L, -1.0);
+    rt_mul(yac.data(), B.Rp.data(), tmp.data(), L);
+
+    double* om = &om_[b * 3 * L];
+    double* vl = &vl_[b * 3 * L];
+    double* al = &al_[b * 3 * L];
+    double* acl = &acl_[b * 3 * L];
+    const double* u = B.u.data();
+    const int ax = aligned_axis(B.u);
+    const double* th = &th_[b * L];
+    const double* thd = &thd_[b * L];
+    const double* thdd = &thdd_[b * L];
+    zero3(om, L);
+    zero3(vl, L);
+    zero3(al, L);
+    zero3(acl, L);
+    if (B.type == kRevolute) {
+      const double* s = &s_[b * L];
+      const double* c = &c_[b * L];
+      rot_gen(om, yo.data(), u, ax, 1.0, c, 1.0, s, -1.0, L, sc);
+      usc_add(om, u, thd, L, 1.0);
+      rot_gen(vl, yv.data(), u, ax, 1.0, c, 1.0, s, -1.0, L, sc);
+      rot_gen(al, ya.data(), u, ax, 1.0, c, 1.0, s, -1.0, L, sc);
+      usc_add(al, u, thdd, L, 1.0);
+      // + omega x (u thd) = (omega x u) * thd
+      zero3(tmp.data(), L);
+      crossc_add(tmp.data(), om, u, L, 1.0);
+      svec_add(al, thd, tmp.data(), L, 1.0, ax);
+      rot_gen(acl, yac.data(), u, ax, 1.0, c, 1.0, s, -1.0, L, sc);
+      zero3(tmp.data(), L);
+      crossc_add(tmp.data(), vl, u, L, 1.0);
+      svec_add(acl, thd, tmp.data(), L, 1.0, ax);
+    } else {
+      copy3(om, yo.data(), L);
+      copy3(vl, yv.data(), L);
+      zero3(tmp.data(), L);
+      ccross_add(tmp.data(), u, om, L, 1.0);
+      svec_add(vl, th, tmp.data(), L, -1.0, ax);
+      usc_add(vl, u, thd, L, 1.0);
+      copy3(al, ya.data(), L);
+      copy3(acl, yac.data(), L);
+      zero3(tmp.data(), L);
+      ccross_add(tmp.data(), u, al, L, 1.0);
+      svec_add(acl, th, tmp.data(), L, -1.0, ax);
+      usc_add(acl, u, thdd, L, 1.0);
+      zero3(tmp.data(), L);
+      crossc_add(tmp.data(), om, u, L, 1.0);
+      svec_add(acl, thd, tmp.data(), L, 1.0, ax);
+    }
+    double* fh = &fh_[b * 3 * L];
+    double* nh = &nh_[b * 3 * L];
+    double* f = &f_[b * 3 * L];
+    double* n = &n_[b * 3 * L];
+    if (B.massless) {
+      zero3(f, L);
+      zero3(n, L);
+      continue;
+    }
+    const double m = B.mass;
+    const double* cm = B.com.data();
+    // momentum h = I v: fh = m (v - c x om), nh = Ic om + c x fh
+    copy3(fh, vl, L);
+    ccross_add(fh, cm, om, L, -1.0);
+    for (int k = 0; k < 3 * L; ++k) fh[k] *= m;
+    i_mul(nh, B.Ic.data(), om, L);
+    ccross_add(nh, cm, fh, L, 1.0);
+    // I a
+    copy3(f, acl, L);
+    ccross_add(f, cm, al, L, -1.0);
+    for (int k = 0; k < 3 * L; ++k) f[k] *= m;
+    i_mul(n, B.Ic.data(), al, L);
+    ccross_add(n, cm, f, L, 1.0);
+    // + v x* h = (om x fh, om x nh + v x fh)
+    cross_add(f, om, fh, L, 1.0);
+    cross_add(n, om, nh, L, 1.0);
+    cross_add(n, vl, fh, L, 1.0);
+  }
+}
+
+void TaylorRnea::backward_pass(double* out) {
+  const int L = L_;
+  const int nb = nbodies();
+  std::vector<double> z(3 * L), zn(3 * L), F(3 * L), tau(L);
+  RotScratch sc{std::vector<double>(L), std::vector<double>(3 * L), std::vector<double>(3 * L)};
+  for (int b = nb - 1; b >= 0; --b) {
+    const Body& B = bodies_[b];
+    const double* u = B.u.data();
+    const int ax = aligned_axis(B.u);
+    double* f = &f_[b * 3 * L];
+    double* n = &n_[b * 3 * L];
+    udot(tau.data(), u, B.type == kRevolute ? n : f, L);
+    const double* thdd = &thdd_[b * L];
+    for (int k = 0; k < L; ++k) out[k * nv_ + B.vidx] = tau[k] + B.armature * thdd[k];
+    const int P = B.parent;
+    if (P < 0) continue;
+    double* fP = &f_[P * 3 * L];
+    double* nP = &n_[P * 3 * L];
+    zero3(F.data(), L);
+    if (B.type == kRevolute) {
+      const double* s = &s_[b * L];
+      const double* c = &c_[b * L];
+      zero3(z.data(), L);
+      rot_gen(z.data(), f, u, ax, 1.0, c, 1.0, s, 1.0, L, sc);
+      zero3(zn.data(), L);
+      rot_gen(zn.data(), n, u, ax, 1.0, c, 1.0, s, 1.0, L, sc);
+      r_mul_add(F.data(), B.Rp.data(), z.data(), L);
+      r_mul_add(nP, B.Rp.data(), zn.data(), L);
+    } else {
+      const double* th = &th_[b * L];
+      r_mul_add(F.data(), B.Rp.data(), f, L);
+      copy3(zn.data(), n, L);
+      zero3(z.data(), L);
+      ccross_add(z.data(), u, f, L, 1.0);
+      svec_add(zn.data(), th, z.data(), L, 1.0, ax);
+      r_mul_add(nP, B.Rp.data(), zn.data(), L);
+    }
+    for (int k = 0; k < 3 * L; ++k) fP[k] += F[k];
+    ccross_add(nP, B.pp.data(), F.data(), L, 1.0);
+  }
+}
+
+void TaylorRnea::residual(const double* theta0, const double* X, int nx, const double* V,
+                          int nvc, int K, double* out) {
+  if (K < 0) throw std::invalid_argument("order K must be >= 0");
+  resize(K + 1);
+  load_joint_series(theta0, X, nx, V, nvc);
+  forward_pass();
+  backward_pass(out);
+  ++n_res_;
+}
+
+void TaylorRnea::tangent_sweep(int dir, int j, double* D) {
+  const int L = L_;
+  const bool dx = dir == kDirX, dv = dir == kDirV, da = dir == kDirA;
+  std::vector<double> zero(3 * L, 0.0), grav(3 * L, 0.0);
+  for (int r = 0; r < 3; ++r) grav[r * L] = -gravity_[r];
+  std::vector<double> yo(3 * L), yv(3 * L), ya(3 * L), yac(3 * L), tmp(3 * L), t2(3 * L);
+  std::vector<double> dyo(3 * L), dyv(3 * L), dya(3 * L), dyac(3 * L);
+  std::vector<double> dfh(3 * L), dnh(3 * L), unit(L, 0.0);
+  unit[0] = 1.0;
+  RotScratch sc{std::vector<double>(L), std::vector<double>(3 * L), std::vector<double>(3 * L)};
+
+  const std::vector<int>& sub = subtree_[j];
+  for (int b : sub) {
+    const Body& B = bodies_[b];
+    const int P = B.parent;
+    const bool root = (b == j);
+    const double* u = B.u.data();
+    const int ax = aligned_axis(B.u);
+    double* dom = &dom_[b * 3 * L];
+    double* dvl = &dvl_[b * 3 * L];
+    double* dal = &dal_[b * 3 * L];
+    double* dacl = &dacl_[b * 3 * L];
+    zero3(dom, L);
+    zero3(dvl, L);
+    zero3(dal, L);
+    zero3(dacl, L);
+    const double* om = &om_[b * 3 * L];
+    const double* vl = &vl_[b * 3 * L];
+    const double* al = &al_[b * 3 * L];
+    const double* thd = &thd_[b * L];
+    const double* th = &th_[b * L];
+    if (!root) {
+      // tangents of y = placement^{-1} parent motion (parent lies in the subtree)
+      const double* doP = &dom_[P * 3 * L];
+      const double* dvP = &dvl_[P * 3 * L];
+      const double* daP = &dal_[P * 3 * L];
+      const double* dacP = &dacl_[P * 3 * L];
+      rt_mul(dyo.data(), B.Rp.data(), doP, L);
+      copy3(tmp.data(), dvP, L);
+      ccross_add(tmp.data(), B.pp.data(), doP, L, -1.0);
+      rt_mul(dyv.data(), B.Rp.data(), tmp.data(), L);
+      rt_mul(dya.data(), B.Rp.data(), daP, L);
+      copy3(tmp.data(), dacP, L);
+      ccross_add(tmp.data(), B.pp.data(), daP, L, -1.0);
+      rt_mul(dyac.data(), B.Rp.data(), tmp.data(), L);
+    } else if (dx) {
+      // y of the base pass, needed for the derivative of the joint motion
+      const double* oP = P < 0 ? zero.data() : &om_[P * 3 * L];
+      const double* vP = P < 0 ? zero.data() : &vl_[P * 3 * L];
+      const double* aP = P < 0 ? zero.data() : &al_[P * 3 * L];
+      const double* acP = P < 0 ? grav.data() : &acl_[P * 3 * L];
+      rt_mul(yo.data(), B.Rp.data(), oP, L);
+      copy3(tmp.data(), vP, L);
+      ccross_add(tmp.data(), B.pp.data(), oP, L, -1.0);
+      rt_mul(yv.data(), B.Rp.data(), tmp.data(), L);
+      rt_mul(ya.data(), B.Rp.data(), aP, L);
+      copy3(tmp.data(), acP, L);
+      ccross_add(tmp.data(), B.pp.data(), aP, L, -1.0);
+      rt_mul(yac.data(), B.Rp.data(), tmp.data(), L);
+    }
+    if (B.type == kRevolute) {
+      const double* s = &s_[b * L];
+      const double* c = &c_[b * L];
+      if (!root) {
+        if (!da) {
+          rot_gen(dom, dyo.data(), u, ax, 1.0, c, 1.0, s, -1.0, L, sc);
+          rot_gen(dvl, dyv.data(), u, ax, 1.0, c, 1.0, s, -1.0, L, sc);
+        }
+        rot_gen(dal, dya.data(), u, ax, 1.0, c, 1.0, s, -1.0, L, sc);
+        rot_gen(dacl, dyac.data(), u, ax, 1.0, c, 1.0, s, -1.0, L, sc);
+      } else if (dx) {
+        rot_gen(dom, yo.data(), u, ax, 0.0, s, -1.0, c, -1.0, L, sc);
+        rot_gen(dvl, yv.data(), u, ax, 0.0, s, -1.0, c, -1.0, L, sc);
+        rot_gen(dal, ya.data(), u, ax, 0.0, s, -1.0, c, -1.0, L, sc);
+        rot_gen(dacl, yac.data(), u, ax, 0.0, s, -1.0, c, -1.0, L, sc);
+      }
+      if (root && dv) usc_add(dom, u, unit.data(), L, 1.0);
+      if (root && da) usc_add(dal, u, unit.data(), L, 1.0);
+      if (!da) {
+        // d(omega x u thd) = (domega x u) thd + [root, v-dir] omega x u
+        zero3(tmp.data(), L);
+        crossc_add(tmp.data(), dom, u, L, 1.0);
+        svec_add(dal, thd, tmp.data(), L, 1.0, ax);
+        zero3(tmp.data(), L);
+        crossc_add(tmp.data(), dvl, u, L, 1.0);
+        svec_add(dacl, thd, tmp.data(), L, 1.0, ax);
+        if (root && dv) {
+          crossc_add(dal, om, u, L, 1.0);
+          crossc_add(dacl, vl, u, L, 1.0);
+        }
+      }
+    } else {
+      if (!root) {
+        if (!da) {
+          copy3(dom, dyo.data(), L);
+          copy3(dvl, dyv.data(), L);
+          zero3(tmp.data(), L);
+          ccross_add(tmp.data(), u, dom, L, 1.0);
+          svec_add(dvl, th, tmp.data(), L, -1.0, ax);
+        }
+        copy3(dal, dya.data(), L);
+        copy3(dacl, dyac.data(), L);
+        zero3(tmp.data(), L);
+        ccross_add(tmp.data(), u, dal, L, 1.0);
+        svec_add(dacl, th, tmp.data(), L, -1.0, ax);
+      } else if (dx) {
+        // d/dd of (-d u x omega) and (-d u x alpha)
+        ccross_add(dvl, u, om, L, -1.0);
+        ccross_add(dacl, u, al, L, -1.0);
+      }
+      if (root && dv) usc_add(dvl, u, unit.data(), L, 1.0);
+      if (root && da) usc_add(dacl, u, unit.data(), L, 1.0);
+      if (!da) {
+        zero3(tmp.data(), L);
+        crossc_add(tmp.data(), dom, u, L, 1.0);
+        svec_add(dacl, thd, tmp.data(), L, 1.0, ax);
+        if (root && dv) crossc_add(dacl, om, u, L, 1.0);
+      }
+    }
+    double* df = &df_[b * 3 * L];
+    double* dn = &dn_[b * 3 * L];
+    zero3(df, L);
+    zero3(dn, L);
+    if (B.massless) continue;
+    const double m = B.mass;
+    const double* cm = B.com.data();
+    // I da
+    copy3(df, dacl, L);
+    ccross_add(df, cm, dal, L, -1.0);
+    for (int k = 0; k < 3 * L; ++k) df[k] *= m;
+    i_mul(dn, B.Ic.data(), dal, L);
+    ccross_add(dn, cm, df, L, 1.0);
+    if (!da) {
+      const double* fh = &fh_[b * 3 * L];
+      const double* nh = &nh_[b * 3 * L];
+      copy3(dfh.data(), dvl, L);
+      ccross_add(dfh.data(), cm, dom, L, -1.0);
+      for (int k = 0; k < 3 * L; ++k) dfh[k] *= m;
+      i_mul(dnh.data(), B.Ic.data(), dom, L);
+      ccross_add(dnh.data(), cm, dfh.data(), L, 1.0);
+      cross_add(df, dom, fh, L, 1.0);
+      cross_add(df, om, dfh.data(), L, 1.0);
+      cross_add(dn, dom, nh, L, 1.0);
+      cross_add(dn, om, dnh.data(), L, 1.0);
+      cross_add(dn, dvl, fh, L, 1.0);
+      cross_add(dn, vl, dfh.data(), L, 1.0);
+    }
+  }
+  for (int a : ancestors_[j]) {
+    zero3(&df_[a * 3 * L], L);
+    zero3(&dn_[a * 3 * L], L);
+  }
+
+  // backward: subtree in reverse, then the ancestors (nearest first)
+  const int col = bodies_[j].vidx;
+  auto emit_and_push = [&](int b) {
+    const Body& B = bodies_[b];
+    const bool root = (b == j);
+    const double* u = B.u.data();
+    const int ax = aligned_axis(B.u);
+    double* df = &df_[b * 3 * L];
+    double* dn = &dn_[b * 3 * L];
+    double* tau = t2.data();
+    udot(tau, u, B.type == kRevolute ? dn : df, L);
+    const int row = B.vidx;
+    for (int k = 0; k < L; ++k) D[(k * nv_ + row) * nv_ + col] += tau[k];
+    if (root && da) D[row * nv_ + col] += B.armature;
+    const int P = B.parent;
+    if (P < 0) return;
+    double* fP = &df_[P * 3 * L];
+    double* nP = &dn_[P * 3 * L];
+    std::vector<double>& z = yo;  // reuse scratch
+    std::vector<double>& zn = yv;
+    std::vector<double>& F = ya;
+    zero3(F.data(), L);
+    if (B.type == kRevolute) {
+      const double* s = &s_[b * L];
+      const double* c = &c_[b * L];
+      zero3(z.data(), L);
+      rot_gen(z.data(), df, u, ax, 1.0, c, 1.0, s, 1.0, L, sc);
+      zero3(zn.data(), L);
+      rot_gen(zn.data(), dn, u, ax, 1.0, c, 1.0, s, 1.0, L, sc);
+      if (root && dx) {
+        const double* f = &f_[b * 3 * L];
+        const double* n = &n_[b * 3 * L];
+        rot_gen(z.data(), f, u, ax, 0.0, s, -1.0, c, 1.0, L, sc);
+        rot_gen(zn.data(), n, u, ax, 0.0, s, -1.0, c, 1.0, L, sc);
+      }
+      r_mul_add(F.data(), B.Rp.data(), z.data(), L);
+      r_mul_add(nP, B.Rp.data(), zn.data(), L);
+    } else {
+      const double* th = &th_[b * L];
+      r_mul_add(F.data(), B.Rp.data(), df, L);
+      copy3(zn.data(), dn, L);
+      zero3(z.data(), L);
+      ccross_add(z.data(), u, df, L, 1.0);
+      svec_add(zn.data(), th, z.data(), L, 1.0, ax);
+      if (root && dx) ccross_add(zn.data(), u, &f_[b * 3 * L], L, 1.0);
+      r_mul_add(nP, B.Rp.data(), zn.data(), L);
+    }
+    for (int k = 0; k < 3 * L; ++k) fP[k] += F[k];
+    ccross_add(nP, B.pp.data(), F.data(), L, 1.0);
+  };
+  for (auto it = sub.rbegin(); it != sub.rend(); ++it) emit_and_push(*it);
+  for (int a : ancestors_[j]) emit_and_push(a);
+  ++n_tan_;
+}
+
+void TaylorRnea::residual_and_partials(const double* theta0, const double* X, int nx,
+                                       const double* V, int nvc, int K, double* out,
+                                       double* Dq, double* Dv, double* Ma) {
+  residual(theta0, X, nx, V, nvc, K, out);
+  const std::size_t sz = static_cast<std::size_t>(L_) * nv_ * nv_;
+  std::memset(Dq, 0, sizeof(double) * sz);
+  std::memset(Dv, 0, sizeof(double) * sz);
+  std::memset(Ma, 0, sizeof(double) * sz);
+  const int nb = nbodies();
+  for (int j = 0; j < nb; ++j) {
+    tangent_sweep(kDirX, j, Dq);
+    tangent_sweep(kDirV, j, Dv);
+    tangent_sweep(kDirA, j, Ma);
+  }
+}
+
+}  // namespace dp_kernel

@@ -1,0 +1,112 @@
+// SPDX-License-Identifier: Apache-2.0
+//
+// Taylor-mode (truncated power series) recursive Newton-Euler inverse dynamics on a
+// kinematic tree of 1-DOF joints, with exact first-order sensitivities of every series
+// coefficient (forward-mode tangents of the series, patent US 9,260,147 Appendix I:
+// Y[k] = Y[0,k] + delta Y[1,k]).
+//
+// The tree is a "chart tree": every Pinocchio joint supported by the package is a 1-DOF
+// revolute or prismatic joint, and a free-flyer base is expanded into six 1-DOF chart joints
+// (three prismatic along the axes of the step-start base frame, then three revolute
+// X, Y, Z), re-centred at every step by the step-start placement of the first chart joint.
+// In this chart the time derivative of the coordinates is exactly the chart velocity, and
+// every trigonometric function has an exact power series (no small-angle branches).
+//
+// Conventions follow Pinocchio: spatial motions (linear, angular) at the body origin
+// expressed in the body frame; the placement of joint i in its parent is
+// liMi = placement_i * joint_motion(theta_i); gravity enters as the root acceleration -g.
+//
+// References:
+//   R. Featherstone, Rigid Body Dynamics Algorithms, Springer 2008, Sec. 5.3 (RNEA).
+//   A. Griewank, A. Walther, Evaluating Derivatives, 2nd ed., SIAM 2008, Ch. 13
+//   (Taylor arithmetic: products, sin/cos recurrences).
+//   P. Milenkovic, US patent 9,260,147 (2016), Appendix I.
+#pragma once
+
+#include <array>
+#include <cstddef>
+#include <vector>
+
+namespace dp_kernel {
+
+/// Joint kinds of the chart tree.
+enum JointType : int { kRevolute = 0, kPrismatic = 1 };
+
+/// One 1-DOF body of the chart tree (constant data).
+struct Body {
+  int parent = -1;            ///< parent body index, -1 = world
+  int type = kRevolute;       ///< JointType
+  std::array<double, 3> u{};  ///< joint axis in the joint frame (unit)
+  std::array<double, 9> Rp{}; ///< placement rotation (row-major), constant part of liMi
+  std::array<double, 3> pp{}; ///< placement translation
+  double mass = 0.0;
+  std::array<double, 3> com{};  ///< centre of mass in the body frame
+  std::array<double, 9> Ic{};   ///< rotational inertia about the centre of mass (row-major)
+  bool massless = true;
+  int vidx = 0;                 ///< chart coordinate index (column of the residual)
+  double armature = 0.0;        ///< rotor inertia added as armature * theta_ddot
+};
+
+/// Taylor-mode RNEA over a chart tree.
+///
+/// Not thread-safe: one instance owns its work arrays.
+class TaylorRnea {
+ public:
+  TaylorRnea(std::vector<Body> bodies, std::array<double, 3> gravity);
+
+  int nbodies() const { return static_cast<int>(bodies_.size()); }
+  int nv() const { return nv_; }
+
+  /// Replace the constant placement of body `b` (used to re-centre the free-flyer chart).
+  void set_placement(int b, const double* R, const double* p);
+
+  /// Residual series of RNEA(q(t), v(t), dv/dt(t)) + armature terms, orders 0..K.
+  ///
+  /// theta0[nv]: chart-joint offsets (angle or displacement at x = 0).
+  /// X[(N+1) * nv]: position-displacement coefficients, row-major by order.
+  /// V[(M+1) * nv]: velocity coefficients.
+  /// out[(K+1) * nv]: residual coefficients E[k][i].
+  void residual(const double* theta0, const double* X, int nx, const double* V, int nvc,
+                int K, double* out);
+
+  /// As residual(), and additionally the series of the partial derivatives of E(t) with
+  /// respect to x(t), v(t) and a(t) = dv/dt(t): Dq[(K+1) * nv * nv] with Dq[k][row][col],
+  /// likewise Dv and Ma. Then dE[k]/dX[j] = Dq[k-j] and
+  /// dE[k]/dV[j] = Dv[k-j] + j * Ma[k-j+1] exactly.
+  void residual_and_partials(const double* theta0, const double* X, int nx, const double* V,
+                             int nvc, int K, double* out, double* Dq, double* Dv,
+                             double* Ma);
+
+  /// Work counters (number of residual and tangent sweeps since construction).
+  long n_residual_sweeps() const { return n_res_; }
+  long n_tangent_sweeps() const { return n_tan_; }
+
+ private:
+  enum DirType { kDirX = 0, kDirV = 1, kDirA = 2 };
+
+  void resize(int L);
+  void load_joint_series(const double* theta0, const double* X, int nx, const double* V,
+                         int nvc);
+  void forward_pass();
+  void backward_pass(double* out);
+  void tangent_sweep(int dir, int j, double* D);
+
+  std::vector<Body> bodies_;
+  std::array<double, 3> gravity_;
+  int nv_ = 0;
+  int L_ = 0;  // number of series coefficients, K + 1
+  long n_res_ = 0;
+  long n_tan_ = 0;
+
+  // Per-body series storage: [body][component][order]; vectors of 3 series use 3 * L.
+  std::vector<double> th_, thd_, thdd_, s_, c_;          // L per body
+  std::vector<double> om_, vl_, al_, acl_;              // 3L per body: omega, v, alpha, a
+  std::vector<double> fh_, nh_;                         // momentum I v (f, n)
+  std::vector<double> f_, n_;                           // body force (accumulated)
+  std::vector<double> dom_, dvl_, dal_, dacl_, df_, dn_;  // tangents
+  std::vector<char> insub_;                              // subtree flags for a sweep
+  std::vector<std::vector<int>> subtree_;                // subtree (incl. root), DFS order
+  std::vector<std::vector<int>> ancestors_;              // strict ancestors, nearest first
+};
+
+}  // namespace dp_kernel
