@@ -140,7 +140,7 @@ class TaylorKernel:
                 else:
                     raise ValueError(f"unsupported joint type {sn}")
                 if ax is None:
-                    ax = np.asarray(jm.axis, dtype=float)
+                    ax = np.asarray(jm.extract().axis, dtype=float)
                 parent[iv] = last_body[pm.parents[jid]]
                 kind[iv] = k
                 axis[iv] = ax

@@ -374,6 +374,18 @@ class RobotModel:
                 a[:6] = ab
         return q, v, a
 
+    def chart_velocity_jacobian(self, x):
+        """Return ``J(x)`` with Pinocchio ``v = J(x) x_dot`` (nv, nv); identity at x = 0.
+
+        The chart residual is ``J(x)^T`` times Pinocchio's generalized force (power
+        equivalence); for a fixed base ``J`` is the identity.
+        """
+        J = np.eye(self.nv)
+        if self.floating_base:
+            J[0:3, 0:3] = _chart.euler_xyz(x[3:6]).T
+            J[3:6, 3:6] = _chart.angular_jacobian(x[3:6])
+        return J
+
     def pin_to_chart(self, q0, q, v=None, a=None):
         """Map Pinocchio (q, v, a) to chart (x, x_dot, x_ddot) around ``q0``."""
         x = np.zeros(self.nv)
