@@ -206,21 +206,30 @@ class TaylorKernel:
     def frozen_partials(self, q0, v0, a0):
         """Leading blocks (dE/dq, dE/dv, dE/da at t = 0) from one computeRNEADerivatives.
 
-        Pinocchio's derivatives at (q0, v0, a0) plus the spring/damper/actuator diagonals,
-        each (nv, nv). For a fixed base these equal the chart's ``Dq[0], Dv[0], Ma[0]``
-        exactly. For a free-flyer base ``da`` is exact and ``dq``/``dv`` differ from the
-        chart's leading blocks in the base columns by the chart's connection terms (the
-        derivatives of the map between chart and body-frame velocity, proportional to the
-        base velocity and base wrench) -- acceptable for a frozen (quasi-)Newton matrix,
-        use :meth:`residual_and_partials` when exactness matters.
+        ``v0 = V[0]`` and ``a0 = V[1]`` are the chart velocity and acceleration at the step
+        start (converted here to Pinocchio's (v, a); they differ for a free-flyer base).
+        Returns Pinocchio's derivatives plus the spring/damper/actuator diagonals, each
+        (nv, nv). They equal the chart's ``Dq[0], Dv[0], Ma[0]`` of
+        :meth:`residual_and_partials`: for a free-flyer base the base columns get the
+        closed-form chart terms (derivatives of ``v = J(x) x_dot``, of
+        ``a = J x_ddot + Jdot x_dot`` and of the ``J(x)^T`` in front of the base wrench at
+        x = 0), see :func:`_freeflyer_chart_correction`.
         """
         m = self.model
-        dq, dv, da = pin.computeRNEADerivatives(m.pin_model, self._data, np.asarray(q0),
+        q0 = np.asarray(q0, dtype=float)
+        v0_chart, a0_chart = v0, a0
+        if m.floating_base:
+            _, v0, a0 = m.chart_to_pin(q0, np.zeros(m.nv), np.asarray(v0, dtype=float),
+                                       np.asarray(a0, dtype=float))
+        dq, dv, da = pin.computeRNEADerivatives(m.pin_model, self._data, q0,
                                                 np.asarray(v0), np.asarray(a0))
-        dq = np.array(dq) + np.diag(m.feedback_stiffness)
-        dv = np.array(dv) + np.diag(m.feedback_damping)
-        da = np.array(da)
+        dq, dv, da = np.array(dq), np.array(dv), np.array(da)
         da = np.triu(da) + np.triu(da, 1).T
+        if m.floating_base:
+            _freeflyer_chart_correction(dq, dv, da, np.array(self._data.tau[:6]),
+                                        np.asarray(v0_chart), np.asarray(a0_chart))
+        dq += np.diag(m.feedback_stiffness)
+        dv += np.diag(m.feedback_damping)
         return dq, dv, da
 
     @property
@@ -228,3 +237,44 @@ class TaylorKernel:
         """Number of residual sweeps and tangent sweeps run so far."""
         return {"residual_sweeps": self._impl.n_residual_sweeps,
                 "tangent_sweeps": self._impl.n_tangent_sweeps}
+
+
+def _cross_matrix(w):
+    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+
+
+def _freeflyer_chart_correction(dq, dv, da, tau_base, xd, xdd):
+    """Add the free-flyer chart terms at x = 0 to Pinocchio's RNEA derivatives (in place).
+
+    Chart of :mod:`.chart`: ``v6 = J(x) xd6``, ``a6 = J(x) xdd6 + c(x, xd6)`` with
+    ``J = diag(Rrel^T, Jr)``, ``c = (-(Jr w) x (Rrel^T u), Jdot_r w)``, ``u = xd[0:3]``,
+    ``w = xd[3:6] = (ad, bd, cd)``; the chart residual of the base is ``J^T tau_base``. At
+    x = 0: ``dJ/dth_m = G_m = diag(-[e_m]x, dJr/dth_m)`` with ``dJr/db = [e_z, 0, 0]``,
+    ``dJr/dc = [-e_y, e_x, 0]``; ``c = (u x w, (bd cd, -ad cd, ad bd))``.
+    """
+    u, w = xd[0:3], xd[3:6]
+    ad, bd, cd = w
+    ta = da[:, :6]
+    tv = dv[:, :6].copy()
+    e = np.eye(3)
+    dJr = [np.zeros((3, 3)), np.column_stack([e[2], np.zeros(3), np.zeros(3)]),
+           np.column_stack([-e[1], e[0], np.zeros(3)])]
+    # dc_ang/dth_m at 0 (second derivatives of Jr contracted with w twice)
+    dcang = [np.zeros(3), np.array([-ad * bd, 0.0, 0.0]), np.array([-ad * cd, -bd * cd, 0.0])]
+    dq_base = np.zeros((dq.shape[0], 3))
+    for m in range(3):
+        G = np.zeros((6, 6))
+        G[0:3, 0:3] = -_cross_matrix(e[m])
+        G[3:6, 3:6] = dJr[m]
+        dc = np.zeros(6)
+        dc[0:3] = -np.cross(dJr[m] @ w, u) + np.cross(w, np.cross(e[m], u))
+        dc[3:6] = dcang[m]
+        col = tv @ (G @ xd[0:6]) + ta @ (G @ xdd[0:6] + dc)
+        col[0:6] += G.T @ tau_base
+        dq_base[:, m] = col
+    dq[:, 3:6] += dq_base
+    Cv = np.zeros((6, 6))
+    Cv[0:3, 0:3] = -_cross_matrix(w)
+    Cv[0:3, 3:6] = _cross_matrix(u)
+    Cv[3:6, 3:6] = np.array([[0.0, cd, bd], [-cd, 0.0, -ad], [bd, ad, 0.0]])
+    dv[:, 0:6] += ta @ Cv
