@@ -18,12 +18,94 @@ namespace {
 // products (Griewank & Walther 2008, Table 13.1).
 // ---------------------------------------------------------------------------------------
 
-inline void conv_add(double* out, const double* a, const double* b, int L, double sign) {
+// Fixed-length kernels: LT > 0 is the compile-time length (loops unrolled completely),
+// LT = 0 the runtime length Lrt. One build serves every order: DP_DISPATCH picks LT = Lrt
+// for Lrt <= 16 and the runtime loop beyond.
+template <int LT>
+inline void conv_add_t(int Lrt, double* __restrict out, const double* __restrict a,
+                       const double* __restrict b, double sign) {
+  const int L = LT > 0 ? LT : Lrt;
   for (int k = 0; k < L; ++k) {
     double acc = 0.0;
     for (int i = 0; i <= k; ++i) acc += a[i] * b[k - i];
     out[k] += sign * acc;
   }
+}
+
+// out += sign * s * w for a scalar series s and a 3-vector series w: the three component
+// reductions run interleaved (independent dependency chains).
+template <int LT>
+inline void svec_add_t(int Lrt, double* __restrict out, const double* __restrict s,
+                       const double* __restrict w, double sign) {
+  const int L = LT > 0 ? LT : Lrt;
+  const double* w0 = w;
+  const double* w1 = w + L;
+  const double* w2 = w + 2 * L;
+  for (int k = 0; k < L; ++k) {
+    double a0 = 0.0, a1 = 0.0, a2 = 0.0;
+    for (int i = 0; i <= k; ++i) {
+      const double si = s[i];
+      a0 += si * w0[k - i];
+      a1 += si * w1[k - i];
+      a2 += si * w2[k - i];
+    }
+    out[k] += sign * a0;
+    out[L + k] += sign * a1;
+    out[2 * L + k] += sign * a2;
+  }
+}
+
+// out += sign * (a x b) for 3-vector series, the three components interleaved.
+template <int LT>
+inline void cross_add_t(int Lrt, double* __restrict out, const double* __restrict a,
+                        const double* __restrict b, double sign) {
+  const int L = LT > 0 ? LT : Lrt;
+  const double* a0 = a;
+  const double* a1 = a + L;
+  const double* a2 = a + 2 * L;
+  const double* b0 = b;
+  const double* b1 = b + L;
+  const double* b2 = b + 2 * L;
+  for (int k = 0; k < L; ++k) {
+    double c0 = 0.0, c1 = 0.0, c2 = 0.0;
+    for (int i = 0; i <= k; ++i) {
+      const int j = k - i;
+      c0 += a1[i] * b2[j] - a2[i] * b1[j];
+      c1 += a2[i] * b0[j] - a0[i] * b2[j];
+      c2 += a0[i] * b1[j] - a1[i] * b0[j];
+    }
+    out[k] += sign * c0;
+    out[L + k] += sign * c1;
+    out[2 * L + k] += sign * c2;
+  }
+}
+
+constexpr int kMaxUnrolled = 16;
+
+#define DP_DISPATCH(FN, L, ...)                      \
+  switch (L) {                                       \
+    case 1: FN<1>(L, __VA_ARGS__); break;            \
+    case 2: FN<2>(L, __VA_ARGS__); break;            \
+    case 3: FN<3>(L, __VA_ARGS__); break;            \
+    case 4: FN<4>(L, __VA_ARGS__); break;            \
+    case 5: FN<5>(L, __VA_ARGS__); break;            \
+    case 6: FN<6>(L, __VA_ARGS__); break;            \
+    case 7: FN<7>(L, __VA_ARGS__); break;            \
+    case 8: FN<8>(L, __VA_ARGS__); break;            \
+    case 9: FN<9>(L, __VA_ARGS__); break;            \
+    case 10: FN<10>(L, __VA_ARGS__); break;          \
+    case 11: FN<11>(L, __VA_ARGS__); break;          \
+    case 12: FN<12>(L, __VA_ARGS__); break;          \
+    case 13: FN<13>(L, __VA_ARGS__); break;          \
+    case 14: FN<14>(L, __VA_ARGS__); break;          \
+    case 15: FN<15>(L, __VA_ARGS__); break;          \
+    case kMaxUnrolled: FN<kMaxUnrolled>(L, __VA_ARGS__); break; \
+    default: FN<0>(L, __VA_ARGS__);                  \
+  }
+
+// Truncated Cauchy product out += sign * a * b (Griewank & Walther 2008, Table 13.1).
+inline void conv_add(double* out, const double* a, const double* b, int L, double sign) {
+  DP_DISPATCH(conv_add_t, L, out, a, b, sign)
 }
 
 inline void zero3(double* x, int L) { std::memset(x, 0, sizeof(double) * 3 * L); }
@@ -69,27 +151,15 @@ inline void crossc_add(double* out, const double* x, const double* p, int L, dou
 
 // out += sign * (a X b), both series
 inline void cross_add(double* out, const double* a, const double* b, int L, double sign) {
-  const double* a0 = a;
-  const double* a1 = a + L;
-  const double* a2 = a + 2 * L;
-  const double* b0 = b;
-  const double* b1 = b + L;
-  const double* b2 = b + 2 * L;
-  conv_add(out, a1, b2, L, sign);
-  conv_add(out, a2, b1, L, -sign);
-  conv_add(out + L, a2, b0, L, sign);
-  conv_add(out + L, a0, b2, L, -sign);
-  conv_add(out + 2 * L, a0, b1, L, sign);
-  conv_add(out + 2 * L, a1, b0, L, -sign);
+  DP_DISPATCH(cross_add_t, L, out, a, b, sign)
 }
 
-// out += sign * s * w (scalar series times 3-vector series), skipping component `skip`
+// out += sign * s * w (scalar series times 3-vector series). `skip` names a component of w
+// known to be exactly zero (kept for the callers' documentation; the fused loop computes all
+// three components, which costs nothing extra and adds exact zeros).
 inline void svec_add(double* out, const double* s, const double* w, int L, double sign,
-                     int skip) {
-  for (int r = 0; r < 3; ++r) {
-    if (r == skip) continue;
-    conv_add(out + r * L, s, w + r * L, L, sign);
-  }
+                     int /*skip*/) {
+  DP_DISPATCH(svec_add_t, L, out, s, w, sign)
 }
 
 // out += sign * u * s (constant vector times scalar series)
@@ -124,13 +194,42 @@ inline void udot(double* out, const double* u, const double* x, int L) {
 //   dRot/dth y   : a0 = 0, A = s, sA = -1, B = c, sB = +1
 // (Rodrigues: Rot y = (u.y)u + cos(th) perp + sin(th) u x y). `aligned` is the index of the
 // coordinate axis u is aligned with (-1 if none): perp and u x y vanish in that component.
-struct RotScratch {
-  std::vector<double> w, perp, cr;
-};
+// Fast path of rot_gen for u = sigma e_ax: with (i, j) the other two axes in cyclic order,
+// perp = (y_i, y_j), u x y = (-sigma y_j, sigma y_i), (u.y) u = y_ax e_ax.
+template <int LT>
+inline void rot_axis_t(int Lrt, double* __restrict out, const double* __restrict y, int ax,
+                       double sigma, double a0, const double* __restrict A, double sA,
+                       const double* __restrict B, double sB) {
+  const int L = LT > 0 ? LT : Lrt;
+  const int i = (ax + 1) % 3, j = (ax + 2) % 3;
+  const double* yi = y + i * L;
+  const double* yj = y + j * L;
+  const double* ya = y + ax * L;
+  double* oi = out + i * L;
+  double* oj = out + j * L;
+  double* oa = out + ax * L;
+  const double sb = sB * sigma;
+  for (int k = 0; k < L; ++k) {
+    double ci = 0.0, cj = 0.0;
+    for (int m = 0; m <= k; ++m) {
+      const double am = sA * A[m], bm = sb * B[m];
+      ci += am * yi[k - m] - bm * yj[k - m];
+      cj += am * yj[k - m] + bm * yi[k - m];
+    }
+    oi[k] += ci;
+    oj[k] += cj;
+    oa[k] += a0 * ya[k];
+  }
+}
 
 inline void rot_gen(double* out, const double* y, const double* u, int aligned, double a0,
                     const double* A, double sA, const double* B, double sB, int L,
                     RotScratch& sc) {
+  if (aligned >= 0) {
+    const double sigma = u[aligned] > 0.0 ? 1.0 : -1.0;
+    DP_DISPATCH(rot_axis_t, L, out, y, aligned, sigma, a0, A, sA, B, sB)
+    return;
+  }
   double* w = sc.w.data();
   double* perp = sc.perp.data();
   double* cr = sc.cr.data();
@@ -147,7 +246,7 @@ inline void rot_gen(double* out, const double* y, const double* u, int aligned, 
 int aligned_axis(const std::array<double, 3>& u) {
   for (int a = 0; a < 3; ++a) {
     const int b = (a + 1) % 3, c = (a + 2) % 3;
-    if (u[b] == 0.0 && u[c] == 0.0 && u[a] != 0.0) return a;
+    if (u[b] == 0.0 && u[c] == 0.0 && std::fabs(u[a]) == 1.0) return a;
   }
   return -1;
 }
@@ -183,7 +282,14 @@ TaylorRnea::TaylorRnea(std::vector<Body> bodies, std::array<double, 3> gravity)
     }
     subtree_[b] = st;
   }
-  insub_.assign(nb, 0);
+  // A prismatic joint all of whose ancestors are prismatic translates its subtree rigidly in
+  // the world: with uniform gravity the dynamics are invariant, its x-tangent is zero.
+  skip_x_.assign(nb, 0);
+  for (int b = 0; b < nb; ++b) {
+    bool all_prismatic = bodies_[b].type == kPrismatic;
+    for (int a : ancestors_[b]) all_prismatic = all_prismatic && bodies_[a].type == kPrismatic;
+    skip_x_[b] = all_prismatic ? 1 : 0;
+  }
 }
 
 void TaylorRnea::set_placement(int b, const double* R, const double* p) {
@@ -200,6 +306,15 @@ void TaylorRnea::resize(int L) {
   for (auto* v : {&om_, &vl_, &al_, &acl_, &fh_, &nh_, &f_, &n_, &dom_, &dvl_, &dal_, &dacl_,
                   &df_, &dn_})
     v->assign(nb * 3 * L, 0.0);
+  Scratch& w = ws_;
+  for (auto* v : {&w.zero, &w.grav, &w.yo, &w.yv, &w.ya, &w.yac, &w.tmp, &w.t2, &w.dyo, &w.dyv,
+                  &w.dya, &w.dyac, &w.dfh, &w.dnh, &w.z, &w.zn, &w.F, &w.rot.perp, &w.rot.cr})
+    v->assign(3 * L, 0.0);
+  w.unit.assign(L, 0.0);
+  w.unit[0] = 1.0;
+  w.tau.assign(L, 0.0);
+  w.rot.w.assign(L, 0.0);
+  for (int r = 0; r < 3; ++r) w.grav[r * L] = -gravity_[r];
 }
 
 void TaylorRnea::load_joint_series(const double* theta0, const double* X, int nx,
@@ -239,10 +354,10 @@ void TaylorRnea::load_joint_series(const double* theta0, const double* X, int nx
 void TaylorRnea::forward_pass() {
   const int L = L_;
   const int nb = nbodies();
-  std::vector<double> zero(3 * L, 0.0), grav(3 * L, 0.0);
-  for (int r = 0; r < 3; ++r) grav[r * L] = -gravity_[r];
-  std::vector<double> yo(3 * L), yv(3 * L), ya(3 * L), yac(3 * L), tmp(3 * L);
-  RotScratch sc{std::vector<double>(L), std::vector<double>(3 * L), std::vector<double>(3 * L)};
+  const std::vector<double>& zero = ws_.zero;
+  const std::vector<double>& grav = ws_.grav;
+  std::vector<double>&yo = ws_.yo, &yv = ws_.yv, &ya = ws_.ya, &yac = ws_.yac, &tmp = ws_.tmp;
+  RotScratch& sc = ws_.rot;
 
   for (int b = 0; b < nb; ++b) {
     const Body& B = bodies_[b];
@@ -340,8 +455,8 @@ void TaylorRnea::forward_pass() {
 void TaylorRnea::backward_pass(double* out) {
   const int L = L_;
   const int nb = nbodies();
-  std::vector<double> z(3 * L), zn(3 * L), F(3 * L), tau(L);
-  RotScratch sc{std::vector<double>(L), std::vector<double>(3 * L), std::vector<double>(3 * L)};
+  std::vector<double>&z = ws_.z, &zn = ws_.zn, &F = ws_.F, &tau = ws_.tau;
+  RotScratch& sc = ws_.rot;
   for (int b = nb - 1; b >= 0; --b) {
     const Body& B = bodies_[b];
     const double* u = B.u.data();
@@ -392,13 +507,14 @@ void TaylorRnea::residual(const double* theta0, const double* X, int nx, const d
 void TaylorRnea::tangent_sweep(int dir, int j, double* D) {
   const int L = L_;
   const bool dx = dir == kDirX, dv = dir == kDirV, da = dir == kDirA;
-  std::vector<double> zero(3 * L, 0.0), grav(3 * L, 0.0);
-  for (int r = 0; r < 3; ++r) grav[r * L] = -gravity_[r];
-  std::vector<double> yo(3 * L), yv(3 * L), ya(3 * L), yac(3 * L), tmp(3 * L), t2(3 * L);
-  std::vector<double> dyo(3 * L), dyv(3 * L), dya(3 * L), dyac(3 * L);
-  std::vector<double> dfh(3 * L), dnh(3 * L), unit(L, 0.0);
-  unit[0] = 1.0;
-  RotScratch sc{std::vector<double>(L), std::vector<double>(3 * L), std::vector<double>(3 * L)};
+  const std::vector<double>& zero = ws_.zero;
+  const std::vector<double>& grav = ws_.grav;
+  const std::vector<double>& unit = ws_.unit;
+  std::vector<double>&yo = ws_.yo, &yv = ws_.yv, &ya = ws_.ya, &yac = ws_.yac, &tmp = ws_.tmp,
+      &t2 = ws_.t2;
+  std::vector<double>&dyo = ws_.dyo, &dyv = ws_.dyv, &dya = ws_.dya, &dyac = ws_.dyac;
+  std::vector<double>&dfh = ws_.dfh, &dnh = ws_.dnh;
+  RotScratch& sc = ws_.rot;
 
   const std::vector<int>& sub = subtree_[j];
   for (int b : sub) {
@@ -607,7 +723,7 @@ void TaylorRnea::residual_and_partials(const double* theta0, const double* X, in
   std::memset(Ma, 0, sizeof(double) * sz);
   const int nb = nbodies();
   for (int j = 0; j < nb; ++j) {
-    tangent_sweep(kDirX, j, Dq);
+    if (!skip_x_[j]) tangent_sweep(kDirX, j, Dq);
     tangent_sweep(kDirV, j, Dv);
     tangent_sweep(kDirA, j, Ma);
   }

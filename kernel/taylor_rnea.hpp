@@ -47,6 +47,18 @@ struct Body {
   double armature = 0.0;        ///< rotor inertia added as armature * theta_ddot
 };
 
+/// Scratch series used by the Rodrigues rotation helper.
+struct RotScratch {
+  std::vector<double> w, perp, cr;
+};
+
+/// Per-call scratch buffers (sized once per series length, reused by every sweep).
+struct Scratch {
+  std::vector<double> zero, grav, unit;
+  std::vector<double> yo, yv, ya, yac, tmp, t2, dyo, dyv, dya, dyac, dfh, dnh, z, zn, F, tau;
+  RotScratch rot;
+};
+
 /// Taylor-mode RNEA over a chart tree.
 ///
 /// Not thread-safe: one instance owns its work arrays.
@@ -104,7 +116,8 @@ class TaylorRnea {
   std::vector<double> fh_, nh_;                         // momentum I v (f, n)
   std::vector<double> f_, n_;                           // body force (accumulated)
   std::vector<double> dom_, dvl_, dal_, dacl_, df_, dn_;  // tangents
-  std::vector<char> insub_;                              // subtree flags for a sweep
+  Scratch ws_;
+  std::vector<char> skip_x_;                             // x-sweep identically zero                              // subtree flags for a sweep
   std::vector<std::vector<int>> subtree_;                // subtree (incl. root), DFS order
   std::vector<std::vector<int>> ancestors_;              // strict ancestors, nearest first
 };
