@@ -221,6 +221,7 @@ def shift_matrix(K, rho):
     return (rho ** np.arange(K))[:, None] * _binom_table(K)
 
 
+@lru_cache(maxsize=64)
 def reexpand_matrix(K, a, rho):
     """Return ``S`` with ``S @ c`` the coefficients of ``c(a + rho * sigma)`` in ``sigma``.
 

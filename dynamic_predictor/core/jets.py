@@ -35,9 +35,8 @@ __all__ = ['Jet', 'sin', 'cos', 'exp', 'log', 'tanh', 'sqrt', 'stack', 'as_jet']
 def _cauchy(a, b):
     """Return the truncated Cauchy product along axis 0 (broadcasting the other axes)."""
     K = a.shape[0]
-    shape = np.broadcast_shapes(a.shape[1:], b.shape[1:])
-    out = np.zeros((K,) + shape, dtype=np.result_type(a, b))
-    for i in range(K):
+    out = a[0] * b  # i = 0 term, with the broadcast shape
+    for i in range(1, K):
         out[i:] += a[i] * b[:K - i]
     return out
 
@@ -64,6 +63,14 @@ class Jet:
         self.c = np.asarray(c, dtype=float)
         self.d = None if d is None else np.asarray(d, dtype=float)
 
+    @classmethod
+    def _new(cls, c, d):
+        """Construct from float arrays without conversion (internal fast path)."""
+        obj = cls.__new__(cls)
+        obj.c = c
+        obj.d = d
+        return obj
+
     # ----------------------------------------------------------- structure
     @property
     def order(self):
@@ -88,11 +95,13 @@ class Jet:
             yield self[i]
 
     def __getitem__(self, idx):
+        if isinstance(idx, int):
+            return Jet._new(self.c[:, idx], None if self.d is None else self.d[:, :, idx])
         if not isinstance(idx, tuple):
             idx = (idx,)
         c = self.c[(slice(None),) + idx]
         d = None if self.d is None else self.d[(slice(None), slice(None)) + idx]
-        return Jet(c, d)
+        return Jet._new(c, d)
 
     def __repr__(self):
         return f'Jet(order={self.order}, shape={self.shape}, nd={self.nd})'
@@ -108,18 +117,25 @@ class Jet:
 
     # ----------------------------------------------------------- arithmetic
     def __neg__(self):
-        return Jet(-self.c, None if self.d is None else -self.d)
+        return Jet._new(-self.c, None if self.d is None else -self.d)
 
     def __pos__(self):
         return self
 
     def __add__(self, other):
         if not isinstance(other, Jet):
+            if isinstance(other, (float, int)):
+                c = self.c.copy()
+                c[0] += other
+                return Jet._new(c, self.d)
             c = self.c + 0.0 * np.asarray(other)  # broadcast shape
             c[0] = c[0] + other
-            return Jet(c, self.d)
+            d = self.d
+            if d is not None and d.shape[2:] != c.shape[1:]:
+                d = np.broadcast_to(d, d.shape[:2] + c.shape[1:])
+            return Jet._new(c, d)
         d = _add_tangents(self.d, other.d)
-        return Jet(self.c + other.c, d)
+        return Jet._new(self.c + other.c, d)
 
     __radd__ = __add__
 
@@ -131,8 +147,9 @@ class Jet:
 
     def __mul__(self, other):
         if not isinstance(other, Jet):
-            other = np.asarray(other, dtype=float)
-            return Jet(self.c * other, None if self.d is None else self.d * other)
+            if not isinstance(other, (float, int)):
+                other = np.asarray(other, dtype=float)
+            return Jet._new(self.c * other, None if self.d is None else self.d * other)
         c = _cauchy(self.c, other.c)
         d = None
         if self.d is not None:
@@ -140,7 +157,7 @@ class Jet:
         if other.d is not None:
             t = _cauchy(_expand(self.c), other.d)
             d = t if d is None else d + t
-        return Jet(c, d)
+        return Jet._new(c, d)
 
     __rmul__ = __mul__
 
@@ -339,17 +356,17 @@ def stack(items):
         return np.array(items, dtype=float)
     K = jets[0].order
     nd = max(j.nd for j in jets)
-    shape = np.broadcast_shapes(*[j.shape for j in jets])
-    cs = []
-    ds = []
-    for x in items:
-        x = as_jet(x, K)
-        cs.append(np.broadcast_to(x.c, (K,) + shape))
-        if nd:
-            if x.d is None:
-                ds.append(np.zeros((K, nd) + shape))
-            else:
-                ds.append(np.broadcast_to(x.d, (K, nd) + shape))
-    c = np.stack(cs, axis=-1)
-    d = np.stack(ds, axis=-1) if nd else None
-    return Jet(c, d)
+    shape = jets[0].shape
+    if any(j.shape != shape for j in jets):
+        shape = np.broadcast_shapes(*[j.shape for j in jets])
+    n = len(items)
+    c = np.zeros((K,) + shape + (n,))
+    d = np.zeros((K, nd) + shape + (n,)) if nd else None
+    for i, x in enumerate(items):
+        if isinstance(x, Jet):
+            c[..., i] = x.c
+            if nd and x.d is not None:
+                d[..., i] = x.d
+        else:
+            c[0, ..., i] = x
+    return Jet._new(c, d)
