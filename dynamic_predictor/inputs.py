@@ -105,3 +105,41 @@ class CommandSchedule(_Schedule):
         """Actuator torque for joint positions ``q`` and rates ``v`` (actuated joints) at ``t``."""
         q_des, v_des, tau_ff, kp, kd = self(t)
         return tau_ff + kp * (q_des - q) + kd * (v_des - v)
+
+
+class FunctionCommand:
+    """Smooth actuator command: ``q_des(t)``, ``v_des(t)``, ``tau_ff(t)`` callables, fixed gains.
+
+    Each callable returns an array over the actuated joints (or is None: zero). Callables
+    written with the core's jet functions (:mod:`dynamic_predictor.core.jets`) give exact
+    Taylor coefficients to the predictor; others are interpolated on each step.
+    """
+
+    def __init__(self, q_des=None, v_des=None, tau_ff=None, kp=0.0, kd=0.0, n=None):
+        self.q_des_fn, self.v_des_fn, self.tau_ff_fn = q_des, v_des, tau_ff
+        if n is None:
+            for fn in (q_des, v_des, tau_ff):
+                if fn is not None:
+                    n = np.asarray(fn(0.0)).size
+                    break
+        if n is None:
+            raise ValueError('give the number of joints n when no signal is given')
+        self.n = int(n)
+        self.kp = np.broadcast_to(np.asarray(kp, dtype=float), (self.n,)).copy()
+        self.kd = np.broadcast_to(np.asarray(kd, dtype=float), (self.n,)).copy()
+
+    def signals(self):
+        """Return the ``(q_des, v_des, tau_ff)`` callables (None where absent)."""
+        return self.q_des_fn, self.v_des_fn, self.tau_ff_fn
+
+    def __call__(self, t):
+        """Return ``(q_des, v_des, tau_ff, kp, kd)`` at time ``t``."""
+        zero = np.zeros(self.n)
+        vals = [zero if fn is None else np.asarray(fn(t), dtype=float)
+                for fn in self.signals()]
+        return vals[0], vals[1], vals[2], self.kp, self.kd
+
+    def torque(self, t, q, v):
+        """Actuator torque for joint positions ``q`` and rates ``v`` at ``t``."""
+        q_des, v_des, tau_ff, kp, kd = self(t)
+        return tau_ff + kp * (q_des - q) + kd * (v_des - v)

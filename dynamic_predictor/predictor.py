@@ -1,0 +1,439 @@
+# SPDX-License-Identifier: Apache-2.0
+"""The robot predictor: the HOP step of :mod:`dynamic_predictor.core` on robot models.
+
+The state of a step is the robot's chart position ``x`` and chart velocity ``v`` (see
+:mod:`dynamic_predictor.model.chart`: ``dx/dt = v`` exactly, joint angles and, for a
+free-flyer, three translations and three X-Y-Z rotations of the base in the frame of the
+chart centre). The ODE residual is the inverse-dynamics torque residual
+
+    E(t) = RNEA(q(x), v, dv/dt) + k (q - q_rest) + d v - tau_act(t) - tau(t)
+
+computed with its Taylor coefficients and their exact sensitivities by the compiled kernel
+(:class:`dynamic_predictor.model.TaylorKernel`, patent US 9,260,147 Appendix I). Newton varies
+only the velocity free parameters: the position polynomial follows by the pairing formula
+(Eqs. 36/39) inside :class:`dynamic_predictor.core.HOPSolver`.
+
+Inputs (:mod:`dynamic_predictor.inputs`) enter the series exactly:
+
+* ``torque``: a :class:`~dynamic_predictor.inputs.TorqueSchedule` (piecewise constant), or any
+  callable ``torque(t) -> (nv,)``. A callable written with ordinary arithmetic and the core's
+  ``sin``/``cos``/``exp``... is evaluated on a Taylor jet, giving its exact coefficients;
+  one that only accepts floats is interpolated at Chebyshev points of each step.
+* ``command``: a :class:`~dynamic_predictor.inputs.CommandSchedule` over the actuated joints
+  (actuator model ``tau_ff + kp (q_des - q) + kd (v_des - v)``); the gains of the command
+  replace the model's while it applies.
+
+Schedules are piecewise constant: a step never straddles one of their sample times; the
+solver restarts there (start derivatives by the inverse procedure, patent Sec. 3), because
+the state's derivatives jump with the input.
+"""
+
+from dataclasses import dataclass, field
+import time
+
+import numpy as np
+
+from dynamic_predictor.core import HOPSolver, Jet
+from dynamic_predictor.core.models import ResidualModel
+from dynamic_predictor.inputs import CommandSchedule, FunctionCommand, TorqueSchedule
+
+__all__ = ['Predictor', 'PredictorConfig', 'Trajectory', 'PredictionError']
+
+MAX_CHART_ANGLE = 1.0      # rad: re-centre the floating-base chart beyond this base rotation
+BREAKPOINT_MERGE = 1e-12   # s: breakpoints closer than this to a segment end are merged
+MAX_SEGMENTS = 1_000_000   # guard against a schedule with absurdly many samples
+
+
+class PredictionError(RuntimeError):
+    """A prediction failed (diverged Newton solve, invalid input); the message says why."""
+
+
+@dataclass
+class PredictorConfig:
+    """Method settings of a :class:`Predictor`.
+
+    Parameters
+    ----------
+    p, q : int
+        Orders of the Hermite polynomial / Pade approximant; ``q = p + 1`` or ``p + 2`` is
+        A- and L-stable.
+    integrals : int
+        Number of integrations ``g`` (0: multi-derivative, ``p``: multi-integral).
+    step : float or None
+        Fixed step size in seconds (control loops); ``None`` selects adaptive steps with
+        ``rtol``/``atol``.
+    rtol, atol : float
+        Tolerances of the adaptive error control and of Newton's convergence test.
+    pairing : bool
+        Integral-derivative pairing (Newton varies only the velocity free parameters).
+    jacobian : {'exact', 'frozen'}
+        Newton matrix from the exact sensitivity series (Appendix I), or the frozen one of
+        a single ``computeRNEADerivatives`` at the step start (cheaper, converges linearly).
+    newton : {'simplified', 'full'}
+        Reuse factorisations across steps, or re-factor at every iteration.
+    """
+
+    p: int = 2
+    q: int = 3
+    integrals: int = 0
+    step: float | None = 0.005
+    rtol: float = 1e-8
+    atol: float = 1e-10
+    pairing: bool = True
+    jacobian: str = 'exact'
+    newton: str = 'simplified'
+
+    def __post_init__(self):
+        if not (self.p >= 0 and self.q >= 1 and 0 <= self.integrals <= self.p):
+            raise ValueError('need p >= 0, q >= 1 and 0 <= integrals <= p')
+        if self.step is not None and not (np.isfinite(self.step) and self.step > 0):
+            raise ValueError('step must be positive (or None for adaptive steps)')
+        if self.jacobian not in ('exact', 'frozen'):
+            raise ValueError("jacobian must be 'exact' or 'frozen'")
+        if self.newton not in ('simplified', 'full'):
+            raise ValueError("newton must be 'simplified' or 'full'")
+
+
+@dataclass
+class Trajectory:
+    """A prediction: step-end samples, dense output, and what the solve cost.
+
+    ``t`` (n,), ``q`` (n, nq), ``v`` (n, nv), ``a`` (n, nv) in Pinocchio conventions and
+    ``tau`` (n, nv), the joint torque the model applied (actuator plus external). ``success``
+    is False when a solve failed; the arrays then end at the last accepted step and
+    ``message`` says what happened.
+    """
+
+    t: np.ndarray
+    q: np.ndarray
+    v: np.ndarray
+    a: np.ndarray
+    tau: np.ndarray
+    success: bool
+    message: str
+    info: dict = field(default_factory=dict)
+    _pieces: list = field(default_factory=list, repr=False)
+    _model: object = field(default=None, repr=False)
+
+    @property
+    def t_end(self):
+        """Last time covered by the prediction."""
+        return float(self.t[-1])
+
+    def at(self, times):
+        """Dense output: ``(q, v)`` with one row per time in ``times`` (1-D)."""
+        times = np.atleast_1d(np.asarray(times, dtype=float))
+        if times.ndim != 1:
+            raise ValueError('times must be a 1-D array')
+        lo, hi = float(self.t[0]), float(self.t[-1])
+        span = max(abs(hi), 1.0) * 1e-12
+        if np.any(times < lo - span) or np.any(times > hi + span):
+            raise ValueError(f'times outside the predicted span [{lo}, {hi}]')
+        model = self._model
+        q = np.empty((times.size, model.nq))
+        v = np.empty((times.size, model.nv))
+        starts = np.array([p[0] for p in self._pieces])
+        which = np.clip(np.searchsorted(starts, times, side='right') - 1, 0, len(starts) - 1)
+        n = model.nv
+        for i, t in enumerate(times):
+            t0, h, coeffs, q_centre = self._pieces[which[i]]
+            tau = min(max((t - t0) / h, 0.0), 1.0)
+            yv = np.polynomial.polynomial.polyval(tau, coeffs)
+            q[i], v[i], _ = model.chart_to_pin(q_centre, yv[:n], yv[n:])
+        return q, v
+
+
+def _series(fun, t0, h, order, n):
+    """Taylor coefficients in ``t - t0`` of ``fun`` over ``[t0, t0 + h]``, shape (order+1, n).
+
+    A callable that accepts a jet gives its exact coefficients; otherwise it is interpolated
+    at ``order + 1`` Chebyshev points of the step (for a smooth input the interpolation error
+    is of the order of its ``order + 1``-th derivative times ``h**(order+1)/(order+1)!``).
+    """
+    c = np.zeros(order + 1)
+    c[0] = t0
+    if order >= 1:
+        c[1] = 1.0
+    try:
+        out = fun(Jet(c))
+        if isinstance(out, Jet):
+            coeffs = np.asarray(out.c, dtype=float)
+        else:
+            coeffs = np.stack([o.c if isinstance(o, Jet) else
+                               np.r_[float(o), np.zeros(order)] for o in out], axis=1)
+        if coeffs.shape == (order + 1, n) and np.all(np.isfinite(coeffs)):
+            return coeffs
+    except (TypeError, ValueError, AttributeError, IndexError):
+        pass
+    m = order + 1
+    nodes = 0.5 * h * (1.0 - np.cos(np.pi * (np.arange(m) + 0.5) / m))
+    vals = np.array([np.asarray(fun(t0 + s), dtype=float).reshape(n) for s in nodes])
+    return np.linalg.solve(np.vander(nodes, m, increasing=True), vals)
+
+
+class _StepInputs:
+    """Taylor coefficients (in ``t - t0``) of the state-independent torque ``B`` of a step."""
+
+    def __init__(self, model, torque, command):
+        self.model = model
+        self.torque = torque
+        self.command = command
+        self._act_idx = np.array([j.idx_v for j in model.joints], dtype=int)
+
+    def _expand(self, values):
+        values = np.atleast_2d(values)
+        full = np.zeros((values.shape[0], self.model.nv))
+        full[:, self._act_idx] = values
+        return full
+
+    def _signal(self, fun, t0, h, order, n):
+        if isinstance(fun, TorqueSchedule):
+            return np.asarray(fun(t0 + 0.5 * h), dtype=float).reshape(1, n)
+        return _series(fun, t0, h, order, n)
+
+    def coefficients(self, t0, h, order):
+        """Coefficients of ``B = tau_ff + kp q_des + kd v_des + k q_rest + tau`` (order+1, nv)."""
+        nv = self.model.nv
+        tau_ext = None if self.torque is None else self._signal(self.torque, t0, h, order, nv)
+        cmd = self.command
+        if cmd is None:
+            return self.model.applied_torque_coefficients(order, tau_ext=tau_ext)
+        if isinstance(cmd, CommandSchedule):
+            q_des, v_des, tau_ff, _, _ = cmd(t0 + 0.5 * h)
+        else:
+            na = len(self._act_idx)
+            q_des, v_des, tau_ff = (np.zeros((1, na)) if f is None else
+                                    _series(f, t0, h, order, na) for f in cmd.signals())
+        return self.model.applied_torque_coefficients(
+            order, tau_ff=self._expand(tau_ff), q_des=self._expand(q_des),
+            v_des=self._expand(v_des), tau_ext=tau_ext)
+
+    def apply_gains(self, t):
+        """Set the model's PD gains to those of the command in effect at ``t``."""
+        if self.command is None:
+            return
+        _, _, _, kp, kd = self.command(t)
+        self.model.kp[self._act_idx] = kp
+        self.model.kd[self._act_idx] = kd
+
+    def applied_torque(self, t, q, v):
+        """Joint torque applied at ``t`` in state (q, v): actuator plus external (nv)."""
+        tau = np.zeros(self.model.nv)
+        if self.command is not None:
+            th = self.model._joint_angles(q)[self._act_idx]
+            tau[self._act_idx] = self.command.torque(t, th, v[self._act_idx])
+        else:
+            tau += self.model.actuator_torque(q, v)
+        if self.torque is not None:
+            tau += np.asarray(self.torque(t), dtype=float)
+        return tau
+
+
+class _RobotResidual(ResidualModel):
+    """The kernel as a second-order residual model of the core (see its interface)."""
+
+    kind = 'second'
+
+    def __init__(self, kernel, q_centre, inputs, frozen):
+        self.kernel = kernel
+        self.n = kernel.model.nv
+        self.q_centre = q_centre
+        self.inputs = inputs
+        self.frozen = frozen
+
+    def evaluate(self, t0, h, args, jac):
+        """Residual coefficients of the step (scaled time), generators if ``jac``."""
+        Yh, Vh, Ah = args
+        K = Yh.shape[0]
+        hp = h ** np.arange(K)
+        X = Yh / hp[:, None]
+        A = Ah / hp[:, None]
+        # velocity series whose derivative is the given acceleration series (the core keeps
+        # them consistent except in the start procedure, where A leads V).
+        V = np.empty_like(X)
+        V[0] = Vh[0]
+        V[1:] = A[:-1] / np.arange(1, K)[:, None]
+        B = self.inputs.coefficients(t0, h, K - 1)
+        if not jac:
+            E = self.kernel.residual(self.q_centre, X, V, B, order=K - 1)
+            return E * hp[:, None], None
+        if self.frozen:
+            E = self.kernel.residual(self.q_centre, X, V, B, order=K - 1)
+            q, v, a = self.kernel.model.chart_to_pin(self.q_centre, X[0], V[0], A[0])
+            dq, dv, da = self.kernel.frozen_partials(q, v, a)
+            gens = tuple(np.concatenate([g[None], np.zeros((K - 1,) + g.shape)])
+                         for g in (dq, dv, da))
+            return E * hp[:, None], gens
+        E, P = self.kernel.residual_and_partials(self.q_centre, X, V, B, order=K - 1)
+        s = hp[:, None, None]
+        return E * hp[:, None], (P.dq * s, P.dv * s, P.da * s)
+
+
+class Predictor:
+    """Predict robot motion with the HOP method (see the module docstring).
+
+    Parameters
+    ----------
+    model : RobotModel
+        The robot (springs, dampers and actuator gains are read at every call).
+    config : PredictorConfig, optional
+    """
+
+    def __init__(self, model, config=None):
+        from dynamic_predictor.model import TaylorKernel
+        self.model = model
+        self.config = config or PredictorConfig()
+        self.kernel = TaylorKernel(model)
+        self._act_idx = np.array([j.idx_v for j in model.joints], dtype=int)
+
+    # ------------------------------------------------------------------ validation
+    def _check_state(self, q0, v0):
+        m = self.model
+        q0 = np.asarray(q0, dtype=float).reshape(-1)
+        v0 = np.asarray(v0, dtype=float).reshape(-1)
+        if q0.shape != (m.nq,) or v0.shape != (m.nv,):
+            raise ValueError(f'q0 must have {m.nq} and v0 {m.nv} entries, got '
+                             f'{q0.size} and {v0.size}')
+        if not (np.all(np.isfinite(q0)) and np.all(np.isfinite(v0))):
+            raise ValueError('q0/v0 contain NaN or Inf')
+        if m.floating_base:
+            norm = np.linalg.norm(q0[3:7])
+            if not abs(norm - 1.0) < 1e-6:
+                raise ValueError(f'base quaternion has norm {norm:.6g}, not 1')
+        return q0, v0
+
+    def _breakpoints(self, torque, command, t0, t1):
+        pts = [t0, t1]
+        for s in (torque, command):
+            if hasattr(s, 'breakpoints'):
+                pts.extend(s.breakpoints(t0, t1))
+        pts = np.unique(np.asarray(pts, dtype=float))
+        keep = [pts[0]]
+        for p in pts[1:]:
+            if p - keep[-1] > BREAKPOINT_MERGE * max(1.0, abs(p)):
+                keep.append(p)
+        keep[-1] = t1
+        if len(keep) > MAX_SEGMENTS:
+            raise ValueError(f'{len(keep)} input segments over the horizon: too many')
+        return np.array(keep)
+
+    # ------------------------------------------------------------------ prediction
+    def predict(self, q0, v0, horizon, t0=0.0, torque=None, command=None):
+        """Predict the motion over ``[t0, t0 + horizon]`` from ``(q0, v0)``.
+
+        ``torque``: None, a TorqueSchedule or a callable ``t -> (nv,)`` (zero on the base of
+        a floating-base robot); ``command``: None or a CommandSchedule over the actuated
+        joints (``model.joint_names`` order). Returns a :class:`Trajectory`; a failed solve
+        is reported there (``success`` False, arrays truncated), never returned as a state.
+        """
+        m = self.model
+        q0, v0 = self._check_state(q0, v0)
+        if not (np.isfinite(horizon) and horizon > 0):
+            raise ValueError('horizon must be positive')
+        if command is not None:
+            if not isinstance(command, (CommandSchedule, FunctionCommand)):
+                raise TypeError('command must be a CommandSchedule or a FunctionCommand')
+            n_cmd = command.q_des.shape[1] if isinstance(command, CommandSchedule) \
+                else command.n
+            if n_cmd != len(m.joints):
+                raise ValueError(f'command has {n_cmd} joints, the model {len(m.joints)}')
+        inputs = _StepInputs(m, torque, command)
+        saved_gains = (m.kp.copy(), m.kd.copy())
+        start = time.perf_counter()
+        t1 = t0 + horizon
+        ts, qs, vs, as_ = [t0], [q0], [v0], [None]
+        pieces = []
+        work = dict(steps=0, rejected_steps=0, newton_iterations=0, residual_evaluations=0,
+                    jacobian_evaluations=0, lu_decompositions=0, failed_solves=0, restarts=0)
+        success, message = True, 'ok'
+        q_cur, v_cur = q0, v0
+        try:
+            edges = self._breakpoints(torque, command, t0, t1)
+            for ta, tb in zip(edges[:-1], edges[1:]):
+                inputs.apply_gains(0.5 * (ta + tb))
+                t_seg = ta
+                while t_seg < tb - BREAKPOINT_MERGE * max(1.0, abs(tb)):
+                    ok, msg, t_seg, q_cur, v_cur = self._run_segment(
+                        inputs, t_seg, tb, q_cur, v_cur, ts, qs, vs, as_, pieces, work)
+                    work['restarts'] += 1
+                    if not ok:
+                        success, message = False, msg
+                        break
+                if not success:
+                    break
+        finally:
+            m.kp[:], m.kd[:] = saved_gains
+        work['restarts'] -= 1
+        # accelerations at the first sample from the first piece; torques at every sample
+        if pieces:
+            as_[0] = self._piece_acceleration(pieces[0], 0.0)
+        else:
+            as_[0] = np.full(m.nv, np.nan)
+        taus = [inputs.applied_torque(t, q, v) for t, q, v in zip(ts, qs, vs)]
+        work['solve_time'] = time.perf_counter() - start
+        work['saturated_samples'] = int(sum(
+            bool(np.any(m.saturated(tau)[self._act_idx])) for tau in taus))
+        return Trajectory(np.array(ts), np.array(qs), np.array(vs), np.array(as_),
+                          np.array(taus), success, message, work, pieces, m)
+
+    def _piece_acceleration(self, piece, tau):
+        t0, h, coeffs, q_centre = piece
+        n = self.model.nv
+        d = np.polynomial.polynomial.polyder(coeffs) / h
+        yv = np.polynomial.polynomial.polyval(tau, coeffs)
+        dyv = np.polynomial.polynomial.polyval(tau, d)
+        _, _, a = self.model.chart_to_pin(q_centre, yv[:n], yv[n:], dyv[n:])
+        return a
+
+    def _run_segment(self, inputs, ta, tb, q_start, v_start, ts, qs, vs, as_, pieces, work):
+        """Solve from ``ta`` towards ``tb`` in a chart centred at ``q_start``.
+
+        Returns ``(ok, message, t_reached, q, v)``; stops early (ok) to re-centre the chart.
+        """
+        cfg = self.config
+        m = self.model
+        n = m.nv
+        q_centre = q_start.copy()
+        _, xdot0, _ = m.pin_to_chart(q_centre, q_start, v_start)
+        residual = _RobotResidual(self.kernel, q_centre, inputs, cfg.jacobian == 'frozen')
+        y0 = np.concatenate([np.zeros(n), xdot0])
+        step = None if cfg.step is None else min(cfg.step, tb - ta)
+        solver = HOPSolver(residual, ta, y0, tb, p=cfg.p, q=cfg.q, integrals=cfg.integrals,
+                           step=step, rtol=cfg.rtol, atol=cfg.atol, pairing=cfg.pairing,
+                           newton=cfg.newton,
+                           first_step=None if cfg.step is not None else min(1e-3, tb - ta))
+        ok, message = True, 'ok'
+        q, v = q_start, v_start
+        if solver.status == 'failed':
+            ok, message = False, solver.message
+        n_done = 0
+        while ok and solver.status == 'running':
+            msg = solver.step()
+            if msg is not None:
+                ok, message = False, msg
+                break
+            for seg in solver.segments[n_done:]:
+                coeffs = seg.coeffs
+                yv = coeffs.sum(axis=0)
+                q, v, _ = m.chart_to_pin(q_centre, yv[:n], yv[n:])
+                piece = (seg.t0, seg.h, coeffs, q_centre)
+                pieces.append(piece)
+                ts.append(seg.t0 + seg.h)
+                qs.append(q)
+                vs.append(v)
+                as_.append(self._piece_acceleration(piece, 1.0))
+            n_done = len(solver.segments)
+            if m.floating_base and np.max(np.abs(solver.y[3:6])) > MAX_CHART_ANGLE \
+                    and solver.status == 'running':
+                break
+        if solver.status == 'finished':
+            ts[-1] = tb
+        work['steps'] += solver.nsteps
+        work['rejected_steps'] += solver.nrejected
+        work['newton_iterations'] += solver.nnewton
+        work['residual_evaluations'] += solver.nfev
+        work['jacobian_evaluations'] += solver.njev
+        work['lu_decompositions'] += solver.nlu
+        work['failed_solves'] += solver.nfailed
+        t_reached = ts[-1]
+        return ok, message, (tb if solver.status == 'finished' else t_reached), q, v
