@@ -76,3 +76,184 @@ def seconds_to_stamp_fields(t):
     if nanosec >= 1_000_000_000:
         sec, nanosec = sec + 1, nanosec - 1_000_000_000
     return int(sec), nanosec
+
+
+# ------------------------------------------------------------------------------------------
+# Commands (trajectory_msgs/JointTrajectory, dynamic_predictor_interfaces/JointCommand)
+# ------------------------------------------------------------------------------------------
+def _model_order(names, model_joints, what):
+    """Return ``(rows, cols)``: message index and model index of every commanded joint."""
+    index = {}
+    for i, name in enumerate(names):
+        if name in index:
+            raise InvalidInput(f'{what}: duplicate joint name {name!r}')
+        index[name] = i
+    unknown = [n for n in names if n not in set(model_joints)]
+    if unknown:
+        raise InvalidInput(f'{what}: joints not in the model: {unknown}')
+    cols = [k for k, j in enumerate(model_joints) if j in index]
+    rows = [index[model_joints[k]] for k in cols]
+    return np.asarray(rows, dtype=np.intp), np.asarray(cols, dtype=np.intp)
+
+
+def _field(values, n, name, what):
+    if len(values) not in (0, n):
+        raise InvalidInput(f'{what}: {len(values)} {name} values for {n} names')
+    out = np.asarray(values, dtype=float)
+    if out.size and not np.all(np.isfinite(out)):
+        raise InvalidInput(f'{what}: non-finite {name}')
+    return out
+
+
+def joint_command_to_arrays(names, position, velocity, kp, kd, effort_ff, model_joints):
+    """Convert a JointCommand's fields to actuator arrays in model joint order.
+
+    Returns ``(q_des, v_des, tau_ff, kp, kd)``, each of ``len(model_joints)``. Joints absent
+    from the message get no actuator torque (all five zero). As the message definition says,
+    an empty ``effort_ff``/``kp``/``kd`` means 0 and an empty ``position``/``velocity`` means
+    no target: the matching gain (``kp``/``kd``) is then 0.
+
+    Raises
+    ------
+    InvalidInput
+        On unknown or duplicate joint names, wrong field lengths or non-finite values.
+    """
+    what = 'JointCommand'
+    n = len(names)
+    rows, cols = _model_order(names, model_joints, what)
+    m = len(model_joints)
+    out = [np.zeros(m) for _ in range(5)]
+    fields = [_field(v, n, f, what) for v, f in ((position, 'position'),
+                                                 (velocity, 'velocity'),
+                                                 (effort_ff, 'effort_ff'), (kp, 'kp'),
+                                                 (kd, 'kd'))]
+    for arr, src in zip(out, fields):
+        if src.size:
+            arr[cols] = src[rows]
+    q_des, v_des, tau_ff, kp_o, kd_o = out
+    if fields[0].size == 0:
+        kp_o[:] = 0.0
+    if fields[1].size == 0:
+        kd_o[:] = 0.0
+    return q_des, v_des, tau_ff, kp_o, kd_o
+
+
+def joint_trajectory_to_command(names, points, model_joints, kp, kd):
+    """Convert a JointTrajectory to actuator arrays from its first point, in model order.
+
+    The first point's ``positions`` are ``q_des``, ``velocities`` ``v_des`` and ``effort`` the
+    feed-forward ``tau_ff``; the PD gains ``kp``/``kd`` (model order) come from the robot
+    config. Joints absent from the message get no actuator torque; empty ``velocities`` mean
+    ``v_des = 0``, empty ``effort`` ``tau_ff = 0``, empty ``positions`` no position target
+    (``kp`` = 0 for that command).
+
+    Returns ``(q_des, v_des, tau_ff, kp, kd)``.
+
+    Raises
+    ------
+    InvalidInput
+        On an empty trajectory, unknown or duplicate joints, wrong lengths, non-finite values.
+    """
+    what = 'JointTrajectory'
+    if len(points) == 0:
+        raise InvalidInput(f'{what}: no points')
+    p = points[0]
+    n = len(names)
+    rows, cols = _model_order(names, model_joints, what)
+    m = len(model_joints)
+    pos = _field(p.positions, n, 'positions', what)
+    vel = _field(p.velocities, n, 'velocities', what)
+    eff = _field(p.effort, n, 'effort', what)
+    q_des, v_des, tau_ff = np.zeros(m), np.zeros(m), np.zeros(m)
+    kp_o, kd_o = np.zeros(m), np.zeros(m)
+    if pos.size:
+        q_des[cols] = pos[rows]
+        kp_o[cols] = np.asarray(kp, dtype=float)[cols]
+    if vel.size:
+        v_des[cols] = vel[rows]
+    kd_o[cols] = np.asarray(kd, dtype=float)[cols]
+    if eff.size:
+        tau_ff[cols] = eff[rows]
+    return q_des, v_des, tau_ff, kp_o, kd_o
+
+
+# ------------------------------------------------------------------------------------------
+# Odometry (nav_msgs/Odometry) <-> Pinocchio free-flyer state
+# ------------------------------------------------------------------------------------------
+def odometry_to_base_state(position, orientation, linear, angular):
+    """Return the free-flyer ``(q_base (7), v_base (6))`` of an Odometry message.
+
+    REP 105 / nav_msgs: the pose is the child (base) frame in the parent (world/odom) frame;
+    the twist is expressed in the child frame. Pinocchio's free-flyer ``q = [p, qx, qy, qz,
+    qw]`` and ``v = [linear, angular]`` in the base frame -- so the twist maps one to one, and
+    the quaternion is normalized. Arguments are objects with ``x, y, z`` (``w``) fields.
+
+    Raises
+    ------
+    InvalidInput
+        On non-finite values or a zero quaternion.
+    """
+    q = np.array([position.x, position.y, position.z,
+                  orientation.x, orientation.y, orientation.z, orientation.w], dtype=float)
+    v = np.array([linear.x, linear.y, linear.z, angular.x, angular.y, angular.z], dtype=float)
+    if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
+        raise InvalidInput('Odometry: non-finite pose or twist')
+    norm = np.linalg.norm(q[3:7])
+    if norm < 1e-9:
+        raise InvalidInput('Odometry: zero quaternion')
+    q[3:7] /= norm
+    return q, v
+
+
+# ------------------------------------------------------------------------------------------
+# Joint coordinates <-> Pinocchio configuration
+# ------------------------------------------------------------------------------------------
+def joints_to_configuration(model, q_joints, q_base=None):
+    """Return Pinocchio ``q`` (nq) from joint positions in ``model.joint_names`` order.
+
+    ``model`` is a :class:`~dynamic_predictor.model.RobotModel` (only ``nq``, ``joints`` and
+    ``floating_base`` are used). Continuous joints take an angle and are stored as (cos,
+    sin). ``q_base`` (7) is the free-flyer pose, required for a floating base.
+    """
+    q = np.zeros(model.nq)
+    for k, j in enumerate(model.joints):
+        if j.kind == 'continuous':
+            q[j.idx_q], q[j.idx_q + 1] = math.cos(q_joints[k]), math.sin(q_joints[k])
+        else:
+            q[j.idx_q] = q_joints[k]
+    if model.floating_base:
+        if q_base is None:
+            raise InvalidInput('a floating-base robot needs the base pose')
+        q[:7] = q_base
+    return q
+
+
+def joints_to_velocity(model, v_joints, v_base=None):
+    """Return Pinocchio ``v`` (nv) from joint rates (model joint order) and the base twist."""
+    v = np.zeros(model.nv)
+    for k, j in enumerate(model.joints):
+        v[j.idx_v] = v_joints[k]
+    if model.floating_base:
+        if v_base is None:
+            raise InvalidInput('a floating-base robot needs the base twist')
+        v[:6] = v_base
+    return v
+
+
+def configuration_to_joints(model, q):
+    """Return the joint positions (model joint order) of a Pinocchio ``q``.
+
+    Continuous joints give their angle.
+    """
+    out = np.empty(len(model.joints))
+    for k, j in enumerate(model.joints):
+        if j.kind == 'continuous':
+            out[k] = math.atan2(q[j.idx_q + 1], q[j.idx_q])
+        else:
+            out[k] = q[j.idx_q]
+    return out
+
+
+def velocity_to_joints(model, v):
+    """Return the joint rates (model joint order) of a Pinocchio ``v``."""
+    return np.asarray([v[j.idx_v] for j in model.joints], dtype=float)

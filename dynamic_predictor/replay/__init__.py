@@ -1,0 +1,17 @@
+# SPDX-License-Identifier: Apache-2.0
+"""Offline bag replay harness: predict along a recorded bag and compare with the recording.
+
+Layers (evo style): :mod:`dynamic_predictor.cli` parses arguments and does the glue (output
+directory, bag writer, summary, plots, progress bar); :func:`replay` is the pure function
+returning a :class:`ReplayResult`. No rclpy here: bags are read and written with ``rosbags``
+(and ``mcap`` for streaming reads).
+"""
+
+from .bagio import BagError, BagSource, BagWriter
+from .config import (PredictorUnavailable, ReplayConfig, load_config, load_robot,
+                     make_predictor)
+from .core import PredictionRecord, ReplayInputError, ReplayResult, replay
+
+__all__ = ['BagError', 'BagSource', 'BagWriter', 'PredictionRecord', 'PredictorUnavailable',
+           'ReplayConfig', 'ReplayInputError', 'ReplayResult', 'load_config', 'load_robot',
+           'make_predictor', 'replay']

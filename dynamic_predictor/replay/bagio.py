@@ -1,0 +1,349 @@
+# SPDX-License-Identifier: Apache-2.0
+"""Streaming bag input and output for the replay harness (``rosbags`` + ``mcap``; no rclpy).
+
+Reading
+-------
+:class:`BagSource` opens a bare ``.mcap`` file or a rosbag2 directory (``metadata.yaml`` plus
+its MCAP or SQLite 3 files). MCAP files are streamed record by record with ``mcap``'s
+non-seeking reader (CRCs validated), so that a truncated or corrupt file yields every message
+before the damage and then reports the error (``rosbags``' own MCAP reader needs an intact
+footer and cannot do that). ``rosbags``' ``AnyReader`` cannot open a bare ``.mcap`` file
+(it needs ``metadata.yaml``): handled here. SQLite 3 rosbag2 directories are read with
+``AnyReader``. Messages are deserialized with a ``rosbags`` typestore (ROS 2 Jazzy) extended
+with every message definition stored in the bag and with
+``dynamic_predictor_interfaces/msg/JointCommand``.
+
+Writing
+-------
+:class:`BagWriter` writes a rosbag2 directory (version 9, MCAP storage) with ``rosbags``'
+``Writer`` one message at a time (streaming); readable by ``rosbags`` and
+``mcap-ros2-support``.
+"""
+
+from pathlib import Path
+
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+import yaml
+
+__all__ = ['BagError', 'BagSource', 'BagWriter', 'JOINT_COMMAND', 'make_typestore']
+
+JOINT_COMMAND = 'dynamic_predictor_interfaces/msg/JointCommand'
+
+# A copy of dynamic_predictor_interfaces/msg/JointCommand.msg for installs without the source
+# tree (test_replay_io checks that it equals the file).
+JOINT_COMMAND_MSG = """\
+std_msgs/Header header
+string[] name
+float64[] position
+float64[] velocity
+float64[] kp
+float64[] kd
+float64[] effort_ff
+"""
+
+
+class BagError(RuntimeError):
+    """A bag that cannot be read (the text says why)."""
+
+
+def joint_command_definition():
+    """Return the JointCommand message definition (the interface package's file if present)."""
+    path = (Path(__file__).resolve().parents[2] / 'dynamic_predictor_interfaces' / 'msg'
+            / 'JointCommand.msg')
+    if path.is_file():
+        return path.read_text(encoding='utf-8')
+    return JOINT_COMMAND_MSG
+
+
+def make_typestore():
+    """Return a ROS 2 Jazzy typestore with JointCommand registered."""
+    store = get_typestore(Stores.ROS2_JAZZY)
+    store.register(get_types_from_msg(joint_command_definition(), JOINT_COMMAND))
+    return store
+
+
+def _register_schema(store, name, encoding, text):
+    """Register a bag's ``ros2msg`` schema (with its dependencies) unless already known."""
+    if name in store.types or encoding != 'ros2msg' or not text:
+        return
+    sep = '=' * 80 + '\n'
+    parts = text.split(sep)
+    types = dict(get_types_from_msg(parts[0], name))
+    for part in parts[1:]:
+        head, _, body = part.partition('\n')
+        if head.startswith('MSG: '):
+            sub = head[5:].strip()
+            if '/msg/' not in sub:
+                sub = sub.replace('/', '/msg/', 1)
+            if sub not in store.types:
+                types.update(get_types_from_msg(body, sub))
+    store.register(types)
+
+
+class BagSource:
+    """A bag to stream: a bare ``.mcap`` file or a rosbag2 directory.
+
+    Attributes after construction: ``path``, ``files`` (MCAP files in order, or empty for a
+    SQLite 3 bag), ``storage`` (``'mcap'``/``'sqlite3'``), ``topics`` (topic -> type from the
+    bag's summary/metadata; None when the bag has no readable summary, e.g. truncated),
+    ``start_ns``/``end_ns`` (None when unknown). After :meth:`messages` is exhausted:
+    ``complete`` (False when reading stopped at damage), ``error`` (the reason) and
+    ``topics_seen`` (topic -> type of every channel met while streaming).
+
+    Raises
+    ------
+    BagError
+        When the path is neither an MCAP file nor a rosbag2 directory.
+    """
+
+    def __init__(self, path):
+        self.path = Path(path)
+        self.store = make_typestore()
+        self.complete = True
+        self.error = ''
+        self.topics = None
+        self.topics_seen = {}
+        self.start_ns = self.end_ns = None
+        if not self.path.exists():
+            raise BagError(f'{self.path}: no such file or directory')
+        if self.path.is_dir():
+            meta = self.path / 'metadata.yaml'
+            if meta.is_file():
+                try:
+                    info = yaml.safe_load(meta.read_text())['rosbag2_bagfile_information']
+                except Exception as err:
+                    raise BagError(f'{meta}: unreadable rosbag2 metadata ({err})') from None
+                self.storage = info.get('storage_identifier', 'mcap')
+                self.files = [self.path / f for f in info.get('relative_file_paths', [])]
+                self.topics = {t['topic_metadata']['name']: t['topic_metadata']['type']
+                               for t in info.get('topics_with_message_count', [])}
+                if self.storage != 'mcap':
+                    self.files = []
+            else:
+                self.storage = 'mcap'
+                self.files = sorted(self.path.glob('*.mcap'))
+                if not self.files:
+                    raise BagError(f'{self.path}: not a rosbag2 directory (no metadata.yaml, '
+                                   'no .mcap file)')
+        else:
+            self.storage = 'mcap'
+            self.files = [self.path]
+        for f in self.files:
+            with open(f, 'rb') as fh:
+                if fh.read(8) != b'\x89MCAP0\r\n':
+                    raise BagError(f'{f}: not an MCAP file (bad magic)')
+        if self.storage == 'mcap':
+            self._read_summaries()
+
+    def _read_summaries(self):
+        """Topics and time range from the MCAP summaries (None when a file has none)."""
+        from mcap.reader import SeekingReader
+
+        topics, start, end = {}, None, None
+        for f in self.files:
+            try:
+                with open(f, 'rb') as fh:
+                    summary = SeekingReader(fh).get_summary()
+            except Exception:
+                summary = None
+            if summary is None:
+                self.topics = self.topics if self.topics else None
+                return
+            for ch in summary.channels.values():
+                schema = summary.schemas.get(ch.schema_id)
+                topics[ch.topic] = schema.name if schema is not None else ''
+            st = summary.statistics
+            if st is not None and st.message_count:
+                start = st.message_start_time if start is None else min(start,
+                                                                        st.message_start_time)
+                end = st.message_end_time if end is None else max(end, st.message_end_time)
+        self.topics = topics
+        self.start_ns, self.end_ns = start, end
+
+    def messages(self, topics):
+        """Yield ``(topic, msgtype, log_time_ns, message)`` for ``topics``, in file order.
+
+        Stops at the first damage of the bag, setting ``complete = False`` and ``error``;
+        everything before the damage has been yielded.
+        """
+        topics = set(topics)
+        if self.storage != 'mcap':
+            yield from self._messages_anyreader(topics)
+            return
+        from mcap.reader import NonSeekingReader
+
+        for f in self.files:
+            try:
+                with open(f, 'rb') as fh:
+                    reader = NonSeekingReader(fh, validate_crcs=True)
+                    it = reader.iter_messages(log_time_order=False)
+                    registered = set()
+                    while True:
+                        try:
+                            schema, channel, message = next(it)
+                        except StopIteration:
+                            break
+                        topic = channel.topic
+                        name = schema.name if schema is not None else ''
+                        if topic not in self.topics_seen:
+                            self.topics_seen[topic] = name
+                        if topic not in topics:
+                            continue
+                        if name not in registered:
+                            _register_schema(self.store, name, schema.encoding,
+                                             schema.data.decode('utf-8', 'replace'))
+                            registered.add(name)
+                        msg = self.store.deserialize_cdr(message.data, name)
+                        yield topic, name, message.log_time, msg
+            except GeneratorExit:
+                raise
+            except Exception as err:
+                self.complete = False
+                self.error = f'{f.name}: {type(err).__name__}: {err}'
+                return
+
+    def _messages_anyreader(self, topics):
+        from rosbags.highlevel import AnyReader
+
+        try:
+            with AnyReader([self.path], default_typestore=self.store) as reader:
+                self.topics = {c.topic: c.msgtype for c in reader.connections}
+                self.topics_seen = dict(self.topics)
+                self.start_ns, self.end_ns = reader.start_time, reader.end_time
+                conns = [c for c in reader.connections if c.topic in topics]
+                for conn, stamp, raw in reader.messages(connections=conns):
+                    yield conn.topic, conn.msgtype, stamp, reader.deserialize(raw,
+                                                                              conn.msgtype)
+        except GeneratorExit:
+            raise
+        except Exception as err:
+            self.complete = False
+            self.error = f'{type(err).__name__}: {err}'
+
+
+class BagWriter:
+    """Stream messages into a new rosbag2 directory (version 9, MCAP storage).
+
+    ``BagWriter(path, topics)`` with ``topics`` a mapping topic -> message type; use
+    :meth:`write` (``topic``, ``log_time_ns``, ``message``) and :meth:`close` (or ``with``).
+    ``store`` is the typestore used to build and serialize messages.
+    """
+
+    def __init__(self, path, topics, store=None):
+        from rosbags.rosbag2 import StoragePlugin, Writer
+
+        self.path = Path(path)
+        self.store = store or make_typestore()
+        self._writer = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
+        self._writer.open()
+        self._conns = {}
+        self.counts = {}
+        for topic, msgtype in topics.items():
+            self._conns[topic] = self._writer.add_connection(topic, msgtype,
+                                                             typestore=self.store)
+            self.counts[topic] = 0
+
+    def write(self, topic, log_time_ns, message):
+        """Serialize and write one message."""
+        conn = self._conns[topic]
+        self._writer.write(conn, int(log_time_ns),
+                           self.store.serialize_cdr(message, conn.msgtype))
+        self.counts[topic] += 1
+
+    def close(self):
+        """Finish the bag (writes metadata.yaml and the MCAP summary)."""
+        if self._writer is not None:
+            self._writer.close()
+            self._writer = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+# ------------------------------------------------------------------------------------------
+# message builders (rosbags classes; same field names as rclpy's)
+# ------------------------------------------------------------------------------------------
+def _time(store, t):
+    from dynamic_predictor.ros.conversions import seconds_to_stamp_fields
+
+    sec, nanosec = seconds_to_stamp_fields(t)
+    return store.types['builtin_interfaces/msg/Time'](sec=sec, nanosec=nanosec)
+
+
+def _header(store, t, frame_id=''):
+    return store.types['std_msgs/msg/Header'](stamp=_time(store, t), frame_id=frame_id)
+
+
+def joint_state_msg(store, t, names, position, velocity=(), effort=()):
+    """Return a sensor_msgs/JointState stamped ``t`` (seconds)."""
+    import numpy as np
+
+    return store.types['sensor_msgs/msg/JointState'](
+        header=_header(store, t), name=list(names),
+        position=np.asarray(position, dtype=np.float64),
+        velocity=np.asarray(velocity, dtype=np.float64),
+        effort=np.asarray(effort, dtype=np.float64))
+
+
+def odometry_msg(store, t, q_base, v_base, frame_id='odom', child_frame_id='base_link'):
+    """Return a nav_msgs/Odometry from a free-flyer ``q_base`` (7) and ``v_base`` (6).
+
+    The twist is in the child (base) frame (REP 105), which is Pinocchio's convention.
+    """
+    import numpy as np
+
+    T = store.types
+    vec = T['geometry_msgs/msg/Vector3']
+    pose = T['geometry_msgs/msg/Pose'](
+        position=T['geometry_msgs/msg/Point'](x=float(q_base[0]), y=float(q_base[1]),
+                                              z=float(q_base[2])),
+        orientation=T['geometry_msgs/msg/Quaternion'](x=float(q_base[3]), y=float(q_base[4]),
+                                                      z=float(q_base[5]), w=float(q_base[6])))
+    twist = T['geometry_msgs/msg/Twist'](
+        linear=vec(x=float(v_base[0]), y=float(v_base[1]), z=float(v_base[2])),
+        angular=vec(x=float(v_base[3]), y=float(v_base[4]), z=float(v_base[5])))
+    return T['nav_msgs/msg/Odometry'](
+        header=_header(store, t, frame_id), child_frame_id=child_frame_id,
+        pose=T['geometry_msgs/msg/PoseWithCovariance'](pose=pose,
+                                                       covariance=np.zeros(36)),
+        twist=T['geometry_msgs/msg/TwistWithCovariance'](twist=twist,
+                                                         covariance=np.zeros(36)))
+
+
+def joint_trajectory_msg(store, t, names, points):
+    """Return a trajectory_msgs/JointTrajectory stamped ``t``.
+
+    ``points``: sequence of ``(time_from_start, positions, velocities, accelerations,
+    effort)`` (any array may be empty).
+    """
+    import numpy as np
+
+    from dynamic_predictor.ros.conversions import seconds_to_stamp_fields
+
+    T = store.types
+    out = []
+    for tfs, pos, vel, acc, eff in points:
+        sec, nanosec = seconds_to_stamp_fields(tfs)
+        out.append(T['trajectory_msgs/msg/JointTrajectoryPoint'](
+            positions=np.asarray(pos, dtype=np.float64),
+            velocities=np.asarray(vel, dtype=np.float64),
+            accelerations=np.asarray(acc, dtype=np.float64),
+            effort=np.asarray(eff, dtype=np.float64),
+            time_from_start=T['builtin_interfaces/msg/Duration'](sec=sec, nanosec=nanosec)))
+    return T['trajectory_msgs/msg/JointTrajectory'](header=_header(store, t),
+                                                    joint_names=list(names), points=out)
+
+
+def joint_command_msg(store, t, names, position=(), velocity=(), kp=(), kd=(), effort_ff=()):
+    """Return a dynamic_predictor_interfaces/JointCommand stamped ``t``."""
+    import numpy as np
+
+    def arr(x):
+        return np.asarray(x, dtype=np.float64)
+
+    return store.types[JOINT_COMMAND](
+        header=_header(store, t), name=list(names), position=arr(position),
+        velocity=arr(velocity), kp=arr(kp), kd=arr(kd), effort_ff=arr(effort_ff))

@@ -1,0 +1,629 @@
+# SPDX-License-Identifier: Apache-2.0
+"""The replay: stream a bag, predict at every (k-th) sample, compare with the recording.
+
+:func:`replay` is a pure function of the bag and the configuration (files are only read; an
+optional ``sink`` receives every prediction, e.g. the output-bag writer of the CLI) and returns
+a :class:`ReplayResult`.
+
+What is predicted
+-----------------
+At a sample ``i`` (time ``t_i``, recorded state ``q_i, v_i``) two predictions start from the
+recorded state: ONE STEP to the next sample ``t_{i+1}``, and a HORIZON ``H`` ahead. Offline
+the future inputs are known, and they are applied as recorded, zero-order held:
+
+* ``torque_source: command`` -- the command messages (JointTrajectory or JointCommand) drive
+  the actuator model ``tau = tau_ff + kp (q_des - q) + kd (v_des - v)``; each command is in
+  effect from its time stamp until the next command (a :class:`~dynamic_predictor.inputs.
+  CommandSchedule` with a breakpoint at every command); before the first command the
+  actuator applies nothing.
+* ``torque_source: effort`` -- the recorded ``JointState.effort`` of sample ``k`` is applied
+  over ``[t_k, t_{k+1})`` (a :class:`~dynamic_predictor.inputs.TorqueSchedule`); no actuator.
+* ``torque_source: zero`` -- no input (springs and dampers of the model still act).
+
+Errors are compared at recorded sample times only: one step at ``t_{i+1}``; for each
+checkpoint lead ``c`` (``checkpoints``, always including ``H``) at the first recorded sample
+with lead ``>= c`` (and ``<= H``); the actual leads are averaged and reported. The position
+error is ``pin.difference(q_recorded, q_predicted)`` (nv; for a floating base the first six
+entries are the base displacement in the recorded base frame), the velocity error ``v_pred -
+v_rec``. Samples within ``H`` of the end of the bag get a one-step prediction only.
+
+Memory
+------
+Only a window of samples covering ``H`` (plus one sample) and the commands in effect inside
+it are kept; statistics are streaming accumulators (:mod:`.stats`); the plot traces are a
+fixed-size buffer (``trace_samples``).
+"""
+
+from collections import deque
+from dataclasses import dataclass, field
+import math
+import time
+
+import numpy as np
+import pinocchio as pin
+
+from dynamic_predictor.inputs import CommandSchedule, TorqueSchedule
+from dynamic_predictor.ros.conversions import (
+    configuration_to_joints, InvalidInput, joint_command_to_arrays, joint_state_to_arrays,
+    joint_trajectory_to_command, joints_to_configuration, joints_to_velocity,
+    odometry_to_base_state)
+
+from .bagio import JOINT_COMMAND, BagSource
+from .config import ReplayConfig, load_robot, make_predictor
+from .stats import QUANTILE_RESOLUTION, ErrorStats, ScalarStats
+
+__all__ = ['replay', 'ReplayResult', 'ReplayInputError', 'PredictionRecord']
+
+JOINT_STATE = 'sensor_msgs/msg/JointState'
+JOINT_TRAJECTORY = 'trajectory_msgs/msg/JointTrajectory'
+ODOMETRY = 'nav_msgs/msg/Odometry'
+_EPS_T = 1e-9  # s; stamps are integer nanoseconds, so 1 ns decides "same time"
+
+
+class ReplayInputError(ValueError):
+    """The bag cannot be replayed with this configuration (missing topics, joints, ...)."""
+
+
+@dataclass
+class _Sample:
+    t: float
+    q: np.ndarray
+    v: np.ndarray
+    effort: np.ndarray | None
+    index: int
+
+
+@dataclass
+class PredictionRecord:
+    """One sample's predictions, as handed to a ``sink``.
+
+    ``t0``: prediction start; ``log_ns``: log time of the sample; ``one_step``: ``(t1, q, v,
+    tau)`` at the next sample (``tau`` the applied joint torque at ``t1`` when the trajectory
+    provides it, else None); ``horizon``: ``(times, q, v)`` at the recorded sample times within
+    the horizon, or None.
+    """
+
+    t0: float
+    log_ns: int
+    one_step: tuple | None
+    horizon: tuple | None
+
+
+@dataclass
+class ReplayResult:
+    """What a replay measured (``to_dict()`` gives the JSON summary body).
+
+    ``complete`` is False when the bag was damaged and only the part before the damage was
+    replayed (``error`` says why). ``counts`` holds sample and prediction counters,
+    ``one_step``/``horizon`` the error statistics, ``solve_time``/``work`` the cost
+    statistics, ``traces`` the first ``trace_samples`` one-step predictions (for plots).
+    """
+
+    robot: str
+    method: dict
+    predictor: str
+    bag: str
+    topics: dict
+    torque_source: str
+    config: dict
+    coordinates: list
+    complete: bool = True
+    error: str = ''
+    warnings: list = field(default_factory=list)
+    counts: dict = field(default_factory=dict)
+    one_step: dict = field(default_factory=dict)
+    horizon: list = field(default_factory=list)
+    solve_time: dict = field(default_factory=dict)
+    work: dict = field(default_factory=dict)
+    time_span: tuple = (math.nan, math.nan)
+    wall_time: float = 0.0
+    traces: dict = field(default_factory=dict, repr=False)
+    failures: list = field(default_factory=list)
+
+    @property
+    def samples_per_second(self):
+        """Processed joint-state samples per wall-clock second."""
+        return self.counts.get('samples', 0) / self.wall_time if self.wall_time > 0 else 0.0
+
+    @property
+    def real_time_factor(self):
+        """Replayed bag time per wall-clock second (x real time)."""
+        span = self.time_span[1] - self.time_span[0]
+        return span / self.wall_time if self.wall_time > 0 and span == span else 0.0
+
+    def to_dict(self):
+        """Return a JSON-ready dict (NaN/inf become None); traces are left out."""
+        out = {
+            'robot': self.robot, 'method': self.method, 'predictor': self.predictor,
+            'bag': self.bag, 'topics': self.topics, 'torque_source': self.torque_source,
+            'config': self.config, 'coordinates': self.coordinates,
+            'complete': self.complete, 'error': self.error, 'warnings': self.warnings,
+            'counts': self.counts, 'one_step': self.one_step, 'horizon': self.horizon,
+            'solve_time': self.solve_time, 'work': self.work,
+            'time_span': list(self.time_span), 'wall_time': self.wall_time,
+            'samples_per_second': self.samples_per_second,
+            'real_time_factor': self.real_time_factor,
+            'failures': self.failures,
+            'statistics_note': (
+                'errors at recorded sample times; position error = pin.difference(recorded, '
+                'predicted) per velocity coordinate, velocity error = predicted - recorded; '
+                'median/p95 from a log-spaced histogram, relative resolution '
+                f'{QUANTILE_RESOLUTION:.3%}'),
+        }
+        return _json_ready(out)
+
+
+def _json_ready(x):
+    if isinstance(x, dict):
+        return {str(k): _json_ready(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_json_ready(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return _json_ready(x.tolist())
+    if isinstance(x, (np.floating, float)):
+        x = float(x)
+        return x if math.isfinite(x) else None
+    if isinstance(x, np.integer):
+        return int(x)
+    return x
+
+
+def _stamp(msg, log_ns, time_source):
+    if time_source == 'header':
+        st = msg.header.stamp
+        if st.sec or st.nanosec:
+            return st.sec + 1e-9 * st.nanosec
+    return 1e-9 * log_ns
+
+
+class _Odometry:
+    """Buffer of base states; interpolates (lerp, slerp) to joint-state times."""
+
+    def __init__(self, max_gap):
+        self.buf = deque()
+        self.max_gap = max_gap
+
+    def add(self, t, qb, vb):
+        if self.buf and t <= self.buf[-1][0]:
+            if t == self.buf[-1][0]:
+                self.buf[-1] = (t, qb, vb)
+            return
+        self.buf.append((t, qb, vb))
+
+    def lookup(self, t):
+        """Return ``(qb, vb)`` at t, ``'wait'`` or ``'miss'``."""
+        buf = self.buf
+        while len(buf) >= 2 and buf[1][0] <= t:
+            buf.popleft()
+        if not buf or buf[0][0] > t + _EPS_T:
+            return 'miss' if buf else 'wait'
+        t0, q0, v0 = buf[0]
+        if abs(t0 - t) <= _EPS_T:
+            return q0, v0
+        if len(buf) < 2:
+            return 'wait'
+        t1, q1, v1 = buf[1]
+        if t1 - t0 > self.max_gap:
+            return 'miss'
+        s = (t - t0) / (t1 - t0)
+        qb = np.empty(7)
+        qb[:3] = (1 - s) * q0[:3] + s * q1[:3]
+        a, b = pin.Quaternion(q0[3:7]), pin.Quaternion(q1[3:7])
+        qb[3:7] = a.slerp(s, b).coeffs()
+        return qb, (1 - s) * v0 + s * v1
+
+
+class _Replayer:
+    def __init__(self, source, config, predictor, sink, progress):
+        self.source = source
+        self.cfg = config
+        self.pred = predictor
+        self.model = predictor.model
+        self.sink = sink
+        self.progress = progress
+        m = self.model
+        self.joints = list(m.joint_names)
+        self.nj = len(self.joints)
+        self.act_v = np.array([j.idx_v for j in m.joints], dtype=int)
+        self.nv = m.nv
+        coords = [''] * m.nv
+        if m.floating_base:
+            coords[:6] = ['base_x', 'base_y', 'base_z', 'base_rx', 'base_ry', 'base_rz']
+        for j in m.joints:
+            coords[j.idx_v] = j.name
+        self.coords = coords
+        self.one_pos, self.one_vel = ErrorStats(m.nv), ErrorStats(m.nv)
+        self.cps = list(config.checkpoints)
+        self.h_pos = [ErrorStats(m.nv) for _ in self.cps]
+        self.h_vel = [ErrorStats(m.nv) for _ in self.cps]
+        self.h_lead = [0.0] * len(self.cps)
+        self.time_one, self.time_h = ScalarStats(), ScalarStats()
+        self.work = {}
+        self.counts = dict.fromkeys(
+            ('messages', 'joint_states', 'samples', 'nan_samples', 'invalid_samples',
+             'out_of_order', 'unsynced_samples', 'commands', 'invalid_commands', 'odometry',
+             'predictions_one_step', 'predictions_horizon', 'failed_one_step',
+             'failed_horizon', 'horizon_skipped_at_end'), 0)
+        self.failures = []
+        self.window = deque()
+        self.pending = deque()
+        self.commands = deque()
+        self.odom = _Odometry(config.odom_max_gap) if m.floating_base else None
+        self.last_t = -math.inf
+        self.first_t = None
+        self.names_checked = None
+        n = int(config.trace_samples)
+        self.trace = {'t': np.empty(n), 'q_rec': np.empty((n, self.nj)),
+                      'q_pred': np.empty((n, self.nj)), 'v_rec': np.empty((n, self.nj)),
+                      'v_pred': np.empty((n, self.nj)), 't_h': np.empty(n),
+                      'qh_rec': np.empty((n, self.nj)), 'qh_pred': np.empty((n, self.nj))}
+        self.n_trace = 0
+        self.n_trace_h = 0
+        self.kp = np.asarray(m.kp, dtype=float)[self.act_v]
+        self.kd = np.asarray(m.kd, dtype=float)[self.act_v]
+        self.data = m.pin_model.createData()
+
+    # ------------------------------------------------------------------ message intake
+    def on_joint_state(self, msg, log_ns):
+        c = self.counts
+        c['joint_states'] += 1
+        if self.names_checked != list(msg.name):
+            missing = [j for j in self.joints if j not in set(msg.name)]
+            if missing:
+                raise ReplayInputError(
+                    f'joint names of {self.cfg.topics["joint_states"]} do not match the model '
+                    f'{self.model.name!r}: missing {missing}; the message has '
+                    f'{list(msg.name)}')
+            self.names_checked = list(msg.name)
+        try:
+            qj, vj, eff = joint_state_to_arrays(msg.name, msg.position, msg.velocity,
+                                                msg.effort, self.joints)
+        except InvalidInput as err:
+            c['nan_samples' if 'non-finite' in str(err) else 'invalid_samples'] += 1
+            return
+        if vj is None or (self.cfg.torque_source == 'effort' and eff is None):
+            c['invalid_samples'] += 1
+            return
+        t = _stamp(msg, log_ns, self.cfg.time_source)
+        if t <= self.last_t + _EPS_T:
+            c['out_of_order'] += 1
+            return
+        self.last_t = t
+        self.pending.append((t, qj, vj, eff, log_ns))
+        self._resolve()
+
+    def on_odometry(self, msg, log_ns):
+        self.counts['odometry'] += 1
+        try:
+            qb, vb = odometry_to_base_state(msg.pose.pose.position, msg.pose.pose.orientation,
+                                            msg.twist.twist.linear, msg.twist.twist.angular)
+        except InvalidInput:
+            return
+        self.odom.add(_stamp(msg, log_ns, self.cfg.time_source), qb, vb)
+        self._resolve()
+
+    def on_command(self, msg, msgtype, log_ns):
+        try:
+            if msgtype == JOINT_COMMAND:
+                cmd = joint_command_to_arrays(msg.name, msg.position, msg.velocity, msg.kp,
+                                              msg.kd, msg.effort_ff, self.joints)
+            else:
+                cmd = joint_trajectory_to_command(msg.joint_names, msg.points, self.joints,
+                                                  self.kp, self.kd)
+        except InvalidInput as err:
+            if 'not in the model' in str(err):
+                raise ReplayInputError(
+                    f'{self.cfg.topics["command"]}: {err} (model {self.model.name!r})'
+                ) from None
+            self.counts['invalid_commands'] += 1
+            return
+        t = _stamp(msg, log_ns, self.cfg.time_source)
+        if self.commands and t < self.commands[-1][0]:
+            self.counts['invalid_commands'] += 1
+            return
+        self.counts['commands'] += 1
+        self.commands.append((t, cmd))
+
+    def _resolve(self, final=False):
+        """Turn pending joint states into samples (with the base state for a floating base)."""
+        m = self.model
+        while self.pending:
+            t, qj, vj, eff, log_ns = self.pending[0]
+            qb = vb = None
+            if self.odom is not None:
+                res = self.odom.lookup(t)
+                if isinstance(res, str):
+                    if res == 'wait' and not final:
+                        return
+                    self.pending.popleft()
+                    self.counts['unsynced_samples'] += 1
+                    continue
+                qb, vb = res
+            self.pending.popleft()
+            q = joints_to_configuration(m, qj, qb)
+            v = joints_to_velocity(m, vj, vb)
+            s = _Sample(t, q, v, eff, self.counts['samples'])
+            s.log_ns = log_ns
+            self.counts['samples'] += 1
+            if self.first_t is None:
+                self.first_t = t
+            self.window.append(s)
+            self._process(final=False)
+
+    # ------------------------------------------------------------------ predictions
+    def _process(self, final):
+        H = self.cfg.horizon
+        w = self.window
+        while len(w) >= 2:
+            head = w[0]
+            if not final and w[-1].t <= head.t + H + _EPS_T:
+                return
+            self._predict_at(head, full_horizon=w[-1].t > head.t + H + _EPS_T)
+            w.popleft()
+        if final and w:
+            w.popleft()
+
+    def _inputs(self, t0, t_end):
+        src = self.cfg.torque_source
+        if src == 'zero':
+            return None, None
+        if src == 'effort':
+            times, vals = [], []
+            for s in self.window:
+                if s.t >= t_end - _EPS_T:
+                    break
+                full = np.zeros(self.nv)
+                full[self.act_v] = s.effort
+                times.append(s.t)
+                vals.append(full)
+            return TorqueSchedule(times, vals), None
+        cmds = self.commands
+        while len(cmds) >= 2 and cmds[1][0] <= t0 + _EPS_T:
+            cmds.popleft()
+        if not cmds:
+            return None, None
+        rows, times = [], []
+        for t, cmd in cmds:
+            if t >= t_end - _EPS_T:
+                break
+            if t <= t0 + _EPS_T:
+                rows, times = [cmd], [t0]
+            else:
+                if not rows:  # first command inside the interval: actuator off before it
+                    rows.append(tuple(np.zeros(self.nj) for _ in range(5)))
+                    times.append(t0)
+                rows.append(cmd)
+                times.append(t)
+        if not rows:
+            return None, None
+        cols = list(zip(*rows))
+        return None, CommandSchedule(times, *[np.array(c) for c in cols])
+
+    def _call(self, kind, q0, v0, horizon, t0, torque, command):
+        start = time.perf_counter()
+        try:
+            traj = self.pred.predict(q0, v0, horizon, t0=t0, torque=torque, command=command)
+        except Exception as err:  # a predictor crash is a failed solve, counted and reported
+            self._fail(kind, t0, f'{type(err).__name__}: {err}')
+            return None
+        elapsed = time.perf_counter() - start
+        if not traj.success:
+            self._fail(kind, t0, str(traj.message))
+            return None
+        (self.time_one if kind == 'one_step' else self.time_h).add(elapsed)
+        for key, val in (traj.info or {}).items():
+            if isinstance(val, (int, float, np.integer, np.floating)) and not isinstance(
+                    val, bool) and key != 'solve_time':
+                acc = self.work.setdefault(kind, {}).setdefault(
+                    key, {'total': 0.0, 'max': -math.inf, 'count': 0})
+                acc['total'] += float(val)
+                acc['max'] = max(acc['max'], float(val))
+                acc['count'] += 1
+        return traj
+
+    def _fail(self, kind, t0, message):
+        self.counts['failed_' + kind] += 1
+        if len(self.failures) < 20:
+            self.failures.append({'kind': kind, 't0': t0, 'message': message})
+
+    def _errors(self, q_rec, v_rec, q_pred, v_pred):
+        dq = pin.difference(self.model.pin_model, q_rec, q_pred)
+        return dq, v_pred - v_rec
+
+    def _predict_at(self, head, full_horizon):
+        if head.index % self.cfg.every:
+            return
+        w = self.window
+        nxt = w[1]
+        H = self.cfg.horizon
+        t0 = head.t
+        t_end = t0 + H if full_horizon else nxt.t
+        torque, command = self._inputs(t0, max(t_end, nxt.t))
+        one = self._call('one_step', head.q, head.v, nxt.t - t0, t0, torque, command)
+        one_rec = None
+        if one is not None:
+            self.counts['predictions_one_step'] += 1
+            q1, v1 = one.at([nxt.t])
+            q1, v1 = q1[0], v1[0]
+            dq, dv = self._errors(nxt.q, nxt.v, q1, v1)
+            self.one_pos.add(dq)
+            self.one_vel.add(dv)
+            tau1 = None
+            tau = getattr(one, 'tau', None)
+            if tau is not None and len(tau):
+                tau1 = np.asarray(tau[-1])[self.act_v]
+            one_rec = (nxt.t, q1, v1, tau1)
+            k = self.n_trace
+            if k < self.trace['t'].shape[0]:
+                tr = self.trace
+                tr['t'][k] = nxt.t
+                tr['q_rec'][k] = self._joint_pos(nxt.q)
+                tr['q_pred'][k] = self._joint_pos(q1)
+                tr['v_rec'][k] = nxt.v[self.act_v]
+                tr['v_pred'][k] = v1[self.act_v]
+                self.n_trace += 1
+        h_rec = None
+        if not full_horizon:
+            self.counts['horizon_skipped_at_end'] += 1
+        else:
+            targets = [s for s in list(w)[1:] if s.t <= t0 + H + _EPS_T]
+            hz = self._call('horizon', head.q, head.v, H, t0, torque, command)
+            if hz is not None and targets:
+                self.counts['predictions_horizon'] += 1
+                times = np.array([s.t for s in targets])
+                qh, vh = hz.at(times)
+                h_rec = (times, qh, vh)
+                leads = times - t0
+                j = 0
+                for ci, c in enumerate(self.cps):
+                    while j < len(targets) and leads[j] < c - _EPS_T:
+                        j += 1
+                    if j == len(targets):
+                        break
+                    dq, dv = self._errors(targets[j].q, targets[j].v, qh[j], vh[j])
+                    self.h_pos[ci].add(dq)
+                    self.h_vel[ci].add(dv)
+                    self.h_lead[ci] += leads[j]
+                k = self.n_trace_h
+                if k < self.trace['t_h'].shape[0]:
+                    self.trace['t_h'][k] = times[-1]
+                    self.trace['qh_rec'][k] = self._joint_pos(targets[-1].q)
+                    self.trace['qh_pred'][k] = self._joint_pos(qh[-1])
+                    self.n_trace_h += 1
+        if self.sink is not None and (one_rec is not None or h_rec is not None):
+            self.sink(PredictionRecord(t0, getattr(head, 'log_ns', 0), one_rec, h_rec))
+
+    def _joint_pos(self, q):
+        return configuration_to_joints(self.model, q)
+
+    # ------------------------------------------------------------------ run
+    def run(self):
+        cfg = self.cfg
+        topics = cfg.topics
+        src = self.source
+        wanted = {topics['joint_states']: 'js'}
+        if cfg.torque_source == 'command':
+            wanted[topics['command']] = 'cmd'
+        if self.odom is not None:
+            wanted[topics['odom']] = 'odom'
+        if src.topics is not None:
+            self._check_topics(src.topics, wanted)
+        span = None
+        if src.start_ns is not None and src.end_ns is not None and src.end_ns > src.start_ns:
+            span = (src.start_ns, src.end_ns)
+        next_report = 0.0
+        max_samples = cfg.max_samples
+        for topic, msgtype, log_ns, msg in src.messages(wanted):
+            self.counts['messages'] += 1
+            kind = wanted[topic]
+            if kind == 'js':
+                if msgtype != JOINT_STATE:
+                    raise ReplayInputError(f'{topic} has type {msgtype}, expected {JOINT_STATE}')
+                self.on_joint_state(msg, log_ns)
+            elif kind == 'cmd':
+                if msgtype not in (JOINT_COMMAND, JOINT_TRAJECTORY):
+                    raise ReplayInputError(f'{topic} has type {msgtype}, expected '
+                                           f'{JOINT_TRAJECTORY} or {JOINT_COMMAND}')
+                self.on_command(msg, msgtype, log_ns)
+            else:
+                if msgtype != ODOMETRY:
+                    raise ReplayInputError(f'{topic} has type {msgtype}, expected {ODOMETRY}')
+                self.on_odometry(msg, log_ns)
+            if self.progress is not None and span is not None:
+                frac = (log_ns - span[0]) / (span[1] - span[0])
+                if frac >= next_report:
+                    self.progress(min(frac, 1.0), self.counts['samples'])
+                    next_report = frac + 0.001
+            if max_samples is not None and self.counts['samples'] >= max_samples:
+                break
+        if src.topics is None:
+            self._check_topics(src.topics_seen, wanted, partial=not src.complete)
+        self._resolve(final=True)
+        self._process(final=True)
+        if self.progress is not None:
+            self.progress(1.0, self.counts['samples'])
+
+    def _check_topics(self, present, wanted, partial=False):
+        missing = [t for t in wanted if t not in present]
+        if not missing:
+            return
+        if partial and self.counts['samples']:
+            return
+        listing = ', '.join(f'{t} [{ty}]' for t, ty in sorted(present.items())) or 'none'
+        raise ReplayInputError(f'topics missing from the bag: {missing}; topics present: '
+                               f'{listing} (set them with --joint-states-topic / '
+                               '--command-topic / --odom-topic or topics: in the config)')
+
+    def result(self, wall, method, bag):
+        cfg = self.cfg
+        horizon = []
+        for ci, c in enumerate(self.cps):
+            n = self.h_pos[ci].count
+            horizon.append({'checkpoint': c,
+                            'mean_lead': self.h_lead[ci] / n if n else math.nan,
+                            'position': self.h_pos[ci].summary(),
+                            'velocity': self.h_vel[ci].summary()})
+        work = {}
+        for kind, keys in self.work.items():
+            work[kind] = {k: {'mean': a['total'] / a['count'], 'max': a['max'],
+                              'total': a['total']} for k, a in keys.items()}
+        tr = {k: v[:(self.n_trace_h if k in ('t_h', 'qh_rec', 'qh_pred') else self.n_trace)]
+              for k, v in self.trace.items()}
+        tr['joints'] = self.joints
+        warnings = []
+        if not self.source.complete:
+            warnings.append(f'bag damaged, replayed only what was read before: '
+                            f'{self.source.error}')
+        for key in ('nan_samples', 'invalid_samples', 'out_of_order', 'unsynced_samples',
+                    'invalid_commands', 'failed_one_step', 'failed_horizon'):
+            if self.counts[key]:
+                warnings.append(f'{key}: {self.counts[key]}')
+        if self.counts['samples'] == 0:
+            warnings.append('no usable joint-state sample')
+        last = self.last_t if self.counts['samples'] else math.nan
+        return ReplayResult(
+            robot=self.model.name, method=dict(method), predictor=repr(self.pred), bag=str(bag),
+            topics=dict(cfg.topics), torque_source=cfg.torque_source, config=cfg.to_dict(),
+            coordinates=self.coords, complete=self.source.complete, error=self.source.error,
+            warnings=warnings, counts=dict(self.counts),
+            one_step={'position': self.one_pos.summary(), 'velocity': self.one_vel.summary()},
+            horizon=horizon,
+            solve_time={'one_step': self.time_one.summary(), 'horizon': self.time_h.summary()},
+            work=work, time_span=(self.first_t if self.first_t is not None else math.nan, last),
+            wall_time=wall, traces=tr, failures=self.failures)
+
+
+def replay(bag, config=None, predictor=None, sink=None, progress=None):
+    """Replay ``bag`` with ``config`` and return a :class:`ReplayResult`.
+
+    Parameters
+    ----------
+    bag : path
+        A bare ``.mcap`` file or a rosbag2 directory.
+    config : ReplayConfig, optional
+        Defaults to ``ReplayConfig()``.
+    predictor : object, optional
+        Any object with the predictor interface (``model``, ``predict``); default: built from
+        ``config.robot`` and ``config.method`` (:func:`~.config.make_predictor`).
+    sink : callable, optional
+        Called with every :class:`PredictionRecord` (e.g. an output-bag writer).
+    progress : callable, optional
+        Called as ``progress(fraction_of_bag_time, samples)`` now and then.
+
+    Raises
+    ------
+    ReplayInputError
+        Missing topics (the message lists those present), joint names not in the model,
+        wrong message types.
+    BagError
+        A path that is no bag at all. A bag damaged after its start is *not* an exception:
+        the result has ``complete = False`` and ``error`` set.
+    """
+    cfg = config if config is not None else ReplayConfig()
+    if predictor is None:
+        predictor = make_predictor(load_robot(cfg), cfg.method)
+    source = BagSource(bag)
+    start = time.perf_counter()
+    rep = _Replayer(source, cfg, predictor, sink, progress)
+    rep.run()
+    return rep.result(time.perf_counter() - start, cfg.method, bag)

@@ -1,0 +1,201 @@
+# SPDX-License-Identifier: Apache-2.0
+"""Replay correctness: bags recorded from MuJoCo (an independent engine), replayed with the
+SciPy DOP853 baseline; the one-step error must sit at the level of the reference's accuracy.
+
+The bags are made here: MuJoCo RK4 with Richardson extrapolation (dt = 2.5e-5 s and 5e-5 s)
+integrates each sample interval with the inputs held constant over it -- exactly the
+zero-order hold the replay applies -- and the states are written at every sample.
+
+Measured (UR5 under PD, 2 ms one step, DOP853 at rtol = atol = 1e-13): max |dv| = 1.6e-8,
+4.8e-10, 1.5e-11 rad/s for MuJoCo steps 1e-4, 5e-5, 2.5e-5 s -- the error falls 32x per
+halving of the *reference's* step, i.e. the one-step agreement is limited by the reference.
+"""
+
+import numpy as np
+import pytest
+
+from dynamic_predictor.baseline import ScipyPredictor
+from dynamic_predictor.model import RobotModel
+from dynamic_predictor.reference import MujocoRobot, robot_urdf, simulate_mujoco
+from dynamic_predictor.replay import ReplayConfig, replay
+from dynamic_predictor.replay.bagio import (BagWriter, joint_command_msg, joint_state_msg,
+                                            joint_trajectory_msg, odometry_msg)
+
+DT = 0.002          # s, sample period of the recorded bags (500 Hz)
+SIM_DT = 2.5e-5     # s, MuJoCo RK4 step (Richardson with 2 * SIM_DT)
+KP, KD = 200.0, 10.0
+
+
+def ur5_with_gains(tmp_path):
+    path = tmp_path / 'ur5_pd.yaml'
+    path.write_text('name: ur5_pd\nexample_robot_data: ur_description/urdf/ur5_robot.urdf\n'
+                    f'floating_base: false\nactuators:\n  default: {{kp: {KP}, kd: {KD}}}\n')
+    return path
+
+
+def command_at(t, q_ref):
+    n = len(q_ref)
+    ph = np.arange(n)
+    q_des = q_ref + 0.3 * np.sin(3.0 * t + ph)
+    v_des = 0.9 * np.cos(3.0 * t + ph)
+    tau_ff = 0.3 * np.cos(5.0 * t + ph)
+    return q_des, v_des, tau_ff
+
+
+def record_ur5_pd(tmp_path, n_samples=100, message='trajectory', kp=KP, kd=KD):
+    """MuJoCo run of the UR5 under a PD command changing at every sample; write the bag."""
+    model = RobotModel.from_config('ur5')
+    names = model.joint_names
+    robot = MujocoRobot(robot_urdf('ur5'), False, joint_names=names)
+    rng = np.random.default_rng(1)
+    q = rng.uniform(-0.5, 0.5, 6)
+    v = rng.uniform(-0.5, 0.5, 6)
+    q_ref = q.copy()
+    t0 = 2.0
+    path = tmp_path / f'ur5_{message}'
+    ctype = ('trajectory_msgs/msg/JointTrajectory' if message == 'trajectory'
+             else 'dynamic_predictor_interfaces/msg/JointCommand')
+    with BagWriter(path, {'/joint_states': 'sensor_msgs/msg/JointState',
+                          '/dynamic_predictor/command': ctype}) as w:
+        for k in range(n_samples):
+            t = t0 + k * DT
+            q_des, v_des, tau_ff = command_at(t, q_ref)
+            if message == 'trajectory':
+                cmd = joint_trajectory_msg(w.store, t, names, [(0.0, q_des, v_des, (), tau_ff)])
+            else:
+                cmd = joint_command_msg(w.store, t, names, q_des, v_des, np.full(6, kp),
+                                        np.full(6, kd), tau_ff)
+            ns = int(round(t * 1e9))
+            w.write('/joint_states', ns, joint_state_msg(w.store, t, names, q, v))
+            w.write('/dynamic_predictor/command', ns, cmd)
+            r = simulate_mujoco(robot, q, v, [t, t + DT], dt=SIM_DT, richardson=True,
+                                actuator=dict(kp=kp, kd=kd, q_des=q_des, v_des=v_des,
+                                              tau_ff=tau_ff))
+            assert r.success
+            q, v = r.q[-1], r.v[-1]
+    return path
+
+
+def test_ur5_pd_trajectory_commands_one_step_at_reference_accuracy(tmp_path):
+    bag = record_ur5_pd(tmp_path, n_samples=50)
+    model = RobotModel.from_config(str(ur5_with_gains(tmp_path)))
+    pred = ScipyPredictor(model, rtol=1e-12, atol=1e-12)
+    cfg = ReplayConfig(robot=str(ur5_with_gains(tmp_path)), method={'name': 'dop853'},
+                       torque_source='command', horizon=0.01,
+                       checkpoints=[0.002, 0.006, 0.01])
+    res = replay(bag, cfg, predictor=pred)
+    assert res.complete and not res.warnings
+    assert res.counts['samples'] == 50
+    assert res.counts['commands'] == 50
+    assert res.counts['predictions_one_step'] == 49
+    assert res.counts['predictions_horizon'] == 50 - 6  # the last 5 lack a full horizon
+    assert res.counts['failed_one_step'] == res.counts['failed_horizon'] == 0
+    one = res.one_step
+    pos_max = max(one['position']['max_abs'])
+    vel_max = max(one['velocity']['max_abs'])
+    print(f'ur5 PD one step (2 ms): max |dq| {pos_max:.2e} rad, max |dv| {vel_max:.2e} rad/s')
+    # Reference-limited agreement (module docstring): measured 2.4e-14 rad / 1.9e-11 rad/s;
+    # bounds with >= 10x margin. Wrong inputs give errors of 1e-4 and more (zero-input check).
+    assert pos_max < 1e-12
+    assert vel_max < 2e-10
+    # the horizon statistics exist for every checkpoint and grow with the lead
+    leads = [h['mean_lead'] for h in res.horizon]
+    assert leads == pytest.approx([0.002, 0.006, 0.01], abs=1e-9)  # exact sample leads
+    rms = [max(h['position']['rmse']) for h in res.horizon]
+    print('horizon max RMS position error per checkpoint', rms)
+    assert rms[-1] < 1e-12  # 10 ms ahead, 5 held commands: measured 4.3e-14, 20x margin
+    # the same bag without the inputs is far off: the commands do enter
+    res0 = replay(bag, cfg.replace(torque_source='zero', horizon=DT), predictor=pred)
+    assert max(res0.one_step['velocity']['max_abs']) > 1e3 * vel_max
+
+
+def test_ur5_joint_command_messages_with_own_gains(tmp_path):
+    # gains in the messages (kp 150, kd 8) differ from the robot config (none): the replay
+    # must take them from the messages
+    bag = record_ur5_pd(tmp_path, n_samples=40, message='joint_command', kp=150.0, kd=8.0)
+    model = RobotModel.from_config('ur5')
+    pred = ScipyPredictor(model, rtol=1e-12, atol=1e-12)
+    cfg = ReplayConfig(robot='ur5', method={'name': 'dop853'}, horizon=DT)
+    res = replay(bag, cfg, predictor=pred)
+    assert res.complete and res.counts['commands'] == 40
+    pos_max = max(res.one_step['position']['max_abs'])
+    vel_max = max(res.one_step['velocity']['max_abs'])
+    print(f'ur5 JointCommand one step: max |dq| {pos_max:.2e}, max |dv| {vel_max:.2e}')
+    assert pos_max < 1e-12  # measured 9e-15 / 5e-12: the reference level, 10x margin
+    assert vel_max < 2e-10
+
+
+def record_solo12_effort(tmp_path, n_samples=60, odom_late=True):
+    """Free-floating Solo-12 in MuJoCo under torques held per sample; JointState + Odometry."""
+    model = RobotModel.from_config('solo12')
+    names = model.joint_names
+    robot = MujocoRobot(robot_urdf('solo12'), True, joint_names=names)
+    rng = np.random.default_rng(2)
+    quat = rng.normal(size=4)
+    quat /= np.linalg.norm(quat)
+    q = np.concatenate([[0.1, -0.2, 0.5], quat, rng.uniform(-0.5, 0.5, 12)])
+    v = np.concatenate([rng.uniform(-0.3, 0.3, 6), rng.uniform(-1, 1, 12)])
+    path = tmp_path / 'solo12'
+    t0 = 5.0
+    with BagWriter(path, {'/joint_states': 'sensor_msgs/msg/JointState',
+                          '/odom': 'nav_msgs/msg/Odometry'}) as w:
+        for k in range(n_samples):
+            t = t0 + k * DT
+            tau = 0.2 * np.sin(7.0 * t + np.arange(12))
+            ns = int(round(t * 1e9))
+            js = joint_state_msg(w.store, t, names, q[7:], v[6:], tau)
+            od = odometry_msg(w.store, t, q[:7], v[:6])
+            # odometry logged after the joint state of the same stamp: the harness must wait
+            for topic, msg in ((('/joint_states', js), ('/odom', od)) if odom_late
+                               else (('/odom', od), ('/joint_states', js))):
+                w.write(topic, ns, msg)
+            r = simulate_mujoco(robot, q, v, [t, t + DT], dt=SIM_DT, richardson=True,
+                                torque=tau)
+            assert r.success
+            q, v = r.q[-1], r.v[-1]
+    return path
+
+
+def test_solo12_floating_base_effort_and_odometry(tmp_path):
+    bag = record_solo12_effort(tmp_path, n_samples=30)
+    model = RobotModel.from_config('solo12')
+    pred = ScipyPredictor(model, rtol=1e-12, atol=1e-12)
+    cfg = ReplayConfig(robot='solo12', method={'name': 'dop853'}, torque_source='effort',
+                       horizon=0.006, checkpoints=[0.002, 0.006])
+    res = replay(bag, cfg, predictor=pred)
+    assert res.complete and not res.warnings, res.warnings
+    assert res.counts['samples'] == 30 and res.counts['unsynced_samples'] == 0
+    assert res.coordinates[:6] == ['base_x', 'base_y', 'base_z', 'base_rx', 'base_ry',
+                                   'base_rz']
+    pos = np.array(res.one_step['position']['max_abs'])
+    vel = np.array(res.one_step['velocity']['max_abs'])
+    print(f'solo12 one step: base |dq| {pos[:6].max():.2e}, joints |dq| {pos[6:].max():.2e}, '
+          f'base |dv| {vel[:6].max():.2e}, joints |dv| {vel[6:].max():.2e}')
+    # Measured 1.6e-14 rad / 3.5e-11 rad/s (joints; the base is 1e-15 / 7e-13): >= 10x
+    # margin. A twist taken in the world instead of the base frame would give base errors of
+    # ~|v| DT = 1e-4.
+    assert pos.max() < 1e-12
+    assert vel.max() < 5e-10
+    print('solo12 6 ms RMS position error', max(res.horizon[-1]['position']['rmse']))
+    assert max(res.horizon[-1]['position']['rmse']) < 1e-12  # 6 ms ahead; measured 9.6e-14
+
+
+def test_zero_order_hold_of_effort_matters(tmp_path):
+    # Holding the effort of sample k over [t_k, t_k+1) is what the recorder did; holding the
+    # *next* sample's effort instead must be visibly worse -- the hold convention is tested.
+    bag = record_solo12_effort(tmp_path, n_samples=20, odom_late=False)
+    model = RobotModel.from_config('solo12')
+
+    class ShiftedInputs(ScipyPredictor):
+        def predict(self, q0, v0, horizon, t0=0.0, torque=None, command=None):
+            return super().predict(q0, v0, horizon, t0=t0, command=command,
+                                   torque=lambda t: torque(t + DT))
+
+    # the horizon prediction sees several held efforts (the one-step only one)
+    cfg = ReplayConfig(robot='solo12', method={'name': 'dop853'}, torque_source='effort',
+                       horizon=3 * DT, checkpoints=[])
+    good = replay(bag, cfg, predictor=ScipyPredictor(model, rtol=1e-10, atol=1e-10))
+    bad = replay(bag, cfg, predictor=ShiftedInputs(model, rtol=1e-10, atol=1e-10))
+    g = max(good.horizon[-1]['velocity']['max_abs'])
+    b = max(bad.horizon[-1]['velocity']['max_abs'])
+    assert b > 1e3 * g  # ~1e-9 vs the effect of a 2 ms input shift (~1e-4 rad/s)
