@@ -298,6 +298,45 @@ void TaylorRnea::set_placement(int b, const double* R, const double* p) {
   for (int i = 0; i < 3; ++i) bodies_[b].pp[i] = p[i];
 }
 
+void TaylorRnea::set_freeflyer(const double* R, const double* p) {
+  ff_ = true;
+  for (int i = 0; i < 9; ++i) ffR_[i] = R[i];
+  for (int i = 0; i < 3; ++i) ffp_[i] = p[i];
+}
+
+void TaylorRnea::centre_chart(const double* q0, double* theta0) {
+  const int nb = nbodies();
+  for (int b = 0; b < nb; ++b) {
+    const Body& B = bodies_[b];
+    double th = 0.0;
+    if (B.qkind == kQScalar) th = q0[B.qidx];
+    if (B.qkind == kQContinuous) th = std::atan2(q0[B.qidx + 1], q0[B.qidx]);
+    theta0[B.vidx] = th;
+  }
+  if (!ff_) return;
+  // rotation of the unit quaternion (x, y, z, w) = q0[3:7]
+  double x = q0[3], y = q0[4], z = q0[5], w = q0[6];
+  const double nrm = std::sqrt(x * x + y * y + z * z + w * w);
+  x /= nrm;
+  y /= nrm;
+  z /= nrm;
+  w /= nrm;
+  const double Rq[9] = {1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
+                        2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
+                        2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)};
+  double R[9], p[3];
+  for (int r = 0; r < 3; ++r) {
+    p[r] = ffp_[r];
+    for (int c = 0; c < 3; ++c) {
+      double acc = 0.0;
+      for (int m = 0; m < 3; ++m) acc += ffR_[r * 3 + m] * Rq[m * 3 + c];
+      R[r * 3 + c] = acc;
+      p[r] += ffR_[r * 3 + c] * q0[c];
+    }
+  }
+  set_placement(0, R, p);
+}
+
 void TaylorRnea::resize(int L) {
   if (L == L_) return;
   L_ = L;

@@ -32,6 +32,13 @@ namespace dp_kernel {
 /// Joint kinds of the chart tree.
 enum JointType : int { kRevolute = 0, kPrismatic = 1 };
 
+/// How the chart offset theta0 of a body is read from Pinocchio's configuration q0.
+enum QKind : int {
+  kQNone = 0,        ///< free-flyer chart joint: theta0 = 0 (q0 enters the placement)
+  kQScalar = 1,      ///< revolute / prismatic: theta0 = q0[qidx]
+  kQContinuous = 2,  ///< unbounded revolute stored as (cos, sin): atan2(q0[qidx+1], q0[qidx])
+};
+
 /// One 1-DOF body of the chart tree (constant data).
 struct Body {
   int parent = -1;            ///< parent body index, -1 = world
@@ -45,7 +52,11 @@ struct Body {
   bool massless = true;
   int vidx = 0;                 ///< chart coordinate index (column of the residual)
   double armature = 0.0;        ///< rotor inertia added as armature * theta_ddot
+  int qidx = -1;                ///< index of the joint's coordinate in Pinocchio's q
+  int qkind = kQNone;           ///< how theta0 is read from q0 (QKind)
 };
+
+
 
 /// Scratch series used by the Rodrigues rotation helper.
 struct RotScratch {
@@ -71,6 +82,14 @@ class TaylorRnea {
 
   /// Replace the constant placement of body `b` (used to re-centre the free-flyer chart).
   void set_placement(int b, const double* R, const double* p);
+
+  /// Declare body 0 the first chart joint of a free-flyer whose Pinocchio joint placement is
+  /// (R, p) and whose configuration is q0[0:7] = (position, quaternion x y z w).
+  void set_freeflyer(const double* R, const double* p);
+
+  /// Centre the chart on Pinocchio configuration q0: fill theta0[nv] and, for a free-flyer,
+  /// set body 0's placement to jointPlacement * SE3(q0[0:7]).
+  void centre_chart(const double* q0, double* theta0);
 
   /// Residual series of RNEA(q(t), v(t), dv/dt(t)) + armature terms, orders 0..K.
   ///
@@ -117,6 +136,9 @@ class TaylorRnea {
   std::vector<double> f_, n_;                           // body force (accumulated)
   std::vector<double> dom_, dvl_, dal_, dacl_, df_, dn_;  // tangents
   Scratch ws_;
+  bool ff_ = false;
+  std::array<double, 9> ffR_{};
+  std::array<double, 3> ffp_{};
   std::vector<char> skip_x_;                             // x-sweep identically zero                              // subtree flags for a sweep
   std::vector<std::vector<int>> subtree_;                // subtree (incl. root), DFS order
   std::vector<std::vector<int>> ancestors_;              // strict ancestors, nearest first

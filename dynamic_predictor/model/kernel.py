@@ -32,7 +32,6 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from . import chart as _chart
 from .robot_model import (
     CONTINUOUS_JOINTS,
     FREEFLYER,
@@ -115,8 +114,10 @@ class TaylorKernel:
         mass = np.zeros(nv)
         com = np.zeros((nv, 3))
         inertia = np.zeros((nv, 3, 3))
+        qidx = np.full(nv, -1, dtype=np.int32)
+        qkind = np.zeros(nv, dtype=np.int32)  # 0 none (free-flyer chart), 1 scalar, 2 (cos, sin)
         last_body = {0: -1}  # Pinocchio joint -> kernel body carrying its inertia
-        self._theta_q = []  # (idx_v, idx_q, continuous)
+        ff_placement = None
         for jid in range(1, pm.njoints):
             jm = pm.joints[jid]
             sn = jm.shortname()
@@ -129,7 +130,7 @@ class TaylorKernel:
                     kind[iv + b] = KIND_PRISMATIC if b < 3 else KIND_REVOLUTE
                     axis[iv + b, b % 3] = 1.0
                 body = iv + 5
-                self._ff_placement = pl
+                ff_placement = pl
             else:
                 if sn in REVOLUTE_JOINTS:
                     k, ax, cont = KIND_REVOLUTE, REVOLUTE_JOINTS[sn], False
@@ -147,39 +148,27 @@ class TaylorKernel:
                 Rp[iv] = pl.rotation
                 pp[iv] = pl.translation
                 body = iv
-                self._theta_q.append((iv, jm.idx_q, cont))
+                qidx[iv] = jm.idx_q
+                qkind[iv] = 2 if cont else 1
             last_body[jid] = body
             mass[body] = Y.mass
             com[body] = Y.lever
             inertia[body] = Y.inertia
-        self._theta_q = np.array(self._theta_q, dtype=int).reshape(-1, 3)
-        self._simple = self._theta_q[self._theta_q[:, 2] == 0][:, :2]
-        self._cont = self._theta_q[self._theta_q[:, 2] == 1][:, :2]
         self._impl = _kernel.TaylorRnea(
             parent, kind, axis, Rp, pp, mass, com, inertia,
             np.asarray(pm.armature, dtype=float), np.asarray(pm.gravity.linear, dtype=float),
+            qidx, qkind, pm.nq,
         )
+        if ff_placement is not None:
+            self._impl.set_freeflyer(np.array(ff_placement.rotation),
+                                     np.array(ff_placement.translation))
         self._data = pm.createData()
+        self._zero_b = np.zeros((1, nv))
 
     # ----------------------------------------------------------------------------------
-    def _prepare(self, q0):
-        q0 = np.asarray(q0, dtype=float)
-        th = np.zeros(self.model.nv)
-        if self._simple.size:
-            th[self._simple[:, 0]] = q0[self._simple[:, 1]]
-        if self._cont.size:
-            iq = self._cont[:, 1]
-            th[self._cont[:, 0]] = np.arctan2(q0[iq + 1], q0[iq])
-        if self.model.floating_base:
-            R, p = _chart.se3_from_freeflyer(q0[:7])
-            M = self._ff_placement * pin.SE3(R, p)
-            self._impl.set_placement(0, M.rotation, M.translation)
-        return th
-
-    def _b(self, B, order):
-        if B is None:
-            return np.zeros((1, self.model.nv))
-        return np.atleast_2d(B)
+    def chart_offsets(self, q0):
+        """Chart offsets theta0 (joint coordinates at q0; 0 for the free-flyer chart)."""
+        return self._impl.chart_offsets(np.asarray(q0, dtype=float))
 
     def residual(self, q0, X, V, B=None, order=None):
         """Residual coefficients E[0..order], shape (order+1, nv).
@@ -187,20 +176,18 @@ class TaylorKernel:
         ``X`` (N+1, nv) and ``V`` (M+1, nv) are chart coefficients, ``B`` the applied-torque
         coefficients; ``order`` defaults to ``len(X) - 1``.
         """
-        X = np.atleast_2d(X)
-        K = X.shape[0] - 1 if order is None else int(order)
+        K = len(X) - 1 if order is None else int(order)
         m = self.model
-        return self._impl.residual(self._prepare(q0), X, np.atleast_2d(V), K,
-                                   m.feedback_stiffness, m.feedback_damping, self._b(B, K))
+        return self._impl.residual(q0, X, V, K, m.feedback_stiffness, m.feedback_damping,
+                                   self._zero_b if B is None else B)
 
     def residual_and_partials(self, q0, X, V, B=None, order=None):
         """Return ``(E, Partials)``: residual coefficients and the exact partial series."""
-        X = np.atleast_2d(X)
-        K = X.shape[0] - 1 if order is None else int(order)
+        K = len(X) - 1 if order is None else int(order)
         m = self.model
         E, dq, dv, da = self._impl.residual_and_partials(
-            self._prepare(q0), X, np.atleast_2d(V), K, m.feedback_stiffness,
-            m.feedback_damping, self._b(B, K))
+            q0, X, V, K, m.feedback_stiffness, m.feedback_damping,
+            self._zero_b if B is None else B)
         return E, Partials(dq, dv, da)
 
     def frozen_partials(self, q0, v0, a0):
@@ -213,23 +200,28 @@ class TaylorKernel:
         :meth:`residual_and_partials`: for a free-flyer base the base columns get the
         closed-form chart terms (derivatives of ``v = J(x) x_dot``, of
         ``a = J x_ddot + Jdot x_dot`` and of the ``J(x)^T`` in front of the base wrench at
-        x = 0), see :func:`_freeflyer_chart_correction`.
+        x = 0); derivation in :func:`_freeflyer_chart_terms_doc`.
         """
         m = self.model
         q0 = np.asarray(q0, dtype=float)
-        v0_chart, a0_chart = v0, a0
+        v0 = np.asarray(v0, dtype=float)
+        a0 = np.asarray(a0, dtype=float)
+        a_pin = a0
         if m.floating_base:
-            _, v0, a0 = m.chart_to_pin(q0, np.zeros(m.nv), np.asarray(v0, dtype=float),
-                                       np.asarray(a0, dtype=float))
-        dq, dv, da = pin.computeRNEADerivatives(m.pin_model, self._data, q0,
-                                                np.asarray(v0), np.asarray(a0))
-        dq, dv, da = np.array(dq), np.array(dv), np.array(da)
+            # chart -> Pinocchio at x = 0: v = x_dot, a = x_ddot + (-w x u, (bd cd, -ad cd, ad bd))
+            u0, u1, u2, w0, w1, w2 = v0[:6]
+            a_pin = a0.copy()
+            a_pin[0:6] += (u1 * w2 - u2 * w1, u2 * w0 - u0 * w2, u0 * w1 - u1 * w0,
+                           w1 * w2, -w0 * w2, w0 * w1)
+        dq, dv, da = pin.computeRNEADerivatives(m.pin_model, self._data, q0, v0, a_pin)
         da = np.triu(da) + np.triu(da, 1).T
         if m.floating_base:
-            _freeflyer_chart_correction(dq, dv, da, np.array(self._data.tau[:6]),
-                                        np.asarray(v0_chart), np.asarray(a0_chart))
-        dq += np.diag(m.feedback_stiffness)
-        dv += np.diag(m.feedback_damping)
+            dq, dv = _kernel.freeflyer_frozen(dq, dv, da, self._data.tau, v0, a0)
+        else:
+            dq, dv = np.array(dq), np.array(dv)
+        idx = np.arange(m.nv)
+        dq[idx, idx] += m.feedback_stiffness
+        dv[idx, idx] += m.feedback_damping
         return dq, dv, da
 
     @property
@@ -239,42 +231,24 @@ class TaylorKernel:
                 "tangent_sweeps": self._impl.n_tangent_sweeps}
 
 
-def _cross_matrix(w):
-    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
 
-
-def _freeflyer_chart_correction(dq, dv, da, tau_base, xd, xdd):
-    """Add the free-flyer chart terms at x = 0 to Pinocchio's RNEA derivatives (in place).
+def _freeflyer_chart_terms_doc():
+    """Document the free-flyer chart terms of :meth:`TaylorKernel.frozen_partials`.
 
     Chart of :mod:`.chart`: ``v6 = J(x) xd6``, ``a6 = J(x) xdd6 + c(x, xd6)`` with
     ``J = diag(Rrel^T, Jr)``, ``c = (-(Jr w) x (Rrel^T u), Jdot_r w)``, ``u = xd[0:3]``,
-    ``w = xd[3:6] = (ad, bd, cd)``; the chart residual of the base is ``J^T tau_base``. At
-    x = 0: ``dJ/dth_m = G_m = diag(-[e_m]x, dJr/dth_m)`` with ``dJr/db = [e_z, 0, 0]``,
-    ``dJr/dc = [-e_y, e_x, 0]``; ``c = (u x w, (bd cd, -ad cd, ad bd))``.
+    ``w = xd[3:6] = (ad, bd, cd)``; the chart residual of the base is ``J^T tau_base``.
+    With Pinocchio's partials ``Tq, Tv, Ta`` at the state (q0, v6, a6), at x = 0:
+
+    * ``dE/dxd = Tv + Ta[:, :6] Cv`` with ``Cv = dc/dxd = [[-[w]x, [u]x], [0, Q]]``,
+      ``Q = [[0, cd, bd], [-cd, 0, -ad], [bd, ad, 0]]``;
+    * ``dE/dth_m = Tq e_m + Tv G_m xd + Ta (G_m xdd + dc/dth_m) + G_m^T tau_base`` for the
+      base rotation coordinates, ``G_m = dJ/dth_m = diag(-[e_m]x, dJr/dth_m)``,
+      ``dJr/da = 0``, ``dJr/db = [e_z, 0, 0]``, ``dJr/dc = [-e_y, e_x, 0]``,
+      ``dc_lin/dth_m = -(dJr/dth_m w) x u + w x (e_m x u)``,
+      ``dc_ang/dth = (0; (-ad bd, 0, 0); (-ad cd, -bd cd, 0))``;
+    * translations leave everything unchanged (uniform gravity).
+
+    Implemented in C++ (``_kernel.freeflyer_frozen``); verified against the exact tangents
+    in test/test_kernel_sensitivities.py.
     """
-    u, w = xd[0:3], xd[3:6]
-    ad, bd, cd = w
-    ta = da[:, :6]
-    tv = dv[:, :6].copy()
-    e = np.eye(3)
-    dJr = [np.zeros((3, 3)), np.column_stack([e[2], np.zeros(3), np.zeros(3)]),
-           np.column_stack([-e[1], e[0], np.zeros(3)])]
-    # dc_ang/dth_m at 0 (second derivatives of Jr contracted with w twice)
-    dcang = [np.zeros(3), np.array([-ad * bd, 0.0, 0.0]), np.array([-ad * cd, -bd * cd, 0.0])]
-    dq_base = np.zeros((dq.shape[0], 3))
-    for m in range(3):
-        G = np.zeros((6, 6))
-        G[0:3, 0:3] = -_cross_matrix(e[m])
-        G[3:6, 3:6] = dJr[m]
-        dc = np.zeros(6)
-        dc[0:3] = -np.cross(dJr[m] @ w, u) + np.cross(w, np.cross(e[m], u))
-        dc[3:6] = dcang[m]
-        col = tv @ (G @ xd[0:6]) + ta @ (G @ xdd[0:6] + dc)
-        col[0:6] += G.T @ tau_base
-        dq_base[:, m] = col
-    dq[:, 3:6] += dq_base
-    Cv = np.zeros((6, 6))
-    Cv[0:3, 0:3] = -_cross_matrix(w)
-    Cv[0:3, 3:6] = _cross_matrix(u)
-    Cv[3:6, 3:6] = np.array([[0.0, cd, bd], [-cd, 0.0, -ad], [bd, ad, 0.0]])
-    dv[:, 0:6] += ta @ Cv
