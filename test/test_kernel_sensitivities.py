@@ -110,3 +110,7 @@ def test_frozen_equals_exact_leading_blocks(name):
     # <= 1e-14 relative); a missing chart term would be O(1) (e.g. 17 N m/rad on solo12)
     for A, B in ((dq, P.dq[0]), (dv, P.dv[0]), (da, P.da[0])):
         assert np.max(np.abs(A - B)) <= 1e-12 * max(1.0, np.max(np.abs(B)))
+    # the same from Pinocchio's state at the step start
+    q, v, a = model.chart_to_pin(q0, np.zeros(model.nv), V[0], V[1])
+    for A, B in zip(kern.frozen_partials(q, v, a, pinocchio_state=True), (dq, dv, da)):
+        assert np.max(np.abs(A - B)) <= 1e-12 * max(1.0, np.max(np.abs(B)))

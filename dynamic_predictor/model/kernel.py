@@ -190,11 +190,12 @@ class TaylorKernel:
             self._zero_b if B is None else B)
         return E, Partials(dq, dv, da)
 
-    def frozen_partials(self, q0, v0, a0):
+    def frozen_partials(self, q0, v0, a0, pinocchio_state=False):
         """Leading blocks (dE/dq, dE/dv, dE/da at t = 0) from one computeRNEADerivatives.
 
         ``v0 = V[0]`` and ``a0 = V[1]`` are the chart velocity and acceleration at the step
-        start (converted here to Pinocchio's (v, a); they differ for a free-flyer base).
+        start (converted here to Pinocchio's (v, a); the accelerations differ for a free-flyer
+        base). With ``pinocchio_state=True`` they are Pinocchio's (v, a) at ``q0`` instead.
         Returns Pinocchio's derivatives plus the spring/damper/actuator diagonals, each
         (nv, nv). They equal the chart's ``Dq[0], Dv[0], Ma[0]`` of
         :meth:`residual_and_partials`: for a free-flyer base the base columns get the
@@ -210,9 +211,14 @@ class TaylorKernel:
         if m.floating_base:
             # chart -> Pinocchio at x = 0: v = x_dot, a = x_ddot + (-w x u, (bd cd, -ad cd, ad bd))
             u0, u1, u2, w0, w1, w2 = v0[:6]
-            a_pin = a0.copy()
-            a_pin[0:6] += (u1 * w2 - u2 * w1, u2 * w0 - u0 * w2, u0 * w1 - u1 * w0,
-                           w1 * w2, -w0 * w2, w0 * w1)
+            c = np.array((u1 * w2 - u2 * w1, u2 * w0 - u0 * w2, u0 * w1 - u1 * w0,
+                          w1 * w2, -w0 * w2, w0 * w1))
+            if pinocchio_state:
+                a0 = a0.copy()
+                a0[0:6] -= c
+            else:
+                a_pin = a0.copy()
+                a_pin[0:6] += c
         dq, dv, da = pin.computeRNEADerivatives(m.pin_model, self._data, q0, v0, a_pin)
         da = np.triu(da) + np.triu(da, 1).T
         if m.floating_base:
