@@ -376,6 +376,16 @@ class Predictor:
         return Trajectory(np.array(ts), np.array(qs), np.array(vs), np.array(as_),
                           np.array(taus), success, message, work, pieces, m)
 
+    def feedforward(self, q0, v0, q_target, v_target, dt, t0=0.0, torque=None, command=None):
+        """Feed-forward torque reaching ``(q_target, v_target)`` at ``t0 + dt``.
+
+        Targets are given for the actuated joints (``model.joint_names``). The horizon is cut
+        into sub-steps of ``config.step`` (one step when adaptive), solved jointly with a
+        linear torque ``c0 + c1 (t - t0)`` (see :func:`_feedforward`). Returns
+        :class:`Feedforward`; check ``success`` and the reported mismatch.
+        """
+        return _feedforward(self, q0, v0, q_target, v_target, dt, t0, torque, command)
+
     def _piece_acceleration(self, piece, tau):
         t0, h, coeffs, q_centre = piece
         n = self.model.nv
@@ -437,3 +447,185 @@ class Predictor:
         work['failed_solves'] += solver.nfailed
         t_reached = ts[-1]
         return ok, message, (tb if solver.status == 'finished' else t_reached), q, v
+
+
+FEEDFORWARD_MAXITER = 12     # Newton iterations of the joint feed-forward solve
+FEEDFORWARD_TOL = 1e-10      # converged when the scaled update is below this
+FEEDFORWARD_MAX_SUBSTEPS = 20  # sub-steps of the feed-forward horizon (config.step each)
+
+
+@dataclass
+class Feedforward:
+    """Feed-forward torque over ``[t0, t0 + dt]`` that the predictor says reaches a target.
+
+    ``coefficients`` (degree+1, n_act): ``tau(t) = sum_k coefficients[k] (t - t0)**k`` on the
+    actuated joints (``model.joint_names`` order); ``tau0`` is its value at ``t0`` (what an
+    effort controller sends now). ``mismatch_q`` / ``mismatch_v``: predicted end state minus
+    target (rad or m, rad/s or m/s) after the solve.
+    """
+
+    coefficients: np.ndarray
+    t0: float
+    dt: float
+    success: bool
+    message: str
+    mismatch_q: np.ndarray
+    mismatch_v: np.ndarray
+    iterations: int
+
+    @property
+    def tau0(self):
+        """Torque at ``t0``."""
+        return self.coefficients[0].copy()
+
+    def __call__(self, t):
+        """Torque on the actuated joints at time ``t``."""
+        s = np.asarray(t, dtype=float) - self.t0
+        return np.polynomial.polynomial.polyval(s, self.coefficients)
+
+
+def _feedforward_solve(pred, q0, v0, q_target, v_target, dt, t0, torque, command):
+    """Solve S multi-integral HOP steps jointly with a linear torque (claim 1; MPC section).
+
+    Unknowns: the velocity free parameters of every sub-step and ``c0, c1`` of the actuator
+    torque ``c0 + c1 (t - t0)``; equations: every sub-step's end conditions (Eq. 41) and the
+    target. The Jacobian is exact (kernel sensitivity series, chained through the sub-steps).
+    """
+    from scipy.linalg import lu_factor, lu_solve
+
+    from dynamic_predictor.core import HOPMethod
+
+    cfg = pred.config
+    m = pred.model
+    n = m.nv
+    act = pred._act_idx
+    na = act.size
+    q = cfg.q
+    meth = HOPMethod(cfg.p, q, g=cfg.p, kind='second', pairing=True)
+    K, D = meth.K, meth.D              # multi-integral: p' = 0, D = q, free rows 1..q
+    L, M = meth.L, meth.M
+    n_sub = 1 if cfg.step is None else max(1, min(FEEDFORWARD_MAX_SUBSTEPS,
+                                                   int(np.ceil(dt / cfg.step - 1e-9))))
+    h = dt / n_sub
+    hp = h ** np.arange(K)
+    inputs = _StepInputs(m, torque, command)
+    saved = (m.kp.copy(), m.kd.copy())
+    inputs.apply_gains(t0 + 0.5 * dt)
+    nf = q * n                      # unknowns per sub-step
+    nz = n_sub * nf + 2 * na
+    ic = n_sub * nf                 # first torque unknown
+    theta0 = m._joint_angles(q0)[act]
+    _, xdot0, _ = m.pin_to_chart(q0, q0, v0)
+    contract = _contract_free
+    dYend_dV0 = h * M[:, 0].sum()
+    dYend_dx = h * M[:, 1:].sum(axis=0)          # (q,)
+
+    def system(z):
+        F = np.zeros(nz)
+        J = np.zeros((nz, nz))
+        Y0 = np.zeros(n)
+        V0 = xdot0.copy()
+        dY0 = np.zeros((n, nz))
+        dV0 = np.zeros((n, nz))
+        c = z[ic:].reshape(2, na)
+        for s_ in range(n_sub):
+            rows = slice(s_ * nf, (s_ + 1) * nf)
+            x = z[rows].reshape(q, n)
+            V = np.zeros((K, n))
+            V[0] = V0
+            V[1:D + 1] = x
+            Y = np.zeros((K, n))
+            Y[0] = Y0
+            Y[1:D + 1] = h * (M @ V[:D + 1])
+            ts = t0 + s_ * h
+            B = inputs.coefficients(ts, h, K - 1)
+            B = np.vstack([B, np.zeros((K - B.shape[0], n))])
+            B[0, act] += c[0] + c[1] * (ts - t0)
+            B[1, act] += c[1]
+            E, P = pred.kernel.residual_and_partials(q0, Y / hp[:, None], V / hp[:, None], B,
+                                                     order=K - 1)
+            sc = hp[:, None, None]
+            g0, g1, g2 = P.dq * sc, P.dv * sc, P.da * sc
+            F[rows] = (L @ (E * hp[:, None])).ravel()
+            J4 = contract(h, meth, g0, g1, g2)                       # (q, n, q, n)
+            J[rows, rows] = J4.reshape(nf, nf)
+            dphi_dY0 = np.einsum('km,mij->kij', L, g0)
+            dphi_dV0 = (np.einsum('km,mij->kij', L, g1)
+                        + h * np.einsum('f,rkf,rij->kij', M[:, 0], meth.C_sel, g0))
+            J[rows] += (np.einsum('kij,jz->kiz', dphi_dY0, dY0)
+                        + np.einsum('kij,jz->kiz', dphi_dV0, dV0)).reshape(nf, nz)
+            Jc = np.zeros((q, n, 2, na))
+            for a, i in enumerate(act):
+                Jc[:, i, 0, a] = -L[:, 0]
+                Jc[:, i, 1, a] = -(L[:, 0] * (ts - t0) + L[:, 1] * h)
+            J[rows, ic:] += Jc.reshape(nf, 2 * na)
+            # end of the sub-step (linear in Y0, V0 and x)
+            Y_end = Y.sum(axis=0)
+            V_end = V.sum(axis=0)
+            dY_end = dY0 + dYend_dV0 * dV0
+            dV_end = dV0.copy()
+            for f in range(q):
+                cols = s_ * nf + f * n + np.arange(n)
+                dY_end[np.arange(n), cols] += dYend_dx[f]
+                dV_end[np.arange(n), cols] += 1.0
+            Y0, V0, dY0, dV0 = Y_end, V_end, dY_end, dV_end
+        F[ic:ic + na] = Y0[act] - (q_target - theta0)
+        F[ic + na:] = V0[act] - v_target
+        J[ic:ic + na] = dY0[act]
+        J[ic + na:] = dV0[act]
+        return F, J, Y0, V0, c
+
+    try:
+        z = np.zeros(nz)
+        ok, msg, iterations = False, 'iteration limit reached', 0
+        for _ in range(FEEDFORWARD_MAXITER):
+            iterations += 1
+            F, J, _, _, _ = system(z)
+            if not (np.all(np.isfinite(F)) and np.all(np.isfinite(J))):
+                ok, msg = False, 'non-finite residual or Jacobian'
+                break
+            dz = -lu_solve(lu_factor(J, check_finite=False), F, check_finite=False)
+            if not np.all(np.isfinite(dz)):
+                ok, msg = False, 'singular feed-forward system'
+                break
+            z += dz
+            if np.max(np.abs(dz) / (1.0 + np.abs(z))) < FEEDFORWARD_TOL:
+                ok, msg = True, 'ok'
+                break
+        _, _, Y_end, V_end, c = system(z)
+    finally:
+        m.kp[:], m.kd[:] = saved
+    return Feedforward(coefficients=c.copy(), t0=t0, dt=dt, success=ok, message=msg,
+                       mismatch_q=Y_end[act] - (q_target - theta0),
+                       mismatch_v=V_end[act] - v_target, iterations=iterations)
+
+
+def _contract_free(h, meth, g0, g1, g2):
+    """d(end conditions)/d(velocity free parameters) with pairing, ``(q, n, q, n)``."""
+    return (h * np.einsum('rkf,rij->kifj', meth.C_y_pair, g0)
+            + np.einsum('rkf,rij->kifj', meth.C_sel, g1)
+            + np.einsum('rkf,rij->kifj', meth.C_a, g2) / h)
+
+
+def _feedforward(pred, q0, v0, q_target, v_target, dt, t0=0.0, torque=None, command=None):
+    """Feed-forward torque reaching ``(q_target, v_target)`` of the actuated joints at t0+dt.
+
+    Solves one multi-integral HOP step (g = p, so the start needs no derivatives) jointly
+    for its free parameters and a linear actuator torque ``c0 + c1 (t - t0)`` on the actuated
+    joints (patent claim 1 and its model-predictive-control section): ``q n + 2 n_act``
+    unknowns, as many equations (the step's end conditions and the target). ``torque`` and
+    ``command`` are applied on top (e.g. a PD command whose feed-forward this completes).
+    For a floating base only the actuated joints are targeted. Returns :class:`Feedforward`.
+    """
+    q0, v0 = pred._check_state(q0, v0)
+    na = pred._act_idx.size
+    q_target = np.asarray(q_target, dtype=float).reshape(-1)
+    v_target = np.asarray(v_target, dtype=float).reshape(-1)
+    if q_target.size != na or v_target.size != na:
+        raise ValueError(f'targets need {na} entries (actuated joints)')
+    if not (np.all(np.isfinite(q_target)) and np.all(np.isfinite(v_target))):
+        raise ValueError('targets contain NaN or Inf')
+    if not (np.isfinite(dt) and dt > 0):
+        raise ValueError('dt must be positive')
+    return _feedforward_solve(pred, q0, v0, q_target, v_target, dt, t0, torque, command)
+
