@@ -76,18 +76,19 @@ def dense_sensitivities(partials, n_x, n_v):
     Returns ``dE_dX`` of shape (K+1, nv, n_x, nv) and ``dE_dV`` of shape (K+1, nv, n_v, nv)
     for X[0..n_x-1] and V[0..n_v-1] (Toeplitz rule in the module docstring).
     """
-    K1, nv, _ = partials.dq.shape
-    dX = np.zeros((K1, nv, n_x, nv))
-    dV = np.zeros((K1, nv, n_v, nv))
-    for k in range(K1):
-        for j in range(min(k, n_x - 1) + 1):
-            dX[k, :, j, :] = partials.dq[k - j]
-        for j in range(n_v):
-            if j <= k:
-                dV[k, :, j, :] += partials.dv[k - j]
-            if 1 <= j <= k + 1:
-                dV[k, :, j, :] += j * partials.da[k - j + 1]
-    return dX, dV
+    K1 = partials.dq.shape[0]
+
+    def toeplitz(series, n, shift):
+        # out[k, :, j, :] = series[k - j + shift] where 0 <= k - j + shift < K1, else 0
+        d = np.arange(K1)[:, None] - np.arange(n)[None, :] + shift
+        ok = (d >= 0) & (d < K1)
+        blocks = series[np.clip(d, 0, K1 - 1)] * ok[:, :, None, None]
+        return blocks.transpose(0, 2, 1, 3)
+
+    dX = toeplitz(partials.dq, n_x, 0)
+    dV = toeplitz(partials.dv, n_v, 0)
+    dV += toeplitz(partials.da, n_v, 1) * np.arange(n_v)[None, None, :, None]
+    return np.ascontiguousarray(dX), np.ascontiguousarray(dV)
 
 
 class TaylorKernel:

@@ -1,0 +1,163 @@
+#!/usr/bin/env python3
+# SPDX-License-Identifier: Apache-2.0
+"""Cost of the Taylor-mode residual coefficients and Jacobians, as ratios to ``pin.rnea``.
+
+    python benchmarks/bench_kernel.py [--quick]
+
+Writes benchmarks/results/kernel.md. For ur5, solo12, go2 and talos and polynomial degree
+N = 4 and 8 (orders K = N), measures from Python, each call including its Python glue:
+
+* residual: ``TaylorKernel.residual`` (coefficients E[0..K]);
+* exact Jacobian: ``TaylorKernel.residual_and_partials`` (E and the exact series Dq, Dv, Ma,
+  which give every dE[k]/dX[j], dE[k]/dV[j] by the Toeplitz rule);
+* exact dense: the same plus ``dense_sensitivities`` (the explicit (K+1, nv, N+1, nv) arrays);
+* frozen Jacobian: ``TaylorKernel.frozen_partials`` (one ``pin.computeRNEADerivatives``);
+* for context ``pin.computeRNEADerivatives`` alone.
+
+Baseline: ``pin.rnea`` from Python on the same robot, measured in the same run, interleaved with
+the other measurements. Times are process CPU times (``time.process_time``), the best of several
+repeats, so other load on the machine inflates them as little as possible.
+Targets (issue 4): solo12 residual at N = 8 <= 20x pin.rnea, exact Jacobian <= 200x.
+"""
+
+import argparse
+import datetime
+import pathlib
+import platform
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pinocchio as pin
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from dynamic_predictor.model import RobotModel, TaylorKernel, dense_sensitivities  # noqa: E402
+
+ROBOTS = ["ur5", "solo12", "go2", "talos"]
+DEGREES = [4, 8]
+TARGETS = {"residual": 20.0, "exact": 200.0}  # solo12, N = 8
+
+
+def per_call(fn, number, timer=time.process_time):
+    """CPU seconds per call of ``fn`` averaged over ``number`` calls."""
+    t0 = timer()
+    for _ in range(number):
+        fn()
+    return (timer() - t0) / number
+
+
+def measure(name, repeats, budget):
+    """Best-of-``repeats`` per-call times (microseconds) for one robot."""
+    model = RobotModel.from_config(name)
+    kern = TaylorKernel(model)
+    pm = model.pin_model
+    data = pm.createData()
+    rng = np.random.default_rng(0)
+    q, v, a = model.random_state(rng)
+    cases = {"rnea": lambda: pin.rnea(pm, data, q, v, a),
+             "rnea_derivatives": lambda: pin.computeRNEADerivatives(pm, data, q, v, a)}
+    for N in DEGREES:
+        X = np.zeros((N + 1, model.nv))
+        X[1:] = 0.3 * rng.normal(size=(N, model.nv))
+        V = 0.3 * rng.normal(size=(N + 1, model.nv))
+        B = rng.normal(size=(N + 1, model.nv))
+
+        def exact_dense(X=X, V=V, B=B, N=N):
+            _, P = kern.residual_and_partials(q, X, V, B, order=N)
+            return dense_sensitivities(P, N + 1, N + 1)
+
+        cases[f"residual_N{N}"] = lambda X=X, V=V, B=B, N=N: kern.residual(q, X, V, B, order=N)
+        cases[f"exact_N{N}"] = (lambda X=X, V=V, B=B, N=N:
+                                kern.residual_and_partials(q, X, V, B, order=N))
+        cases[f"exactdense_N{N}"] = exact_dense
+    cases["frozen"] = lambda: kern.frozen_partials(q, V[0], V[1])
+    # calls per measurement so that one measurement takes about `budget` seconds
+    number = {}
+    for key, fn in cases.items():
+        fn()
+        t = per_call(fn, 5)
+        number[key] = max(5, int(budget / max(t, 1e-7)))
+    best = {key: np.inf for key in cases}
+    for _ in range(repeats):
+        for key, fn in cases.items():  # interleaved: the baseline sees the same conditions
+            best[key] = min(best[key], per_call(fn, number[key]))
+    return model, {key: 1e6 * t for key, t in best.items()}
+
+
+def git_commit():
+    """Short commit of the measured code (or 'unknown')."""
+    try:
+        out = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"],
+                             capture_output=True, text=True, check=True)
+        return out.stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="fewer repeats (noisier)")
+    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "kernel.md"))
+    args = ap.parse_args()
+    repeats, budget = (3, 0.02) if args.quick else (9, 0.05)
+    rows = []
+    results = {}
+    for name in ROBOTS:
+        model, t = measure(name, repeats, budget)
+        results[name] = t
+        base = t["rnea"]
+        for N in DEGREES:
+            rows.append((name, model.nv, N, base, t[f"residual_N{N}"] / base,
+                         t[f"exact_N{N}"] / base, t[f"exactdense_N{N}"] / base,
+                         t["frozen"] / base, t["rnea_derivatives"] / base,
+                         t[f"residual_N{N}"], t[f"exact_N{N}"]))
+        print(f"{name}: " + ", ".join(f"{k} {v:.1f} us" for k, v in t.items()), flush=True)
+
+    solo = results["solo12"]
+    r_res = solo["residual_N8"] / solo["rnea"]
+    r_jac = solo["exact_N8"] / solo["rnea"]
+    lines = [
+        "# Taylor-mode dynamics kernel: cost relative to `pin.rnea`",
+        "",
+        f"Generated by `python benchmarks/bench_kernel.py` on {datetime.date.today()} "
+        f"(commit {git_commit()}), {platform.processor() or platform.machine()}, "
+        f"Python {platform.python_version()}, Pinocchio {pin.__version__}.",
+        "",
+        "Every entry is a ratio to `pin.rnea` called from Python on the same robot in the same "
+        "run (interleaved measurements, best of repeats, process CPU time). All calls are "
+        "from Python and include their glue. Orders K = N.",
+        "",
+        "| robot | nv | N | pin.rnea [us] | residual | exact Jacobian | exact, dense | "
+        "frozen Jacobian | computeRNEADerivatives | residual [us] | exact [us] |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(f"| {r[0]} | {r[1]} | {r[2]} | {r[3]:.2f} | {r[4]:.1f}x | {r[5]:.1f}x | "
+                     f"{r[6]:.1f}x | {r[7]:.1f}x | {r[8]:.1f}x | {r[9]:.1f} | {r[10]:.1f} |")
+    lines += [
+        "",
+        "Columns: *residual* = `TaylorKernel.residual` (E[0..K]); *exact Jacobian* = "
+        "`residual_and_partials` (E plus the exact Taylor series of dE/dx, dE/dv, dE/da, from "
+        "which dE[k]/dX[j] = Dq[k-j] and dE[k]/dV[j] = Dv[k-j] + j Ma[k-j+1]); *exact, dense* "
+        "additionally assembles those blocks with `dense_sensitivities`; *frozen Jacobian* = "
+        "`frozen_partials` (one `pin.computeRNEADerivatives` plus chart terms, leading blocks "
+        "only).",
+        "",
+        f"Targets (issue 4), solo12 at N = 8: residual {r_res:.1f}x "
+        f"(target <= {TARGETS['residual']:.0f}x: "
+        f"{'met' if r_res <= TARGETS['residual'] else 'NOT met'}), exact Jacobian "
+        f"{r_jac:.1f}x (target <= {TARGETS['exact']:.0f}x: "
+        f"{'met' if r_jac <= TARGETS['exact'] else 'NOT met'}).",
+        "",
+    ]
+    out = pathlib.Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text("\n".join(lines))
+    print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    main()
