@@ -28,7 +28,7 @@ solver restarts there (start derivatives by the inverse procedure, patent Sec. 3
 the state's derivatives jump with the input.
 """
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 import time
 
 import numpy as np
@@ -94,31 +94,83 @@ class PredictorConfig:
             raise ValueError("newton must be 'simplified' or 'full'")
 
 
-@dataclass
 class Trajectory:
     """A prediction: step-end samples, dense output, and what the solve cost.
 
     ``t`` (n,), ``q`` (n, nq), ``v`` (n, nv), ``a`` (n, nv) in Pinocchio conventions and
     ``tau`` (n, nv), the joint torque the model applied (actuator plus external). ``success``
     is False when a solve failed; the arrays then end at the last accepted step and
-    ``message`` says what happened.
+    ``message`` says what happened. ``q``, ``v``, ``a`` and ``tau`` are converted from the
+    solver's chart on first access (a control loop often needs only :meth:`at` or
+    :meth:`final_state`).
     """
 
-    t: np.ndarray
-    q: np.ndarray
-    v: np.ndarray
-    a: np.ndarray
-    tau: np.ndarray
-    success: bool
-    message: str
-    info: dict = field(default_factory=dict)
-    _pieces: list = field(default_factory=list, repr=False)
-    _model: object = field(default=None, repr=False)
+    def __init__(self, t, chart, pieces, model, inputs, q0, v0, success, message, info):
+        self.t = np.asarray(t, dtype=float)
+        self.success = success
+        self.message = message
+        self.info = info
+        self._chart = chart            # per sample after t0: (x, xd, xdd, q_centre)
+        self._pieces = pieces          # per step: (t0, h, scaled [Y|V] coefficients, q_centre)
+        self._model = model
+        self._inputs = inputs
+        self._q0, self._v0 = q0, v0
+        self._cache = {}
 
     @property
     def t_end(self):
         """Last time covered by the prediction."""
         return float(self.t[-1])
+
+    def _convert(self):
+        if 'q' not in self._cache:
+            m = self._model
+            n = len(self.t)
+            q = np.empty((n, m.nq))
+            v = np.empty((n, m.nv))
+            a = np.empty((n, m.nv))
+            q[0], v[0] = self._q0, self._v0
+            for i, (x, xd, xdd, q_centre) in enumerate(self._chart, start=1):
+                q[i], v[i], a[i] = m.chart_to_pin(q_centre, x, xd, xdd)
+            if self._pieces:
+                t0, h, coeffs, q_centre = self._pieces[0]
+                x, xd, xdd = _piece_state(coeffs, h, 0.0, m.nv)
+                a[0] = m.chart_to_pin(q_centre, x, xd, xdd)[2]
+            else:
+                a[0] = np.nan
+            self._cache.update(q=q, v=v, a=a)
+        return self._cache
+
+    @property
+    def q(self):
+        """Joint positions at the step ends (n, nq)."""
+        return self._convert()['q']
+
+    @property
+    def v(self):
+        """Joint velocities at the step ends (n, nv)."""
+        return self._convert()['v']
+
+    @property
+    def a(self):
+        """Joint accelerations at the step ends (n, nv)."""
+        return self._convert()['a']
+
+    @property
+    def tau(self):
+        """Joint torque the model applied at the step ends (n, nv)."""
+        if 'tau' not in self._cache:
+            self._cache['tau'] = np.array([self._inputs.applied_torque(t, q, v)
+                                           for t, q, v in zip(self.t, self.q, self.v)])
+        return self._cache['tau']
+
+    def final_state(self):
+        """Return ``(t, q, v)`` at the end of the prediction."""
+        if not self._chart:
+            return float(self.t[0]), self._q0.copy(), self._v0.copy()
+        x, xd, _, q_centre = self._chart[-1]
+        q, v, _ = self._model.chart_to_pin(q_centre, x, xd)
+        return float(self.t[-1]), q, v
 
     def at(self, times):
         """Dense output: ``(q, v)`` with one row per time in ``times`` (1-D)."""
@@ -132,6 +184,9 @@ class Trajectory:
         model = self._model
         q = np.empty((times.size, model.nq))
         v = np.empty((times.size, model.nv))
+        if not self._pieces:
+            q[:], v[:] = self._q0, self._v0
+            return q, v
         starts = np.array([p[0] for p in self._pieces])
         which = np.clip(np.searchsorted(starts, times, side='right') - 1, 0, len(starts) - 1)
         n = model.nv
@@ -141,6 +196,15 @@ class Trajectory:
             yv = np.polynomial.polynomial.polyval(tau, coeffs)
             q[i], v[i], _ = model.chart_to_pin(q_centre, yv[:n], yv[n:])
         return q, v
+
+
+def _piece_state(coeffs, h, tau, n):
+    """Chart position, velocity and acceleration of a step polynomial at scaled time tau."""
+    powers = tau ** np.arange(coeffs.shape[0])
+    yv = powers @ coeffs
+    k = np.arange(1, coeffs.shape[0])
+    dyv = ((k * (tau ** (k - 1))) @ coeffs[1:]) / h
+    return yv[:n], yv[n:], dyv[n:]
 
 
 def _series(fun, t0, h, order, n):
@@ -341,8 +405,7 @@ class Predictor:
         saved_gains = (m.kp.copy(), m.kd.copy())
         start = time.perf_counter()
         t1 = t0 + horizon
-        ts, qs, vs, as_ = [t0], [q0], [v0], [None]
-        pieces = []
+        ts, chart, pieces = [t0], [], []
         work = dict(steps=0, rejected_steps=0, newton_iterations=0, residual_evaluations=0,
                     jacobian_evaluations=0, lu_decompositions=0, failed_solves=0, restarts=0)
         success, message = True, 'ok'
@@ -354,7 +417,7 @@ class Predictor:
                 t_seg = ta
                 while t_seg < tb - BREAKPOINT_MERGE * max(1.0, abs(tb)):
                     ok, msg, t_seg, q_cur, v_cur = self._run_segment(
-                        inputs, t_seg, tb, q_cur, v_cur, ts, qs, vs, as_, pieces, work)
+                        inputs, t_seg, tb, q_cur, v_cur, ts, chart, pieces, work)
                     work['restarts'] += 1
                     if not ok:
                         success, message = False, msg
@@ -363,18 +426,9 @@ class Predictor:
                     break
         finally:
             m.kp[:], m.kd[:] = saved_gains
-        work['restarts'] -= 1
-        # accelerations at the first sample from the first piece; torques at every sample
-        if pieces:
-            as_[0] = self._piece_acceleration(pieces[0], 0.0)
-        else:
-            as_[0] = np.full(m.nv, np.nan)
-        taus = [inputs.applied_torque(t, q, v) for t, q, v in zip(ts, qs, vs)]
+        work['restarts'] = max(work['restarts'] - 1, 0)
         work['solve_time'] = time.perf_counter() - start
-        work['saturated_samples'] = int(sum(
-            bool(np.any(m.saturated(tau)[self._act_idx])) for tau in taus))
-        return Trajectory(np.array(ts), np.array(qs), np.array(vs), np.array(as_),
-                          np.array(taus), success, message, work, pieces, m)
+        return Trajectory(ts, chart, pieces, m, inputs, q0, v0, success, message, work)
 
     def feedforward(self, q0, v0, q_target, v_target, dt, t0=0.0, torque=None, command=None):
         """Feed-forward torque reaching ``(q_target, v_target)`` at ``t0 + dt``.
@@ -386,16 +440,7 @@ class Predictor:
         """
         return _feedforward(self, q0, v0, q_target, v_target, dt, t0, torque, command)
 
-    def _piece_acceleration(self, piece, tau):
-        t0, h, coeffs, q_centre = piece
-        n = self.model.nv
-        d = np.polynomial.polynomial.polyder(coeffs) / h
-        yv = np.polynomial.polynomial.polyval(tau, coeffs)
-        dyv = np.polynomial.polynomial.polyval(tau, d)
-        _, _, a = self.model.chart_to_pin(q_centre, yv[:n], yv[n:], dyv[n:])
-        return a
-
-    def _run_segment(self, inputs, ta, tb, q_start, v_start, ts, qs, vs, as_, pieces, work):
+    def _run_segment(self, inputs, ta, tb, q_start, v_start, ts, chart, pieces, work):
         """Solve from ``ta`` towards ``tb`` in a chart centred at ``q_start``.
 
         Returns ``(ok, message, t_reached, q, v)``; stops early (ok) to re-centre the chart.
@@ -413,7 +458,6 @@ class Predictor:
                            newton=cfg.newton,
                            first_step=None if cfg.step is not None else min(1e-3, tb - ta))
         ok, message = True, 'ok'
-        q, v = q_start, v_start
         if solver.status == 'failed':
             ok, message = False, solver.message
         n_done = 0
@@ -423,30 +467,27 @@ class Predictor:
                 ok, message = False, msg
                 break
             for seg in solver.segments[n_done:]:
-                coeffs = seg.coeffs
-                yv = coeffs.sum(axis=0)
-                q, v, _ = m.chart_to_pin(q_centre, yv[:n], yv[n:])
-                piece = (seg.t0, seg.h, coeffs, q_centre)
-                pieces.append(piece)
+                x, xd, xdd = _piece_state(seg.coeffs, seg.h, 1.0, n)
+                pieces.append((seg.t0, seg.h, seg.coeffs, q_centre))
                 ts.append(seg.t0 + seg.h)
-                qs.append(q)
-                vs.append(v)
-                as_.append(self._piece_acceleration(piece, 1.0))
+                chart.append((x, xd, xdd, q_centre))
             n_done = len(solver.segments)
             if m.floating_base and np.max(np.abs(solver.y[3:6])) > MAX_CHART_ANGLE \
                     and solver.status == 'running':
                 break
         if solver.status == 'finished':
             ts[-1] = tb
-        work['steps'] += solver.nsteps
-        work['rejected_steps'] += solver.nrejected
-        work['newton_iterations'] += solver.nnewton
-        work['residual_evaluations'] += solver.nfev
-        work['jacobian_evaluations'] += solver.njev
-        work['lu_decompositions'] += solver.nlu
-        work['failed_solves'] += solver.nfailed
-        t_reached = ts[-1]
-        return ok, message, (tb if solver.status == 'finished' else t_reached), q, v
+        for key, attr in (('steps', 'nsteps'), ('rejected_steps', 'nrejected'),
+                          ('newton_iterations', 'nnewton'), ('residual_evaluations', 'nfev'),
+                          ('jacobian_evaluations', 'njev'), ('lu_decompositions', 'nlu'),
+                          ('failed_solves', 'nfailed')):
+            work[key] += getattr(solver, attr)
+        if chart and chart[-1][3] is q_centre:
+            x, xd, _, _ = chart[-1]
+            q, v, _ = m.chart_to_pin(q_centre, x, xd)
+        else:
+            q, v = q_start, v_start
+        return ok, message, (tb if solver.status == 'finished' else ts[-1]), q, v
 
 
 FEEDFORWARD_MAXITER = 12     # Newton iterations of the joint feed-forward solve
