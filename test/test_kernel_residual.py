@@ -173,3 +173,16 @@ def test_kernel_argument_checks():
     before = kern.work_counters["residual_sweeps"]
     kern.residual(q0, np.zeros((3, 2)), np.zeros((3, 2)))
     assert kern.work_counters["residual_sweeps"] == before + 1
+
+
+def test_compiled_module_is_not_stale():
+    """The built extension is newer than its sources (else run scripts/build_kernel.sh)."""
+    from pathlib import Path
+
+    from dynamic_predictor.model import _kernel
+
+    so = Path(_kernel.__file__)
+    sources = list((Path(__file__).resolve().parents[1] / "kernel").glob("*.[ch]pp"))
+    assert sources, "kernel sources not found"
+    newest = max(p.stat().st_mtime for p in sources)
+    assert so.stat().st_mtime >= newest, f"{so.name} is older than kernel/*.cpp: rebuild"
