@@ -8,13 +8,12 @@ references agree within their accuracy, and a live DOP853 run (the cheap cases) 
 the stored MuJoCo reference -- this is the dt = 1e-5 check of the stiff k = 1e4 cases.
 """
 
-import json
 import pathlib
 
 import numpy as np
 import pytest
 
-from dynamic_predictor.reference import case_names, get_case
+from dynamic_predictor.reference import case_names, get_case, load_reference_data
 
 DATA = pathlib.Path(__file__).resolve().parent / 'data'
 
@@ -29,11 +28,7 @@ LIVE_NFEV = 25000
 
 
 def _load(name):
-    path = DATA / f'reference_{name}.npz'
-    with np.load(path) as f:
-        arrays = {k: f[k] for k in f.files}
-    arrays['meta'] = json.loads(str(arrays['meta']))
-    return arrays
+    return load_reference_data(name, DATA)
 
 
 def test_every_case_has_committed_reference_data():

@@ -12,13 +12,13 @@ Nothing here imports ROS.
 from .aba import AbaDynamics, SimResult, simulate_aba
 from .forces import JointForceLaw, Sinusoid, per_joint
 from .mujoco_sim import MujocoRobot, simulate_mujoco
-from .cases import ReferenceCase, case_names, get_case
+from .cases import ReferenceCase, case_names, get_case, load_reference_data
 from .urdf_tools import (ROBOTS, actuated_joints, chain_urdf, is_floating, load_pinocchio,
                          robot_urdf, robots_dir, rr_manipulator_urdf, strip_urdf)
 
 __all__ = [
     'AbaDynamics', 'JointForceLaw', 'MujocoRobot', 'ROBOTS', 'ReferenceCase', 'SimResult',
-    'Sinusoid', 'case_names', 'get_case',
+    'Sinusoid', 'case_names', 'get_case', 'load_reference_data',
     'actuated_joints', 'chain_urdf', 'is_floating', 'load_pinocchio', 'per_joint', 'robot_urdf',
     'robots_dir', 'rr_manipulator_urdf', 'simulate_aba', 'simulate_mujoco', 'strip_urdf',
 ]

@@ -151,3 +151,27 @@ def get_case(name: str) -> ReferenceCase:
 def case_names() -> list[str]:
     """Return all case names."""
     return [f'{r}_{v}' for r in _ROBOT_PARAMS for v in ('free', 'k1e4', 'k1e6', 'pd')]
+
+
+def reference_data_dir():
+    """Return the directory of the committed reference data (``<repo>/test/data``)."""
+    from pathlib import Path
+
+    return Path(__file__).resolve().parents[2] / 'test' / 'data'
+
+
+def load_reference_data(name: str, data_dir=None) -> dict:
+    """Load ``reference_<name>.npz`` (see ``test/data/reference_README.md``) as a dict.
+
+    Keys: ``t``, ``mj_q``, ``mj_v``, ``mj_a``, ``mj_tau``, ``mj_err`` (MuJoCo RK4 dt = 1e-5,
+    Richardson), ``dop_q``, ``dop_v``, ``dop_a`` (SciPy DOP853, rtol = atol = 1e-12) and
+    ``meta`` (a dict). Produced by ``scripts/make_reference_data.py``.
+    """
+    import json
+    from pathlib import Path
+
+    path = Path(data_dir or reference_data_dir()) / f'reference_{name}.npz'
+    with np.load(path) as f:
+        out = {k: f[k] for k in f.files}
+    out['meta'] = json.loads(str(out['meta']))
+    return out
