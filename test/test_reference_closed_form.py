@@ -229,3 +229,61 @@ def test_ur5_energy_conserved_with_undamped_springs(engine):
     energy = np.array(energy)
     scale = np.max(np.abs(energy)) + 1.0
     assert np.max(np.abs(energy - energy[0])) / scale < tol
+
+
+@pytest.mark.parametrize('engine', ['scipy', 'mujoco'])
+def test_free_body_base_wrench_in_body_frame(engine):
+    """A full-nv torque acts on the base as a body-frame wrench (Pinocchio convention)."""
+    mass, i1, i3 = 2.0, 0.3, 0.1
+    urdf = _top_urdf(mass, i1, i3)
+    quat0 = np.array([0.3, 0.1, -0.2, 0.9])
+    quat0 /= np.linalg.norm(quat0)
+    q0 = np.concatenate([[0.0, 0.0, 1.0], quat0])
+    v0 = np.zeros(6)
+    f_body = np.array([1.0, -2.0, 0.5])
+    tau_z = 0.03  # body-z torque: rotation about the fixed body axis z, alpha = tau / i3
+
+    def wrench(t):
+        return np.concatenate([f_body, [0.0, 0.0, tau_z]])
+
+    t = np.linspace(0.0, 0.5, 6)
+    if engine == 'scipy':
+        res = simulate_aba(load_pinocchio(urdf, True), q0, v0, t, torque=wrench)
+        # rtol = atol = 1e-12 on a smooth motion; measured 1.4e-11 m (position), 1e-15 (rotation)
+        tol = 1e-10
+    else:
+        res = simulate_mujoco(MujocoRobot(urdf, True), q0, v0, t, dt=1e-3, torque=wrench,
+                              richardson=True)
+        # Richardson dt = 1e-3; the motion is polynomial/slow (|w| < 0.2 rad/s): measured 1.4e-15
+        tol = 1e-12
+    assert res.success
+    # rotation about body z with angle theta = alpha t^2 / 2 (no gyroscopic torque: w || z)
+    alpha = tau_z / i3
+    theta = 0.5 * alpha * t ** 2
+    np.testing.assert_allclose(res.v[:, 5], alpha * t, rtol=0, atol=tol)
+    np.testing.assert_allclose(res.v[:, 3:5], 0.0, rtol=0, atol=tol)
+    for j in range(len(t)):
+        rz = pin.AngleAxis(theta[j], np.array([0.0, 0.0, 1.0])).toRotationMatrix()
+        rot = pin.XYZQUATToSE3(res.q[j]).rotation
+        np.testing.assert_allclose(rot, pin.Quaternion(quat0).toRotationMatrix() @ rz, rtol=0,
+                                   atol=tol)
+    # world force R(t) f_body with R(t) = R0 Rz(theta): integrate m p'' = R f + m g exactly by
+    # quadrature (Fresnel-type integrals) with scipy.integrate.quad at tight tolerance
+    from scipy.integrate import quad
+    rot0 = pin.Quaternion(quat0).toRotationMatrix()
+    g = np.array([0.0, 0.0, -9.81])
+
+    def world_force(s, k):
+        c, sn = np.cos(0.5 * alpha * s * s), np.sin(0.5 * alpha * s * s)
+        rz = np.array([[c, -sn, 0.0], [sn, c, 0.0], [0.0, 0.0, 1.0]])
+        return (rot0 @ rz @ f_body)[k] / mass
+
+    def integrand(s, tj, k):
+        return (tj - s) * world_force(s, k)
+
+    for j, tj in enumerate(t):
+        # p(t) = p0 + g t^2 / 2 + int_0^t (t - s) F(s) / m ds
+        pe = q0[:3] + 0.5 * g * tj ** 2 + np.array(
+            [quad(integrand, 0.0, tj, args=(tj, k), epsabs=1e-14, epsrel=1e-14)[0]
+             for k in range(3)])
+        np.testing.assert_allclose(res.q[j, :3], pe, rtol=0, atol=tol)

@@ -85,3 +85,18 @@ def test_dop853_matches_radau_stiff():
     # (|v| ~ 0.5 rad/s, stiff-mode velocity amplitude ~0.5 rad/s); bounds ~50x above
     assert _max_abs(rad.q, dop.q) < 1e-12
     assert _max_abs(rad.v, dop.v) < 1e-9
+
+
+def test_dop853_matches_radau_free_floating():
+    # the quaternion kinematics under an implicit method too (Radau's Newton iterations see
+    # the raw, unnormalized quaternion state)
+    case = get_case('solo12_free')
+    case.duration = 0.3  # Radau ~2 s here
+    t = case.t_eval(4)
+    dop = case.run_aba(t)
+    rad = case.run_aba(t, method='Radau')
+    assert dop.success and rad.success
+    assert rad.quat_norm_error < 1e-11  # measured 4.4e-16
+    # measured 4.8e-13 (q) and 2.0e-12 (v); bounds ~50x above
+    assert _max_abs(rad.q, dop.q) < 2e-11
+    assert _max_abs(rad.v, dop.v) < 1e-10
