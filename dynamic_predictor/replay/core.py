@@ -44,9 +44,8 @@ import pinocchio as pin
 
 from dynamic_predictor.inputs import CommandSchedule, TorqueSchedule
 from dynamic_predictor.ros.conversions import (
-    configuration_to_joints, InvalidInput, joint_command_to_arrays, joint_state_to_arrays,
-    joint_trajectory_to_command, joints_to_configuration, joints_to_velocity,
-    odometry_to_base_state)
+    ConfigurationMap, InvalidInput, joint_command_to_arrays, JointStateMatcher,
+    joint_trajectory_to_command, odometry_to_base_state)
 
 from .bagio import JOINT_COMMAND, BagSource
 from .config import ReplayConfig, load_robot, make_predictor
@@ -252,6 +251,8 @@ class _Replayer:
         self.last_t = -math.inf
         self.first_t = None
         self.names_checked = None
+        self.matcher = JointStateMatcher(self.joints)
+        self.cmap = ConfigurationMap(m)
         n = int(config.trace_samples)
         self.trace = {'t': np.empty(n), 'q_rec': np.empty((n, self.nj)),
                       'q_pred': np.empty((n, self.nj)), 'v_rec': np.empty((n, self.nj)),
@@ -276,8 +277,7 @@ class _Replayer:
                     f'{list(msg.name)}')
             self.names_checked = list(msg.name)
         try:
-            qj, vj, eff = joint_state_to_arrays(msg.name, msg.position, msg.velocity,
-                                                msg.effort, self.joints)
+            qj, vj, eff = self.matcher(msg.name, msg.position, msg.velocity, msg.effort)
         except InvalidInput as err:
             c['nan_samples' if 'non-finite' in str(err) else 'invalid_samples'] += 1
             return
@@ -326,7 +326,6 @@ class _Replayer:
 
     def _resolve(self, final=False):
         """Turn pending joint states into samples (with the base state for a floating base)."""
-        m = self.model
         while self.pending:
             t, qj, vj, eff, log_ns = self.pending[0]
             qb = vb = None
@@ -340,8 +339,8 @@ class _Replayer:
                     continue
                 qb, vb = res
             self.pending.popleft()
-            q = joints_to_configuration(m, qj, qb)
-            v = joints_to_velocity(m, vj, vb)
+            q = self.cmap.to_q(qj, qb)
+            v = self.cmap.to_v(vj, vb)
             s = _Sample(t, q, v, eff, self.counts['samples'])
             s.log_ns = log_ns
             self.counts['samples'] += 1
@@ -494,7 +493,7 @@ class _Replayer:
             self.sink(PredictionRecord(t0, getattr(head, 'log_ns', 0), one_rec, h_rec))
 
     def _joint_pos(self, q):
-        return configuration_to_joints(self.model, q)
+        return self.cmap.joints_q(q)
 
     # ------------------------------------------------------------------ run
     def run(self):

@@ -20,7 +20,7 @@ import time
 
 import numpy as np
 
-from dynamic_predictor.ros.conversions import configuration_to_joints, velocity_to_joints
+from dynamic_predictor.ros.conversions import ConfigurationMap
 
 from .bagio import BagWriter, joint_state_msg, joint_trajectory_msg, odometry_msg
 
@@ -44,6 +44,7 @@ class PredictionBagSink:
             topics[PREDICTED_ODOM] = 'nav_msgs/msg/Odometry'
         self.writer = BagWriter(path, topics)
         self.store = self.writer.store
+        self.cmap = ConfigurationMap(model)
 
     def __call__(self, rec):
         """Write one :class:`~dynamic_predictor.replay.PredictionRecord`."""
@@ -52,13 +53,13 @@ class PredictionBagSink:
         if rec.one_step is not None:
             t1, q, v, tau = rec.one_step
             self.writer.write(PREDICTED_JOINT_STATES, log_ns, joint_state_msg(
-                st, t1, self.names, configuration_to_joints(m, q), velocity_to_joints(m, v),
+                st, t1, self.names, self.cmap.joints_q(q), self.cmap.joints_v(v),
                 () if tau is None else tau))
             if m.floating_base:
                 self.writer.write(PREDICTED_ODOM, log_ns, odometry_msg(st, t1, q[:7], v[:6]))
         if rec.horizon is not None:
             times, qs, vs = rec.horizon
-            points = [(t - rec.t0, configuration_to_joints(m, q), velocity_to_joints(m, v), (),
+            points = [(t - rec.t0, self.cmap.joints_q(q), self.cmap.joints_v(v), (),
                        ()) for t, q, v in zip(times, qs, vs)]
             self.writer.write(PREDICTED_TRAJECTORY, log_ns,
                               joint_trajectory_msg(st, rec.t0, self.names, points))

@@ -208,36 +208,74 @@ def odometry_to_base_state(position, orientation, linear, angular):
 # ------------------------------------------------------------------------------------------
 # Joint coordinates <-> Pinocchio configuration
 # ------------------------------------------------------------------------------------------
-def joints_to_configuration(model, q_joints, q_base=None):
-    """Return Pinocchio ``q`` (nq) from joint positions in ``model.joint_names`` order.
+class ConfigurationMap:
+    """Joint coordinates (``model.joint_names`` order) <-> Pinocchio ``q``/``v``.
 
-    ``model`` is a :class:`~dynamic_predictor.model.RobotModel` (only ``nq``, ``joints`` and
-    ``floating_base`` are used). Continuous joints take an angle and are stored as (cos,
-    sin). ``q_base`` (7) is the free-flyer pose, required for a floating base.
+    ``model`` is a :class:`~dynamic_predictor.model.RobotModel` (only ``nq``, ``nv``,
+    ``joints`` and ``floating_base`` are used). Continuous joints take an angle and are stored
+    as (cos, sin); the free-flyer pose ``q_base`` (7) and twist ``v_base`` (6) are required
+    for a floating base. The index maps are computed once.
     """
-    q = np.zeros(model.nq)
-    for k, j in enumerate(model.joints):
-        if j.kind == 'continuous':
-            q[j.idx_q], q[j.idx_q + 1] = math.cos(q_joints[k]), math.sin(q_joints[k])
+
+    def __init__(self, model):
+        self.nq, self.nv = model.nq, model.nv
+        self.floating = bool(model.floating_base)
+        joints = list(model.joints)
+        cont = np.array([j.kind == 'continuous' for j in joints], dtype=bool)
+        self.iq = np.array([j.idx_q for j in joints], dtype=np.intp)
+        self.iv = np.array([j.idx_v for j in joints], dtype=np.intp)
+        self.cont = cont
+        self.any_cont = bool(cont.any())
+        self.lin = ~cont
+
+    def to_q(self, q_joints, q_base=None):
+        """Return Pinocchio ``q`` (nq)."""
+        q = np.zeros(self.nq)
+        qj = np.asarray(q_joints, dtype=float)
+        if self.any_cont:
+            q[self.iq[self.lin]] = qj[self.lin]
+            c = self.iq[self.cont]
+            q[c] = np.cos(qj[self.cont])
+            q[c + 1] = np.sin(qj[self.cont])
         else:
-            q[j.idx_q] = q_joints[k]
-    if model.floating_base:
-        if q_base is None:
-            raise InvalidInput('a floating-base robot needs the base pose')
-        q[:7] = q_base
-    return q
+            q[self.iq] = qj
+        if self.floating:
+            if q_base is None:
+                raise InvalidInput('a floating-base robot needs the base pose')
+            q[:7] = q_base
+        return q
+
+    def to_v(self, v_joints, v_base=None):
+        """Return Pinocchio ``v`` (nv)."""
+        v = np.zeros(self.nv)
+        v[self.iv] = v_joints
+        if self.floating:
+            if v_base is None:
+                raise InvalidInput('a floating-base robot needs the base twist')
+            v[:6] = v_base
+        return v
+
+    def joints_q(self, q):
+        """Return the joint positions of ``q`` (angles for continuous joints)."""
+        out = np.asarray(q, dtype=float)[self.iq]
+        if self.any_cont:
+            c = self.iq[self.cont]
+            out[self.cont] = np.arctan2(q[c + 1], q[c])
+        return out
+
+    def joints_v(self, v):
+        """Return the joint rates of ``v``."""
+        return np.asarray(v, dtype=float)[self.iv]
+
+
+def joints_to_configuration(model, q_joints, q_base=None):
+    """Return Pinocchio ``q`` from joint positions (see :class:`ConfigurationMap`)."""
+    return ConfigurationMap(model).to_q(q_joints, q_base)
 
 
 def joints_to_velocity(model, v_joints, v_base=None):
-    """Return Pinocchio ``v`` (nv) from joint rates (model joint order) and the base twist."""
-    v = np.zeros(model.nv)
-    for k, j in enumerate(model.joints):
-        v[j.idx_v] = v_joints[k]
-    if model.floating_base:
-        if v_base is None:
-            raise InvalidInput('a floating-base robot needs the base twist')
-        v[:6] = v_base
-    return v
+    """Return Pinocchio ``v`` from joint rates and the base twist."""
+    return ConfigurationMap(model).to_v(v_joints, v_base)
 
 
 def configuration_to_joints(model, q):
@@ -245,15 +283,57 @@ def configuration_to_joints(model, q):
 
     Continuous joints give their angle.
     """
-    out = np.empty(len(model.joints))
-    for k, j in enumerate(model.joints):
-        if j.kind == 'continuous':
-            out[k] = math.atan2(q[j.idx_q + 1], q[j.idx_q])
-        else:
-            out[k] = q[j.idx_q]
-    return out
+    return ConfigurationMap(model).joints_q(q)
 
 
 def velocity_to_joints(model, v):
     """Return the joint rates (model joint order) of a Pinocchio ``v``."""
-    return np.asarray([v[j.idx_v] for j in model.joints], dtype=float)
+    return ConfigurationMap(model).joints_v(v)
+
+
+def _all_finite(x):
+    """Return True when every entry of the float array ``x`` is finite (fast path: the sum)."""
+    return math.isfinite(float(x.sum())) or bool(np.all(np.isfinite(x)))
+
+
+class JointStateMatcher:
+    """:func:`joint_state_to_arrays` for a stream of messages, with the name matching cached.
+
+    ``JointStateMatcher(model_joints)(names, positions, velocities, efforts)`` returns and
+    raises exactly what ``joint_state_to_arrays(names, ..., model_joints)`` does; while the
+    ``names`` stay the same as in the previous message, the name matching is not redone
+    (a 1 kHz stream repeats its names).
+    """
+
+    def __init__(self, model_joints):
+        self.model_joints = list(model_joints)
+        self._names = None
+        self._order = None
+
+    def __call__(self, names, positions, velocities, efforts):
+        """Return ``(q, v, tau)`` in model order (``v``/``tau`` None when absent)."""
+        n = len(names)
+        if self._names is None or names != self._names:
+            out = joint_state_to_arrays(names, positions, velocities, efforts,
+                                        self.model_joints)
+            index = {name: i for i, name in enumerate(names)}
+            self._order = np.fromiter((index[j] for j in self.model_joints), dtype=np.intp,
+                                      count=len(self.model_joints))
+            self._names = list(names)
+            return out
+        if (len(positions) != n or len(velocities) not in (0, n)
+                or len(efforts) not in (0, n)):
+            return joint_state_to_arrays(names, positions, velocities, efforts,
+                                         self.model_joints)
+        order = self._order
+        res = []
+        for values in (positions, velocities, efforts):
+            if len(values) == 0:
+                res.append(None)
+                continue
+            arr = np.asarray(values, dtype=float)[order]
+            if not _all_finite(arr):
+                return joint_state_to_arrays(names, positions, velocities, efforts,
+                                             self.model_joints)
+            res.append(arr)
+        return res[0], res[1], res[2]
