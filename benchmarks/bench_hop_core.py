@@ -137,11 +137,33 @@ def write_markdown(rows, path, wall):
 TARGETS = [1e-6, 1e-9]
 
 
+def cpu_at(series, target):
+    """CPU time at error ``target`` on one method's work-precision curve.
+
+    ``series``: (tol, err, cpu) rows.  Log-log interpolation between the two runs whose
+    errors bracket the target (ordered by decreasing tolerance); ``(cpu, True)`` if the
+    loosest run is already below the target (an upper bound); ``None`` if never reached.
+    """
+    pts = sorted(((t, e, c) for t, e, c in series if np.isfinite(e) and e > 0),
+                 key=lambda x: -x[0])
+    if not pts:
+        return None
+    if pts[0][1] <= target:
+        return pts[0][2], True
+    for (_, e0, c0), (_, e1, c1) in zip(pts, pts[1:]):
+        if e0 > target >= e1:
+            w = (np.log(target) - np.log(e0)) / (np.log(e1) - np.log(e0))
+            return float(np.exp(np.log(c0) + w * (np.log(c1) - np.log(c0)))), False
+    return None
+
+
 def summary(rows):
-    """Cheapest run of each method family reaching a target error, per problem."""
-    lines = ['## Summary: cheapest CPU time to reach a target error', '',
-             'For each problem and target, the cheapest run (over the tolerances above) whose '
-             'final-time error is at most the target; HOP = best of its configurations.', '',
+    """CPU time each method family needs for a target error, per problem."""
+    lines = ['## Summary: CPU time to reach a target error', '',
+             'Per method, the CPU time at the target final-time error, interpolated (log-log) '
+             'between the two tolerances whose errors bracket it; "<=" marks an upper bound '
+             '(the loosest tolerance was already more accurate). HOP = best of its '
+             'configurations.', '',
              '| problem | target | HOP best [s] (config) | Radau [s] | BDF [s] | LSODA [s] | '
              'DOP853 [s] | HOP / Radau |', '|---|---|---|---|---|---|---|---|']
     verdict = []
@@ -149,17 +171,20 @@ def summary(rows):
         data = [r for r in rows if r['problem'] == prob and 'baseline' not in r]
         for target in TARGETS:
             best = {}
-            for r in data:
-                if not (np.isfinite(r['err']) and r['err'] <= target):
+            for key in dict.fromkeys((r['method'], r['settings']) for r in data):
+                series = [(r['tol'], r['err'], r['cpu']) for r in data
+                          if (r['method'], r['settings']) == key]
+                res = cpu_at(series, target)
+                if res is None:
                     continue
-                fam = 'HOP' if r['method'] == 'HOP' else r['method'].replace('SciPy ', '')
-                if fam not in best or r['cpu'] < best[fam][0]:
-                    best[fam] = (r['cpu'], r['settings'])
-            cell = {f: (f'{best[f][0]:.3f}' if f in best else 'not reached')
-                    for f in ('HOP', 'Radau', 'BDF', 'LSODA', 'DOP853')}
+                fam = 'HOP' if key[0] == 'HOP' else key[0].replace('SciPy ', '')
+                if fam not in best or res[0] < best[fam][0]:
+                    best[fam] = (res[0], res[1], key[1])
+            cell = {f: (('<=' if best[f][1] else '') + f'{best[f][0]:.3f}' if f in best
+                        else 'not reached') for f in ('HOP', 'Radau', 'BDF', 'LSODA', 'DOP853')}
             ratio = (best['HOP'][0] / best['Radau'][0]) if ('HOP' in best and 'Radau' in best) \
                 else np.nan
-            hop_cfg = f" ({best['HOP'][1]})" if 'HOP' in best else ''
+            hop_cfg = f" ({best['HOP'][2]})" if 'HOP' in best else ''
             lines.append(f"| {prob} | {target:.0e} | {cell['HOP']}{hop_cfg} | {cell['Radau']} | "
                          f"{cell['BDF']} | {cell['LSODA']} | {cell['DOP853']} | "
                          f"{fmt(ratio, '.2f')} |")
@@ -167,16 +192,27 @@ def summary(rows):
                 verdict.append((prob, target, ratio))
     wins = [f'{p} at {t:.0e} ({r:.2f}x)' for p, t, r in verdict if r < 1]
     losses = [f'{p} at {t:.0e} ({r:.2f}x)' for p, t, r in verdict if r >= 1]
+    by_prob = {}
+    for p, t, r in verdict:
+        by_prob.setdefault(p, {})[t] = r
+    narrows = [p for p, d in by_prob.items() if len(d) == len(TARGETS)
+               and d[TARGETS[-1]] < d[TARGETS[0]]]
+    trend = (f'The ratio falls from target {TARGETS[0]:.0e} to {TARGETS[-1]:.0e} in '
+             f'{len(narrows)} of {len(by_prob)} problems ({", ".join(narrows) or "none"}): '
+             'HOP gains at tight tolerances through its high order (p + q = 7 takes far '
+             'fewer steps than Radau, order 5)')
     lines += ['', '**Where HOP wins and loses (computed from this run).** '
               'Against SciPy Radau (Python, same interpreter overheads), HOP needs less CPU '
               'time in: ' + (', '.join(wins) if wins else 'none of the cases') +
-              '; it needs more in: ' + (', '.join(losses) if losses else 'none') + '. '
-              'HOP wins, where it does, at tight tolerances through its high order '
-              '(p + q = 7 takes far fewer steps); it loses at loose tolerances, where each '
+              '; it needs more in: ' + (', '.join(losses) if losses else 'none') + '. ' +
+              trend + '; it loses most at loose tolerances, where each '
               'step costs three Newton solves (step-doubling error estimate) of jet-evaluated '
-              'Taylor residuals in Python. LSODA (compiled Fortran) is the fastest here by a '
-              'wide margin at every tolerance, and explicit DOP853 is only competitive on the '
-              'mildly stiff problems; neither comparison is of the algorithms alone.', '']
+              'Taylor residuals in Python. LSODA (compiled Fortran) is the fastest wherever it '
+              'reaches the target (see the table for where it does not); explicit DOP853 is '
+              'fast on Van der Pol mu = 1e3 over this short interval (mild stiffness), is not '
+              'run on mu = 1e6, and is far slower than the implicit methods on ROBER and HIRES. '
+              'CPU comparisons with compiled codes are not comparisons of the algorithms '
+              'alone.', '']
     return lines
 
 

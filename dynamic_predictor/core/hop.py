@@ -60,6 +60,7 @@ MAX_FACTOR = 5.0  # maximum step-size increase after an accepted step
 NEWTON_FAIL_FACTOR = 0.5  # step-size reduction after a failed Newton solve
 RECOMPUTE_RATE = 1e-3  # re-evaluate the Jacobian when convergence was slower
 INITIAL_INVERSE_MAXITER = 20  # Newton iterations for E(t0, y0, v0, a0) = 0
+STAGNATION_RATE = 0.5  # start procedure: an update not halving the last one is round-off
 
 
 class StepFailure(Exception):
@@ -207,9 +208,15 @@ class HOPSolver:
     status : {'running', 'finished', 'failed'}
     message : str
     nfev, njev, nlu, nnewton, nrejected, nsteps, nfailed : int
-        Residual-model evaluations (without / with sensitivities), LU
-        decompositions, Newton iterations, rejected steps, accepted steps,
-        failed Newton solves.
+        Residual-model evaluations (all / those with sensitivities), LU
+        decompositions, Newton iterations, rejected step attempts, accepted
+        steps, and Newton solves that did not converge (including attempts with
+        a reused factorisation that were then retried with a fresh one).
+    segments : list of HermiteSegment
+        Dense output, one Hermite polynomial per (sub-)step.  For ``g > 0`` the
+        state polynomial has degree ``p - g + q`` only, so between step ends the
+        dense output is of lower order than the step result (Sec. 2.2: the
+        multi-integral method gives up continuity of the derivatives).
     """
 
     def __init__(self, model, t0, y0, t_bound, p=2, q=3, integrals=0, step=None,
@@ -294,6 +301,7 @@ class HOPSolver:
             return _StepData(Y[:1].copy(), V[:1].copy(), h)
         # order 0: E(t0, y0, v0, a0) = 0, Newton on a0 (exact Jacobian E_a)
         lu = None
+        prev = np.inf
         for _ in range(INITIAL_INVERSE_MAXITER):
             E, gens = self._eval(t0, h, (Y, V, A), True)
             lu = lu_factor(gens[2][0], check_finite=False)
@@ -303,8 +311,13 @@ class HOPSolver:
                 raise StepFailure('singular dE/da at t0')
             A[0] += da
             scale = self.atol[n:] + self.rtol * np.abs(A[0]) + EPS
-            if rms_norm(da / scale) < 1e-3 * self.newton_tol or not np.any(da):
+            norm = rms_norm(da / scale)
+            # converged, or stagnating below the tolerance scale: the update is round-off
+            # (E is nearly linear in a, so a second iteration only sees rounding errors).
+            if norm < 1e-3 * self.newton_tol or not np.any(da) or (
+                    norm < 1.0 and norm > STAGNATION_RATE * prev):
                 break
+            prev = norm
         else:
             raise StepFailure('no convergence for a0')
         V[1] = h * A[0]

@@ -99,7 +99,9 @@ def solve_ivp(fun, t_span, y0, p=2, q=3, integrals=0, step=None, rtol=1e-6, atol
     -------
     HOPResult
         ``success`` is false (and the state is not advanced) if a Newton solve
-        failed; ``message`` says why.
+        failed; ``message`` says why.  ``sol`` is the piecewise Hermite
+        polynomial; for ``integrals > 0`` it has degree ``p - g + q`` and is
+        less accurate between step ends than at them.
     """
     y0 = np.atleast_1d(np.asarray(y0, dtype=float))
     t0, tf = map(float, t_span)
