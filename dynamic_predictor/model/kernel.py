@@ -220,15 +220,15 @@ class TaylorKernel:
             else:
                 a_pin = a0.copy()
                 a_pin[0:6] += c
+        # Pinocchio returns views of its data (and, in 4.x, a full symmetric mass matrix)
         dq, dv, da = pin.computeRNEADerivatives(m.pin_model, self._data, q0, v0, a_pin)
-        da = np.triu(da) + np.triu(da, 1).T
+        da = np.array(da)
         if m.floating_base:
             dq, dv = _kernel.freeflyer_frozen(dq, dv, da, self._data.tau, v0, a0)
         else:
             dq, dv = np.array(dq), np.array(dv)
-        idx = np.arange(m.nv)
-        dq[idx, idx] += m.feedback_stiffness
-        dv[idx, idx] += m.feedback_damping
+        dq.flat[:: m.nv + 1] += m.feedback_stiffness
+        dv.flat[:: m.nv + 1] += m.feedback_damping
         return dq, dv, da
 
     @property
