@@ -13,10 +13,12 @@
   Pinocchio's "armature", set in rr_manipulator.yaml). Angles are measured from the horizontal
   in the vertical x-z plane; both joints rotate about -y so that a positive angle raises the
   arm against gravity (0, 0, -g).
-  Parameter values (the 1994 paper does not print them; these are the values of the same
-  authors' RR-manipulator studies, e.g. J. A. T. Machado, A. Azenha, "Position/force fractional
-  control of mechanical manipulators", 1998):
-    m1 = 0.5 kg, m2 = 6.25 kg, r1 = 1.0 m, r2 = 0.8 m, J1 = J2 = 1.0 kg m^2.
+  Parameter values: the 1994 paper prints none ("robot parameters ... similar to those adopted
+  in the previous section", which gives no numbers). We use
+    m1 = 0.5 kg, m2 = 6.25 kg, r1 = 1.0 m, r2 = 0.8 m, J1 = J2 = 1.0 kg m^2,
+  the values the same group used for this RR arm in later studies (e.g. Machado & Azenha on
+  fractional-order control of manipulators, 1998) as we recall them; they could not be checked
+  against a source text here, so treat them as representative, not as the paper's.
   The point masses carry a zero rotational inertia, exactly as in Eq. (6).
 -->
 <robot name="rr_manipulator">
