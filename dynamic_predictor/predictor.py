@@ -172,8 +172,8 @@ class Trajectory:
         q, v, _ = self._model.chart_to_pin(q_centre, x, xd)
         return float(self.t[-1]), q, v
 
-    def at(self, times):
-        """Dense output: ``(q, v)`` with one row per time in ``times`` (1-D)."""
+    def at(self, times, acceleration=False):
+        """Dense output: ``(q, v)`` -- or ``(q, v, a)`` -- with one row per time (1-D)."""
         times = np.atleast_1d(np.asarray(times, dtype=float))
         if times.ndim != 1:
             raise ValueError('times must be a 1-D array')
@@ -184,18 +184,25 @@ class Trajectory:
         model = self._model
         q = np.empty((times.size, model.nq))
         v = np.empty((times.size, model.nv))
+        a = np.full((times.size, model.nv), np.nan)
         if not self._pieces:
             q[:], v[:] = self._q0, self._v0
-            return q, v
+            return (q, v, a) if acceleration else (q, v)
         starts = np.array([p[0] for p in self._pieces])
         which = np.clip(np.searchsorted(starts, times, side='right') - 1, 0, len(starts) - 1)
         n = model.nv
         for i, t in enumerate(times):
             t0, h, coeffs, q_centre = self._pieces[which[i]]
-            tau = min(max((t - t0) / h, 0.0), 1.0)
-            yv = np.polynomial.polynomial.polyval(tau, coeffs)
-            q[i], v[i], _ = model.chart_to_pin(q_centre, yv[:n], yv[n:])
-        return q, v
+            x, xd, xdd = _piece_state(coeffs, h, min(max((t - t0) / h, 0.0), 1.0), n)
+            q[i], v[i], a_i = model.chart_to_pin(q_centre, x, xd,
+                                                 xdd if acceleration else None)
+            if acceleration:
+                a[i] = a_i
+        return (q, v, a) if acceleration else (q, v)
+
+    def applied_torque(self, t, q, v):
+        """Joint torque (nv) the model applies at time ``t`` in state ``(q, v)``."""
+        return self._inputs.applied_torque(t, q, v)
 
 
 def _piece_state(coeffs, h, tau, n):

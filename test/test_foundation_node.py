@@ -49,14 +49,14 @@ def test_node_lifecycle_inputs_and_diagnostics(ros_context):
             pub.publish(msg)
             spin_until(executor, lambda: False, 0.05)   # let each message be delivered
         assert spin_until(
-            executor, lambda: node.counters['joint_states_received'] == 1 + len(bad), 10.0)
-        assert node.counters['joint_states_invalid'] == len(bad)
+            executor, lambda: node.online.counters['joint_states'] == 1 + len(bad), 10.0)
+        assert node.online.counters['invalid_joint_states'] == len(bad)
 
         # Diagnostics carry the counters (published every 0.2 s).
         def counted():
             for arr in diagnostics:
                 values = {kv.key: kv.value for s in arr.status for kv in s.values}
-                if values.get('joint_states_invalid') == str(len(bad)):
+                if values.get('invalid_joint_states') == str(len(bad)):
                     return True
             return False
         assert spin_until(executor, counted, 10.0)
@@ -64,7 +64,7 @@ def test_node_lifecycle_inputs_and_diagnostics(ros_context):
         # An invalid parameter change is refused with a reason; the old value stays.
         result = node.set_parameters([rclpy.parameter.Parameter('diagnostics_period',
                                                                 value=50.0)])[0]
-        assert not result.successful and 'outside' in result.reason
+        assert not result.successful and 'diagnostics_period' in result.reason
         assert node.get_parameter('diagnostics_period').value == 0.2
     finally:
         executor.shutdown()

@@ -1,30 +1,97 @@
 # SPDX-License-Identifier: Apache-2.0
 """The ``dynamic_predictor_node``: the predictor beside a controller.
 
-This is the node's first version (foundation): it loads the robot model from its parameters,
-subscribes to ``joint_states`` (sensor-data QoS, event-driven), validates every message against
-the model (joints matched by name, finite values) and reports on ``/diagnostics``. Predictions,
-commands, feed-forward and the ``~/predict`` service are added on top of this skeleton.
+Every ``joint_states`` message triggers one prediction (event-driven; a 1 kHz rclpy timer does
+not hold its rate on a loaded machine). Messages are handed to a worker thread through a
+one-slot mailbox: if a new one arrives before the previous was predicted, the older is dropped
+and counted. The numerics live in :class:`dynamic_predictor.online.OnlinePredictor`; this
+node only converts messages (:mod:`dynamic_predictor.ros.conversions`), publishes and reports.
+
+Topics (names are parameters; ``~/`` is the node's private namespace):
+
+* in: ``joint_states`` (sensor_msgs/JointState, sensor-data QoS), ``~/command``
+  (trajectory_msgs/JointTrajectory: first point = q_des, v_des, effort = tau_ff; gains from
+  parameters), ``~/joint_command`` (dynamic_predictor_interfaces/JointCommand), ``odom``
+  (nav_msgs/Odometry, floating base: pose of the base in the world frame, twist in the base
+  frame -- REP 105).
+* out: ``~/predicted_joint_states`` (JointState at ``t0 + output_step``),
+  ``~/predicted_trajectory`` (JointTrajectory over the horizon; effort = torque the model
+  applied), ``~/feedforward`` (std_msgs/Float64MultiArray, joint order of the model) when a
+  command with a target is present, ``/diagnostics``.
+* service: ``~/predict`` (dynamic_predictor_interfaces/srv/Predict).
 
 Run: ``dynamic_predictor_node --ros-args --params-file config/dynamic_predictor.yaml``
 (or ``python -m dynamic_predictor.ros.node``).
 """
 
+import dataclasses
+import math
 import sys
+import threading
 
+from builtin_interfaces.msg import Duration
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from dynamic_predictor_interfaces.msg import JointCommand
+from dynamic_predictor_interfaces.srv import Predict
+from nav_msgs.msg import Odometry
+import numpy as np
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.qos import qos_profile_sensor_data
+from rclpy.qos import (HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data)
 from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
+from dynamic_predictor.inputs import CommandSchedule
 from dynamic_predictor.model import RobotModel
-from dynamic_predictor.ros.conversions import InvalidInput, joint_state_to_arrays
+from dynamic_predictor.online import OnlineConfig, OnlinePredictor, TORQUE_SOURCES
+from dynamic_predictor.predictor import Predictor, PredictorConfig
+from dynamic_predictor.ros.conversions import (
+    InvalidInput, joint_command_to_arrays, joint_state_to_arrays, joint_trajectory_to_command,
+    odometry_to_base_state, seconds_to_stamp_fields, stamp_to_seconds)
 
 MIN_DIAGNOSTICS_PERIOD = 0.1   # s; /diagnostics at 1-10 Hz
 MAX_DIAGNOSTICS_PERIOD = 1.0
+
+# name: (default, description, read_only)
+PARAMETERS = {
+    'robot': ('ur5', 'bundled robot config name (config/robots/NAME.yaml), a robot YAML or a '
+              'URDF path', True),
+    'robot_description': ('', 'URDF XML of the robot; when set it is used instead of `robot`',
+                          True),
+    'floating_base': (False, 'add a free-flyer base to a URDF given by robot_description or '
+                      'path', True),
+    'method.p': (2, 'Hermite/Pade order p (>= 0)', False),
+    'method.q': (3, 'free parameters q (>= 1; q = p+1 or p+2 is L-stable)', False),
+    'method.integrals': (2, 'integrations g, 0 <= g <= p (0: multi-derivative, p: '
+                         'multi-integral)', False),
+    'method.step': (0.005, 'step size in seconds (> 0)', False),
+    'horizon': (0.05, 'prediction horizon in seconds', False),
+    'output_step': (0.005, 'seconds between predicted trajectory points (<= horizon)', False),
+    'torque_source': ('auto', f'torque the model applies: one of {TORQUE_SOURCES}', False),
+    'command_timeout': (0.1, 'seconds after which a command is no longer applied', False),
+    'max_future': (1.0, 'joint states stamped more than this many seconds ahead are rejected',
+                   False),
+    'odom_timeout': (0.1, 'maximum age (s) of the base state for a floating-base robot', False),
+    'gains.kp': ([0.0], 'PD position gain per joint for ~/command (one value: all joints; '
+                 '[] or [0.0]: the robot config)', False),
+    'gains.kd': ([0.0], 'PD velocity gain per joint for ~/command (as gains.kp)', False),
+    'publish.predicted_joint_states': (True, 'publish ~/predicted_joint_states', False),
+    'publish.predicted_trajectory': (True, 'publish ~/predicted_trajectory', False),
+    'publish.feedforward': (True, 'compute and publish ~/feedforward for commands', False),
+    'topics.joint_states': ('joint_states', 'joint state input topic', True),
+    'topics.command': ('~/command', 'JointTrajectory command topic', True),
+    'topics.joint_command': ('~/joint_command', 'JointCommand command topic', True),
+    'topics.odom': ('odom', 'base odometry topic (floating base)', True),
+    'qos.depth': (10, 'history depth of the output publishers', True),
+    'qos.reliable_outputs': (True, 'reliable (true) or best-effort output publishers', True),
+    'service.max_horizon': (2.0, 'longest horizon (s) ~/predict serves', False),
+    'service.max_points': (2000, 'most trajectory points ~/predict returns', False),
+    'diagnostics_period': (1.0, f'seconds between /diagnostics messages '
+                           f'[{MIN_DIAGNOSTICS_PERIOD}, {MAX_DIAGNOSTICS_PERIOD}]', False),
+}
 
 
 def load_robot(robot, robot_description, floating_base):
@@ -36,101 +103,444 @@ def load_robot(robot, robot_description, floating_base):
     return RobotModel.from_config(robot)
 
 
+def pin_difference(model, q_a, q_b):
+    """Tangent-space difference of two configurations (``pinocchio.difference``)."""
+    import pinocchio as pin
+    return pin.difference(model.pin_model, q_a, q_b)
+
+
+def _positive(value):
+    return isinstance(value, (int, float)) and math.isfinite(value) and value > 0
+
+
+def trajectory_msg(t0, times, names, q, v, a, tau, frame_id):
+    """JointTrajectory of predicted points (rows of q, v, a, tau) at absolute ``times``."""
+    traj = JointTrajectory()
+    traj.header.stamp.sec, traj.header.stamp.nanosec = seconds_to_stamp_fields(t0)
+    traj.header.frame_id = frame_id
+    traj.joint_names = list(names)
+    for k, t in enumerate(times):
+        point = JointTrajectoryPoint()
+        point.positions = q[k].tolist()
+        point.velocities = v[k].tolist()
+        point.accelerations = a[k].tolist()
+        point.effort = tau[k].tolist()
+        sec, nanosec = seconds_to_stamp_fields(float(t - t0))
+        point.time_from_start = Duration(sec=sec, nanosec=nanosec)
+        traj.points.append(point)
+    return traj
+
+
+class _Mailbox:
+    """One-slot hand-over from the subscription to the worker; counts what it overwrites."""
+
+    def __init__(self):
+        self._cond = threading.Condition()
+        self._item = None
+        self.dropped = 0
+        self.closed = False
+
+    def put(self, item):
+        with self._cond:
+            if self._item is not None:
+                self.dropped += 1
+            self._item = item
+            self._cond.notify()
+
+    def get(self):
+        with self._cond:
+            while self._item is None and not self.closed:
+                self._cond.wait()
+            item, self._item = self._item, None
+            return item
+
+    def close(self):
+        with self._cond:
+            self.closed = True
+            self._cond.notify_all()
+
+
 class DynamicPredictorNode(Node):
-    """Validates joint states against the robot model and publishes diagnostics."""
+    """Predicts joint states and feed-forward torques for every joint-state message."""
 
     def __init__(self, **kwargs):
         super().__init__('dynamic_predictor', **kwargs)
-        self.declare_parameter('robot', 'ur5', ParameterDescriptor(
-            description='bundled robot config name (config/robots/NAME.yaml), a robot YAML or '
-                        'a URDF path', read_only=True))
-        self.declare_parameter('robot_description', '', ParameterDescriptor(
-            description='URDF XML of the robot; when set it is used instead of `robot`',
-            read_only=True))
-        self.declare_parameter('floating_base', False, ParameterDescriptor(
-            description='add a free-flyer base to a URDF given by robot_description or path',
-            read_only=True))
-        self.declare_parameter('diagnostics_period', 1.0, ParameterDescriptor(
-            description=f'seconds between /diagnostics messages '
-                        f'[{MIN_DIAGNOSTICS_PERIOD}, {MAX_DIAGNOSTICS_PERIOD}]'))
-        self.add_on_set_parameters_callback(self._validate_parameters)
-        period = self.get_parameter('diagnostics_period').value
-        check = self._check_period(period)
-        if check:
-            raise ValueError(f'diagnostics_period: {check}')
+        for name, (default, description, read_only) in PARAMETERS.items():
+            self.declare_parameter(name, default, ParameterDescriptor(
+                description=description, read_only=read_only))
+        values = {name: self.get_parameter(name).value for name in PARAMETERS}
+        reason = self._check(values)
+        if reason:
+            raise ValueError(f'invalid parameters: {reason}')
+        self.model = load_robot(values['robot'], values['robot_description'],
+                                values['floating_base'])
+        self._lock = threading.Lock()
+        self._values = values
+        self.online = self._make_online(values)
+        self._service_predictor = Predictor(self.model, self.online.predictor.config)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
 
-        self.model = load_robot(self.get_parameter('robot').value,
-                                self.get_parameter('robot_description').value,
-                                self.get_parameter('floating_base').value)
-        self.counters = {'joint_states_received': 0, 'joint_states_invalid': 0}
-        self.last_error = ''
-        self._sub = self.create_subscription(
-            JointState, 'joint_states', self._on_joint_state, qos_profile_sensor_data)
-        self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        self._diag_timer = self.create_timer(period, self._publish_diagnostics)
+        depth = values['qos.depth']
+        out_qos = QoSProfile(
+            depth=depth, history=HistoryPolicy.KEEP_LAST,
+            reliability=ReliabilityPolicy.RELIABLE if values['qos.reliable_outputs']
+            else ReliabilityPolicy.BEST_EFFORT)
+        self._pub_state = self.create_publisher(JointState, '~/predicted_joint_states', out_qos)
+        self._pub_traj = self.create_publisher(JointTrajectory, '~/predicted_trajectory',
+                                               out_qos)
+        self._pub_ff = self.create_publisher(Float64MultiArray, '~/feedforward', out_qos)
+        self._pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self._sub_js = self.create_subscription(JointState, values['topics.joint_states'],
+                                                self._on_joint_state, qos_profile_sensor_data)
+        self._sub_cmd = self.create_subscription(JointTrajectory, values['topics.command'],
+                                                 self._on_trajectory_command, 10)
+        self._sub_jcmd = self.create_subscription(JointCommand, values['topics.joint_command'],
+                                                  self._on_joint_command, 10)
+        if self.model.floating_base:
+            self._sub_odom = self.create_subscription(Odometry, values['topics.odom'],
+                                                      self._on_odometry, qos_profile_sensor_data)
+        self._srv = self.create_service(Predict, '~/predict', self._on_predict)
+        self._diag_timer = self.create_timer(values['diagnostics_period'],
+                                             self._publish_diagnostics)
+        self._mailbox = _Mailbox()
+        self._worker = threading.Thread(target=self._work, name='dynamic_predictor_worker',
+                                        daemon=True)
+        self._worker.start()
         self.get_logger().info(
             f'robot {self.model.name!r}: nq={self.model.nq} nv={self.model.nv}, '
-            f'{len(self.model.joint_names)} joints; listening on {self._sub.topic_name}')
+            f'{len(self.model.joint_names)} joints, floating_base={self.model.floating_base}; '
+            f'method p={values["method.p"]} q={values["method.q"]} '
+            f'g={values["method.integrals"]} h={values["method.step"]}; '
+            f'listening on {self._sub_js.topic_name}')
 
+    # ------------------------------------------------------------------ parameters
     @staticmethod
-    def _check_period(value):
-        if not isinstance(value, float):
-            return 'must be a float'
-        if not MIN_DIAGNOSTICS_PERIOD <= value <= MAX_DIAGNOSTICS_PERIOD:
-            return f'{value} outside [{MIN_DIAGNOSTICS_PERIOD}, {MAX_DIAGNOSTICS_PERIOD}]'
+    def _check(v):
+        """Return '' if the parameter set is valid, else the reason."""
+        try:
+            PredictorConfig(p=v['method.p'], q=v['method.q'], integrals=v['method.integrals'],
+                            step=v['method.step'])
+            OnlineConfig(horizon=v['horizon'], output_step=v['output_step'],
+                         torque_source=v['torque_source'],
+                         command_timeout=v['command_timeout'], max_future=v['max_future'],
+                         odom_timeout=v['odom_timeout'])
+        except (ValueError, TypeError) as exc:
+            return str(exc)
+        if not MIN_DIAGNOSTICS_PERIOD <= v['diagnostics_period'] <= MAX_DIAGNOSTICS_PERIOD:
+            return (f'diagnostics_period {v["diagnostics_period"]} outside '
+                    f'[{MIN_DIAGNOSTICS_PERIOD}, {MAX_DIAGNOSTICS_PERIOD}]')
+        if not _positive(v['service.max_horizon']) or v['service.max_points'] < 1:
+            return 'service limits must be positive'
+        for key in ('gains.kp', 'gains.kd'):
+            arr = np.asarray(v[key], dtype=float)
+            if not np.all(np.isfinite(arr)) or np.any(arr < 0):
+                return f'{key} must be finite and non-negative'
         return ''
 
-    def _validate_parameters(self, params):
+    def _gains(self, values):
+        n = len(self.model.joint_names)
+        out = []
+        for key, config_value in (('gains.kp', self.model.kp), ('gains.kd', self.model.kd)):
+            arr = np.asarray(values[key], dtype=float)
+            cfg = config_value[[j.idx_v for j in self.model.joints]]
+            if arr.size == 0 or (arr.size == 1 and arr[0] == 0.0):
+                out.append(cfg.copy())
+            elif arr.size in (1, n):
+                out.append(np.broadcast_to(arr, (n,)).copy())
+            else:
+                raise ValueError(f'{key}: {arr.size} values for {n} joints')
+        return out
+
+    def _make_online(self, v):
+        pcfg = PredictorConfig(p=v['method.p'], q=v['method.q'],
+                               integrals=v['method.integrals'], step=v['method.step'])
+        ocfg = OnlineConfig(horizon=v['horizon'], output_step=v['output_step'],
+                            torque_source=v['torque_source'],
+                            command_timeout=v['command_timeout'], max_future=v['max_future'],
+                            odom_timeout=v['odom_timeout'],
+                            feedforward=v['publish.feedforward'])
+        self._kp, self._kd = self._gains(v)
+        online = OnlinePredictor(self.model, pcfg, ocfg)
+        old = getattr(self, 'online', None)
+        if old is not None:   # keep counters and the latest inputs across a reconfiguration
+            online.counters = old.counters
+            online._command, online._odom = old._command, old._odom
+            online._last_stamp = old._last_stamp
+        return online
+
+    def _on_set_parameters(self, params):
+        values = dict(self._values)
         for p in params:
-            if p.name == 'diagnostics_period':
-                reason = self._check_period(p.value)
-                if reason:
-                    return SetParametersResult(successful=False, reason=reason)
-                self._diag_timer.timer_period_ns = int(p.value * 1e9)
-                self._diag_timer.reset()
+            values[p.name] = p.value
+        reason = self._check(values)
+        if not reason:
+            try:
+                self._gains(values)
+            except ValueError as exc:
+                reason = str(exc)
+        if reason:
+            return SetParametersResult(successful=False, reason=reason)
+        with self._lock:
+            self._values = values
+            self.online = self._make_online(values)
+            self._service_predictor = Predictor(self.model, self.online.predictor.config)
+        if any(p.name == 'diagnostics_period' for p in params):
+            self._diag_timer.timer_period_ns = int(values['diagnostics_period'] * 1e9)
+            self._diag_timer.reset()
         return SetParametersResult(successful=True)
 
-    def _on_joint_state(self, msg):
-        self.counters['joint_states_received'] += 1
-        try:
-            joint_state_to_arrays(msg.name, msg.position, msg.velocity, msg.effort,
-                                  self.model.joint_names)
-        except InvalidInput as err:
-            self.counters['joint_states_invalid'] += 1
-            self.last_error = f'joint_states: {err}'
-            self.get_logger().warn(self.last_error, throttle_duration_sec=1.0)
+    # ------------------------------------------------------------------ inputs
+    def _log_error(self):
+        self.get_logger().warn(self.online.last_error, throttle_duration_sec=1.0)
 
+    def _on_joint_state(self, msg):
+        self._mailbox.put(msg)
+
+    def _on_trajectory_command(self, msg):
+        with self._lock:
+            try:
+                arrays = joint_trajectory_to_command(msg.joint_names, msg.points,
+                                                     self.model.joint_names, self._kp, self._kd)
+            except InvalidInput as exc:
+                self.online.invalid_command(str(exc))
+                self._log_error()
+                return
+            if not self.online.set_command(self._stamp(msg.header.stamp), *arrays):
+                self._log_error()
+
+    def _on_joint_command(self, msg):
+        with self._lock:
+            try:
+                arrays = joint_command_to_arrays(msg.name, msg.position, msg.velocity, msg.kp,
+                                                 msg.kd, msg.effort_ff, self.model.joint_names)
+            except InvalidInput as exc:
+                self.online.invalid_command(str(exc))
+                self._log_error()
+                return
+            if not self.online.set_command(self._stamp(msg.header.stamp), *arrays):
+                self._log_error()
+
+    def _on_odometry(self, msg):
+        o = msg.pose.pose.orientation
+        raw_norm = math.sqrt(o.x * o.x + o.y * o.y + o.z * o.z + o.w * o.w)
+        with self._lock:
+            try:
+                q_base, v_base = odometry_to_base_state(msg.pose.pose.position, o,
+                                                        msg.twist.twist.linear,
+                                                        msg.twist.twist.angular)
+            except InvalidInput as exc:
+                self.online.invalid_odometry(str(exc))
+                self._log_error()
+                return
+            if not self.online.set_odometry(stamp_to_seconds(msg.header.stamp), q_base,
+                                            v_base, raw_quaternion_norm=raw_norm):
+                self._log_error()
+
+    def _stamp(self, stamp):
+        """Message stamp in seconds; a zero stamp means 'now'."""
+        t = stamp_to_seconds(stamp)
+        return t if t > 0.0 else self.get_clock().now().nanoseconds * 1e-9
+
+    # ------------------------------------------------------------------ prediction
+    def _work(self):
+        while True:
+            msg = self._mailbox.get()
+            if msg is None:
+                return
+            try:
+                self._predict_and_publish(msg)
+            except Exception as exc:   # never let the worker die: count and report
+                with self._lock:
+                    self.online._fail('failed_predictions', f'internal error: {exc!r}')
+                self._log_error()
+
+    def _predict_and_publish(self, msg):
+        with self._lock:
+            self.online.counters['dropped_joint_states'] = self._mailbox.dropped
+            try:
+                qj, vj, eff = joint_state_to_arrays(msg.name, msg.position, msg.velocity,
+                                                    msg.effort, self.model.joint_names)
+            except InvalidInput as exc:
+                self.online.invalid_joint_state(f'joint_states: {exc}')
+                self._log_error()
+                return
+            now = self.get_clock().now().nanoseconds * 1e-9
+            result = self.online.step(self._stamp(msg.header.stamp), qj, vj, eff, now=now)
+            if result is None:
+                self._log_error()
+                return
+            publish = dict(self._values)
+        names = list(self.model.joint_names)
+        if publish['publish.predicted_joint_states']:
+            out = JointState()
+            out.header.stamp.sec, out.header.stamp.nanosec = seconds_to_stamp_fields(
+                float(result.times[0]))
+            out.header.frame_id = msg.header.frame_id
+            out.name = names
+            out.position = result.joint_q[0].tolist()
+            out.velocity = result.joint_v[0].tolist()
+            out.effort = result.joint_tau[0].tolist()
+            self._pub_state.publish(out)
+        if publish['publish.predicted_trajectory']:
+            self._pub_traj.publish(trajectory_msg(
+                result.t0, result.times, names, result.joint_q, result.joint_v, result.joint_a,
+                result.joint_tau, msg.header.frame_id))
+        if result.feedforward is not None and publish['publish.feedforward']:
+            ff = Float64MultiArray()
+            ff.layout.dim = [MultiArrayDimension(label='joints', size=len(names),
+                                                 stride=len(names))]
+            ff.data = [float(x) for x in result.feedforward]
+            self._pub_ff.publish(ff)
+
+    # ------------------------------------------------------------------ service
+    def _on_predict(self, request, response):
+        with self._lock:
+            values = dict(self._values)
+            predictor = self._service_predictor
+            kp, kd = self._kp, self._kd
+        try:
+            response = self._serve(request, response, values, predictor, kp, kd)
+        except InvalidInput as exc:
+            response.success = False
+            response.message = f'invalid request: {exc}'
+        except ValueError as exc:
+            response.success = False
+            response.message = f'refused: {exc}'
+        if not response.success:
+            self.get_logger().warn(f'~/predict: {response.message}',
+                                   throttle_duration_sec=1.0)
+        return response
+
+    def _serve(self, request, response, values, predictor, kp, kd):
+        horizon = float(request.horizon)
+        step = float(request.step) if request.step > 0 else values['output_step']
+        if not _positive(horizon) or horizon > values['service.max_horizon']:
+            raise ValueError(f'horizon {horizon} not in (0, {values["service.max_horizon"]}]')
+        n_points = int(math.ceil(horizon / step - 1e-9))
+        if n_points > values['service.max_points']:
+            raise ValueError(f'{n_points} points requested, limit '
+                             f'{values["service.max_points"]}')
+        js = request.initial_state
+        qj, vj, _ = joint_state_to_arrays(js.name, js.position, js.velocity, js.effort,
+                                          self.model.joint_names)
+        vj = np.zeros_like(qj) if vj is None else vj
+        t0 = stamp_to_seconds(js.header.stamp)
+        online = OnlinePredictor(self.model, predictor.config, OnlineConfig(
+            horizon=horizon, output_step=step))
+        if self.model.floating_base:
+            b = request.initial_base_state
+            q_base, v_base = odometry_to_base_state(b.pose.pose.position, b.pose.pose.orientation,
+                                                    b.twist.twist.linear, b.twist.twist.angular)
+            online.set_odometry(t0, q_base, v_base)
+        q, v, err = online.configuration(t0, qj, vj)
+        if q is None:
+            raise InvalidInput(err)
+        command = None
+        cmd = request.command
+        if cmd.points:
+            times, rows = [], []
+            for point in cmd.points:
+                sub = JointTrajectory(joint_names=cmd.joint_names, points=[point])
+                rows.append(joint_trajectory_to_command(sub.joint_names, sub.points,
+                                                        self.model.joint_names, kp, kd))
+                times.append(t0 + stamp_to_seconds(point.time_from_start))
+            command = CommandSchedule(times, *[np.array([r[i] for r in rows]) for i in range(5)])
+        # Prediction at the configured step and at half of it: the half-step one is returned,
+        # their difference is the per-point error estimate (conservative for the result).
+        half = Predictor(self.model, dataclasses.replace(
+            predictor.config, step=None if predictor.config.step is None
+            else 0.5 * predictor.config.step))
+        trajs = [pr.predict(q, v, horizon, t0=t0, command=command) for pr in (predictor, half)]
+        failed = [tr for tr in trajs if not tr.success]
+        if failed:
+            response.success = False
+            response.message = f'prediction failed: {failed[0].message}'
+            return response
+        traj = trajs[1]
+        times = t0 + step * np.arange(1, n_points + 1)
+        times[-1] = min(times[-1], traj.t_end, trajs[0].t_end)
+        q_out, v_out, a_out = traj.at(times, acceleration=True)
+        q_coarse, v_coarse = trajs[0].at(times)
+        if not (np.all(np.isfinite(q_out)) and np.all(np.isfinite(v_out))):
+            response.success = False
+            response.message = 'prediction produced non-finite values'
+            return response
+        tau = np.array([traj.applied_torque(t, a, b) for t, a, b in zip(times, q_out, v_out)])
+        iv = online.iv
+        response.trajectory = trajectory_msg(t0, times, self.model.joint_names,
+                                             online.joint_positions(q_out), v_out[:, iv],
+                                             a_out[:, iv], tau[:, iv], js.header.frame_id)
+        if self.model.floating_base:
+            for k, t in enumerate(times):
+                odom = Odometry()
+                odom.header.stamp.sec, odom.header.stamp.nanosec = seconds_to_stamp_fields(t)
+                odom.header.frame_id = request.initial_base_state.header.frame_id
+                odom.child_frame_id = request.initial_base_state.child_frame_id
+                p, o = odom.pose.pose.position, odom.pose.pose.orientation
+                p.x, p.y, p.z = (float(x) for x in q_out[k, :3])
+                o.x, o.y, o.z, o.w = (float(x) for x in q_out[k, 3:7])
+                lin, ang = odom.twist.twist.linear, odom.twist.twist.angular
+                lin.x, lin.y, lin.z = (float(x) for x in v_out[k, :3])
+                ang.x, ang.y, ang.z = (float(x) for x in v_out[k, 3:6])
+                response.base_trajectory.append(odom)
+        diff = np.array([np.abs(pin_difference(self.model, a, b)).max()
+                         for a, b in zip(q_coarse, q_out)])
+        response.error_estimate = [float(x) for x in np.maximum(
+            diff, np.abs(v_coarse - v_out).max(axis=1))]
+        response.success = True
+        response.message = (f'{traj.info["steps"]} steps, {traj.info["newton_iterations"]} '
+                            f'Newton iterations, {traj.info["solve_time"] * 1e3:.2f} ms')
+        return response
+
+    # ------------------------------------------------------------------ diagnostics
     def _publish_diagnostics(self):
+        with self._lock:
+            self.online.counters['dropped_joint_states'] = self._mailbox.dropped
+            stats = self.online.statistics()
+            last_error = self.online.last_error
         status = DiagnosticStatus()
-        status.name = f'{self.get_name()}: inputs'
+        status.name = f'{self.get_name()}: prediction'
         status.hardware_id = self.model.name
-        invalid = self.counters['joint_states_invalid']
-        status.level = DiagnosticStatus.WARN if invalid else DiagnosticStatus.OK
-        status.message = self.last_error or 'ok'
-        status.values = [KeyValue(key=k, value=str(v)) for k, v in self.counters.items()]
+        bad = sum(stats[k] for k in stats if k.startswith(('invalid', 'failed', 'stale',
+                                                            'missing', 'non_finite', 'stamp_',
+                                                            'dropped', 'feedforward_f')))
+        status.level = DiagnosticStatus.WARN if bad else DiagnosticStatus.OK
+        status.message = last_error or 'ok'
+        status.values = [KeyValue(key=k, value=f'{v:.6g}' if isinstance(v, float) else str(v))
+                         for k, v in stats.items()]
         msg = DiagnosticArray()
         msg.header.stamp = self.get_clock().now().to_msg()
         msg.status = [status]
-        self._diag_pub.publish(msg)
+        self._pub_diag.publish(msg)
+
+    def destroy_node(self):
+        """Stop the worker thread, then destroy the node."""
+        self._mailbox.close()
+        if self._worker.is_alive():
+            self._worker.join(timeout=5.0)
+        super().destroy_node()
 
 
 def main(args=None):
-    """Entry point of ``dynamic_predictor_node``."""
+    """Entry point of ``dynamic_predictor_node``; returns the exit status."""
     rclpy.init(args=args)
     node = None
+    status = 0
     try:
         node = DynamicPredictorNode()
-        rclpy.spin(node)
+        executor = rclpy.executors.SingleThreadedExecutor()
+        executor.add_node(node)
+        executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except Exception as err:  # start-up errors: clear message, non-zero exit status
+    except Exception as err:   # start-up errors: clear message, non-zero exit status
         print(f'dynamic_predictor_node: error: {err}', file=sys.stderr)
-        return 1
+        status = 1
     finally:
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
-    return 0
+    return status
 
 
 if __name__ == '__main__':

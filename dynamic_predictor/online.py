@@ -1,0 +1,287 @@
+# SPDX-License-Identifier: Apache-2.0
+"""The predictor beside a controller, without ROS: validation, torque source, counters.
+
+:class:`OnlinePredictor` is what the ROS node runs for every joint-state message, written as
+plain Python on arrays so that it is testable without DDS and reusable by other front ends.
+For each measured state it
+
+1. validates the input (finite, time stamps moving forward and not far in the future, a
+   valid base state for a floating base),
+2. picks the torque the model applies (``torque_source``): ``command`` -- the actuator model
+   driven by the latest valid command (held over the horizon); ``effort`` -- the joint
+   efforts of the latest joint state held constant (real robots log measured or estimated
+   torque there); ``zero``; ``auto`` -- command if a valid one is present, else effort if
+   the message carries it, else zero,
+3. predicts over the horizon and, when a command with a target is present, computes the
+   feed-forward torque that reaches the target one step ahead,
+4. returns the result, or ``None`` with the reason in :attr:`last_error`; counters in
+   :attr:`counters` say what happened. A failed or non-finite prediction is never returned.
+"""
+
+from dataclasses import dataclass, field
+import math
+import time
+
+import numpy as np
+
+from dynamic_predictor.inputs import CommandSchedule, TorqueSchedule
+from dynamic_predictor.predictor import Predictor, PredictorConfig
+
+TORQUE_SOURCES = ('auto', 'command', 'effort', 'zero')
+QUATERNION_NORM_TOL = 1e-3   # |q| of an odometry quaternion must be within this of 1
+SOLVE_TIME_WINDOW = 1000     # predictions kept for solve-time statistics
+
+
+@dataclass
+class OnlineConfig:
+    """Settings of the online predictor (validated on construction).
+
+    ``horizon`` and ``output_step`` in seconds (output points at ``t0 + k output_step``);
+    ``command_timeout``: a command older than this (relative to the state's stamp) is not
+    used; ``max_future``: states stamped further than this ahead of the receiver's clock are
+    rejected; ``odom_timeout``: the base state may be at most this old for a floating base.
+    """
+
+    horizon: float = 0.05
+    output_step: float = 0.005
+    torque_source: str = 'auto'
+    command_timeout: float = 0.1
+    max_future: float = 1.0
+    odom_timeout: float = 0.1
+    feedforward: bool = True
+
+    def __post_init__(self):
+        for name in ('horizon', 'output_step', 'command_timeout', 'max_future', 'odom_timeout'):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ValueError(f'{name} must be a positive number, got {value!r}')
+        if self.output_step > self.horizon:
+            raise ValueError('output_step must not exceed the horizon')
+        if self.torque_source not in TORQUE_SOURCES:
+            raise ValueError(f'torque_source must be one of {TORQUE_SOURCES}')
+
+
+@dataclass
+class OnlineResult:
+    """One prediction: output points and what produced them."""
+
+    t0: float
+    times: np.ndarray          # (m,) absolute times of the output points
+    q: np.ndarray              # (m, nq) Pinocchio positions
+    v: np.ndarray              # (m, nv)
+    a: np.ndarray              # (m, nv) accelerations at the output points
+    tau: np.ndarray            # (m, nv) joint torque the model applied
+    joint_q: np.ndarray        # (m, n_joints) in model.joint_names order
+    joint_v: np.ndarray
+    joint_a: np.ndarray
+    joint_tau: np.ndarray
+    source: str                # torque source used
+    feedforward: np.ndarray | None
+    solve_time: float
+    info: dict = field(default_factory=dict)
+
+
+class OnlinePredictor:
+    """Turn measured states and commands into predictions (see the module docstring)."""
+
+    def __init__(self, model, predictor_config=None, config=None):
+        self.model = model
+        self.config = config or OnlineConfig()
+        self.predictor = Predictor(model, predictor_config or PredictorConfig())
+        self.iq = np.array([j.idx_q for j in model.joints], dtype=int)
+        self.iv = np.array([j.idx_v for j in model.joints], dtype=int)
+        self._cont = np.array([j.kind == 'continuous' for j in model.joints], dtype=bool)
+        self.counters = dict.fromkeys((
+            'joint_states', 'invalid_joint_states', 'stamp_backwards', 'stamp_future',
+            'commands', 'invalid_commands', 'stale_commands', 'odometry', 'invalid_odometry',
+            'missing_odometry', 'predictions', 'failed_predictions', 'non_finite_predictions',
+            'feedforward_failures', 'dropped_joint_states'), 0)
+        self.last_error = ''
+        self._last_stamp = -math.inf
+        self._command = None        # (stamp, q_des, v_des, tau_ff, kp, kd) in joint order
+        self._odom = None           # (stamp, q_base, v_base)
+        self._solve_times = []
+        self._newton = 0
+        self._rejected = 0
+
+    # ------------------------------------------------------------------ inputs
+    def _fail(self, counter, message):
+        self.counters[counter] += 1
+        self.last_error = message
+        return None
+
+    def set_command(self, stamp, q_des, v_des, tau_ff, kp, kd):
+        """Store a validated command (arrays in ``model.joint_names`` order)."""
+        self.counters['commands'] += 1
+        arrays = [np.asarray(x, dtype=float) for x in (q_des, v_des, tau_ff, kp, kd)]
+        n = len(self.iv)
+        if any(a.shape != (n,) for a in arrays) or not all(np.all(np.isfinite(a))
+                                                          for a in arrays):
+            return self._fail('invalid_commands', 'command: wrong lengths or non-finite values')
+        if not math.isfinite(stamp):
+            return self._fail('invalid_commands', 'command: non-finite stamp')
+        self._command = (float(stamp), *arrays)
+        return True
+
+    def invalid_command(self, message):
+        """Count a command rejected by the message layer."""
+        self.counters['commands'] += 1
+        return self._fail('invalid_commands', message)
+
+    def set_odometry(self, stamp, q_base, v_base, raw_quaternion_norm=1.0):
+        """Store the base state (Pinocchio free-flyer q (7) and v (6), base frame)."""
+        self.counters['odometry'] += 1
+        q_base = np.asarray(q_base, dtype=float)
+        v_base = np.asarray(v_base, dtype=float)
+        if not (np.all(np.isfinite(q_base)) and np.all(np.isfinite(v_base))):
+            return self._fail('invalid_odometry', 'odometry: non-finite pose or twist')
+        if not abs(raw_quaternion_norm - 1.0) <= QUATERNION_NORM_TOL:
+            return self._fail('invalid_odometry',
+                              f'odometry: quaternion norm {raw_quaternion_norm:.6g} is not 1')
+        self._odom = (float(stamp), q_base, v_base)
+        return True
+
+    def invalid_odometry(self, message):
+        """Count an odometry message rejected by the message layer."""
+        self.counters['odometry'] += 1
+        return self._fail('invalid_odometry', message)
+
+    def invalid_joint_state(self, message):
+        """Count a joint state rejected by the message layer."""
+        self.counters['joint_states'] += 1
+        return self._fail('invalid_joint_states', message)
+
+    # ------------------------------------------------------------------ state
+    def configuration(self, stamp, q_joints, v_joints):
+        """Pinocchio ``(q, v, '')`` from joint arrays (+ the stored base state), or a reason."""
+        m = self.model
+        q = np.zeros(m.nq)
+        v = np.zeros(m.nv)
+        lin = ~self._cont
+        q[self.iq[lin]] = q_joints[lin]
+        if self._cont.any():
+            c = self.iq[self._cont]
+            q[c], q[c + 1] = np.cos(q_joints[self._cont]), np.sin(q_joints[self._cont])
+        v[self.iv] = v_joints
+        if m.floating_base:
+            if self._odom is None:
+                return None, None, 'no odometry received (floating-base robot)'
+            t_odom, q_base, v_base = self._odom
+            if abs(stamp - t_odom) > self.config.odom_timeout:
+                return None, None, f'odometry is {stamp - t_odom:.3f} s from the joint state'
+            q[:7], v[:6] = q_base, v_base
+        return q, v, ''
+
+    def _torque_source(self, stamp, effort):
+        cfg = self.config
+        cmd = self._command
+        fresh = cmd is not None and 0.0 <= stamp - cmd[0] <= cfg.command_timeout
+        if cmd is not None and not fresh and cfg.torque_source in ('auto', 'command'):
+            self.counters['stale_commands'] += 1
+        if cfg.torque_source in ('auto', 'command') and fresh:
+            return 'command', cmd
+        if cfg.torque_source == 'command':
+            return 'zero', None
+        if cfg.torque_source in ('auto', 'effort') and effort is not None:
+            return 'effort', effort
+        return 'zero', None
+
+    # ------------------------------------------------------------------ prediction
+    def step(self, stamp, q_joints, v_joints, effort=None, now=None):
+        """Predict from one measured state (arrays in ``model.joint_names`` order).
+
+        ``stamp``: the state's time stamp (s); ``now``: the receiver's clock (s), for the
+        future-stamp check (defaults to ``stamp``). Returns :class:`OnlineResult` or None.
+        """
+        cfg = self.config
+        self.counters['joint_states'] += 1
+        now = stamp if now is None else now
+        q_joints = np.asarray(q_joints, dtype=float)
+        v_joints = np.zeros_like(q_joints) if v_joints is None else np.asarray(v_joints, float)
+        if not (np.all(np.isfinite(q_joints)) and np.all(np.isfinite(v_joints))) or (
+                effort is not None and not np.all(np.isfinite(effort))):
+            return self._fail('invalid_joint_states', 'joint state: non-finite values')
+        if not math.isfinite(stamp):
+            return self._fail('invalid_joint_states', 'joint state: non-finite stamp')
+        if stamp < self._last_stamp:
+            return self._fail('stamp_backwards',
+                              f'joint state stamp {stamp:.6f} before the last one '
+                              f'{self._last_stamp:.6f}')
+        if stamp > now + cfg.max_future:
+            return self._fail('stamp_future',
+                              f'joint state stamp {stamp - now:.3f} s in the future')
+        q, v, err = self.configuration(stamp, q_joints, v_joints)
+        if q is None:
+            return self._fail('missing_odometry', err)
+        self._last_stamp = stamp
+        source, data = self._torque_source(stamp, effort)
+        torque = command = None
+        if source == 'command':
+            _, q_des, v_des, tau_ff, kp, kd = data
+            command = CommandSchedule.hold(q_des, v_des, tau_ff, kp, kd, t0=stamp)
+        elif source == 'effort':
+            full = np.zeros(self.model.nv)
+            full[self.iv] = data
+            torque = TorqueSchedule.constant(full, t0=stamp)
+        start = time.perf_counter()
+        try:
+            traj = self.predictor.predict(q, v, cfg.horizon, t0=stamp, torque=torque,
+                                          command=command)
+        except (ValueError, np.linalg.LinAlgError) as exc:
+            return self._fail('failed_predictions', f'prediction: {exc}')
+        if not traj.success:
+            return self._fail('failed_predictions', f'prediction failed: {traj.message}')
+        n_out = int(round(cfg.horizon / cfg.output_step))
+        times = stamp + cfg.output_step * np.arange(1, n_out + 1)
+        times[-1] = min(times[-1], traj.t_end)
+        q_out, v_out, a_out = traj.at(times, acceleration=True)
+        tau_out = np.array([traj.applied_torque(t, qq, vv)
+                            for t, qq, vv in zip(times, q_out, v_out)])
+        ff = None
+        if source == 'command' and cfg.feedforward:
+            ff = self._feedforward(q, v, data, stamp)
+        elapsed = time.perf_counter() - start
+        outputs = (q_out, v_out, a_out, tau_out) + (() if ff is None else (ff,))
+        if not all(np.all(np.isfinite(x)) for x in outputs):
+            return self._fail('non_finite_predictions', 'prediction produced non-finite values')
+        self.counters['predictions'] += 1
+        self._solve_times.append(elapsed)
+        del self._solve_times[:-SOLVE_TIME_WINDOW]
+        self._newton += traj.info['newton_iterations']
+        self._rejected += traj.info['rejected_steps']
+        return OnlineResult(
+            t0=stamp, times=times, q=q_out, v=v_out, a=a_out, tau=tau_out,
+            joint_q=self.joint_positions(q_out), joint_v=v_out[:, self.iv],
+            joint_a=a_out[:, self.iv], joint_tau=tau_out[:, self.iv], source=source,
+            feedforward=ff, solve_time=elapsed, info=traj.info)
+
+    def joint_positions(self, q):
+        """Joint positions of the rows of ``q`` (model joint order; continuous: angles)."""
+        out = q[:, self.iq].copy()
+        if self._cont.any():
+            c = self.iq[self._cont]
+            out[:, self._cont] = np.arctan2(q[:, c + 1], q[:, c])
+        return out
+
+    def _feedforward(self, q, v, cmd, stamp):
+        """Feed-forward on top of the PD command reaching (q_des, v_des) one step ahead."""
+        _, q_des, v_des, _, kp, kd = cmd
+        pd_only = CommandSchedule.hold(q_des, v_des, np.zeros_like(q_des), kp, kd, t0=stamp)
+        ff = self.predictor.feedforward(q, v, q_des, v_des, self.config.output_step,
+                                        t0=stamp, command=pd_only)
+        if not ff.success:
+            self._fail('feedforward_failures', f'feed-forward: {ff.message}')
+            return None
+        return ff.tau0
+
+    # ------------------------------------------------------------------ statistics
+    def statistics(self):
+        """Solve-time statistics (s) over the last predictions and work totals."""
+        st = np.array(self._solve_times)
+        out = dict(self.counters)
+        if st.size:
+            out.update(solve_time_mean=float(st.mean()), solve_time_p50=float(np.median(st)),
+                       solve_time_p99=float(np.quantile(st, 0.99)),
+                       solve_time_max=float(st.max()))
+        out.update(newton_iterations=self._newton, rejected_steps=self._rejected)
+        return out

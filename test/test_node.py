@@ -1,0 +1,409 @@
+# SPDX-License-Identifier: Apache-2.0
+"""The ROS node in its own process, talked to over real Fast DDS (own domain, localhost only)."""
+
+import math
+import os
+import signal
+import subprocess
+import textwrap
+import time
+
+import numpy as np
+import pytest
+
+from conftest import child_env, PYTHON, ROOT
+
+STARTUP_TIMEOUT = 60.0   # s: imports + model load + kernel, a few seconds here
+DISCOVERY_TIMEOUT = 20.0  # s: discovery takes 1.5-2.3 s here (ros2-wheels.md)
+
+
+def stamp(t):
+    from builtin_interfaces.msg import Time
+    sec = math.floor(t)
+    return Time(sec=int(sec), nanosec=int(round((t - sec) * 1e9)))
+
+
+def secs(s):
+    return s.sec + 1e-9 * s.nanosec
+
+
+class NodeProcess:
+    """``python -m dynamic_predictor.ros.node`` with a params file, on the test's domain."""
+
+    def __init__(self, tmp_path, domain, params):
+        lines = ['/**:', '  ros__parameters:']
+        for key, value in params.items():
+            lines.append(f'    {key}: {value!r}' if not isinstance(value, bool)
+                         else f'    {key}: {str(value).lower()}')
+        self.params_file = tmp_path / 'params.yaml'
+        self.params_file.write_text('\n'.join(lines) + '\n')
+        self.log = tmp_path / 'node.log'
+        self._log = open(self.log, 'w')
+        self.proc = subprocess.Popen(
+            [PYTHON, '-m', 'dynamic_predictor.ros.node', '--ros-args', '--params-file',
+             str(self.params_file)],
+            cwd=ROOT, env=child_env(domain), stdout=self._log, stderr=subprocess.STDOUT)
+
+    def wait_ready(self):
+        deadline = time.monotonic() + STARTUP_TIMEOUT
+        while time.monotonic() < deadline:
+            if 'listening on' in self.log.read_text():
+                return
+            if self.proc.poll() is not None:
+                raise AssertionError(f'node exited: {self.log.read_text()}')
+            time.sleep(0.1)
+        raise AssertionError(f'node not ready: {self.log.read_text()}')
+
+    def stop(self):
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self._log.close()
+        return self.proc.returncode
+
+
+class Peer:
+    """The test's side: publishers and recording subscriptions on the node's topics."""
+
+    def __init__(self, context, node_name='dynamic_predictor'):
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from dynamic_predictor_interfaces.msg import JointCommand
+        from nav_msgs.msg import Odometry
+        from rclpy.qos import qos_profile_sensor_data
+        from sensor_msgs.msg import JointState
+        from std_msgs.msg import Float64MultiArray
+        from trajectory_msgs.msg import JointTrajectory
+        self.node = rclpy.create_node('test_peer', context=context)
+        self.executor = rclpy.executors.SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.node)
+        ns = f'/{node_name}'
+        self.js = self.node.create_publisher(JointState, 'joint_states', qos_profile_sensor_data)
+        self.cmd = self.node.create_publisher(JointTrajectory, f'{ns}/command', 10)
+        self.jcmd = self.node.create_publisher(JointCommand, f'{ns}/joint_command', 10)
+        self.odom = self.node.create_publisher(Odometry, 'odom', qos_profile_sensor_data)
+        self.got = {'state': [], 'traj': [], 'ff': [], 'diag': []}
+        self.node.create_subscription(JointState, f'{ns}/predicted_joint_states',
+                                      self.got['state'].append, 100)
+        self.node.create_subscription(JointTrajectory, f'{ns}/predicted_trajectory',
+                                      self.got['traj'].append, 100)
+        self.node.create_subscription(Float64MultiArray, f'{ns}/feedforward',
+                                      self.got['ff'].append, 100)
+        self.node.create_subscription(DiagnosticArray, '/diagnostics',
+                                      self.got['diag'].append, 100)
+
+    def spin(self, seconds):
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.02)
+
+    def spin_until(self, predicate, timeout):
+        deadline = time.monotonic() + timeout
+        while not predicate() and time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.02)
+        return predicate()
+
+    def wait_connected(self, floating=False):
+        pubs = [self.js, self.cmd, self.jcmd] + ([self.odom] if floating else [])
+        assert self.spin_until(lambda: all(p.get_subscription_count() > 0 for p in pubs),
+                               DISCOVERY_TIMEOUT), 'node subscriptions not discovered'
+        assert self.spin_until(lambda: len(self.got['diag']) > 0, DISCOVERY_TIMEOUT)
+
+    def counters(self):
+        """Latest diagnostics key/values of the node."""
+        if not self.got['diag']:
+            return {}
+        return {kv.key: kv.value for s in self.got['diag'][-1].status for kv in s.values}
+
+    def wait_counter(self, key, value, timeout=10.0):
+        ok = self.spin_until(lambda: self.counters().get(key) == str(value), timeout)
+        assert ok, f'{key} = {self.counters().get(key)} (want {value}); {self.counters()}'
+
+    def close(self):
+        self.executor.shutdown()
+        self.node.destroy_node()
+
+
+@pytest.fixture
+def ur5_node(tmp_path, ros_context, ros_domain_id):
+    node = NodeProcess(tmp_path, ros_domain_id, {
+        'robot': 'ur5', 'horizon': 0.02, 'output_step': 0.005, 'method.step': 0.005,
+        'method.p': 2, 'method.q': 3, 'method.integrals': 2, 'torque_source': 'auto',
+        'command_timeout': 0.05, 'diagnostics_period': 0.1, 'service.max_horizon': 0.5})
+    node.wait_ready()
+    peer = Peer(ros_context)
+    peer.wait_connected()
+    yield node, peer
+    peer.close()
+    assert node.stop() == 0, node.log.read_text()[-3000:]
+
+
+def joint_state(names, t, q, v, effort=None):
+    from sensor_msgs.msg import JointState
+    msg = JointState(name=list(names), position=[float(x) for x in q],
+                     velocity=[float(x) for x in v])
+    if effort is not None:
+        msg.effort = [float(x) for x in effort]
+    msg.header.stamp = stamp(t)
+    return msg
+
+
+def test_predictions_match_an_independent_reference(ur5_node):
+    """Joint states of a DOP853 trajectory in; predicted states match its future."""
+    from dynamic_predictor.model import RobotModel
+    from dynamic_predictor.reference import simulate_aba
+    node, peer = ur5_node
+    model = RobotModel.from_config('ur5')
+    names = model.joint_names
+    tau = np.array([5.0, -20.0, 8.0, 1.0, 0.5, -0.2])   # held constant: the 'effort' source
+    q0 = np.array([0.2, -1.2, 1.0, -0.4, 0.3, 0.1])
+    v0 = np.array([0.1, 0.2, -0.3, 0.2, 0.0, 0.1])
+    t = 100.0 + np.arange(0.0, 0.1, 0.005)
+    ref = simulate_aba(model.pin_model, q0, v0, np.append(t, t[-1] + 0.005), torque=tau)
+    for k, tk in enumerate(t):
+        peer.js.publish(joint_state(names, tk, ref.q[k], ref.v[k], tau))
+        peer.spin(0.03)
+    assert peer.spin_until(lambda: len(peer.got['state']) >= len(t) - 2, 10.0), \
+        (len(peer.got['state']), peer.counters())
+    errors = []
+    for msg in peer.got['state']:
+        tp = secs(msg.header.stamp)
+        k = int(round((tp - t[0]) / 0.005))
+        assert abs(ref.t[k] - tp) < 1e-9
+        assert list(msg.name) == names
+        errors.append(np.abs(np.array(msg.position) - ref.q[k]).max())
+        assert np.allclose(msg.effort, tau)
+    # one 5 ms multi-integral step (order 5) of the same dynamics: measured ~1e-11 rad.
+    assert max(errors) < 1e-8, max(errors)
+    traj = peer.got['traj'][-1]
+    assert len(traj.points) == 4 and len(traj.points[0].accelerations) == 6
+
+
+def test_feedforward_matches_the_predictor_api(ur5_node):
+    from dynamic_predictor.inputs import CommandSchedule
+    from dynamic_predictor.model import RobotModel
+    from dynamic_predictor.predictor import Predictor, PredictorConfig
+    from dynamic_predictor_interfaces.msg import JointCommand
+    node, peer = ur5_node
+    model = RobotModel.from_config('ur5')
+    names = model.joint_names
+    q = np.array([0.2, -1.2, 1.0, -0.4, 0.3, 0.1])
+    v = np.zeros(6)
+    q_des, v_des = q + 0.01, np.full(6, 0.1)
+    kp, kd = np.full(6, 300.0), np.full(6, 20.0)
+    t = 50.0
+    cmd = JointCommand(name=names, position=q_des.tolist(), velocity=v_des.tolist(),
+                       kp=kp.tolist(), kd=kd.tolist(), effort_ff=[0.0] * 6)
+    cmd.header.stamp = stamp(t)
+    peer.jcmd.publish(cmd)
+    peer.spin(0.3)
+    peer.js.publish(joint_state(names, t + 0.001, q, v))
+    assert peer.spin_until(lambda: len(peer.got['ff']) > 0, 10.0), peer.counters()
+    ff_node = np.array(peer.got['ff'][-1].data)
+    pred = Predictor(model, PredictorConfig(p=2, q=3, integrals=2, step=0.005))
+    pd = CommandSchedule.hold(q_des, v_des, np.zeros(6), kp, kd, t0=t + 0.001)
+    ff = pred.feedforward(q, v, q_des, v_des, 0.005, t0=t + 0.001, command=pd)
+    assert ff.success
+    # Same computation in another process: equal to round-off of a Newton solve (1e-9 N m).
+    assert np.abs(ff_node - ff.tau0).max() < 1e-6 * max(1.0, np.abs(ff.tau0).max())
+    # The command drives the prediction: its effort is the PD torque, not zero.
+    assert np.abs(peer.got['state'][-1].effort).max() > 0.1
+
+
+def test_service_answers_and_refuses_beyond_limits(ur5_node):
+    from dynamic_predictor.model import RobotModel
+    from dynamic_predictor.predictor import Predictor, PredictorConfig
+    from dynamic_predictor_interfaces.srv import Predict
+    node, peer = ur5_node
+    model = RobotModel.from_config('ur5')
+    client = peer.node.create_client(Predict, '/dynamic_predictor/predict')
+    assert client.wait_for_service(timeout_sec=DISCOVERY_TIMEOUT)
+
+    def call(request):
+        future = client.call_async(request)
+        assert peer.spin_until(future.done, 30.0)
+        return future.result()
+
+    q = np.array([0.2, -1.2, 1.0, -0.4, 0.3, 0.1])
+    request = Predict.Request(horizon=0.1, step=0.01)
+    request.initial_state = joint_state(model.joint_names, 0.0, q, np.zeros(6))
+    response = call(request)
+    assert response.success, response.message
+    assert len(response.trajectory.points) == 10
+    assert len(response.error_estimate) == 10
+    # Zero torque, gravity only: the same prediction through the API (half step, as the node).
+    traj = Predictor(model, PredictorConfig(p=2, q=3, integrals=2, step=0.0025)).predict(
+        q, np.zeros(6), 0.1)
+    q_api, _ = traj.at([0.1])
+    assert np.abs(np.array(response.trajectory.points[-1].positions) - q_api[0]).max() < 1e-10
+    # the estimate (difference to the 5 ms solution) is small but not zero
+    assert 0.0 < max(response.error_estimate) < 1e-5
+    too_long = Predict.Request(horizon=5.0, step=0.01)
+    too_long.initial_state = request.initial_state
+    response = call(too_long)
+    assert not response.success and 'horizon' in response.message
+    missing = Predict.Request(horizon=0.1)
+    missing.initial_state = joint_state(model.joint_names[:3], 0.0, q[:3], np.zeros(3))
+    response = call(missing)
+    assert not response.success and 'missing' in response.message
+
+
+def test_bad_inputs_are_counted_and_never_published(ur5_node):
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+    from dynamic_predictor_interfaces.msg import JointCommand
+    from sensor_msgs.msg import JointState
+    node, peer = ur5_node
+    names = ['shoulder_pan_joint', 'shoulder_lift_joint', 'elbow_joint', 'wrist_1_joint',
+             'wrist_2_joint', 'wrist_3_joint']
+    q = [0.2, -1.2, 1.0, -0.4, 0.3, 0.1]
+    z = [0.0] * 6
+    t = 200.0
+    bad_states = [
+        joint_state(names, t, [float('nan')] + q[1:], z),                 # NaN
+        joint_state(names, t, q, z[:5] + [float('inf')]),                 # Inf velocity
+        JointState(name=names, position=q[:5]),                           # lengths differ
+        joint_state(names[:4], t, q[:4], z[:4]),                          # missing joints
+        joint_state(['a', 'b'], t, [0.0, 0.0], [0.0, 0.0]),               # unknown only
+        joint_state([names[0]] * 6, t, q, z),                             # duplicates
+    ]
+    for msg in bad_states:
+        peer.js.publish(msg)
+        peer.spin(0.05)
+    peer.wait_counter('invalid_joint_states', len(bad_states))
+    # a good state, then one going backwards and one far in the future
+    peer.js.publish(joint_state(names, t, q, z))
+    peer.spin(0.2)
+    peer.js.publish(joint_state(names, t - 1.0, q, z))
+    peer.spin(0.05)
+    peer.js.publish(joint_state(names, time.time() + 3600.0, q, z))
+    peer.wait_counter('stamp_backwards', 1)
+    peer.wait_counter('stamp_future', 1)
+    # commands: unknown joints, NaN, then a valid one that goes stale
+    bad_cmd = JointCommand(name=['nope'], position=[0.0])
+    peer.jcmd.publish(bad_cmd)
+    nan_cmd = JointTrajectory(joint_names=names, points=[JointTrajectoryPoint(
+        positions=[float('nan')] * 6)])
+    peer.cmd.publish(nan_cmd)
+    peer.wait_counter('invalid_commands', 2)
+    good = JointTrajectory(joint_names=names, points=[JointTrajectoryPoint(positions=q)])
+    good.header.stamp = stamp(t + 1.0)
+    peer.cmd.publish(good)
+    peer.spin(0.2)
+    peer.js.publish(joint_state(names, t + 2.0, q, z))     # 1 s after the command: stale
+    peer.wait_counter('stale_commands', 1)
+    peer.wait_counter('predictions', 2)
+    peer.spin(0.3)
+    # exactly the two valid states were predicted and published; nothing non-finite
+    assert len(peer.got['state']) == 2
+    for msg in peer.got['state'] + [p for m in peer.got['traj'] for p in m.points]:
+        values = list(getattr(msg, 'position', [])) + list(getattr(msg, 'positions', []))
+        assert values and all(math.isfinite(x) for x in values)
+    assert 'WARN' in node.log.read_text() or 'warn' in node.log.read_text().lower()
+
+
+def test_floating_base_needs_valid_odometry(tmp_path, ros_context, ros_domain_id):
+    from nav_msgs.msg import Odometry
+    from dynamic_predictor.model import RobotModel
+    node = NodeProcess(tmp_path, ros_domain_id, {'robot': 'solo12', 'diagnostics_period': 0.1,
+                                                 'horizon': 0.01, 'output_step': 0.005})
+    node.wait_ready()
+    peer = Peer(ros_context)
+    try:
+        peer.wait_connected(floating=True)
+        model = RobotModel.from_config('solo12')
+        names = model.joint_names
+        q = np.zeros(12)
+        t = 10.0
+        peer.js.publish(joint_state(names, t, q, np.zeros(12)))
+        peer.wait_counter('missing_odometry', 1)
+
+        def odom(quat, t_stamp):
+            msg = Odometry()
+            msg.header.stamp = stamp(t_stamp)
+            o = msg.pose.pose.orientation
+            o.x, o.y, o.z, o.w = quat
+            msg.pose.pose.position.z = 0.5
+            return msg
+        peer.odom.publish(odom((0.0, 0.0, 0.0, 2.0), t))          # non-unit
+        peer.odom.publish(odom((float('nan'), 0.0, 0.0, 1.0), t))  # NaN
+        peer.wait_counter('invalid_odometry', 2)
+        peer.odom.publish(odom((0.0, 0.0, 0.0, 1.0), t))
+        peer.spin(0.2)
+        peer.js.publish(joint_state(names, t + 0.001, q, np.zeros(12)))
+        peer.wait_counter('predictions', 1)
+        assert len(peer.got['state']) == 1
+    finally:
+        peer.close()
+        assert node.stop() == 0
+
+
+def test_diverging_solve_is_reported_not_published(tmp_path, ros_context, ros_domain_id):
+    # k = 1e6 springs with the multi-derivative p = 3, q = 4 at 5 ms: Newton diverges
+    # (see test_predictor_api.test_failed_solve_is_reported_and_truncated).
+    robot = tmp_path / 'stiff_rr.yaml'
+    robot.write_text(textwrap.dedent(f'''\
+        name: stiff_rr
+        urdf: {ROOT / "config" / "robots" / "rr_manipulator.urdf"}
+        springs:
+          joint1: {{stiffness: 1.0e6, damping: 0.0, rest_position: 0.0}}
+          joint2: {{stiffness: 1.0e6, damping: 0.0, rest_position: 0.0}}
+        '''))
+    node = NodeProcess(tmp_path, ros_domain_id, {
+        'robot': str(robot), 'method.p': 3, 'method.q': 4, 'method.integrals': 0,
+        'method.step': 0.005, 'horizon': 0.5, 'output_step': 0.005, 'diagnostics_period': 0.1,
+        'torque_source': 'zero'})
+    node.wait_ready()
+    peer = Peer(ros_context)
+    try:
+        peer.wait_connected()
+        from dynamic_predictor.model import RobotModel
+        names = RobotModel.from_config(str(robot)).joint_names
+        peer.js.publish(joint_state(names, 1.0, [0.3, -0.2], [5.0, -5.0]))
+        peer.wait_counter('failed_predictions', 1)
+        peer.spin(0.3)
+        assert peer.got['state'] == [] and peer.got['traj'] == []
+    finally:
+        peer.close()
+        assert node.stop() == 0
+
+
+@pytest.mark.parametrize('params,expected', [
+    ({'robot': 'no_such_robot'}, 'no_such_robot'),
+    ({'robot_description': '<robot name="x"><link name="a"/><joint name="j"'}, 'error'),
+    ({'robot': 'ur5', 'method.integrals': 7}, 'integrals'),
+])
+def test_start_up_errors_exit_nonzero_with_a_message(tmp_path, ros_domain_id, params,
+                                                     expected):
+    node = NodeProcess(tmp_path, ros_domain_id, params)
+    try:
+        node.proc.wait(timeout=STARTUP_TIMEOUT)
+    finally:
+        code = node.stop()
+    log = node.log.read_text()
+    assert code != 0, log
+    assert expected in log and 'dynamic_predictor_node: error' in log, log
+
+
+def test_invalid_parameter_change_is_refused(ur5_node, ros_context):
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+    node, peer = ur5_node
+    client = peer.node.create_client(SetParameters, '/dynamic_predictor/set_parameters')
+    assert client.wait_for_service(timeout_sec=DISCOVERY_TIMEOUT)
+
+    def set_double(name, value):
+        req = SetParameters.Request(parameters=[Parameter(name=name, value=ParameterValue(
+            type=ParameterType.PARAMETER_DOUBLE, double_value=value))])
+        future = client.call_async(req)
+        assert peer.spin_until(future.done, 10.0)
+        return future.result().results[0]
+
+    result = set_double('horizon', -1.0)
+    assert not result.successful and 'horizon' in result.reason
+    result = set_double('output_step', 0.01)     # still valid: accepted
+    assert result.successful, result.reason
+    assert os.path.exists(node.params_file)
