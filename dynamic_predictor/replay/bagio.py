@@ -353,9 +353,13 @@ class BagWriter:
 # message builders (rosbags classes; same field names as rclpy's)
 # ------------------------------------------------------------------------------------------
 def _time(store, t):
+    """builtin_interfaces/Time of ``t``: float seconds, or an ``int`` of nanoseconds (exact)."""
     from dynamic_predictor.ros.conversions import seconds_to_stamp_fields
 
-    sec, nanosec = seconds_to_stamp_fields(t)
+    if isinstance(t, (int, np.integer)):
+        sec, nanosec = divmod(int(t), 1_000_000_000)
+    else:
+        sec, nanosec = seconds_to_stamp_fields(t)
     return store.types['builtin_interfaces/msg/Time'](sec=sec, nanosec=nanosec)
 
 
@@ -364,9 +368,7 @@ def _header(store, t, frame_id=''):
 
 
 def joint_state_msg(store, t, names, position, velocity=(), effort=()):
-    """Return a sensor_msgs/JointState stamped ``t`` (seconds)."""
-    import numpy as np
-
+    """Return a sensor_msgs/JointState stamped ``t`` (float seconds or int nanoseconds)."""
     return store.types['sensor_msgs/msg/JointState'](
         header=_header(store, t), name=list(names),
         position=np.asarray(position, dtype=np.float64),
@@ -379,8 +381,6 @@ def odometry_msg(store, t, q_base, v_base, frame_id='odom', child_frame_id='base
 
     The twist is in the child (base) frame (REP 105), which is Pinocchio's convention.
     """
-    import numpy as np
-
     T = store.types
     vec = T['geometry_msgs/msg/Vector3']
     pose = T['geometry_msgs/msg/Pose'](
@@ -405,8 +405,6 @@ def joint_trajectory_msg(store, t, names, points):
     ``points``: sequence of ``(time_from_start, positions, velocities, accelerations,
     effort)`` (any array may be empty).
     """
-    import numpy as np
-
     from dynamic_predictor.ros.conversions import seconds_to_stamp_fields
 
     T = store.types
@@ -425,7 +423,6 @@ def joint_trajectory_msg(store, t, names, points):
 
 def joint_command_msg(store, t, names, position=(), velocity=(), kp=(), kd=(), effort_ff=()):
     """Return a dynamic_predictor_interfaces/JointCommand stamped ``t``."""
-    import numpy as np
 
     def arr(x):
         return np.asarray(x, dtype=np.float64)

@@ -5,6 +5,10 @@ Schema (all keys optional; defaults in :class:`ReplayConfig`)::
 
     robot: ur5                        # bundled robot config, a robot YAML or a URDF path
     floating_base: false              # only for a URDF path
+    model:                            # optional additions to the robot config, same schema
+      springs: {joint: {stiffness:, damping:, rest_position:}}   # as config/robots/*.yaml
+      actuators: {default: {kp:, kd:}, joint: {kp:, kd:}}
+      armature: {joint: value}
     method: {name: hop, p: 2, q: 3, integrals: 0, step: 0.001}
                                       # or {name: dop853 | radau, rtol:, atol:, max_step:}
     topics: {joint_states: /joint_states, command: /dynamic_predictor/command, odom: /odom}
@@ -43,6 +47,7 @@ class ReplayConfig:
 
     robot: str = 'ur5'
     floating_base: bool = False
+    model: dict = field(default_factory=dict)
     method: dict = field(default_factory=lambda: {'name': 'hop', 'p': 2, 'q': 3,
                                                   'integrals': 0, 'step': 0.001})
     topics: dict = field(default_factory=_default_topics)
@@ -115,8 +120,25 @@ def load_robot(config):
 
     robot = str(config.robot)
     if robot.endswith('.urdf'):
-        return RobotModel.from_urdf(robot, floating_base=config.floating_base)
-    return RobotModel.from_config(robot)
+        model = RobotModel.from_urdf(robot, floating_base=config.floating_base)
+    else:
+        model = RobotModel.from_config(robot)
+    extra = dict(config.model or {})
+    unknown = sorted(set(extra) - {'springs', 'actuators', 'armature'})
+    if unknown:
+        raise ValueError(f'model: unknown keys {unknown}; known: actuators, armature, springs')
+    for name, val in (extra.get('armature') or {}).items():
+        model.set_armature(name, float(val))
+    for name, spec in (extra.get('springs') or {}).items():
+        model.set_joint_spring(name, **{k: float(v) for k, v in spec.items()})
+    act = extra.get('actuators') or {}
+    default = act.get('default') or {}
+    for j in model.joints:
+        spec = dict(default)
+        spec.update(act.get(j.name) or {})
+        if spec:
+            model.set_actuator(j.name, **{k: float(v) for k, v in spec.items()})
+    return model
 
 
 def make_predictor(model, method):

@@ -76,7 +76,9 @@ class _Sample:
 class PredictionRecord:
     """One sample's predictions, as handed to a ``sink``.
 
-    ``t0``: prediction start; ``log_ns``: log time of the sample; ``one_step``: ``(t1, q, v,
+    Times are seconds since ``origin_ns`` (the stamp of the bag's first message, integer
+    nanoseconds). ``t0``: prediction start; ``log_ns``: log time of the sample; ``one_step``:
+    ``(t1, q, v,
     tau)`` at the next sample (``tau`` the applied joint torque at ``t1`` when the trajectory
     provides it, else None); ``horizon``: ``(times, q, v)`` at the recorded sample times within
     the horizon, or None.
@@ -86,6 +88,11 @@ class PredictionRecord:
     log_ns: int
     one_step: tuple | None
     horizon: tuple | None
+    origin_ns: int = 0
+
+    def stamp_ns(self, t):
+        """Return the absolute stamp (integer ns) of a replay time ``t``."""
+        return self.origin_ns + int(round(t * 1e9))
 
 
 @dataclass
@@ -115,6 +122,7 @@ class ReplayResult:
     solve_time: dict = field(default_factory=dict)
     work: dict = field(default_factory=dict)
     time_span: tuple = (math.nan, math.nan)
+    time_origin_ns: int | None = None
     wall_time: float = 0.0
     traces: dict = field(default_factory=dict, repr=False)
     failures: list = field(default_factory=list)
@@ -139,7 +147,8 @@ class ReplayResult:
             'complete': self.complete, 'error': self.error, 'warnings': self.warnings,
             'counts': self.counts, 'one_step': self.one_step, 'horizon': self.horizon,
             'solve_time': self.solve_time, 'work': self.work,
-            'time_span': list(self.time_span), 'wall_time': self.wall_time,
+            'time_span': list(self.time_span), 'time_origin_ns': self.time_origin_ns,
+            'wall_time': self.wall_time,
             'samples_per_second': self.samples_per_second,
             'real_time_factor': self.real_time_factor,
             'failures': self.failures,
@@ -167,12 +176,13 @@ def _json_ready(x):
     return x
 
 
-def _stamp(msg, log_ns, time_source):
+def _stamp_ns(msg, log_ns, time_source):
+    """Integer nanoseconds of a message (header stamp; 0 or ``time_source: log``: log time)."""
     if time_source == 'header':
         st = msg.header.stamp
         if st.sec or st.nanosec:
-            return st.sec + 1e-9 * st.nanosec
-    return 1e-9 * log_ns
+            return st.sec * 1_000_000_000 + st.nanosec
+    return int(log_ns)
 
 
 class _Odometry:
@@ -250,6 +260,7 @@ class _Replayer:
         self.odom = _Odometry(config.odom_max_gap) if m.floating_base else None
         self.last_t = -math.inf
         self.first_t = None
+        self.origin_ns = None
         self.names_checked = None
         self.matcher = JointStateMatcher(self.joints)
         self.cmap = ConfigurationMap(m)
@@ -265,6 +276,16 @@ class _Replayer:
         self.data = m.pin_model.createData()
 
     # ------------------------------------------------------------------ message intake
+    def _time(self, msg, log_ns):
+        """Seconds since the replay's time origin (the first message's stamp).
+
+        Stamps are subtracted as integers: float seconds since 1970 resolve only ~0.2 us.
+        """
+        ns = _stamp_ns(msg, log_ns, self.cfg.time_source)
+        if self.origin_ns is None:
+            self.origin_ns = ns
+        return (ns - self.origin_ns) * 1e-9
+
     def on_joint_state(self, msg, log_ns):
         c = self.counts
         c['joint_states'] += 1
@@ -284,7 +305,7 @@ class _Replayer:
         if vj is None or (self.cfg.torque_source == 'effort' and eff is None):
             c['invalid_samples'] += 1
             return
-        t = _stamp(msg, log_ns, self.cfg.time_source)
+        t = self._time(msg, log_ns)
         if t <= self.last_t + _EPS_T:
             c['out_of_order'] += 1
             return
@@ -299,7 +320,7 @@ class _Replayer:
                                             msg.twist.twist.linear, msg.twist.twist.angular)
         except InvalidInput:
             return
-        self.odom.add(_stamp(msg, log_ns, self.cfg.time_source), qb, vb)
+        self.odom.add(self._time(msg, log_ns), qb, vb)
         self._resolve()
 
     def on_command(self, msg, msgtype, log_ns):
@@ -317,7 +338,7 @@ class _Replayer:
                 ) from None
             self.counts['invalid_commands'] += 1
             return
-        t = _stamp(msg, log_ns, self.cfg.time_source)
+        t = self._time(msg, log_ns)
         if self.commands and t < self.commands[-1][0]:
             self.counts['invalid_commands'] += 1
             return
@@ -490,7 +511,8 @@ class _Replayer:
                     self.trace['qh_pred'][k] = self._joint_pos(qh[-1])
                     self.n_trace_h += 1
         if self.sink is not None and (one_rec is not None or h_rec is not None):
-            self.sink(PredictionRecord(t0, getattr(head, 'log_ns', 0), one_rec, h_rec))
+            self.sink(PredictionRecord(t0, getattr(head, 'log_ns', 0), one_rec, h_rec,
+                                       self.origin_ns))
 
     def _joint_pos(self, q):
         return self.cmap.joints_q(q)
@@ -589,6 +611,7 @@ class _Replayer:
             horizon=horizon,
             solve_time={'one_step': self.time_one.summary(), 'horizon': self.time_h.summary()},
             work=work, time_span=(self.first_t if self.first_t is not None else math.nan, last),
+            time_origin_ns=self.origin_ns,
             wall_time=wall, traces=tr, failures=self.failures)
 
 

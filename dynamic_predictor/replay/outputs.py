@@ -49,20 +49,22 @@ class PredictionBagSink:
     def __call__(self, rec):
         """Write one :class:`~dynamic_predictor.replay.PredictionRecord`."""
         m, st = self.model, self.store
-        log_ns = rec.log_ns if rec.log_ns else int(round(rec.t0 * 1e9))
+        log_ns = rec.log_ns if rec.log_ns else rec.stamp_ns(rec.t0)
         if rec.one_step is not None:
             t1, q, v, tau = rec.one_step
             self.writer.write(PREDICTED_JOINT_STATES, log_ns, joint_state_msg(
-                st, t1, self.names, self.cmap.joints_q(q), self.cmap.joints_v(v),
+                st, rec.stamp_ns(t1), self.names, self.cmap.joints_q(q), self.cmap.joints_v(v),
                 () if tau is None else tau))
             if m.floating_base:
-                self.writer.write(PREDICTED_ODOM, log_ns, odometry_msg(st, t1, q[:7], v[:6]))
+                self.writer.write(PREDICTED_ODOM, log_ns,
+                                  odometry_msg(st, rec.stamp_ns(t1), q[:7], v[:6]))
         if rec.horizon is not None:
             times, qs, vs = rec.horizon
             points = [(t - rec.t0, self.cmap.joints_q(q), self.cmap.joints_v(v), (),
                        ()) for t, q, v in zip(times, qs, vs)]
             self.writer.write(PREDICTED_TRAJECTORY, log_ns,
-                              joint_trajectory_msg(st, rec.t0, self.names, points))
+                              joint_trajectory_msg(st, rec.stamp_ns(rec.t0), self.names,
+                                                   points))
 
     def close(self):
         """Finish the bag."""
