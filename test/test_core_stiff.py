@@ -20,14 +20,14 @@ PROBS = {pr.name: pr for pr in PROBLEMS()}
 # (problem, p, q, g, tol): budgets (steps, LU decompositions, Newton iterations),
 # measured values in the comment
 CASES = [
-    ('vdp_mu1e+03', 2, 3, 2, 1e-6, (200, 700, 2700)),   # 92, 351, 1348
-    ('vdp_mu1e+06', 2, 3, 2, 1e-6, (330, 1400, 4800)),  # 161, 696, 2397
-    ('rober', 2, 3, 2, 1e-6, (40, 90, 300)),            # 17, 42, 138
-    ('hires', 2, 3, 2, 1e-6, (50, 180, 480)),           # 23, 90, 236
-    ('vdp_mu1e+03', 3, 4, 3, 1e-8, (200, 800, 3300)),   # 96, 382, 1640
-    ('vdp_mu1e+06', 3, 4, 3, 1e-8, (310, 1500, 5000)),  # 152, 732, 2508
-    ('rober', 3, 4, 3, 1e-8, (40, 120, 350)),           # 19, 56, 173
-    ('hires', 3, 4, 3, 1e-8, (50, 250, 610)),           # 25, 123, 304
+    ('vdp_mu1e+03', 2, 3, 2, 1e-6, (200, 950, 2200)),   # 93, 473, 1101
+    ('vdp_mu1e+06', 2, 3, 2, 1e-6, (330, 1800, 4000)),  # 161, 907, 1985
+    ('rober', 2, 3, 2, 1e-6, (40, 120, 250)),           # 17, 59, 122
+    ('hires', 2, 3, 2, 1e-6, (50, 220, 420)),           # 23, 111, 210
+    ('vdp_mu1e+03', 3, 4, 3, 1e-8, (200, 980, 2600)),   # 96, 490, 1275
+    ('vdp_mu1e+06', 3, 4, 3, 1e-8, (310, 1700, 4000)),  # 152, 860, 1990
+    ('rober', 3, 4, 3, 1e-8, (40, 140, 300)),           # 19, 71, 145
+    ('hires', 3, 4, 3, 1e-8, (50, 280, 520)),           # 25, 139, 257
 ]
 
 
@@ -39,7 +39,7 @@ def test_stiff_problem_against_radau(name, p, q, g, tol, budget):
     assert r.success, r.message
     y_ref = REF[f'{name}_y'][:, -1]
     err = np.abs(r.y[:, -1] - y_ref) / (tol * scale + tol * np.abs(y_ref))
-    # global error of a locally controlled method: a few tol (measured <= 4.2 tol over all
+    # global error of a locally controlled method: about tol (measured <= 0.7 tol over all
     # cases); the reference's own error (rtol 1e-12) is negligible.  20x is the bound.
     assert err.max() <= 20, err
     steps, lus, newton = budget

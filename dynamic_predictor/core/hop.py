@@ -59,6 +59,8 @@ MIN_FACTOR = 0.2  # minimum step-size decrease after a rejected step
 MAX_FACTOR = 5.0  # maximum step-size increase after an accepted step
 NEWTON_FAIL_FACTOR = 0.5  # step-size reduction after a failed Newton solve
 RECOMPUTE_RATE = 1e-3  # re-evaluate the Jacobian when convergence was slower
+ADAPTIVE_REUSE_LU = False  # adaptive default: fresh Jacobian per solve (measured: 20 % fewer
+#   Newton iterations, 30 % more LUs, slightly less CPU with jets than reusing across solves)
 INITIAL_INVERSE_MAXITER = 20  # Newton iterations for E(t0, y0, v0, a0) = 0
 STAGNATION_RATE = 0.5  # start procedure: an update not halving the last one is round-off
 
@@ -201,6 +203,10 @@ class HOPSolver:
         Simplified Newton (factorisation reused, rate monitored) or exact Newton.
     first_step, max_step : float, optional
         Adaptive mode only.
+    reuse_lu : bool, optional
+        Reuse a factorisation across solves with the same ``h`` (simplified
+        Newton with convergence monitoring, retried with a fresh Jacobian on
+        failure).  Default: true for fixed steps, false for adaptive steps.
 
     Attributes
     ----------
@@ -221,7 +227,7 @@ class HOPSolver:
 
     def __init__(self, model, t0, y0, t_bound, p=2, q=3, integrals=0, step=None,
                  rtol=1e-6, atol=1e-9, pairing=True, N=None, newton='simplified',
-                 first_step=None, max_step=np.inf):
+                 first_step=None, max_step=np.inf, reuse_lu=None):
         self.model = model
         self.kind = model.kind
         self.n = model.n
@@ -239,6 +245,9 @@ class HOPSolver:
         self.rtol = np.maximum(np.asarray(rtol, dtype=float), 100 * EPS)
         self.atol = np.broadcast_to(np.asarray(atol, dtype=float), (self.m,)).copy()
         self.newton_full = newton == 'full'
+        # reuse factorisations across solves of equal h (always for fixed steps)
+        self.reuse_lu = (ADAPTIVE_REUSE_LU if step is None else True) if reuse_lu is None \
+            else bool(reuse_lu)
         if newton not in ('simplified', 'full'):
             raise ValueError("newton must be 'simplified' or 'full'")
         self.newton_tol = max(10 * EPS / float(np.min(self.rtol)),
@@ -437,7 +446,7 @@ class HOPSolver:
         residual = self._system(t0, h, Yf, Vf)
         scale = self._unknown_scale(y_ref)
         key = h
-        lu = None if self.newton_full else self._lu_cache.get(key)
+        lu = None if (self.newton_full or not self.reuse_lu) else self._lu_cache.get(key)
         # attempts: simplified Newton with the cached factorisation (if any), then
         # with a fresh one, then exact Newton with a doubled iteration limit.
         plan = [] if self.newton_full else ([lu] if lu is not None else []) + [None]

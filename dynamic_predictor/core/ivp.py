@@ -61,7 +61,7 @@ class HOPResult(dict):
 
 def solve_ivp(fun, t_span, y0, p=2, q=3, integrals=0, step=None, rtol=1e-6, atol=1e-9,
               form='first', pairing=True, t_eval=None, args=(), N=None,
-              newton='simplified', first_step=None, max_step=np.inf):
+              newton='simplified', first_step=None, max_step=np.inf, reuse_lu=None):
     """Solve an initial value problem with the HOP method of US 9,260,147.
 
     Parameters
@@ -94,6 +94,8 @@ def solve_ivp(fun, t_span, y0, p=2, q=3, integrals=0, step=None, rtol=1e-6, atol
         Truncation order of the residual Taylor series (default ``p + q + 1``).
     newton : {'simplified', 'full'}
     first_step, max_step : float, optional
+    reuse_lu : bool, optional
+        See :class:`~dynamic_predictor.core.hop.HOPSolver`.
 
     Returns
     -------
@@ -117,7 +119,7 @@ def solve_ivp(fun, t_span, y0, p=2, q=3, integrals=0, step=None, rtol=1e-6, atol
         raise ValueError("form must be 'first' or 'second'")
     solver = HOPSolver(model, t0, y0, tf, p=p, q=q, integrals=integrals, step=step,
                        rtol=rtol, atol=atol, pairing=pairing, N=N, newton=newton,
-                       first_step=first_step, max_step=max_step)
+                       first_step=first_step, max_step=max_step, reuse_lu=reuse_lu)
     ts = [solver.t]
     ys = [solver.y.copy()]
     while solver.status == 'running':
