@@ -407,3 +407,33 @@ def test_invalid_parameter_change_is_refused(ur5_node, ros_context):
     result = set_double('output_step', 0.01)     # still valid: accepted
     assert result.successful, result.reason
     assert os.path.exists(node.params_file)
+
+
+def test_messages_faster_than_predictions_drop_the_oldest(tmp_path, ros_context,
+                                                          ros_domain_id):
+    # A 0.5 s horizon at 1 ms steps takes far longer than the 1 ms between messages.
+    node = NodeProcess(tmp_path, ros_domain_id, {
+        'robot': 'ur5', 'horizon': 0.5, 'output_step': 0.05, 'method.step': 0.001,
+        'diagnostics_period': 0.1})
+    node.wait_ready()
+    peer = Peer(ros_context)
+    try:
+        peer.wait_connected()
+        from dynamic_predictor.model import RobotModel
+        names = RobotModel.from_config('ur5').joint_names
+        n = 60
+        for k in range(n):
+            peer.js.publish(joint_state(names, 1.0 + 1e-3 * k, [0.1] * 6, [0.0] * 6))
+            time.sleep(0.001)
+        assert peer.spin_until(lambda: int(peer.counters().get('dropped_joint_states', 0)) > 0
+                               and peer.counters().get('predictions') == str(
+                                   len(peer.got['state'])), 30.0), peer.counters()
+        peer.spin(3.0)
+        c = peer.counters()
+        # every message the node received was predicted or dropped-and-counted (the DDS
+        # sensor-data QoS may lose a few before the node sees them: <= n, not == n)
+        assert int(c['predictions']) + int(c['dropped_joint_states']) <= n
+        assert int(c['dropped_joint_states']) > 0 and int(c['predictions']) >= 1
+    finally:
+        peer.close()
+        assert node.stop() == 0

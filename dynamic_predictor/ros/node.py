@@ -89,6 +89,8 @@ PARAMETERS = {
     'qos.reliable_outputs': (True, 'reliable (true) or best-effort output publishers', True),
     'service.max_horizon': (2.0, 'longest horizon (s) ~/predict serves', False),
     'service.max_points': (2000, 'most trajectory points ~/predict returns', False),
+    'executor': ('single', "executor of the node's callbacks: 'single' (SingleThreadedExecutor) "
+                 "or 'events' (rclpy.experimental.EventsExecutor)", True),
     'diagnostics_period': (1.0, f'seconds between /diagnostics messages '
                            f'[{MIN_DIAGNOSTICS_PERIOD}, {MAX_DIAGNOSTICS_PERIOD}]', False),
 }
@@ -229,6 +231,8 @@ class DynamicPredictorNode(Node):
         if not MIN_DIAGNOSTICS_PERIOD <= v['diagnostics_period'] <= MAX_DIAGNOSTICS_PERIOD:
             return (f'diagnostics_period {v["diagnostics_period"]} outside '
                     f'[{MIN_DIAGNOSTICS_PERIOD}, {MAX_DIAGNOSTICS_PERIOD}]')
+        if v['executor'] not in ('single', 'events'):
+            return "executor must be 'single' or 'events'"
         if not _positive(v['service.max_horizon']) or v['service.max_points'] < 1:
             return 'service limits must be positive'
         for key in ('gains.kp', 'gains.kd'):
@@ -528,9 +532,16 @@ def main(args=None):
     status = 0
     try:
         node = DynamicPredictorNode()
-        executor = rclpy.executors.SingleThreadedExecutor()
+        if node.get_parameter('executor').value == 'events':
+            from rclpy.experimental import EventsExecutor
+            executor = EventsExecutor()
+        else:
+            executor = rclpy.executors.SingleThreadedExecutor()
         executor.add_node(node)
-        executor.spin()
+        # spin_once with a timeout: EventsExecutor.spin() without one ignores SIGINT here
+        # (ros2-wheels.md).
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception as err:   # start-up errors: clear message, non-zero exit status
