@@ -20,6 +20,7 @@ the step).
 from dataclasses import dataclass
 import os
 from pathlib import Path
+import sys
 import sysconfig
 
 import numpy as np
@@ -74,9 +75,28 @@ def example_robot_data_dir():
     raise FileNotFoundError("example-robot-data robots directory not found in site-packages")
 
 
+CONFIG_DIR_ENV = "DYNAMIC_PREDICTOR_ROBOTS_DIR"
+
+
 def config_dir():
-    """Return the directory of the bundled robot configs (``config/robots``)."""
-    return Path(__file__).resolve().parents[2] / "config" / "robots"
+    """Return the directory of the bundled robot configs.
+
+    In order: ``$DYNAMIC_PREDICTOR_ROBOTS_DIR``; ``config/robots`` of the source tree; the
+    installed ``<prefix>/share/dynamic_predictor/config/robots`` (colcon / pip data files),
+    searched upwards from this file and under ``sys.prefix``.
+    """
+    env = os.environ.get(CONFIG_DIR_ENV)
+    if env:
+        return Path(env)
+    here = Path(__file__).resolve()
+    candidates = [here.parents[2] / "config" / "robots"]
+    share = Path("share") / "dynamic_predictor" / "config" / "robots"
+    candidates += [parent / share for parent in here.parents]
+    candidates.append(Path(sys.prefix) / share)
+    for c in candidates:
+        if (c / "rr_manipulator.yaml").is_file():
+            return c
+    raise FileNotFoundError(f"bundled robot configs not found (set ${CONFIG_DIR_ENV})")
 
 
 @dataclass
