@@ -50,6 +50,11 @@ def test_reference_data_matches_case_and_references_agree(name):
     np.testing.assert_allclose(data['mj_q'][0], case.q0, rtol=0, atol=1e-15)
     np.testing.assert_allclose(data['mj_v'][0], case.v0, rtol=0, atol=1e-14)
     assert meta['mujoco']['success'] and meta['dop853']['success']
+    # the force law (torque, springs, actuator) is unchanged: its value at t = 0 and the
+    # stored initial state (same doubles, same formula: round-off only)
+    nb, nvb = (7, 6) if case.floating else (0, 0)
+    tau0 = case.force_law().joint_torque(0.0, data['mj_q'][0, nb:], data['mj_v'][0, nvb:])
+    np.testing.assert_allclose(data['mj_tau'][0], tau0, rtol=1e-14, atol=1e-14)
     est = float(np.max(data['mj_err']))
     dq = np.max(np.abs(data['mj_q'] - data['dop_q']))
     dv = np.max(np.abs(data['mj_v'] - data['dop_v']))

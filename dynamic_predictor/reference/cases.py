@@ -53,9 +53,16 @@ class ReferenceCase:
     actuator: dict | None
     duration: float = 1.0
     gravity: tuple = GRAVITY
+    urdf_override: str | None = None
 
     def urdf(self):
-        """Return the URDF (path, or XML string for the generated RR manipulator)."""
+        """Return the URDF (path, or XML string for the generated RR manipulator).
+
+        ``urdf_override`` (a path or XML string, e.g. another RR manipulator with the same
+        joint count) replaces the built-in one: ``dataclasses.replace(case, urdf_override=p)``.
+        """
+        if self.urdf_override is not None:
+            return self.urdf_override
         return rr_manipulator_urdf() if self.robot == 'rr' else robot_urdf(self.robot)
 
     def pinocchio_model(self):
