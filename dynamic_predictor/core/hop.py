@@ -258,7 +258,6 @@ class HOPSolver:
         self.nfev = self.njev = self.nlu = self.nnewton = 0
         self.nrejected = self.nsteps = self.nfailed = 0
         self._lu_cache = {}
-        self._last_rate = {}
         self.segments = []
         self._last_poly = None  # (h, Yhat, Vhat) of the last accepted sub-step
         if step is not None:
