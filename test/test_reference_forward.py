@@ -9,6 +9,7 @@ import pinocchio as pin
 import pytest
 
 from dynamic_predictor.reference import (JointForceLaw, MujocoRobot, Sinusoid, actuated_joints,
+                                         chain_urdf,
                                          load_pinocchio, per_joint, robot_urdf,
                                          rr_manipulator_urdf, strip_urdf)
 from dynamic_predictor.reference.aba import AbaDynamics, quat_derivative, quat_to_matrix
@@ -162,3 +163,32 @@ def test_callback_removed_after_simulation():
     with pytest.raises(RuntimeError):
         simulate_mujoco(robot, [0.1, 0.2], [0.0, 0.0], [0.0, 0.01], dt=1e-3, torque=bad_torque)
     assert mujoco.get_mjcb_control() is None
+
+
+def test_point_masses_and_armature_match():
+    """Zero rotational inertias (point masses) and rotor armature, as in Eq. (6)-style models."""
+    urdf = chain_urdf('point_rr', [
+        dict(type='revolute', axis=(0, -1, 0), origin=(0, 0, 0), mass=0.5, com=(1.0, 0, 0),
+             inertia=(0.0, 0.0, 0.0)),
+        dict(type='revolute', axis=(0, -1, 0), origin=(1.0, 0, 0), mass=6.25,
+             com=(0.8, 0, 0), inertia=(0.0, 0.0, 0.0)),
+    ])
+    model = load_pinocchio(urdf)
+    model.armature[:] = [1.0, 0.5]
+    data = model.createData()
+    with pytest.warns(RuntimeWarning, match='boundinertia'):
+        robot = MujocoRobot(urdf, armature={'joint1': 1.0, 'joint2': 0.5})
+    assert robot.bound_inertia == 1e-14
+    rng = np.random.default_rng(7)
+    worst = 0.0
+    for _ in range(20):
+        q, v, tau = _random_state(model, rng)
+        a_pin = pin.aba(model, data, q, v, tau)
+        worst = max(worst, np.max(np.abs(a_pin - robot.forward(q, v, tau)))
+                    / np.max(np.abs(a_pin)))
+    # the 1e-14 kg m^2 inertia bound vs masses/armature of order 1: measured 1.2e-14
+    assert worst < 1e-12
+    # and armature really enters: without it the accelerations differ at O(1)
+    plain = MujocoRobot(urdf, bound_inertia=1e-14)
+    q, v, tau = _random_state(model, rng)
+    assert np.max(np.abs(plain.forward(q, v, tau) - pin.aba(model, data, q, v, tau))) > 1e-2

@@ -7,6 +7,8 @@ O(dt^4) error that is negligible for non-stiff motion but large for stiff spring
 Richardson estimate bounds it).
 """
 
+import dataclasses
+
 import numpy as np
 
 from dynamic_predictor.reference import get_case
@@ -100,3 +102,18 @@ def test_dop853_matches_radau_free_floating():
     # measured 4.8e-13 (q) and 2.0e-12 (v); bounds ~50x above
     assert _max_abs(rad.q, dop.q) < 2e-11
     assert _max_abs(rad.v, dop.v) < 1e-10
+
+
+def test_armature_case_mujoco_matches_dop853():
+    case = dataclasses.replace(get_case('rr_pd'), armature=[1.0, 0.5], duration=0.3)
+    model = case.pinocchio_model()
+    assert list(model.armature) == [1.0, 0.5]
+    t = case.t_eval(4)
+    dop = case.run_aba(t)
+    mj = case.run_mujoco(t, dt=1e-4)
+    plain = get_case('rr_pd').run_aba(t)
+    assert dop.success and mj.success
+    dq, dv = _max_abs(mj.q, dop.q), _max_abs(mj.v, dop.v)
+    # RK4 dt = 1e-4 on a non-stiff PD case: measured 5.5e-13 rad, 5.4e-12 rad/s; 100x margin
+    assert dq < 5e-11 and dv < 5e-10, (dq, dv)
+    assert _max_abs(plain.q, dop.q) > 1e-3  # the armature changes the motion (measured 0.023)

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .aba import simulate_aba
-from .forces import JointForceLaw, Sinusoid
+from .forces import JointForceLaw, Sinusoid, per_joint
 from .mujoco_sim import MujocoRobot, simulate_mujoco
 from .urdf_tools import actuated_joints, load_pinocchio, robot_urdf, rr_manipulator_urdf
 
@@ -54,6 +54,7 @@ class ReferenceCase:
     duration: float = 1.0
     gravity: tuple = GRAVITY
     urdf_override: str | None = None
+    armature: object = None  # per-joint rotor inertia (scalar, sequence or dict), default 0
 
     def urdf(self):
         """Return the URDF (path, or XML string for the generated RR manipulator).
@@ -69,6 +70,9 @@ class ReferenceCase:
         """Return a fresh ``pinocchio.Model`` of the case (stripped URDF, case gravity)."""
         model = load_pinocchio(self.urdf(), self.floating)
         model.gravity.linear[:] = np.asarray(self.gravity, dtype=float)
+        if self.armature is not None:
+            names, _, iv = actuated_joints(model)
+            model.armature[iv] = per_joint(self.armature, names)
         return model
 
     def joint_names(self) -> list[str]:
@@ -82,8 +86,11 @@ class ReferenceCase:
 
     def mujoco_robot(self) -> MujocoRobot:
         """Return a :class:`.mujoco_sim.MujocoRobot` of the case."""
-        return MujocoRobot(self.urdf(), self.floating, gravity=self.gravity,
-                           joint_names=self.joint_names())
+        names = self.joint_names()
+        arm = None if self.armature is None else dict(zip(names,
+                                                          per_joint(self.armature, names)))
+        return MujocoRobot(self.urdf(), self.floating, gravity=self.gravity, joint_names=names,
+                           armature=arm)
 
     def t_eval(self, n: int = 101) -> np.ndarray:
         """Return ``n`` equally spaced sample times over ``[0, duration]``."""

@@ -39,9 +39,10 @@ import mujoco
 import numpy as np
 
 from .aba import SimResult, quat_to_matrix
-from .forces import JointForceLaw
+from .forces import JointForceLaw, per_joint
 from .urdf_tools import strip_urdf
 
+_AUTO_BOUND_INERTIA = 1e-14  # kg m^2 (> mjMINVAL = 1e-15), see MujocoRobot
 _DISABLE = (mujoco.mjtDisableBit.mjDSBL_CONTACT | mujoco.mjtDisableBit.mjDSBL_CONSTRAINT
             | mujoco.mjtDisableBit.mjDSBL_LIMIT | mujoco.mjtDisableBit.mjDSBL_EQUALITY
             | mujoco.mjtDisableBit.mjDSBL_FRICTIONLOSS | mujoco.mjtDisableBit.mjDSBL_AUTORESET
@@ -72,39 +73,42 @@ def _without_limits(xml: str) -> str:
 class MujocoRobot:
     """A URDF compiled into MuJoCo, with conversions to and from Pinocchio conventions.
 
-    ``MujocoRobot(urdf, floating_base=False, gravity=(0, 0, -9.81), joint_names=None)``:
-    ``urdf`` is a path or an XML string; ``joint_names`` fixes the actuated-joint order of the
-    Pinocchio-convention vectors (default: Pinocchio's order for the same URDF, from
-    ``pinocchio.buildModelFromXML``). Attributes: ``model``, ``data``, ``nq``, ``nv``
-    (Pinocchio sizes), ``joint_names``, ``floating``.
+    ``MujocoRobot(urdf, floating_base=False, gravity=(0, 0, -9.81), joint_names=None,
+    armature=None, bound_inertia=None)``: ``urdf`` is a path or an XML string;
+    ``joint_names`` fixes the actuated-joint order of the Pinocchio-convention vectors
+    (default: Pinocchio's order for the same URDF, from ``pinocchio.buildModelFromXML``).
+    ``armature``: per-joint rotor inertia added to the diagonal of the mass matrix (scalar,
+    sequence in MuJoCo joint order, or dict by joint name; default 0) -- the counterpart of
+    ``pinocchio.Model.armature``, which ``pin.aba`` honours. ``bound_inertia``: MuJoCo's
+    ``boundinertia`` (lower bound on principal inertias); none by default, but if MuJoCo
+    rejects zero inertias (point masses, valid in Pinocchio) the model is rebuilt with 1e-14
+    kg m^2 and a warning (relative effect ~1e-14 on such models). Attributes: ``model``,
+    ``data``, ``nq``, ``nv`` (Pinocchio sizes), ``joint_names``, ``floating``,
+    ``bound_inertia``.
     """
 
     def __init__(self, urdf: str | os.PathLike, floating_base: bool = False,
-                 gravity=(0.0, 0.0, -9.81), joint_names=None):
+                 gravity=(0.0, 0.0, -9.81), joint_names=None, armature=None,
+                 bound_inertia: float | None = None):
         xml = strip_urdf(urdf)
-        with _mujoco_warnings_to_python():
-            spec = mujoco.MjSpec.from_string(_without_limits(xml))
-        spec.compiler.fusestatic = True
-        spec.compiler.discardvisual = True
-        if floating_base:
-            root = spec.worldbody.first_body()
-            root.add_freejoint()
-        for jnt in spec.joints:
-            jnt.armature = 0.0
-            jnt.frictionloss = 0.0
-            jnt.damping = np.zeros_like(np.asarray(jnt.damping, dtype=float))
-            jnt.stiffness = np.zeros_like(np.asarray(jnt.stiffness, dtype=float))
-            jnt.limited = mujoco.mjtLimited.mjLIMITED_FALSE
-            jnt.actfrclimited = mujoco.mjtLimited.mjLIMITED_FALSE
-        self.spec = spec
-        with _mujoco_warnings_to_python():
-            self.model = spec.compile()
+        self.floating = bool(floating_base)
+        self.bound_inertia = bound_inertia
+        try:
+            self.spec, self.model = self._compile(xml, armature, bound_inertia)
+        except ValueError as err:
+            if bound_inertia is not None or 'mjMINVAL' not in str(err):
+                raise
+            # point masses (zero rotational inertia, valid in Pinocchio) are rejected by
+            # MuJoCo: bound the principal inertias from below by a negligible value
+            self.bound_inertia = _AUTO_BOUND_INERTIA
+            warnings.warn(f'MuJoCo rejected zero inertias; using boundinertia = '
+                          f'{_AUTO_BOUND_INERTIA} kg m^2', RuntimeWarning, stacklevel=2)
+            self.spec, self.model = self._compile(xml, armature, _AUTO_BOUND_INERTIA)
         m = self.model
         m.opt.integrator = mujoco.mjtIntegrator.mjINT_RK4
         m.opt.disableflags |= int(_DISABLE)
         m.opt.gravity[:] = np.asarray(gravity, dtype=float)
         self.data = mujoco.MjData(m)
-        self.floating = bool(floating_base)
 
         mj_names = []
         free = []
@@ -138,6 +142,28 @@ class MujocoRobot:
         self.nv = (6 if self.floating else 0) + len(joint_names)
         if m.nq != self.nq or m.nv != self.nv:
             raise ValueError('MuJoCo model has extra degrees of freedom')
+
+    def _compile(self, xml, armature, bound_inertia):
+        with _mujoco_warnings_to_python():
+            spec = mujoco.MjSpec.from_string(_without_limits(xml))
+        spec.compiler.fusestatic = True
+        spec.compiler.discardvisual = True
+        if bound_inertia is not None:
+            spec.compiler.boundinertia = float(bound_inertia)
+        if self.floating:
+            spec.worldbody.first_body().add_freejoint()
+        hinge_names = [j.name for j in spec.joints if j.type != mujoco.mjtJoint.mjJNT_FREE]
+        arm = dict(zip(hinge_names, per_joint(armature, hinge_names)))
+        for jnt in spec.joints:
+            jnt.armature = arm.get(jnt.name, 0.0)
+            jnt.frictionloss = 0.0
+            jnt.damping = np.zeros_like(np.asarray(jnt.damping, dtype=float))
+            jnt.stiffness = np.zeros_like(np.asarray(jnt.stiffness, dtype=float))
+            jnt.limited = mujoco.mjtLimited.mjLIMITED_FALSE
+            jnt.actfrclimited = mujoco.mjtLimited.mjLIMITED_FALSE
+        with _mujoco_warnings_to_python():
+            model = spec.compile()
+        return spec, model
 
     # ---- conversions -------------------------------------------------------------------
     def to_mujoco(self, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
