@@ -11,6 +11,8 @@
 #include <pybind11/stl.h>
 
 #include <cstring>
+#include <memory>
+#include <mutex>
 #include <stdexcept>
 #include <string>
 #include <vector>
@@ -91,6 +93,8 @@ struct Kernel {
   std::unique_ptr<TaylorRnea> core;
   int nq;
   std::vector<double> theta0;
+  // the GIL is released while computing: serialise calls that share the work arrays
+  std::unique_ptr<std::mutex> lock = std::make_unique<std::mutex>();
 };
 
 Inputs check_inputs(const Kernel& kk, const Arr& q0, const Arr& X, const Arr& V, int K,
@@ -220,7 +224,7 @@ PYBIND11_MODULE(_kernel, m) {
                        Arr Ic, Arr armature, Arr gravity, IArr qidx, IArr qkind, int nq) {
              Kernel k{make_kernel(parent, type, axis, Rp, pp, mass, com, Ic, armature, gravity,
                                   qidx, qkind, nq),
-                      nq, {}};
+                      nq, {}, std::make_unique<std::mutex>()};
              k.theta0.assign(k.core->nv(), 0.0);
              return k;
            }),
@@ -238,6 +242,7 @@ PYBIND11_MODULE(_kernel, m) {
           [](Kernel& k, Arr R, Arr p) {
             check_shape(R, {3, 3}, "R");
             check_shape(p, {3}, "p");
+            std::lock_guard<std::mutex> guard(*k.lock);
             k.core->set_freeflyer(R.data(), p.data());
           },
           py::arg("R"), py::arg("p"),
@@ -247,6 +252,7 @@ PYBIND11_MODULE(_kernel, m) {
           [](Kernel& k, Arr q0) {
             check_shape(q0, {k.nq}, "q0");
             Arr th(std::vector<py::ssize_t>{k.core->nv()});
+            std::lock_guard<std::mutex> guard(*k.lock);
             k.core->centre_chart(q0.data(), th.mutable_data());
             return th;
           },
@@ -260,10 +266,11 @@ PYBIND11_MODULE(_kernel, m) {
             double* th = kk.theta0.data();
             {
               py::gil_scoped_release rel;
+              std::lock_guard<std::mutex> guard(*kk.lock);
               kk.core->centre_chart(q0.data(), th);
               kk.core->residual(th, X.data(), in.nx, V.data(), in.nvc, K, e);
+              add_linear_terms(in, th, X, V, stiff, damp, B, e);
             }
-            add_linear_terms(in, th, X, V, stiff, damp, B, e);
             return E;
           },
           py::arg("q0"), py::arg("X"), py::arg("V"), py::arg("order"), py::arg("stiffness"),
@@ -282,11 +289,12 @@ PYBIND11_MODULE(_kernel, m) {
             double* th = kk.theta0.data();
             {
               py::gil_scoped_release rel;
+              std::lock_guard<std::mutex> guard(*kk.lock);
               kk.core->centre_chart(q0.data(), th);
               kk.core->residual_and_partials(th, X.data(), in.nx, V.data(), in.nvc, K, e, dq,
                                              dv, Ma.mutable_data());
+              add_linear_terms(in, th, X, V, stiff, damp, B, e);
             }
-            add_linear_terms(in, th, X, V, stiff, damp, B, e);
             const double* ks = stiff.data();
             const double* ds = damp.data();
             for (int i = 0; i < in.nv; ++i) {

@@ -186,3 +186,35 @@ def test_compiled_module_is_not_stale():
     assert sources, "kernel sources not found"
     newest = max(p.stat().st_mtime for p in sources)
     assert so.stat().st_mtime >= newest, f"{so.name} is older than kernel/*.cpp: rebuild"
+
+
+def test_concurrent_calls_on_one_kernel_are_serialised():
+    """The GIL is released inside the kernel; threads sharing one kernel must not race."""
+    import threading
+
+    rng = np.random.default_rng(15)
+    model = RobotModel.from_config("talos")
+    kern = TaylorKernel(model)
+    jobs = []
+    for _ in range(2):
+        q0, _, _ = model.random_state(rng)
+        X, V = _random_poly(model, rng, 10)
+        jobs.append((q0, X, V))
+    serial = [kern.residual_and_partials(q0, X, V, order=10) for q0, X, V in jobs]
+    bad = []
+    start = threading.Barrier(2)
+
+    def work(j):
+        start.wait()
+        for _ in range(15):
+            E, P = kern.residual_and_partials(*jobs[j], order=10)
+            ok = np.array_equal(E, serial[j][0]) and np.array_equal(P.dq, serial[j][1].dq)
+            if not ok:
+                bad.append(j)
+
+    threads = [threading.Thread(target=work, args=(j,)) for j in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not bad  # same arithmetic as the serial calls: bitwise equal
