@@ -419,21 +419,14 @@ class Predictor:
         q_cur, v_cur = q0, v0
         try:
             edges = self._breakpoints(torque, command, t0, t1)
-            for ta, tb in zip(edges[:-1], edges[1:]):
-                inputs.apply_gains(0.5 * (ta + tb))
-                t_seg = ta
-                while t_seg < tb - BREAKPOINT_MERGE * max(1.0, abs(tb)):
-                    ok, msg, t_seg, q_cur, v_cur = self._run_segment(
-                        inputs, t_seg, tb, q_cur, v_cur, ts, chart, pieces, work)
-                    work['restarts'] += 1
-                    if not ok:
-                        success, message = False, msg
-                        break
-                if not success:
-                    break
+            t_cur, i = t0, 0
+            while success and i < len(edges) - 1:
+                ok, msg, t_cur, i, q_cur, v_cur = self._run_segments(
+                    inputs, edges, i, t_cur, q_cur, v_cur, ts, chart, pieces, work)
+                if not ok:
+                    success, message = False, msg
         finally:
             m.kp[:], m.kd[:] = saved_gains
-        work['restarts'] = max(work['restarts'] - 1, 0)
         work['solve_time'] = time.perf_counter() - start
         return Trajectory(ts, chart, pieces, m, inputs, q0, v0, success, message, work)
 
@@ -447,10 +440,13 @@ class Predictor:
         """
         return _feedforward(self, q0, v0, q_target, v_target, dt, t0, torque, command)
 
-    def _run_segment(self, inputs, ta, tb, q_start, v_start, ts, chart, pieces, work):
-        """Solve from ``ta`` towards ``tb`` in a chart centred at ``q_start``.
+    def _run_segments(self, inputs, edges, i, t_start, q_start, v_start, ts, chart, pieces,
+                      work):
+        """Solve from ``t_start`` (in input segment ``i``) in a chart centred at ``q_start``.
 
-        Returns ``(ok, message, t_reached, q, v)``; stops early (ok) to re-centre the chart.
+        One solver runs through successive input segments, restarted at each breakpoint
+        (:meth:`HOPSolver.restart`); it stops early (ok) to re-centre a floating-base chart.
+        Returns ``(ok, message, t_reached, segment_index, q, v)``.
         """
         cfg = self.config
         m = self.model
@@ -459,16 +455,29 @@ class Predictor:
         _, xdot0, _ = m.pin_to_chart(q_centre, q_start, v_start)
         residual = _RobotResidual(self.kernel, q_centre, inputs, cfg.jacobian == 'frozen')
         y0 = np.concatenate([np.zeros(n), xdot0])
-        step = None if cfg.step is None else min(cfg.step, tb - ta)
-        solver = HOPSolver(residual, ta, y0, tb, p=cfg.p, q=cfg.q, integrals=cfg.integrals,
-                           step=step, rtol=cfg.rtol, atol=cfg.atol, pairing=cfg.pairing,
-                           newton=cfg.newton,
-                           first_step=None if cfg.step is not None else min(1e-3, tb - ta))
+        tb = edges[i + 1]
+        inputs.apply_gains(0.5 * (t_start + tb))
+        solver = HOPSolver(residual, t_start, y0, tb, p=cfg.p, q=cfg.q,
+                           integrals=cfg.integrals, step=cfg.step, rtol=cfg.rtol,
+                           atol=cfg.atol, pairing=cfg.pairing, newton=cfg.newton,
+                           first_step=None if cfg.step is not None else min(1e-3, tb - t_start))
         ok, message = True, 'ok'
         if solver.status == 'failed':
             ok, message = False, solver.message
         n_done = 0
-        while ok and solver.status == 'running':
+        recentre = False
+        while ok:
+            if solver.status == 'finished':
+                ts[-1] = edges[i + 1]
+                i += 1
+                if i >= len(edges) - 1:
+                    break
+                inputs.apply_gains(0.5 * (edges[i] + edges[i + 1]))
+                work['restarts'] += 1
+                msg = solver.restart(edges[i + 1])
+                if msg is not None:
+                    ok, message = False, msg
+                    break
             msg = solver.step()
             if msg is not None:
                 ok, message = False, msg
@@ -481,20 +490,21 @@ class Predictor:
             n_done = len(solver.segments)
             if m.floating_base and np.max(np.abs(solver.y[3:6])) > MAX_CHART_ANGLE \
                     and solver.status == 'running':
+                recentre = True
                 break
-        if solver.status == 'finished':
-            ts[-1] = tb
         for key, attr in (('steps', 'nsteps'), ('rejected_steps', 'nrejected'),
                           ('newton_iterations', 'nnewton'), ('residual_evaluations', 'nfev'),
                           ('jacobian_evaluations', 'njev'), ('lu_decompositions', 'nlu'),
                           ('failed_solves', 'nfailed')):
             work[key] += getattr(solver, attr)
+        if recentre:
+            work['recentred'] = work.get('recentred', 0) + 1
         if chart and chart[-1][3] is q_centre:
             x, xd, _, _ = chart[-1]
             q, v, _ = m.chart_to_pin(q_centre, x, xd)
         else:
             q, v = q_start, v_start
-        return ok, message, (tb if solver.status == 'finished' else ts[-1]), q, v
+        return ok, message, ts[-1], i, q, v
 
 
 FEEDFORWARD_MAXITER = 12     # Newton iterations of the joint feed-forward solve

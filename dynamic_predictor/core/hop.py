@@ -46,6 +46,8 @@ References
        Equations I", 2nd ed., Springer, 1993.
 .. [2] P. H. Milenkovic, US patent 9,260,147 B2, 2016.
 """
+import functools
+
 import numpy as np
 from scipy.linalg import lu_factor, lu_solve
 
@@ -63,6 +65,12 @@ ADAPTIVE_REUSE_LU = False  # adaptive default: fresh Jacobian per solve (measure
 #   Newton iterations, 30 % more LUs, slightly less CPU with jets than reusing across solves)
 INITIAL_INVERSE_MAXITER = 20  # Newton iterations for E(t0, y0, v0, a0) = 0
 STAGNATION_RATE = 0.5  # start procedure: an update not halving the last one is round-off
+
+
+@functools.lru_cache(maxsize=64)
+def _method(p, q, g, kind, pairing, N):
+    """Shared :class:`HOPMethod` per configuration (its algebra is read-only after set-up)."""
+    return HOPMethod(p, q, g, kind, pairing, N)
 
 
 class StepFailure(Exception):
@@ -237,7 +245,7 @@ class HOPSolver:
             raise ValueError(f'y0 must have shape ({self.m},)')
         if not t_bound > t0:
             raise ValueError('t_bound must be greater than t0')
-        self.method = HOPMethod(p, q, integrals, self.kind, pairing, N)
+        self.method = _method(p, q, integrals, self.kind, bool(pairing), N)
         self.t = float(t0)
         self.y = y0.copy()
         self.t_bound = float(t_bound)
@@ -525,6 +533,37 @@ class HOPSolver:
             return (Yf, Vf), np.zeros(nunk)
         h_old, Y, V = self._last_poly
         return self._next_start(h_old, Y, V, h)
+
+    def restart(self, t_bound):
+        """Continue from the current state towards a new ``t_bound`` after an input jump.
+
+        The residual model's inputs may change at the current time ``t`` (a zero-order-hold
+        command or torque sample). The state's derivatives jump with them, so for ``p - g > 0``
+        the start data are recomputed by the inverse procedure (Sec. 3); for the multi-integral
+        method (``g = p``) the start data are the state alone and stepping simply continues.
+        Factorisations are kept (simplified Newton re-checks convergence). Returns ``None`` or
+        a failure message.
+        """
+        if not t_bound > self.t:
+            raise ValueError('t_bound must be greater than the current time')
+        if self.status == 'failed':
+            raise RuntimeError('attempt to restart a failed solver')
+        self.t_bound = float(t_bound)
+        self.status = 'running'
+        self.message = ''
+        if self.fixed_step is not None:
+            self.h = min(self.fixed_step, self.t_bound - self.t)
+        else:
+            self.h = min(self.h, self.max_step, self.t_bound - self.t)
+        if self.method.pp > 0:
+            try:
+                self._start = self._inverse_start(self.t, self.y, self.h)
+            except StepFailure as exc:
+                self.status = 'failed'
+                self.message = f'inverse procedure at t={self.t:.6g} failed: {exc}'
+                return self.message
+            self._last_poly = None
+        return None
 
     # ------------------------------------------------------------ stepping
     def step(self):
