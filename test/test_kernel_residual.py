@@ -218,3 +218,16 @@ def test_concurrent_calls_on_one_kernel_are_serialised():
     for t in threads:
         t.join()
     assert not bad  # same arithmetic as the serial calls: bitwise equal
+
+
+def test_armature_change_after_construction_is_picked_up():
+    rng = np.random.default_rng(16)
+    model = RobotModel.from_config("ur5")
+    kern = TaylorKernel(model)
+    q, v, a = model.random_state(rng)
+    kern.residual(q, np.zeros((1, 6)), np.vstack([v, a]), order=0)
+    model.set_armature("elbow_joint", 0.7)
+    E = kern.residual(q, np.zeros((1, 6)), np.vstack([v, a]), order=0)
+    ref = model.residual(q, v, a)
+    assert abs(ref[2] - E[0][2]) <= 1e-13 * np.max(np.abs(ref))  # round-off only
+    assert model.armature[2] == 0.7

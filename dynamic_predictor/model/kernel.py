@@ -94,8 +94,10 @@ def dense_sensitivities(partials, n_x, n_v):
 class TaylorKernel:
     """Compiled Taylor-mode RNEA of a :class:`RobotModel` (see module docstring).
 
-    Keep one instance per thread: the compiled object owns its work arrays. The model's
-    springs, gains and armature are read at every call, the kinematic tree at construction.
+    Calls on one instance are serialised (the compiled object owns its work arrays; use one
+    instance per thread for parallelism). The model's springs, dampers and gains are read at
+    every call; armature changes made through :meth:`RobotModel.set_armature` are picked up
+    at the next call; the kinematic tree, inertias and gravity are read at construction.
     """
 
     def __init__(self, model):
@@ -105,6 +107,11 @@ class TaylorKernel:
                 "dynamic_predictor.model._kernel is not built; run scripts/build_kernel.sh"
             ) from _IMPORT_ERROR
         self.model = model
+        self._build()
+
+    def _build(self):
+        model = self.model
+        self._version = model.inertial_version
         pm = model.pin_model
         nv = pm.nv
         parent = np.full(nv, -1, dtype=np.int32)
@@ -179,6 +186,8 @@ class TaylorKernel:
         """
         K = len(X) - 1 if order is None else int(order)
         m = self.model
+        if m.inertial_version != self._version:
+            self._build()
         return self._impl.residual(q0, X, V, K, m.feedback_stiffness, m.feedback_damping,
                                    self._zero_b if B is None else B)
 
@@ -186,6 +195,8 @@ class TaylorKernel:
         """Return ``(E, Partials)``: residual coefficients and the exact partial series."""
         K = len(X) - 1 if order is None else int(order)
         m = self.model
+        if m.inertial_version != self._version:
+            self._build()
         E, dq, dv, da = self._impl.residual_and_partials(
             q0, X, V, K, m.feedback_stiffness, m.feedback_damping,
             self._zero_b if B is None else B)

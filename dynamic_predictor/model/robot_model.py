@@ -156,6 +156,8 @@ class RobotModel:
             if lim.size == nv and np.isfinite(lim[j.idx_v]) and lim[j.idx_v] < 1e300:
                 self.effort_limit[j.idx_v] = lim[j.idx_v]
         self._data = pin_model.createData()
+        # bumped whenever inertial data held by compiled kernels changes (armature)
+        self.inertial_version = 0
 
     # ----------------------------------------------------------------------------------
     # construction
@@ -288,6 +290,7 @@ class RobotModel:
         j = self.joint(name)
         self.pin_model.armature[j.idx_v] = value
         self._data = self.pin_model.createData()
+        self.inertial_version += 1
 
     @property
     def feedback_stiffness(self):
