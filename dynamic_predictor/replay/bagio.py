@@ -310,17 +310,22 @@ class BagSource:
 class BagWriter:
     """Stream messages into a new rosbag2 directory (version 9, MCAP storage).
 
-    ``BagWriter(path, topics)`` with ``topics`` a mapping topic -> message type; use
+    ``BagWriter(path, topics, compression=None)`` with ``topics`` a mapping topic -> message
+    type (``compression='zstd'``: ZSTD chunk compression); use
     :meth:`write` (``topic``, ``log_time_ns``, ``message``) and :meth:`close` (or ``with``).
     ``store`` is the typestore used to build and serialize messages.
     """
 
-    def __init__(self, path, topics, store=None):
-        from rosbags.rosbag2 import StoragePlugin, Writer
+    def __init__(self, path, topics, store=None, compression=None):
+        from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
 
         self.path = Path(path)
         self.store = store or make_typestore()
         self._writer = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
+        if compression == 'zstd':  # chunk compression: the mode mcap-ros2-support reads
+            self._writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+        elif compression is not None:
+            raise ValueError("compression must be None or 'zstd'")
         self._writer.open()
         self._conns = {}
         self.counts = {}

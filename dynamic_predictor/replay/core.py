@@ -291,6 +291,14 @@ class _Replayer:
         c['joint_states'] += 1
         if self.names_checked != list(msg.name):
             missing = [j for j in self.joints if j not in set(msg.name)]
+            if missing and c['samples']:
+                # after good samples: a damaged message (bags without CRCs) or a foreign
+                # publisher -- unusable, counted, not fatal
+                c['invalid_samples'] += 1
+                if len(self.failures) < 20:
+                    self.failures.append({'kind': 'joint_state', 't0': None,
+                                          'message': f'joints missing: {missing}'})
+                return
             if missing:
                 raise ReplayInputError(
                     f'joint names of {self.cfg.topics["joint_states"]} do not match the model '
