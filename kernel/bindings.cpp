@@ -149,7 +149,6 @@ void freeflyer_frozen(int nv, double* dq, double* dv, const double* da, const do
   const double ad = w[0], bd = w[1], cd = w[2];
   // dJr/dth_m (3x3 row-major) for m = a, b, c
   double dJr[3][9] = {{0}, {0}, {0}};
-  dJr[1][0 * 3 + 0] = 0.0;
   dJr[1][2 * 3 + 0] = 1.0;   // column 0 = e_z
   dJr[2][1 * 3 + 0] = -1.0;  // column 0 = -e_y
   dJr[2][0 * 3 + 1] = 1.0;   // column 1 = e_x

@@ -273,15 +273,8 @@ TaylorRnea::TaylorRnea(std::vector<Body> bodies, std::array<double, 3> gravity)
       subtree_[a].push_back(b);
     }
   }
-  for (int b = 0; b < nb; ++b) {
-    // subtree: root first, then descendants in increasing (parent-first) order
-    std::vector<int> st{b};
-    for (int d = b + 1; d < nb; ++d) {
-      for (int x : subtree_[b])
-        if (x == d) st.push_back(d);
-    }
-    subtree_[b] = st;
-  }
+  // subtree: root first, then the descendants, already in increasing (parent-first) order
+  for (int b = 0; b < nb; ++b) subtree_[b].insert(subtree_[b].begin(), b);
   // A prismatic joint all of whose ancestors are prismatic translates its subtree rigidly in
   // the world: with uniform gravity the dynamics are invariant, its x-tangent is zero.
   skip_x_.assign(nb, 0);
