@@ -231,3 +231,21 @@ def test_armature_change_after_construction_is_picked_up():
     ref = model.residual(q, v, a)
     assert abs(ref[2] - E[0][2]) <= 1e-13 * np.max(np.abs(ref))  # round-off only
     assert model.armature[2] == 0.7
+
+
+def test_orders_beyond_the_unrolled_lengths():
+    """K + 1 > 16 takes the runtime-length loops: still exact (against the reference)."""
+    rng = np.random.default_rng(17)
+    model = RobotModel.from_config("ur5")
+    kern = TaylorKernel(model)
+    q0, _, _ = model.random_state(rng)
+    X, V = _random_poly(model, rng, 6, scale=0.3)
+    K = 18
+    E = kern.residual(q0, X, V, order=K)
+    Er = reference_residual(model.pin_model, q0, X, V, K)
+    for k in range(K + 1):
+        scale = max(1e-300, np.max(np.abs(Er[k])))
+        # exact vs exact; see test_all_orders_against_independent_reference
+        assert np.max(np.abs(E[k] - Er[k])) <= 1e-11 * scale, k
+    E16 = kern.residual(q0, X, V, order=15)  # unrolled path, same leading coefficients
+    assert np.max(np.abs(E16 - E[:16])) <= 1e-14 * np.max(np.abs(E))
