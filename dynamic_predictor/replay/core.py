@@ -243,8 +243,8 @@ class _Replayer:
         self.coords = coords
         self.one_pos, self.one_vel = ErrorStats(m.nv), ErrorStats(m.nv)
         self.cps = list(config.checkpoints)
-        self.h_pos = [ErrorStats(m.nv) for _ in self.cps]
-        self.h_vel = [ErrorStats(m.nv) for _ in self.cps]
+        self.h_pos = ErrorStats(m.nv, nrows=len(self.cps))
+        self.h_vel = ErrorStats(m.nv, nrows=len(self.cps))
         self.h_lead = [0.0] * len(self.cps)
         self.time_one, self.time_h = ScalarStats(), ScalarStats()
         self.work = {}
@@ -502,6 +502,7 @@ class _Replayer:
                 qh, vh = hz.at(times)
                 h_rec = (times, qh, vh)
                 leads = times - t0
+                rows, dqs, dvs = [], [], []
                 j = 0
                 for ci, c in enumerate(self.cps):
                     while j < len(targets) and leads[j] < c - _EPS_T:
@@ -509,9 +510,13 @@ class _Replayer:
                     if j == len(targets):
                         break
                     dq, dv = self._errors(targets[j].q, targets[j].v, qh[j], vh[j])
-                    self.h_pos[ci].add(dq)
-                    self.h_vel[ci].add(dv)
+                    rows.append(ci)
+                    dqs.append(dq)
+                    dvs.append(dv)
                     self.h_lead[ci] += leads[j]
+                if rows:
+                    self.h_pos.add_rows(np.asarray(rows), np.asarray(dqs))
+                    self.h_vel.add_rows(np.asarray(rows), np.asarray(dvs))
                 k = self.n_trace_h
                 if k < self.trace['t_h'].shape[0]:
                     self.trace['t_h'][k] = times[-1]
@@ -587,11 +592,11 @@ class _Replayer:
         cfg = self.cfg
         horizon = []
         for ci, c in enumerate(self.cps):
-            n = self.h_pos[ci].count
+            n = int(self.h_pos.counts[ci])
             horizon.append({'checkpoint': c,
                             'mean_lead': self.h_lead[ci] / n if n else math.nan,
-                            'position': self.h_pos[ci].summary(),
-                            'velocity': self.h_vel[ci].summary()})
+                            'position': self.h_pos.summary(ci),
+                            'velocity': self.h_vel.summary(ci)})
         work = {}
         for kind, keys in self.work.items():
             work[kind] = {k: {'mean': a['total'] / a['count'], 'max': a['max'],

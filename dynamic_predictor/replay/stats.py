@@ -29,10 +29,12 @@ QUANTILE_RESOLUTION = 10 ** (0.5 / BINS_PER_DECADE) - 1.0
 
 def _bin_index(a):
     """Histogram bin of non-negative values: 0 underflow, 1.._NBINS, _NBINS+1 overflow."""
-    with np.errstate(divide='ignore'):
-        lg = np.log10(np.maximum(a, 1e-300))
-    idx = np.floor((lg - _LOG_MIN) * BINS_PER_DECADE).astype(np.int64) + 1
-    return np.clip(idx, 0, _NBINS + 1)
+    lg = np.log10(np.maximum(a, 1e-300))
+    idx = ((lg - _LOG_MIN) * BINS_PER_DECADE).astype(np.int64)
+    idx += 1
+    idx[lg < _LOG_MIN] = 0  # astype truncates towards 0: below HIST_MIN is underflow
+    np.minimum(idx, _NBINS + 1, out=idx)
+    return idx
 
 
 def _bin_value(idx):
@@ -47,20 +49,21 @@ def _bin_value(idx):
 class LogHistogram:
     """Histograms of ``|x|`` for ``ncols`` columns on the fixed log-spaced bins."""
 
+    NBINS = _NBINS + 2
+
     def __init__(self, ncols):
-        self.counts = np.zeros((ncols, _NBINS + 2), dtype=np.int64)
-        self._rows = np.arange(ncols)
+        self.counts = np.zeros((ncols, self.NBINS), dtype=np.int64)
+        self._flat = self.counts.reshape(-1)
+        self._base = np.arange(ncols) * self.NBINS
 
     def add(self, a):
         """Add one row of non-negative values (length ncols)."""
-        self.counts[self._rows, _bin_index(a)] += 1
+        self._flat[self._base + _bin_index(a)] += 1
 
     def add_many(self, a):
         """Add a 2-D block of rows (m, ncols)."""
-        a = np.atleast_2d(a)
-        idx = _bin_index(a)
-        for c in range(a.shape[1]):
-            self.counts[c] += np.bincount(idx[:, c], minlength=_NBINS + 2)
+        idx = (_bin_index(np.atleast_2d(a)) + self._base).reshape(-1)
+        self._flat += np.bincount(idx, minlength=self._flat.size)
 
     def quantile(self, p):
         """Return the ``p``-quantile (0..1) per column (NaN for an empty column)."""
@@ -75,48 +78,62 @@ class LogHistogram:
 
 
 class ErrorStats:
-    """Streaming error statistics for ``ncols`` columns (e.g. joints).
+    """Streaming error statistics for ``ncols`` columns (e.g. joints) in ``nrows`` groups.
 
-    :meth:`add` takes one error row (signed); :meth:`summary` returns per column ``count``,
-    ``rmse``, ``mean_abs``, ``bias`` (signed mean), ``median_abs`` (histogram, see module
-    docstring), ``p95_abs`` and ``max_abs``.
+    A group is e.g. one horizon checkpoint. :meth:`add` takes one signed error row of a
+    group, :meth:`add_rows` one row for each of several groups at once; :meth:`summary`
+    returns per column ``count``, ``rmse``, ``mean_abs``, ``bias`` (signed mean),
+    ``median_abs`` and ``p95_abs`` (histogram, see the module docstring) and ``max_abs``.
     """
 
-    def __init__(self, ncols):
-        self.ncols = ncols
-        self.count = 0
-        self.sum = np.zeros(ncols)
-        self.sum_abs = np.zeros(ncols)
-        self.sum_sq = np.zeros(ncols)
-        self.max_abs = np.zeros(ncols)
-        self.hist = LogHistogram(ncols)
+    def __init__(self, ncols, nrows=1):
+        self.ncols, self.nrows = ncols, nrows
+        self.counts = np.zeros(nrows, dtype=np.int64)
+        self.sum = np.zeros((nrows, ncols))
+        self.sum_abs = np.zeros((nrows, ncols))
+        self.sum_sq = np.zeros((nrows, ncols))
+        self.max_abs = np.zeros((nrows, ncols))
+        self.hist = LogHistogram(nrows * ncols)
 
-    def add(self, err):
-        """Accumulate one row of signed errors."""
+    @property
+    def count(self):
+        """Rows accumulated in group 0."""
+        return int(self.counts[0])
+
+    def add(self, err, row=0):
+        """Accumulate one row of signed errors into group ``row``."""
+        self.add_rows(np.asarray([row]), np.asarray(err, dtype=float)[None])
+
+    def add_rows(self, rows, err):
+        """Accumulate ``err[i]`` (signed, ncols) into group ``rows[i]`` (distinct groups)."""
         err = np.asarray(err, dtype=float)
         a = np.abs(err)
-        self.count += 1
-        self.sum += err
-        self.sum_abs += a
-        self.sum_sq += err * err
-        np.maximum(self.max_abs, a, out=self.max_abs)
-        self.hist.add(a)
+        self.counts[rows] += 1
+        self.sum[rows] += err
+        self.sum_abs[rows] += a
+        self.sum_sq[rows] += err * err
+        self.max_abs[rows] = np.maximum(self.max_abs[rows], a)
+        cols = (np.asarray(rows)[:, None] * self.ncols + np.arange(self.ncols)).reshape(-1)
+        self.hist._flat[self.hist._base[cols] + _bin_index(a.reshape(-1))] += 1
 
-    def summary(self):
-        """Return a dict of per-column lists (JSON-ready) plus ``count``."""
-        n = self.count
+    def summary(self, row=0):
+        """Return a dict of per-column lists (JSON-ready) plus ``count`` for group ``row``."""
+        n = int(self.counts[row])
         if n == 0:
             nan = [math.nan] * self.ncols
             return {'count': 0, 'rmse': nan, 'mean_abs': nan, 'bias': nan, 'median_abs': nan,
                     'p95_abs': nan, 'max_abs': nan}
+        sl = slice(row * self.ncols, (row + 1) * self.ncols)
+        med = self.hist.quantile(0.5)[sl]
+        p95 = self.hist.quantile(0.95)[sl]
         return {
             'count': n,
-            'rmse': np.sqrt(self.sum_sq / n).tolist(),
-            'mean_abs': (self.sum_abs / n).tolist(),
-            'bias': (self.sum / n).tolist(),
-            'median_abs': self.hist.quantile(0.5).tolist(),
-            'p95_abs': self.hist.quantile(0.95).tolist(),
-            'max_abs': self.max_abs.tolist(),
+            'rmse': np.sqrt(self.sum_sq[row] / n).tolist(),
+            'mean_abs': (self.sum_abs[row] / n).tolist(),
+            'bias': (self.sum[row] / n).tolist(),
+            'median_abs': med.tolist(),
+            'p95_abs': p95.tolist(),
+            'max_abs': self.max_abs[row].tolist(),
         }
 
 
