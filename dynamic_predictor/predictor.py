@@ -355,6 +355,9 @@ class Predictor:
         self.model = model
         self.config = config or PredictorConfig()
         self.kernel = TaylorKernel(model)
+        # Newton factorisations shared by successive predictions (simplified Newton re-checks
+        # convergence and refactors a stale one): a control loop predicts similar problems.
+        self._lu_cache = {}
         self._act_idx = np.array([j.idx_v for j in model.joints], dtype=int)
 
     # ------------------------------------------------------------------ validation
@@ -460,7 +463,8 @@ class Predictor:
         solver = HOPSolver(residual, t_start, y0, tb, p=cfg.p, q=cfg.q,
                            integrals=cfg.integrals, step=cfg.step, rtol=cfg.rtol,
                            atol=cfg.atol, pairing=cfg.pairing, newton=cfg.newton,
-                           first_step=None if cfg.step is not None else min(1e-3, tb - t_start))
+                           first_step=None if cfg.step is not None else min(1e-3, tb - t_start),
+                           lu_cache=self._lu_cache if cfg.jacobian == 'exact' else None)
         ok, message = True, 'ok'
         if solver.status == 'failed':
             ok, message = False, solver.message

@@ -235,7 +235,7 @@ class HOPSolver:
 
     def __init__(self, model, t0, y0, t_bound, p=2, q=3, integrals=0, step=None,
                  rtol=1e-6, atol=1e-9, pairing=True, N=None, newton='simplified',
-                 first_step=None, max_step=np.inf, reuse_lu=None):
+                 first_step=None, max_step=np.inf, reuse_lu=None, lu_cache=None):
         self.model = model
         self.kind = model.kind
         self.n = model.n
@@ -265,7 +265,10 @@ class HOPSolver:
         self.message = ''
         self.nfev = self.njev = self.nlu = self.nnewton = 0
         self.nrejected = self.nsteps = self.nfailed = 0
-        self._lu_cache = {}
+        # factorisations by step size; a caller solving many similar problems (a control loop)
+        # may share one dict across solvers: simplified Newton still checks convergence and
+        # refactors when a reused matrix converges too slowly.
+        self._lu_cache = {} if lu_cache is None else lu_cache
         self.segments = []
         self._last_poly = None  # (h, Yhat, Vhat) of the last accepted sub-step
         if step is not None:
@@ -480,8 +483,8 @@ class HOPSolver:
             if res.n_iter > 2 and np.isfinite(rate) and rate > RECOMPUTE_RATE:
                 self._lu_cache.pop(key, None)
             else:
-                self._lu_cache = {k: v for k, v in self._lu_cache.items()
-                                  if k in (h, h / 2, 2 * h)}
+                for k in [k for k in self._lu_cache if k not in (h, h / 2, 2 * h)]:
+                    del self._lu_cache[k]     # in place: the dict may be shared
                 self._lu_cache[key] = res.lu
         Y, V, _ = self._build(h, Yf, Vf, res.x)
         D = self.method.D
