@@ -77,17 +77,17 @@ def build_parser():
     g.add_argument('--quiet', action='store_true', help='no progress bar, no report')
     rp.set_defaults(func=run_replay)
 
-    dp = sub.add_parser('demo', help='run the demonstration (options: demo --help)',
-                        add_help=False)
-    dp.add_argument('args', nargs=argparse.REMAINDER)
-    dp.set_defaults(func=_run_demo)
+    # 'demo' is dispatched by main() before parsing (all its arguments are the demo's own);
+    # registered here for the help text
+    sub.add_parser('demo', help='run the demonstration (options: demo --help)',
+                   add_help=False)
     return parser
 
 
-def _run_demo(args):
+def _run_demo(argv):
     from dynamic_predictor import demo
 
-    return demo.main(list(args.args))
+    return demo.main(list(argv))
 
 
 def _load(args):
@@ -194,6 +194,9 @@ def run_replay(args):
 
 def main(argv=None):
     """Entry point of the ``dynamic-predictor`` console script."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv and argv[0] == 'demo':
+        return _run_demo(argv[1:])
     parser = build_parser()
     args = parser.parse_args(argv)
     return args.func(args)

@@ -176,6 +176,16 @@ def _json_ready(x):
     return x
 
 
+def describe_predictor(pred):
+    """Return a readable description of a predictor object (class and configuration)."""
+    cls = type(pred)
+    name = f'{cls.__module__}.{cls.__qualname__}'
+    if cls.__repr__ is not object.__repr__:
+        return repr(pred)
+    config = getattr(pred, 'config', None)
+    return f'{name}({config!r})' if config is not None else name
+
+
 def _stamp_ns(msg, log_ns, time_source):
     """Integer nanoseconds of a message (header stamp; 0 or ``time_source: log``: log time)."""
     if time_source == 'header':
@@ -616,7 +626,8 @@ class _Replayer:
             warnings.append('no usable joint-state sample')
         last = self.last_t if self.counts['samples'] else math.nan
         return ReplayResult(
-            robot=self.model.name, method=dict(method), predictor=repr(self.pred), bag=str(bag),
+            robot=self.model.name, method=dict(method), predictor=describe_predictor(self.pred),
+            bag=str(bag),
             topics=dict(cfg.topics), torque_source=cfg.torque_source, config=cfg.to_dict(),
             coordinates=self.coords, complete=self.source.complete, error=self.source.error,
             warnings=warnings, counts=dict(self.counts),
