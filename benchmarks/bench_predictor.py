@@ -1,0 +1,798 @@
+#!/usr/bin/env python3
+# SPDX-License-Identifier: Apache-2.0
+"""HOP predictor vs Taylor / Runge-Kutta / SciPy baselines: max trajectory error vs CPU time.
+
+    python benchmarks/bench_predictor.py [--quick] [--out benchmarks/results]
+
+Writes ``predictor.md`` and ``predictor_*.png`` into ``--out``. Three parts (issue 5):
+
+1. Machado & Galhano (1994), "Customized direct dynamics of mechanical manipulators": on their
+   RR manipulator (case ``rr_free``) the maximum joint-angle error over the whole run against a
+   tight reference versus CPU time, for explicit Taylor series of several orders (on the Taylor
+   kernel), fixed-step RK1-RK5 and RK8 (DOP853's 8th-order tableau), embedded RK (own RKF45,
+   SciPy RK45, DOP853), SciPy Radau/BDF/LSODA at several tolerances, and HOP for several
+   (p, q, g) and steps (fixed and adaptive).
+2. The same on the stiff ``ur5_k1e6`` and ``solo12_k1e4`` cases (lightly damped springs, as
+   defined in :mod:`dynamic_predictor.reference.cases`), on realistically damped variants of
+   them (damping ratio ZETA on every joint spring, ``d = 2 zeta sqrt(k M_ii(q0))``; labelled
+   ``*_damped``) and on the non-stiff ``ur5_free``: CPU time to reach max error <= 1e-8 rad
+   (stiff) / 1e-9 rad (non-stiff) per method, ratios HOP/DOP853 and HOP/Radau and the
+   issue's targets.
+3. Per-step cost of a fixed 5 ms step (p = 2, q = 3) on solo12, go2 and ur5 as a ratio to
+   ``pin.rnea`` measured in the same run, the wall time of a 0.5 s horizon (100 steps) and the
+   share of the time spent inside the kernel calls.
+
+Measurement: CPU time of this process (``time.process_time``; BLAS threads pinned to 1), median
+of repeats (runs shorter than REPEAT_BELOW seconds are repeated, see ``--quick``). Every run
+gets a CPU budget; a run over it counts as not finished. The error is
+``max_t max_i |pin.difference(q_ref(t), q(t))_i|`` over samples every SAMPLE_DT seconds; the
+reference is SciPy DOP853 on ``pin.aba`` at rtol = atol = 1e-13 (its own accuracy is estimated
+against DOP853 at 1e-12 and reported). Times are also given in units of one right-hand-side
+evaluation (``pin.aba`` + joint force law, what every RK/SciPy step pays per stage), measured
+in the same run.
+"""
+
+import os
+
+for _var in ('OMP_NUM_THREADS', 'OPENBLAS_NUM_THREADS', 'MKL_NUM_THREADS'):
+    os.environ.setdefault(_var, '1')
+
+import argparse  # noqa: E402
+import dataclasses  # noqa: E402
+import datetime  # noqa: E402
+import pathlib  # noqa: E402
+import platform  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+
+import numpy as np  # noqa: E402
+import pinocchio as pin  # noqa: E402
+import scipy  # noqa: E402
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / 'test'))
+sys.path.insert(0, str(ROOT / 'benchmarks'))
+
+import baselines as bl  # noqa: E402
+from predictor_cases import max_position_error, model_from_case  # noqa: E402
+
+from dynamic_predictor.model import RobotModel  # noqa: E402
+from dynamic_predictor.predictor import Predictor, PredictorConfig  # noqa: E402
+from dynamic_predictor.reference import get_case  # noqa: E402
+
+SAMPLE_DT = 0.01          # s: error samples (every fixed step divides it)
+ZETA = 0.7                # damping ratio of the damped stiff variants
+REF_TOL = 1e-13           # reference DOP853 rtol = atol
+TARGETS = {               # case kind -> (max error [rad], min HOP speed-up vs DOP853, vs Radau)
+    'stiff': (1e-8, 10.0, 50.0),
+    'nonstiff': (1e-9, 3.0, None),
+}
+STEP_TARGETS = {'solo12_step_vs_rnea': 100.0, 'horizon_wall_ms': 15.0}
+
+
+# ------------------------------------------------------------------------------ cases
+@dataclasses.dataclass
+class Problem:
+    """A benchmark problem: a reference case (possibly with re-damped springs) and a duration."""
+
+    key: str
+    case: object
+    duration: float
+    kind: str            # 'paper', 'stiff' or 'nonstiff'
+    label: str
+
+
+def damped_case(case, zeta):
+    """The case with spring damping ``d_i = 2 zeta sqrt(k M_ii(q0))`` (armature included)."""
+    pm = case.pinocchio_model()
+    data = pm.createData()
+    M = pin.crba(pm, data, case.q0)
+    model, _, _ = model_from_case(case)
+    idx = np.array([j.idx_v for j in model.joints])
+    k = np.broadcast_to(np.asarray(case.springs['k'], float), idx.shape)
+    d = 2.0 * zeta * np.sqrt(k * np.diag(M)[idx])
+    springs = dict(case.springs, d=d)
+    return dataclasses.replace(case, name=case.name + '_damped', springs=springs)
+
+
+def problems(quick):
+    if quick:
+        return [Problem('rr_free', get_case('rr_free'), 0.2, 'paper',
+                        'RR manipulator (Machado & Galhano), free, smooth torque'),
+                Problem('ur5_free', get_case('ur5_free'), 0.2, 'nonstiff', 'ur5, no springs')]
+    ur5 = get_case('ur5_k1e6')
+    solo = get_case('solo12_k1e4')
+    return [
+        Problem('rr_free', get_case('rr_free'), 1.0, 'paper',
+                'RR manipulator (Machado & Galhano), free, smooth torque'),
+        Problem('ur5_free', get_case('ur5_free'), 1.0, 'nonstiff', 'ur5, no springs'),
+        Problem('ur5_k1e6', ur5, 1.0, 'stiff',
+                'ur5, joint springs k = 1e6 N m/rad, d = 10 N m s/rad (lightly damped)'),
+        Problem('ur5_k1e6_damped', damped_case(ur5, ZETA), 1.0, 'stiff',
+                f'ur5, k = 1e6, damping ratio {ZETA} (d = 2 zeta sqrt(k M_ii))'),
+        Problem('solo12_k1e4', solo, 1.0, 'stiff',
+                'solo12 free-floating, k = 1e4 N m/rad, d = 0.02 N m s/rad (lightly damped)'),
+        Problem('solo12_k1e4_damped', damped_case(solo, ZETA), 1.0, 'stiff',
+                f'solo12 free-floating, k = 1e4, damping ratio {ZETA}'),
+    ]
+
+
+def stiffness_summary(case):
+    """(max natural frequency sqrt(k / M_ii) [rad/s], min damping ratio) of the springs."""
+    if not case.springs:
+        return None
+    pm = case.pinocchio_model()
+    M = pin.crba(pm, pm.createData(), case.q0)
+    model, _, _ = model_from_case(case)
+    idx = np.array([j.idx_v for j in model.joints])
+    k = np.broadcast_to(np.asarray(case.springs['k'], float), idx.shape)
+    d = np.broadcast_to(np.asarray(case.springs.get('d', 0.0), float), idx.shape)
+    m = np.diag(M)[idx]
+    return float(np.max(np.sqrt(k / m))), float(np.min(d / (2 * np.sqrt(k * m))))
+
+
+# ------------------------------------------------------------------------------ method lists
+def _plan(prob, quick):
+    """Settings per method family for a problem: dict family-kind -> list of settings."""
+    if quick:
+        return dict(taylor={4: [2, 8], 8: [2, 8]}, rk={'RK4': [2, 8], 'RK8': [2, 8]},
+                    rkf45=[1e-6, 1e-10],
+                    scipy={m: [1e-6, 1e-10] for m in ('RK45', 'DOP853', 'Radau', 'BDF',
+                                                       'LSODA')},
+                    hop_fixed={(2, 3, 0): [0.01, 0.0025], (3, 4, 0): [0.01, 0.0025]},
+                    hop_adaptive={(2, 3, 0): [1e-6, 1e-10]})
+    if prob.kind == 'paper':
+        return dict(
+            taylor={2: [1, 2, 4, 8, 16], 3: [1, 2, 4, 8, 16], 4: [1, 2, 4, 8, 16],
+                    6: [1, 2, 4, 8], 8: [1, 2, 4, 8]},
+            taylor_heuristic={3: [1, 2, 4, 8, 16], 5: [1, 2, 4, 8]},
+            rk={'RK1': [4, 8, 16, 32], 'RK2': [2, 4, 8, 16, 32], 'RK3': [1, 2, 4, 8, 16],
+                'RK4': [1, 2, 4, 8, 16], 'RK5': [1, 2, 4, 8], 'RK8': [1, 2, 4]},
+            rkf45=[1e-4, 1e-6, 1e-8, 1e-10, 1e-12],
+            scipy={m: [1e-4, 1e-6, 1e-8, 1e-10, 1e-12]
+                   for m in ('RK45', 'DOP853', 'Radau', 'BDF', 'LSODA')},
+            hop_fixed={(2, 3, 0): [0.01, 0.005, 0.0025, 0.002, 0.001],
+                       (3, 4, 0): [0.02, 0.01, 0.005, 0.0025, 0.002],
+                       (4, 5, 0): [0.02, 0.01, 0.005, 0.0025],
+                       (2, 3, 2): [0.01, 0.005, 0.0025, 0.002, 0.001]},
+            hop_adaptive={(2, 3, 0): [1e-6, 1e-8, 1e-10, 1e-12],
+                          (4, 5, 0): [1e-6, 1e-8, 1e-10, 1e-12]})
+    if prob.kind == 'nonstiff':
+        return dict(
+            taylor={4: [1, 2, 4, 8, 16], 6: [1, 2, 4, 8], 8: [1, 2, 4]},
+            rk={'RK4': [1, 2, 4, 8, 16], 'RK8': [1, 2, 4]},
+            rkf45=[1e-6, 1e-8, 1e-10, 1e-12],
+            scipy={'RK45': [1e-6, 1e-8, 1e-10, 1e-12],
+                   'DOP853': [1e-7, 1e-8, 1e-9, 1e-10, 1e-11, 1e-12],
+                   'Radau': [1e-6, 1e-8, 1e-9, 1e-10, 1e-12],
+                   'BDF': [1e-6, 1e-8, 1e-10, 1e-12], 'LSODA': [1e-6, 1e-8, 1e-10, 1e-12]},
+            hop_fixed={(2, 3, 0): [0.01, 0.005, 0.0025],
+                       (3, 4, 0): [0.05, 0.025, 0.02, 0.01, 0.005],
+                       (4, 5, 0): [0.05, 0.025, 0.02, 0.01],
+                       (2, 3, 2): [0.01, 0.005, 0.0025]},
+            hop_adaptive={(2, 3, 0): [1e-6, 1e-8, 1e-10, 1e-12],
+                          (4, 5, 0): [1e-6, 1e-8, 1e-10, 1e-12]})
+    damped = prob.key.endswith('_damped')
+    solo = prob.key.startswith('solo12')
+    if damped:
+        return dict(
+            rk={'RK4': [50, 100], 'RK8': [25, 50]},
+            rkf45=[1e-6, 1e-8, 1e-10],
+            scipy={'RK45': [1e-6, 1e-8, 1e-10], 'DOP853': [1e-6, 1e-8, 1e-10],
+                   'Radau': [1e-5, 1e-6, 1e-7, 1e-8, 1e-10],
+                   'BDF': [1e-5, 1e-6, 1e-7, 1e-8, 1e-10],
+                   'LSODA': [1e-6, 1e-8, 1e-10]},
+            hop_fixed={(2, 3, 0): [0.01, 0.005, 0.002, 0.001],
+                       (4, 5, 0): [0.01, 0.005, 0.002, 0.001],
+                       (2, 3, 2): [0.005, 0.002, 0.001]},
+            hop_adaptive={(2, 3, 0): [1e-6, 1e-8, 1e-10],
+                          (3, 4, 0): [1e-6, 1e-8, 1e-10],
+                          (4, 5, 0): [1e-5, 1e-6, 1e-8, 1e-10]})
+    # lightly damped stiff springs: the oscillation must be resolved; runs are expensive
+    if solo:
+        return dict(
+            rk={'RK4': [50, 100], 'RK8': [25, 50]},
+            rkf45=[1e-8],
+            scipy={'DOP853': [1e-7, 1e-8, 1e-9], 'Radau': [1e-6, 1e-7, 1e-8],
+                   'BDF': [1e-7], 'LSODA': [1e-8]},
+            hop_fixed={(4, 5, 0): [0.0005, 0.00025]},
+            hop_adaptive={(2, 3, 0): [1e-8], (3, 4, 0): [1e-8],
+                          (4, 5, 0): [1e-7, 1e-8, 1e-9]})
+    return dict(
+        rk={'RK4': [50, 100, 200], 'RK8': [25, 50, 100]},
+        rkf45=[1e-6, 1e-8, 1e-10],
+        scipy={'RK45': [1e-6, 1e-8], 'DOP853': [1e-6, 1e-7, 1e-8, 1e-9, 1e-10],
+               'Radau': [1e-6, 1e-7, 1e-8], 'BDF': [1e-6, 1e-8], 'LSODA': [1e-6, 1e-8, 1e-10]},
+        hop_fixed={(2, 3, 0): [0.0005, 0.00025], (4, 5, 0): [0.001, 0.0005, 0.00025]},
+        hop_adaptive={(2, 3, 0): [1e-6, 1e-8], (3, 4, 0): [1e-6, 1e-8, 1e-10],
+                      (4, 5, 0): [1e-6, 1e-7, 1e-8, 1e-9, 1e-10]})
+
+
+def _h_label(h):
+    return f'h={h * 1e3:.3g}ms'
+
+
+def method_list(prob, quick):
+    """List of (family, label, kind, params) to run on a problem (see :func:`_plan`)."""
+    plan = _plan(prob, quick)
+    out = []
+    for N, subs in plan.get('taylor', {}).items():
+        for m in subs:
+            out.append((f'Taylor T{N},{N - 1}', _h_label(SAMPLE_DT / m), 'taylor',
+                        dict(N=N, Nv=N - 1, m=m)))
+    for N, subs in plan.get('taylor_heuristic', {}).items():
+        for m in subs:
+            out.append((f'Taylor T{N},{N} (heuristic)', _h_label(SAMPLE_DT / m), 'taylor',
+                        dict(N=N, Nv=N, m=m)))
+    for name, subs in plan.get('rk', {}).items():
+        for m in subs:
+            out.append((name, _h_label(SAMPLE_DT / m), 'rk', dict(name=name, m=m)))
+    for tol in plan.get('rkf45', []):
+        out.append(('RKF45 (own)', f'tol={tol:g}', 'rkf45', dict(tol=tol)))
+    for meth, tols in plan.get('scipy', {}).items():
+        for tol in tols:
+            out.append((f'SciPy {meth}', f'tol={tol:g}', 'scipy', dict(method=meth, tol=tol)))
+    for (p, q, g), steps in plan.get('hop_fixed', {}).items():
+        for h in steps:
+            out.append((f'HOP p={p} q={q} g={g}', _h_label(h), 'hop',
+                        dict(p=p, q=q, g=g, step=h, tol=1e-12)))
+    for (p, q, g), tols in plan.get('hop_adaptive', {}).items():
+        for tol in tols:
+            out.append((f'HOP p={p} q={q} g={g} adaptive', f'tol={tol:g}', 'hop',
+                        dict(p=p, q=q, g=g, step=None, tol=tol)))
+    return out
+
+
+# ------------------------------------------------------------------------------ running
+class _GuardedTorque:
+    """The predictor's torque callable with a CPU budget check every 128 calls."""
+
+    def __init__(self, fun, budget):
+        self.fun, self.budget, self.n = fun, budget, 0
+
+    def __call__(self, t):
+        self.n += 1
+        if not self.n & 127:
+            self.budget.check()
+        return self.fun(t)
+
+
+class Runner:
+    """Runs the methods of one problem against its reference."""
+
+    def __init__(self, prob, budget_s):
+        self.prob = prob
+        self.case = prob.case
+        self.budget_s = budget_s
+        self.ts = np.linspace(0.0, prob.duration, int(round(prob.duration / SAMPLE_DT)) + 1)
+        self.model, self.torque, self.command = model_from_case(self.case)
+        self.rhs = bl.make_rhs(self.case)
+        self.y0 = np.concatenate([self.case.q0, self.case.v0])
+        self.predictors = {}
+
+    def reference(self):
+        t0 = time.process_time()
+        ok, q_ref, nfev = bl.scipy_run(self.rhs, 'DOP853', self.y0, self.ts, REF_TOL, REF_TOL,
+                                       bl.Budget(600))
+        self.ref_time = time.process_time() - t0
+        if not ok:
+            raise RuntimeError(f'reference failed on {self.prob.key}')
+        self.q_ref, self.ref_nfev = q_ref, nfev
+        self.ref_check_method = 'Radau' if self.prob.key.endswith('_damped') else 'DOP853'
+        ok, q12, _ = bl.scipy_run(self.rhs, self.ref_check_method, self.y0, self.ts, 1e-12,
+                                  1e-12, bl.Budget(600))
+        self.ref_check = self.error(q12) if ok else np.nan
+
+    def rhs_cost(self, repeats=7, number=2000):
+        """Median CPU seconds of one right-hand-side evaluation (pin.aba + force law)."""
+        y = self.y0.copy()
+        times = []
+        for _ in range(repeats):
+            t0 = time.process_time()
+            for i in range(number):
+                self.rhs(1e-4 * i, y)
+            times.append((time.process_time() - t0) / number)
+        return float(np.median(times))
+
+    def error(self, q):
+        return max_position_error(self.model, self.q_ref, q)
+
+    def _predictor(self, p, q, g, step, tol):
+        key = (p, q, g, step, tol)
+        if key not in self.predictors:
+            cfg = PredictorConfig(p=p, q=q, integrals=g, step=step, rtol=tol,
+                                  atol=tol if step is None else 1e-14)
+            self.predictors[key] = Predictor(self.model, cfg)
+        return self.predictors[key]
+
+    def run_once(self, kind, par):
+        """One run; returns (ok, q_samples or None, info dict)."""
+        budget = bl.Budget(self.budget_s)
+        if kind == 'taylor':
+            ts_ = bl.TaylorSeries(self.model, self.case.torque, par['N'], par['Nv'])
+            ok, q = ts_.run(self.case.q0, self.case.v0, self.ts, par['m'], budget)
+            return ok, q, {'steps': par['m'] * (len(self.ts) - 1)}
+        if kind == 'rk':
+            ok, q = bl.fixed_rk(self.rhs, par['name'], self.y0, self.ts, par['m'], budget)
+            return ok, q, {'steps': par['m'] * (len(self.ts) - 1)}
+        if kind == 'rkf45':
+            ok, q, ns, nf = bl.rkf45(self.rhs, self.y0, self.ts, par['tol'], budget)
+            return ok, q, {'steps': ns, 'failed': nf}
+        if kind == 'scipy':
+            ok, q, nfev = bl.scipy_run(self.rhs, par['method'], self.y0, self.ts, par['tol'],
+                                       par['tol'], budget)
+            return ok, q, {'nfev': nfev}
+        if kind == 'hop':
+            pred = self._predictor(par['p'], par['q'], par['g'], par['step'], par['tol'])
+            torque = None if self.torque is None else _GuardedTorque(self.torque, budget)
+            try:
+                traj = pred.predict(self.case.q0, self.case.v0, self.prob.duration,
+                                    torque=torque, command=self.command)
+            except bl.BudgetExceeded:
+                return False, None, {}
+            info = {'steps': traj.info['steps'], 'newton': traj.info['newton_iterations']}
+            if not traj.success:
+                info['message'] = traj.message
+                return False, None, info
+            q, _ = traj.at(self.ts)
+            return True, q, info
+        raise ValueError(kind)
+
+    def run(self, family, label, kind, par, repeats, repeat_below):
+        times = []
+        ok, q, info = False, None, {}
+        for _ in range(repeats):
+            t0 = time.process_time()
+            ok, q, info = self.run_once(kind, par)
+            times.append(time.process_time() - t0)
+            if not ok or times[-1] > repeat_below:
+                break
+        err = self.error(q) if ok else np.nan
+        return dict(family=family, label=label, kind=kind, ok=ok, err=err,
+                    time=float(np.median(times)), n_timed=len(times), info=info)
+
+
+# ------------------------------------------------------------------------------ analysis
+def pareto(runs):
+    """Runs sorted by time, keeping only those more accurate than every cheaper run."""
+    good = sorted((r for r in runs if r['ok'] and np.isfinite(r['err'])),
+                  key=lambda r: r['time'])
+    front, best = [], np.inf
+    for r in good:
+        if r['err'] < best:
+            front.append(r)
+            best = r['err']
+    return front
+
+
+def time_to_accuracy(runs, target):
+    """(cheapest run meeting target or None, log-log interpolated time on the Pareto front)."""
+    meet = [r for r in runs if r['ok'] and r['err'] <= target]
+    cheapest = min(meet, key=lambda r: r['time']) if meet else None
+    front = pareto(runs)
+    interp = None
+    for i, r in enumerate(front):
+        if r['err'] <= target:
+            if i == 0:
+                interp = r['time']
+            else:
+                a = front[i - 1]
+                la, lb = np.log(a['err']), np.log(r['err'])
+                s = (np.log(target) - la) / (lb - la)
+                interp = float(np.exp(np.log(a['time']) + s * (np.log(r['time'])
+                                                              - np.log(a['time']))))
+            break
+    return cheapest, interp
+
+
+def families(runs):
+    out = {}
+    for r in runs:
+        out.setdefault(r['family'], []).append(r)
+    return out
+
+
+def hop_runs(runs):
+    return [r for r in runs if r['kind'] == 'hop']
+
+
+# ------------------------------------------------------------------------------ plots
+def plot_problem(prob, runs, path, target=None):
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    fam = families(runs)
+    groups = [
+        ('Taylor series (Fig. 2)', lambda f: f.startswith('Taylor')),
+        ('fixed-step RK (Fig. 3)', lambda f: f.startswith('RK') and 'RKF' not in f),
+        ('embedded RK / SciPy (Figs. 4-7)', lambda f: f.startswith(('RKF', 'SciPy'))),
+        ('HOP (this package)', lambda f: f.startswith('HOP')),
+    ]
+    groups = [g for g in groups if any(g[1](f) for f in fam)]
+    fig, axes = plt.subplots(1, len(groups) + 1, figsize=(4.2 * (len(groups) + 1), 4.2),
+                             sharex=True, sharey=True)
+    floor = 1e-14
+    for ax, (title, sel) in zip(axes, groups):
+        for f, rs in fam.items():
+            if not sel(f):
+                continue
+            rs = [r for r in rs if r['ok']]
+            if not rs:
+                continue
+            rs = sorted(rs, key=lambda r: r['time'])
+            ax.loglog([r['time'] for r in rs], [max(r['err'], floor) for r in rs], 'o-',
+                      ms=3, lw=1, label=f)
+        ax.set_title(title, fontsize=9)
+        ax.legend(fontsize=6)
+    ax = axes[-1]
+    for f, rs in fam.items():
+        front = pareto(rs)
+        if not front:
+            continue
+        style = '-' if f.startswith('HOP') else '--'
+        ax.loglog([r['time'] for r in front], [max(r['err'], floor) for r in front], style,
+                  lw=1.5 if f.startswith('HOP') else 1, label=f)
+    ax.set_title('Pareto fronts, all methods', fontsize=9)
+    ax.legend(fontsize=5, ncol=2)
+    for ax in axes:
+        ax.grid(True, which='both', alpha=0.3)
+        ax.set_xlabel('CPU time [s]')
+        if target is not None:
+            ax.axhline(target, color='k', lw=0.8, ls=':')
+    axes[0].set_ylabel('max joint error [rad]')
+    fig.suptitle(f'{prob.key}: {prob.label}, {prob.duration:g} s', fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+# ------------------------------------------------------------------------------ part 3
+def step_cost(name, repeats, horizon=0.5, h=0.005):
+    """Per-step cost of a fixed-step (p=2, q=3) prediction and its kernel share."""
+    model = RobotModel.from_config(name)
+    pm = model.pin_model
+    data = pm.createData()
+    rng = np.random.default_rng(0)
+    q0, v0, a0 = model.random_state(rng, scale_v=0.5)
+    if model.floating_base:
+        q0[:3] = (0.0, 0.0, 0.5)
+    res = {'name': name, 'nv': model.nv}
+    for jac in ('exact', 'frozen'):
+        pred = Predictor(model, PredictorConfig(p=2, q=3, integrals=0, step=h, jacobian=jac))
+        kern = pred.kernel
+        acc = {'t': 0.0, 'n': 0}
+        originals = {}
+        for meth in ('residual', 'residual_and_partials', 'frozen_partials'):
+            fn = getattr(kern, meth)
+            originals[meth] = fn
+
+            def timed(*a, _fn=fn, _acc=acc, **k):
+                t0 = time.perf_counter()
+                try:
+                    return _fn(*a, **k)
+                finally:
+                    _acc['t'] += time.perf_counter() - t0
+                    _acc['n'] += 1
+            setattr(kern, meth, timed)
+        pred.predict(q0, v0, horizon)      # warm-up
+        cpu, wall, share, steps, newton = [], [], [], 0, 0
+        for _ in range(repeats):
+            acc['t'], acc['n'] = 0.0, 0
+            c0, w0 = time.process_time(), time.perf_counter()
+            traj = pred.predict(q0, v0, horizon)
+            c1, w1 = time.process_time(), time.perf_counter()
+            cpu.append(c1 - c0)
+            wall.append(w1 - w0)
+            share.append(acc['t'] / (w1 - w0))
+            steps, newton = traj.info['steps'], traj.info['newton_iterations']
+            if not traj.success:
+                raise RuntimeError(f'{name}: {traj.message}')
+        calls = acc['n']
+        # pin.rnea baseline, interleaved-ish: measured right after, same conditions
+        number = 20000
+        rnea = []
+        for _ in range(repeats):
+            t0 = time.process_time()
+            for _ in range(number):
+                pin.rnea(pm, data, q0, v0, a0)
+            rnea.append((time.process_time() - t0) / number)
+        t_rnea = float(np.median(rnea))
+        # the same horizon without the timing wrappers (their overhead is excluded)
+        for meth, fn in originals.items():
+            setattr(kern, meth, fn)
+        cpu_plain, wall_plain = [], []
+        for _ in range(repeats):
+            c0, w0 = time.process_time(), time.perf_counter()
+            pred.predict(q0, v0, horizon)
+            cpu_plain.append(time.process_time() - c0)
+            wall_plain.append(time.perf_counter() - w0)
+        res[jac] = dict(steps=steps, newton=newton, kernel_calls=calls,
+                        cpu=float(np.median(cpu_plain)), wall=float(np.median(wall_plain)),
+                        share=float(np.median(share)), rnea=t_rnea,
+                        step_ratio=float(np.median(cpu_plain)) / steps / t_rnea)
+    return res
+
+
+# ------------------------------------------------------------------------------ report
+def git_commit():
+    try:
+        out = subprocess.run(['git', '-C', str(ROOT), 'rev-parse', '--short', 'HEAD'],
+                             capture_output=True, text=True, check=True)
+        dirty = subprocess.run(['git', '-C', str(ROOT), 'status', '--porcelain',
+                                'dynamic_predictor'], capture_output=True, text=True).stdout
+        return out.stdout.strip() + (' (+ uncommitted changes in dynamic_predictor/)'
+                                     if dirty.strip() else '')
+    except (OSError, subprocess.CalledProcessError):
+        return 'unknown'
+
+
+def fmt_t(t):
+    return '—' if t is None else f'{t:.3g}'
+
+
+def fmt_e(e):
+    return 'fail' if not np.isfinite(e) else f'{e:.2e}'
+
+
+def verdict_lines(prob, runs, rhs_cost):
+    """Time-to-accuracy table and target sentences of a problem."""
+    if prob.kind == 'paper':
+        target, need_dop, need_radau = 1e-9, None, None
+    else:
+        target, need_dop, need_radau = TARGETS[prob.kind]
+    lines = [f'Time to reach max error <= {target:g} rad ("cheapest run" = cheapest measured '
+             'run meeting it; "interpolated" = log-log interpolation on the family\'s Pareto '
+             'front between the last run above and the first run below the target):', '',
+             '| method family | cheapest run | its error | CPU [s] | CPU [RHS evals] | '
+             'interpolated CPU [s] |', '|---|---|---|---|---|---|']
+    fam = families(runs)
+    best = {}
+    for f, rs in fam.items():
+        cheapest, interp = time_to_accuracy(rs, target)
+        best[f] = (cheapest, interp)
+        if cheapest is None:
+            front = pareto(rs)
+            b = front[-1] if front else None
+            lines.append(f'| {f} | not reached (best {fmt_e(b["err"]) if b else "—"}) | | | | |')
+        else:
+            lines.append(f'| {f} | {cheapest["label"]} | {fmt_e(cheapest["err"])} | '
+                         f'{cheapest["time"]:.3g} | {cheapest["time"] / rhs_cost:.3g} | '
+                         f'{fmt_t(interp)} |')
+    hop_c, hop_i = time_to_accuracy(hop_runs(runs), target)
+    lines.append(f'| **HOP (best of all configs)** | '
+                 f'{"not reached" if hop_c is None else hop_c["family"] + " " + hop_c["label"]}'
+                 f' | {fmt_e(hop_c["err"]) if hop_c else ""} | '
+                 f'{fmt_t(hop_c["time"] if hop_c else None)} | '
+                 f'{fmt_t(hop_c["time"] / rhs_cost if hop_c else None)} | {fmt_t(hop_i)} |')
+    lines.append('')
+    sentences = []
+    for ref_name, need in (('SciPy DOP853', need_dop), ('SciPy Radau', need_radau)):
+        ref_c, ref_i = best.get(ref_name, (None, None))
+        if hop_c is None:
+            sentences.append(f'- HOP vs {ref_name}: HOP never reached {target:g} rad in this '
+                             'run, so the speed-up is undefined'
+                             + (f' (target >= {need:g}x: **missed**).' if need else '.'))
+            continue
+        if ref_c is None:
+            longest = max((r['time'] for r in fam.get(ref_name, [])), default=np.nan)
+            sentences.append(
+                f'- HOP vs {ref_name}: {ref_name} never reached {target:g} rad within the '
+                f'measured tolerances / CPU budget (its longest run {longest:.3g} s), so the '
+                f'speed-up is > {longest / hop_c["time"]:.3g}x (lower bound; cheapest runs)'
+                + (f'; target >= {need:g}x: '
+                   f'{"**met**" if longest / hop_c["time"] >= need else "undetermined"}.'
+                   if need else '.'))
+            continue
+        r_c = ref_c['time'] / hop_c['time']
+        r_i = (ref_i / hop_i) if (ref_i and hop_i) else np.nan
+        speed = (f'{r_c:.3g}x faster' if r_c >= 1 else
+                 f'{1 / r_c:.3g}x slower (speed-up {r_c:.3g}x)')
+        s = (f'- HOP vs {ref_name}: {ref_name} needs {ref_c["time"]:.3g} s (cheapest run, '
+             f'{ref_c["label"]}), HOP {hop_c["time"]:.3g} s ({hop_c["family"]}, '
+             f'{hop_c["label"]}): HOP is {speed}; interpolated speed-up {r_i:.3g}x')
+        if need:
+            met = r_c >= need
+            s += (f'; target >= {need:g}x: **{"met" if met else "missed"}**'
+                  + ('' if met else f' (by a factor {need / r_c:.3g})') + '.')
+        else:
+            s += '.'
+        sentences.append(s)
+    return lines, sentences, (hop_c, hop_i, best)
+
+
+def write_report(out, probs, results, step_results, args, t_total):
+    lines = ['# HOP predictor vs Taylor / Runge-Kutta / SciPy baselines', '',
+             'Generated by `python benchmarks/bench_predictor.py'
+             f'{" --quick" if args.quick else ""}`'
+             f' on {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC, commit '
+             f'{git_commit()}; {platform.machine()}, {os.cpu_count()} cores (shared: other jobs '
+             f'were running, load average at the end {os.getloadavg()[0]:.1f}), '
+             f'Python {platform.python_version()}, NumPy {np.__version__}, SciPy '
+             f'{scipy.__version__}, Pinocchio {pin.__version__}. Total benchmark time '
+             f'{t_total / 60:.1f} min.', '']
+    if args.quick:
+        lines += ['**Quick smoke mode: short runs, few methods, single timings — numbers are '
+                  'not meaningful.**', '']
+    lines += [
+        '## Method',
+        '',
+        f'- Error: max over samples every {SAMPLE_DT * 1e3:g} ms of the max-norm of '
+        '`pin.difference(q_ref, q)` (joint angles; for solo12 also the base pose) over the '
+        'whole run. Reference: SciPy DOP853 on `pin.aba` at rtol = atol = '
+        f'{REF_TOL:g}; its accuracy is estimated by the difference to DOP853 at 1e-12 (to '
+        'Radau at 1e-12 for the `*_damped` variants, an independent implicit method; column '
+        '"ref check" below — errors below it are not resolved).',
+        '- Time: CPU time of this process (`time.process_time`, BLAS threads pinned to 1), '
+        f'median of up to {args.repeats} repeats for runs shorter than {args.repeat_below:g} s, '
+        'single run otherwise; every run has a CPU budget '
+        f'({args.budget:g} s) and counts as failed past it. "RHS evals" = time in units of one '
+        'evaluation of the baselines\' right-hand side (`pin.aba` plus the joint force law, '
+        'the same `AbaDynamics` object SciPy integrates), measured in the same run.',
+        '- All baselines integrate `pin.aba` under the case\'s joint force law '
+        '(`dynamic_predictor.reference.aba.AbaDynamics`); the explicit Taylor series '
+        '(Machado & Galhano\'s "customized Taylor") runs on the Taylor-mode RNEA kernel, '
+        'solving E[k] = 0 order by order (`A[k] = -M0^{-1} E[k]|A[k]=0`); T_{N,N-1} has a '
+        'degree-N position and degree-(N-1) velocity polynomial, T_{N,N} is their heuristic '
+        '(degree N for both). Fixed-step RK: RK1 Euler, RK2 midpoint, RK3 Kutta, RK4 classical, '
+        'RK5 Dormand-Prince 5th-order weights, RK8 the 12-stage 8th-order DOP853 tableau '
+        '(`scipy.integrate._ivp.dop853_coefficients`). RKF45: own Fehlberg 4(5), error '
+        'control per component tol·(1+|y|), sigma = 0.9, failed steps repeated (paper Eq. 14). '
+        'SciPy methods: rtol = atol = tol. HOP: `Predictor` with fixed steps (Newton '
+        'tolerance rtol = 1e-12, atol = 1e-14) or adaptive steps (rtol = atol = tol); its time '
+        'is `predict()` only (the dense output `traj.at` for the error samples is not timed; '
+        'SciPy\'s `t_eval` interpolation is inside its timing).',
+        '- Fixed-step methods take h = '
+        f'{SAMPLE_DT * 1e3:g} ms / m; explicit methods are listed only at steps where they can '
+        'be stable for the stiff cases.',
+        f'- Stiff cases: the reference cases\' springs are lightly damped (damping ratio '
+        f'~0.01), so the spring oscillation (hundreds of Hz) persists through the whole run and '
+        f'must be resolved for 1e-8 rad accuracy. The `*_damped` variants set a damping ratio '
+        f'of {ZETA} on every spring (`d_i = 2 zeta sqrt(k_i M_ii(q0))`, armature included), the '
+        'realistic case for a stiff joint with a transmission; both are reported.',
+        '',
+        '## Problems',
+        '',
+        '| problem | description | duration [s] | max spring freq sqrt(k/M_ii) [rad/s] | '
+        'min damping ratio | reference CPU [s] (nfev) | ref check [rad] | RHS eval [us] |',
+        '|---|---|---|---|---|---|---|---|',
+    ]
+    for prob in probs:
+        R = results[prob.key]
+        st = stiffness_summary(prob.case)
+        lines.append(f'| {prob.key} | {prob.label} | {prob.duration:g} | '
+                     f'{"—" if st is None else f"{st[0]:.3g}"} | '
+                     f'{"—" if st is None else f"{st[1]:.2g}"} | '
+                     f'{R["ref_time"]:.3g} ({R["ref_nfev"]}) | {fmt_e(R["ref_check"])} | '
+                     f'{R["rhs_cost"] * 1e6:.2f} |')
+    lines.append('')
+    summary = []
+    for prob in probs:
+        R = results[prob.key]
+        runs = R['runs']
+        lines += [f'## {prob.key}: {prob.label}', '',
+                  f'![{prob.key}](predictor_{prob.key}.png)', '']
+        if prob.kind == 'paper':
+            lines += ['Reproduction of Machado & Galhano (1994) Figs. 2-7 on the bundled RR '
+                      'manipulator: maximum trajectory error versus computing time per method '
+                      'family (panels) and the Pareto front of every family (last panel).', '']
+        vl, sent, _ = verdict_lines(prob, runs, R['rhs_cost'])
+        lines += vl
+        if prob.kind != 'paper':
+            lines += ['Targets (issue 5):', ''] + sent + ['']
+            summary += [f'- **{prob.key}**: ' + s[2:] for s in sent]
+        else:
+            lines += sent + ['']
+        lines += ['<details><summary>All runs</summary>', '',
+                  '| family | setting | error [rad] | CPU [s] | CPU [RHS evals] | timed runs | '
+                  'work |', '|---|---|---|---|---|---|---|']
+        for r in runs:
+            info = ', '.join(f'{k} {v}' for k, v in r['info'].items() if k != 'message')
+            if not r['ok']:
+                info = (info + ' ' + r['info'].get('message', 'failed / over budget')).strip()
+            lines.append(f'| {r["family"]} | {r["label"]} | {fmt_e(r["err"])} | '
+                         f'{r["time"]:.3g} | {r["time"] / R["rhs_cost"]:.3g} | {r["n_timed"]} | '
+                         f'{info} |')
+        lines += ['', '</details>', '']
+    # part 3
+    lines += ['## Per-step cost (fixed h = 5 ms, p = 2, q = 3, g = 0)', '',
+              'Passive robot from `RobotModel.from_config` (random state, seed 0, velocities '
+              '~0.5 rad/s, no torque; floating bases in free fall), horizon 0.5 s = 100 steps. '
+              'Step cost = median CPU time of the horizon / steps, as a ratio to `pin.rnea` '
+              '(from Python, same robot, measured in the same run). Kernel share = wall time '
+              'inside `TaylorKernel.residual` / `residual_and_partials` / `frozen_partials` '
+              'divided by the wall time of `predict` (timed with wrappers; the step and '
+              'horizon times are measured without them). The rest is the Python step '
+              'overhead (HOP algebra, Newton, LU, charts, inputs).', '',
+              '| robot | nv | Jacobian | pin.rnea [us] | step CPU [us] | step / rnea | '
+              'horizon CPU [ms] | horizon wall [ms] | Newton it. / step | kernel calls / step | '
+              'kernel share |', '|---|---|---|---|---|---|---|---|---|---|---|']
+    for s in step_results:
+        for jac in ('exact', 'frozen'):
+            d = s[jac]
+            lines.append(f'| {s["name"]} | {s["nv"]} | {jac} | {d["rnea"] * 1e6:.2f} | '
+                         f'{d["cpu"] / d["steps"] * 1e6:.0f} | {d["step_ratio"]:.0f}x | '
+                         f'{d["cpu"] * 1e3:.1f} | {d["wall"] * 1e3:.1f} | '
+                         f'{d["newton"] / d["steps"]:.2f} | {d["kernel_calls"] / d["steps"]:.2f} '
+                         f'| {100 * d["share"]:.0f} % |')
+    lines.append('')
+    solo = next((s for s in step_results if s['name'] == 'solo12'), None)
+    if solo is not None:
+        d = solo['exact']
+        r = d['step_ratio']
+        tgt = STEP_TARGETS['solo12_step_vs_rnea']
+        step_s = (f'- solo12 step (exact Jacobian, the default): {r:.0f}x `pin.rnea` (target '
+                  f'<= {tgt:g}x: **{"met" if r <= tgt else "missed"}**'
+                  + ('' if r <= tgt else f', by a factor {r / tgt:.3g}') + f'); '
+                  f'{100 * d["share"]:.0f} % of it is inside the kernel, '
+                  f'{100 * (1 - d["share"]):.0f} % Python step overhead.')
+        wms = d['wall'] * 1e3
+        cms = d['cpu'] * 1e3
+        tw = STEP_TARGETS['horizon_wall_ms']
+        hor_s = (f'- solo12 0.5 s horizon: {wms:.1f} ms wall, {cms:.1f} ms CPU (target <= '
+                 f'{tw:g} ms: **{"met" if wms <= tw else "missed"}**'
+                 + ('' if wms <= tw else f', by a factor {wms / tw:.3g}; CPU alone '
+                    f'{"meets" if cms <= tw else "misses"} it') + ').')
+        lines += ['Targets (issue 5):', '', step_s, hor_s, '']
+        summary += [step_s, hor_s]
+        for s in step_results:
+            if s['name'] != 'solo12':
+                d = s['exact']
+                summary.append(f'- {s["name"]}: step {d["step_ratio"]:.0f}x `pin.rnea`, 0.5 s '
+                               f'horizon {d["wall"] * 1e3:.1f} ms wall / {d["cpu"] * 1e3:.1f} ms '
+                               f'CPU, kernel share {100 * d["share"]:.0f} %.')
+    head = lines[:4]
+    body = lines[4:]
+    summ = ['## Summary of the targets', '', *summary, '']
+    out.write_text('\n'.join(head + summ + body) + '\n')
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('--quick', action='store_true', help='short smoke run (< 1 min)')
+    ap.add_argument('--out', default=str(ROOT / 'benchmarks' / 'results'))
+    ap.add_argument('--only', default=None, help='comma-separated problem keys (debugging)')
+    args = ap.parse_args()
+    args.repeats = 1 if args.quick else 3
+    args.repeat_below = 0.0 if args.quick else 0.3
+    args.budget = 5.0 if args.quick else 6.0
+    out = pathlib.Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    t_start = time.time()
+    probs = problems(args.quick)
+    if args.only:
+        keep = set(args.only.split(','))
+        probs = [p for p in probs if p.key in keep]
+    results = {}
+    for prob in probs:
+        t_p = time.time()
+        runner = Runner(prob, args.budget)
+        runner.reference()
+        rhs_cost = runner.rhs_cost(repeats=3 if args.quick else 7,
+                                   number=300 if args.quick else 2000)
+        runs = []
+        for family, label, kind, par in method_list(prob, args.quick):
+            r = runner.run(family, label, kind, par, args.repeats, args.repeat_below)
+            runs.append(r)
+            print(f'{prob.key:20s} {family:28s} {label:14s} err {fmt_e(r["err"]):>9s} '
+                  f'cpu {r["time"]:.3g} s', flush=True)
+        results[prob.key] = dict(runs=runs, rhs_cost=rhs_cost, ref_time=runner.ref_time,
+                                 ref_nfev=runner.ref_nfev, ref_check=runner.ref_check)
+        target = TARGETS[prob.kind][0] if prob.kind in TARGETS else None
+        plot_problem(prob, runs, out / f'predictor_{prob.key}.png', target)
+        print(f'{prob.key}: {time.time() - t_p:.0f} s', flush=True)
+    robots = ['solo12'] if args.quick else ['solo12', 'go2', 'ur5']
+    step_results = []
+    if not args.only:
+        for name in robots:
+            step_results.append(step_cost(name, repeats=2 if args.quick else 7))
+            print(name, step_results[-1], flush=True)
+    write_report(out / 'predictor.md', probs, results, step_results, args,
+                 time.time() - t_start)
+    print(f'wrote {out / "predictor.md"} in {time.time() - t_start:.0f} s')
+
+
+if __name__ == '__main__':
+    main()
