@@ -250,6 +250,7 @@ class _StepInputs:
         self.torque = torque
         self.command = command
         self._act_idx = np.array([j.idx_v for j in model.joints], dtype=int)
+        self._cache = {}
 
     def _expand(self, values):
         values = np.atleast_2d(values)
@@ -262,8 +263,33 @@ class _StepInputs:
             return np.asarray(fun(t0 + 0.5 * h), dtype=float).reshape(1, n)
         return _series(fun, t0, h, order, n)
 
+    def _piecewise_key(self, t):
+        """Key of the input pieces in effect at ``t`` when every input is piecewise constant."""
+        key = []
+        for s in (self.torque, self.command):
+            if s is None:
+                key.append(-1)
+            elif isinstance(s, (TorqueSchedule, CommandSchedule)):
+                key.append(s._index(t))
+            else:
+                return None
+        return tuple(key)
+
     def coefficients(self, t0, h, order):
-        """Coefficients of ``B = tau_ff + kp q_des + kd v_des + k q_rest + tau`` (order+1, nv)."""
+        """Coefficients of ``B = tau_ff + kp q_des + kd v_des + k q_rest + tau`` (order+1, nv).
+
+        Piecewise-constant inputs give a constant ``B`` per piece: it is computed once per
+        piece (the model's gains and spring parameters are fixed during a prediction).
+        """
+        key = self._piecewise_key(t0 + 0.5 * h)
+        if key is not None:
+            cached = self._cache.get(key)
+            if cached is None:
+                cached = self._cache[key] = self._coefficients(t0, h, 0)
+            return cached
+        return self._coefficients(t0, h, order)
+
+    def _coefficients(self, t0, h, order):
         nv = self.model.nv
         tau_ext = None if self.torque is None else self._signal(self.torque, t0, h, order, nv)
         cmd = self.command
@@ -311,33 +337,41 @@ class _RobotResidual(ResidualModel):
         self.q_centre = q_centre
         self.inputs = inputs
         self.frozen = frozen
+        self._hp_key = None
+
+    def _powers(self, h, K):
+        if self._hp_key != (h, K):
+            hp = h ** np.arange(K)
+            self._hp = (hp[:, None], 1.0 / hp[:, None], 1.0 / np.arange(1, K)[:, None],
+                        hp[:, None, None])
+            self._hp_key = (h, K)
+        return self._hp
 
     def evaluate(self, t0, h, args, jac):
         """Residual coefficients of the step (scaled time), generators if ``jac``."""
         Yh, Vh, Ah = args
         K = Yh.shape[0]
-        hp = h ** np.arange(K)
-        X = Yh / hp[:, None]
-        A = Ah / hp[:, None]
+        hp, inv_hp, inv_k, hp3 = self._powers(h, K)
+        X = Yh * inv_hp
+        A = Ah * inv_hp
         # velocity series whose derivative is the given acceleration series (the core keeps
         # them consistent except in the start procedure, where A leads V).
         V = np.empty_like(X)
         V[0] = Vh[0]
-        V[1:] = A[:-1] / np.arange(1, K)[:, None]
+        V[1:] = A[:-1] * inv_k
         B = self.inputs.coefficients(t0, h, K - 1)
         if not jac:
             E = self.kernel.residual(self.q_centre, X, V, B, order=K - 1)
-            return E * hp[:, None], None
+            return E * hp, None
         if self.frozen:
             E = self.kernel.residual(self.q_centre, X, V, B, order=K - 1)
             q, v, a = self.kernel.model.chart_to_pin(self.q_centre, X[0], V[0], A[0])
             dq, dv, da = self.kernel.frozen_partials(q, v, a)
             gens = tuple(np.concatenate([g[None], np.zeros((K - 1,) + g.shape)])
                          for g in (dq, dv, da))
-            return E * hp[:, None], gens
+            return E * hp, gens
         E, P = self.kernel.residual_and_partials(self.q_centre, X, V, B, order=K - 1)
-        s = hp[:, None, None]
-        return E * hp[:, None], (P.dq * s, P.dv * s, P.da * s)
+        return E * hp, (P.dq * hp3, P.dv * hp3, P.da * hp3)
 
 
 class Predictor:
