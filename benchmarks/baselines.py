@@ -33,7 +33,7 @@ from dynamic_predictor.reference.forces import JointForceLaw, Sinusoid
 from dynamic_predictor.reference.urdf_tools import actuated_joints
 
 __all__ = ['TABLEAUS', 'Budget', 'BudgetExceeded', 'make_rhs', 'fixed_rk', 'rkf45',
-           'TaylorSeries', 'scipy_run']
+           'TaylorSeries', 'scipy_run', 'sinusoid_series', 'JetTorque']
 
 
 def _tableau(A, b):
@@ -211,6 +211,33 @@ def sinusoid_series(s, t0, order):
         out[k] = np.sum(s.amp * s.omega ** k * np.sin(arg + 0.5 * np.pi * k), axis=0) / fact
     out[0] += s.offset
     return out
+
+
+class JetTorque:
+    """A case's :class:`Sinusoid` torque as a callable ``t -> (nv,)`` that also accepts a jet.
+
+    Called with the predictor's time jet ``Jet([t0, 1, 0, ...])`` it returns the exact Taylor
+    coefficients in ``t - t0`` (the predictor's documented fast path for inputs); with a float
+    it returns the value. ``idx``: velocity indices of the actuated joints.
+    """
+
+    def __init__(self, sinusoid, idx, nv):
+        self.s, self.idx, self.nv = sinusoid, np.asarray(idx), int(nv)
+
+    def __call__(self, t):
+        from dynamic_predictor.core import Jet
+
+        if isinstance(t, Jet):
+            c = np.asarray(t.c, dtype=float)
+            if c.ndim != 1 or (c.size > 1 and (c[1] != 1.0 or np.any(c[2:]))):
+                raise TypeError('only the time jet t0 + (t - t0) is supported')
+            ser = sinusoid_series(self.s, float(c[0]), c.size - 1)
+            out = np.zeros((c.size, self.nv))
+            out[:, self.idx] = ser
+            return Jet(out)
+        out = np.zeros(self.nv)
+        out[self.idx] = self.s(t)
+        return out
 
 
 class TaylorSeries:

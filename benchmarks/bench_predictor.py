@@ -154,9 +154,10 @@ def _plan(prob, quick):
             scipy={m: [1e-4, 1e-6, 1e-8, 1e-10, 1e-12]
                    for m in ('RK45', 'DOP853', 'Radau', 'BDF', 'LSODA')},
             hop_fixed={(2, 3, 0): [0.01, 0.005, 0.0025, 0.002, 0.001],
-                       (3, 4, 0): [0.02, 0.01, 0.005, 0.0025, 0.002],
-                       (4, 5, 0): [0.02, 0.01, 0.005, 0.0025],
+                       (3, 4, 0): [0.02, 0.0125, 0.01, 0.008, 0.005, 0.0025, 0.002],
+                       (4, 5, 0): [0.02, 0.0125, 0.01, 0.008, 0.005, 0.0025],
                        (2, 3, 2): [0.01, 0.005, 0.0025, 0.002, 0.001]},
+            hop_float_torque={(3, 4, 0): [0.01, 0.005, 0.0025]},
             hop_adaptive={(2, 3, 0): [1e-6, 1e-8, 1e-10, 1e-12],
                           (4, 5, 0): [1e-6, 1e-8, 1e-10, 1e-12]})
     if prob.kind == 'nonstiff':
@@ -169,9 +170,10 @@ def _plan(prob, quick):
                    'Radau': [1e-6, 1e-8, 1e-9, 1e-10, 1e-12],
                    'BDF': [1e-6, 1e-8, 1e-10, 1e-12], 'LSODA': [1e-6, 1e-8, 1e-10, 1e-12]},
             hop_fixed={(2, 3, 0): [0.01, 0.005, 0.0025],
-                       (3, 4, 0): [0.05, 0.025, 0.02, 0.01, 0.005],
-                       (4, 5, 0): [0.05, 0.025, 0.02, 0.01],
+                       (3, 4, 0): [0.05, 0.025, 0.02, 0.0125, 0.01, 0.008, 0.005],
+                       (4, 5, 0): [0.05, 0.025, 0.02, 0.0125, 0.01, 0.008],
                        (2, 3, 2): [0.01, 0.005, 0.0025]},
+            hop_float_torque={(3, 4, 0): [0.0125, 0.01, 0.008, 0.005]},
             hop_adaptive={(2, 3, 0): [1e-6, 1e-8, 1e-10, 1e-12],
                           (4, 5, 0): [1e-6, 1e-8, 1e-10, 1e-12]})
     damped = prob.key.endswith('_damped')
@@ -181,25 +183,25 @@ def _plan(prob, quick):
             rk={'RK4': [50, 100], 'RK8': [25, 50]},
             rkf45=[1e-6, 1e-8, 1e-10],
             scipy={'RK45': [1e-6, 1e-8, 1e-10], 'DOP853': [1e-6, 1e-8, 1e-10],
-                   'Radau': [1e-5, 1e-6, 1e-7, 1e-8, 1e-10],
-                   'BDF': [1e-5, 1e-6, 1e-7, 1e-8, 1e-10],
+                   'Radau': [1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-10],
+                   'BDF': [1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-10],
                    'LSODA': [1e-6, 1e-8, 1e-10]},
             hop_fixed={(2, 3, 0): [0.01, 0.005, 0.002, 0.001],
                        (4, 5, 0): [0.01, 0.005, 0.002, 0.001],
                        (2, 3, 2): [0.005, 0.002, 0.001]},
             hop_adaptive={(2, 3, 0): [1e-6, 1e-8, 1e-10],
-                          (3, 4, 0): [1e-6, 1e-8, 1e-10],
-                          (4, 5, 0): [1e-5, 1e-6, 1e-8, 1e-10]})
+                          (3, 4, 0): [1e-4, 1e-5, 1e-6, 1e-8, 1e-10],
+                          (4, 5, 0): [1e-3, 1e-4, 1e-5, 1e-6, 1e-8, 1e-10]})
     # lightly damped stiff springs: the oscillation must be resolved; runs are expensive
     if solo:
         return dict(
             rk={'RK4': [50, 100], 'RK8': [25, 50]},
             rkf45=[1e-8],
-            scipy={'DOP853': [1e-7, 1e-8, 1e-9], 'Radau': [1e-6, 1e-7, 1e-8],
+            scipy={'DOP853': [1e-6, 1e-7, 1e-8, 1e-9], 'Radau': [1e-6, 1e-7],
                    'BDF': [1e-7], 'LSODA': [1e-8]},
+            budget={('SciPy Radau', 1e-7): 30.0},
             hop_fixed={(4, 5, 0): [0.0005, 0.00025]},
-            hop_adaptive={(2, 3, 0): [1e-8], (3, 4, 0): [1e-8],
-                          (4, 5, 0): [1e-7, 1e-8, 1e-9]})
+            hop_adaptive={(3, 4, 0): [1e-8], (4, 5, 0): [1e-7, 1e-8, 1e-9]})
     return dict(
         rk={'RK4': [50, 100, 200], 'RK8': [25, 50, 100]},
         rkf45=[1e-6, 1e-8, 1e-10],
@@ -233,11 +235,18 @@ def method_list(prob, quick):
         out.append(('RKF45 (own)', f'tol={tol:g}', 'rkf45', dict(tol=tol)))
     for meth, tols in plan.get('scipy', {}).items():
         for tol in tols:
-            out.append((f'SciPy {meth}', f'tol={tol:g}', 'scipy', dict(method=meth, tol=tol)))
+            par = dict(method=meth, tol=tol)
+            if (f'SciPy {meth}', tol) in plan.get('budget', {}):
+                par['budget'] = plan['budget'][(f'SciPy {meth}', tol)]
+            out.append((f'SciPy {meth}', f'tol={tol:g}', 'scipy', par))
     for (p, q, g), steps in plan.get('hop_fixed', {}).items():
         for h in steps:
             out.append((f'HOP p={p} q={q} g={g}', _h_label(h), 'hop',
-                        dict(p=p, q=q, g=g, step=h, tol=1e-12)))
+                        dict(p=p, q=q, g=g, step=h, tol=None)))
+    for (p, q, g), steps in plan.get('hop_float_torque', {}).items():
+        for h in steps:
+            out.append((f'HOP p={p} q={q} g={g} (float-only torque)', _h_label(h), 'hop',
+                        dict(p=p, q=q, g=g, step=h, tol=None, float_torque=True)))
     for (p, q, g), tols in plan.get('hop_adaptive', {}).items():
         for tol in tols:
             out.append((f'HOP p={p} q={q} g={g} adaptive', f'tol={tol:g}', 'hop',
@@ -267,7 +276,13 @@ class Runner:
         self.case = prob.case
         self.budget_s = budget_s
         self.ts = np.linspace(0.0, prob.duration, int(round(prob.duration / SAMPLE_DT)) + 1)
-        self.model, self.torque, self.command = model_from_case(self.case)
+        self.model, self.torque_float, self.command = model_from_case(self.case)
+        # HOP gets the torque's exact Taylor coefficients (jet-capable callable, as the
+        # predictor documents); one family runs with the float-only callable for comparison
+        self.torque = self.torque_float
+        if self.case.torque is not None:
+            idx = [self.model.joint(n).idx_v for n in self.model.joint_names]
+            self.torque = bl.JetTorque(self.case.torque, idx, self.model.nv)
         self.rhs = bl.make_rhs(self.case)
         self.y0 = np.concatenate([self.case.q0, self.case.v0])
         self.predictors = {}
@@ -302,14 +317,16 @@ class Runner:
     def _predictor(self, p, q, g, step, tol):
         key = (p, q, g, step, tol)
         if key not in self.predictors:
-            cfg = PredictorConfig(p=p, q=q, integrals=g, step=step, rtol=tol,
-                                  atol=tol if step is None else 1e-14)
+            if tol is None:     # fixed steps: the default Newton tolerances
+                cfg = PredictorConfig(p=p, q=q, integrals=g, step=step)
+            else:
+                cfg = PredictorConfig(p=p, q=q, integrals=g, step=step, rtol=tol, atol=tol)
             self.predictors[key] = Predictor(self.model, cfg)
         return self.predictors[key]
 
     def run_once(self, kind, par):
         """One run; returns (ok, q_samples or None, info dict)."""
-        budget = bl.Budget(self.budget_s)
+        budget = bl.Budget(par.get('budget', self.budget_s))
         if kind == 'taylor':
             ts_ = bl.TaylorSeries(self.model, self.case.torque, par['N'], par['Nv'])
             ok, q = ts_.run(self.case.q0, self.case.v0, self.ts, par['m'], budget)
@@ -326,7 +343,8 @@ class Runner:
             return ok, q, {'nfev': nfev}
         if kind == 'hop':
             pred = self._predictor(par['p'], par['q'], par['g'], par['step'], par['tol'])
-            torque = None if self.torque is None else _GuardedTorque(self.torque, budget)
+            torque = self.torque_float if par.get('float_torque') else self.torque
+            torque = None if torque is None else _GuardedTorque(torque, budget)
             try:
                 traj = pred.predict(self.case.q0, self.case.v0, self.prob.duration,
                                     torque=torque, command=self.command)
@@ -350,6 +368,8 @@ class Runner:
             if not ok or times[-1] > repeat_below:
                 break
         err = self.error(q) if ok else np.nan
+        if 'budget' in par:
+            info = dict(info, budget=f"{par['budget']:g} s")
         return dict(family=family, label=label, kind=kind, ok=ok, err=err,
                     time=float(np.median(times)), n_timed=len(times), info=info)
 
@@ -399,59 +419,106 @@ def hop_runs(runs):
 
 
 # ------------------------------------------------------------------------------ plots
-def plot_problem(prob, runs, path, target=None):
+CLASSES = [   # (label, predicate on family) for the "best of each class" panel
+    ('Taylor (best order)', lambda f: f.startswith('Taylor')),
+    ('fixed-step RK (best order)', lambda f: f.startswith('RK') and 'RKF' not in f),
+    ('RKF45 (own)', lambda f: f.startswith('RKF')),
+    ('SciPy RK45', lambda f: f == 'SciPy RK45'),
+    ('SciPy DOP853', lambda f: f == 'SciPy DOP853'),
+    ('SciPy Radau', lambda f: f == 'SciPy Radau'),
+    ('SciPy BDF', lambda f: f == 'SciPy BDF'),
+    ('SciPy LSODA', lambda f: f == 'SciPy LSODA'),
+    ('HOP fixed step (best)', lambda f: f.startswith('HOP') and 'adaptive' not in f),
+    ('HOP adaptive (best)', lambda f: f.startswith('HOP') and 'adaptive' in f),
+]
+
+
+def plot_problem(prob, runs, path, target=None, ref_check=None):
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
 
     fam = families(runs)
     groups = [
-        ('Taylor series (Fig. 2)', lambda f: f.startswith('Taylor')),
+        ('Taylor series (paper Fig. 2)', lambda f: f.startswith('Taylor')),
         ('fixed-step RK (Fig. 3)', lambda f: f.startswith('RK') and 'RKF' not in f),
         ('embedded RK / SciPy (Figs. 4-7)', lambda f: f.startswith(('RKF', 'SciPy'))),
         ('HOP (this package)', lambda f: f.startswith('HOP')),
     ]
     groups = [g for g in groups if any(g[1](f) for f in fam)]
-    fig, axes = plt.subplots(1, len(groups) + 1, figsize=(4.2 * (len(groups) + 1), 4.2),
-                             sharex=True, sharey=True)
-    floor = 1e-14
+    npan = len(groups) + 1
+    ncol = 3
+    nrow = (npan + ncol - 1) // ncol
+    fig, axes = plt.subplots(nrow, ncol, figsize=(5.2 * ncol, 4.3 * nrow), sharex=True,
+                             sharey=True, squeeze=False)
+    axes = axes.ravel()
+    floor = 1e-15
     for ax, (title, sel) in zip(axes, groups):
         for f, rs in fam.items():
             if not sel(f):
                 continue
-            rs = [r for r in rs if r['ok']]
-            if not rs:
-                continue
-            rs = sorted(rs, key=lambda r: r['time'])
-            ax.loglog([r['time'] for r in rs], [max(r['err'], floor) for r in rs], 'o-',
-                      ms=3, lw=1, label=f)
+            rs = [r for r in rs if r['ok']]     # in run order: decreasing step / tolerance
+            if rs:
+                ax.loglog([r['time'] for r in rs], [max(r['err'], floor) for r in rs], 'o-',
+                          ms=3, lw=1, label=f)
         ax.set_title(title, fontsize=9)
         ax.legend(fontsize=6)
-    ax = axes[-1]
-    for f, rs in fam.items():
+    ax = axes[len(groups)]
+    for label, sel in CLASSES:
+        rs = [r for f, rr in fam.items() if sel(f) for r in rr]
         front = pareto(rs)
-        if not front:
-            continue
-        style = '-' if f.startswith('HOP') else '--'
-        ax.loglog([r['time'] for r in front], [max(r['err'], floor) for r in front], style,
-                  lw=1.5 if f.startswith('HOP') else 1, label=f)
-    ax.set_title('Pareto fronts, all methods', fontsize=9)
-    ax.legend(fontsize=5, ncol=2)
-    for ax in axes:
+        if front:
+            hop = label.startswith('HOP')
+            ax.loglog([r['time'] for r in front], [max(r['err'], floor) for r in front],
+                      'o-' if hop else '.--', ms=4 if hop else 3, lw=2 if hop else 1,
+                      label=label)
+    ax.set_title('Pareto front of each class (lower left is better)', fontsize=9)
+    ax.legend(fontsize=6)
+    for ax in axes[npan:]:
+        ax.set_visible(False)
+    for ax in axes[:npan]:
         ax.grid(True, which='both', alpha=0.3)
         ax.set_xlabel('CPU time [s]')
+        ax.set_ylabel('max joint error [rad]')
         if target is not None:
             ax.axhline(target, color='k', lw=0.8, ls=':')
-    axes[0].set_ylabel('max joint error [rad]')
-    fig.suptitle(f'{prob.key}: {prob.label}, {prob.duration:g} s', fontsize=10)
+        if ref_check is not None and np.isfinite(ref_check):
+            ax.axhline(ref_check, color='0.6', lw=0.8, ls='-.')
+    fig.suptitle(f'{prob.key}: {prob.label}, {prob.duration:g} s '
+                 '(dotted: target; dash-dot: reference accuracy)', fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=100)
     plt.close(fig)
 
 
 # ------------------------------------------------------------------------------ part 3
+KERNEL_METHODS = ('residual', 'residual_and_partials', 'frozen_partials')
+
+
+def _instrument(kern, originals, acc, on):
+    """Wrap (on) or unwrap the kernel methods with CPU timers accumulating into ``acc``."""
+    for m, fn in originals.items():
+        if not on:
+            setattr(kern, m, fn)
+            continue
+
+        def timed(*a, _fn=fn, _acc=acc[m], **k):
+            t0 = time.process_time()
+            try:
+                return _fn(*a, **k)
+            finally:
+                _acc[0] += time.process_time() - t0
+                _acc[1] += 1
+        setattr(kern, m, timed)
+
+
 def step_cost(name, repeats, horizon=0.5, h=0.005):
-    """Per-step cost of a fixed-step (p=2, q=3) prediction and its kernel share."""
+    """Per-step cost of a fixed-step (p=2, q=3) prediction and its kernel share.
+
+    Per repeat (interleaved, so all see the same machine load): one horizon without
+    instrumentation (CPU and wall time), one with CPU timers around the kernel calls, and a
+    batch of ``pin.rnea`` calls. Medians over the repeats.
+    """
     model = RobotModel.from_config(name)
     pm = model.pin_model
     data = pm.createData()
@@ -463,56 +530,49 @@ def step_cost(name, repeats, horizon=0.5, h=0.005):
     for jac in ('exact', 'frozen'):
         pred = Predictor(model, PredictorConfig(p=2, q=3, integrals=0, step=h, jacobian=jac))
         kern = pred.kernel
-        acc = {'t': 0.0, 'n': 0}
-        originals = {}
-        for meth in ('residual', 'residual_and_partials', 'frozen_partials'):
-            fn = getattr(kern, meth)
-            originals[meth] = fn
+        originals = {m: getattr(kern, m) for m in KERNEL_METHODS}
+        acc = {m: [0.0, 0] for m in KERNEL_METHODS}
 
-            def timed(*a, _fn=fn, _acc=acc, **k):
-                t0 = time.perf_counter()
-                try:
-                    return _fn(*a, **k)
-                finally:
-                    _acc['t'] += time.perf_counter() - t0
-                    _acc['n'] += 1
-            setattr(kern, meth, timed)
-        pred.predict(q0, v0, horizon)      # warm-up
-        cpu, wall, share, steps, newton = [], [], [], 0, 0
+        warm = pred.predict(q0, v0, horizon)      # warm-up
+        if not warm.success:
+            res[jac] = dict(failed=warm.message, steps=warm.info['steps'])
+            continue
+        cpu, wall, cpu_instr, rnea, kern_t = [], [], [], [], {m: [] for m in KERNEL_METHODS}
+        calls = {}
+        number = 20000
+        traj = None
         for _ in range(repeats):
-            acc['t'], acc['n'] = 0.0, 0
             c0, w0 = time.process_time(), time.perf_counter()
             traj = pred.predict(q0, v0, horizon)
-            c1, w1 = time.process_time(), time.perf_counter()
-            cpu.append(c1 - c0)
-            wall.append(w1 - w0)
-            share.append(acc['t'] / (w1 - w0))
-            steps, newton = traj.info['steps'], traj.info['newton_iterations']
-            if not traj.success:
-                raise RuntimeError(f'{name}: {traj.message}')
-        calls = acc['n']
-        # pin.rnea baseline, interleaved-ish: measured right after, same conditions
-        number = 20000
-        rnea = []
-        for _ in range(repeats):
+            cpu.append(time.process_time() - c0)
+            wall.append(time.perf_counter() - w0)
+            _instrument(kern, originals, acc, True)
+            for m in KERNEL_METHODS:
+                acc[m][:] = [0.0, 0]
+            c0 = time.process_time()
+            pred.predict(q0, v0, horizon)
+            cpu_instr.append(time.process_time() - c0)
+            _instrument(kern, originals, acc, False)
+            for m in KERNEL_METHODS:
+                kern_t[m].append(acc[m][0])
+                calls[m] = acc[m][1]
             t0 = time.process_time()
             for _ in range(number):
                 pin.rnea(pm, data, q0, v0, a0)
             rnea.append((time.process_time() - t0) / number)
+        steps = traj.info['steps']
         t_rnea = float(np.median(rnea))
-        # the same horizon without the timing wrappers (their overhead is excluded)
-        for meth, fn in originals.items():
-            setattr(kern, meth, fn)
-        cpu_plain, wall_plain = [], []
-        for _ in range(repeats):
-            c0, w0 = time.process_time(), time.perf_counter()
-            pred.predict(q0, v0, horizon)
-            cpu_plain.append(time.process_time() - c0)
-            wall_plain.append(time.perf_counter() - w0)
-        res[jac] = dict(steps=steps, newton=newton, kernel_calls=calls,
-                        cpu=float(np.median(cpu_plain)), wall=float(np.median(wall_plain)),
-                        share=float(np.median(share)), rnea=t_rnea,
-                        step_ratio=float(np.median(cpu_plain)) / steps / t_rnea)
+        c = float(np.median(cpu))
+        kmed = {m: float(np.median(kern_t[m])) for m in KERNEL_METHODS}
+        share = sum(kmed.values()) / float(np.median(cpu_instr))
+        res[jac] = dict(steps=steps, newton=traj.info['newton_iterations'],
+                        lu=traj.info['lu_decompositions'], cpu=c,
+                        wall=float(np.median(wall)), share=share, rnea=t_rnea,
+                        step_ratio=c / steps / t_rnea, calls=calls,
+                        kernel_us={m: (1e6 * kmed[m] / calls[m] if calls[m] else 0.0)
+                                   for m in KERNEL_METHODS},
+                        kernel_calls=sum(calls.values()),
+                        kernel_ratio=sum(kmed.values()) / steps / t_rnea)
     return res
 
 
@@ -535,6 +595,24 @@ def fmt_t(t):
 
 def fmt_e(e):
     return 'fail' if not np.isfinite(e) else f'{e:.2e}'
+
+
+def _work(r, rhs_cost):
+    """What a run spent its time on (steps / RHS evaluations), from its counters."""
+    info, t = r['info'], r['time']
+    if r['kind'] == 'hop' and info.get('steps'):
+        n = info['steps']
+        return (f'HOP took {n} steps, {info.get("newton", 0) / n:.1f} Newton iterations per '
+                f'step, {t / n * 1e6:.0f} us = {t / n / rhs_cost:.0f} RHS-evaluation '
+                'equivalents per step')
+    if r['kind'] == 'scipy' and info.get('nfev'):
+        n = info['nfev']
+        return (f'{r["family"]} made {n} RHS evaluations (finite-difference Jacobians '
+                f'included), {t / n / rhs_cost:.2f} RHS-evaluation equivalents each with its '
+                'overhead')
+    if info.get('steps'):
+        return f'{r["family"]} took {info["steps"]} steps'
+    return f'{r["family"]}: no counters'
 
 
 def verdict_lines(prob, runs, rhs_cost):
@@ -599,6 +677,7 @@ def verdict_lines(prob, runs, rhs_cost):
                   + ('' if met else f' (by a factor {need / r_c:.3g})') + '.')
         else:
             s += '.'
+        s += f' Why: {_work(hop_c, rhs_cost)}; {_work(ref_c, rhs_cost)}.'
         sentences.append(s)
     return lines, sentences, (hop_c, hop_i, best)
 
@@ -628,7 +707,8 @@ def write_report(out, probs, results, step_results, args, t_total):
         '- Time: CPU time of this process (`time.process_time`, BLAS threads pinned to 1), '
         f'median of up to {args.repeats} repeats for runs shorter than {args.repeat_below:g} s, '
         'single run otherwise; every run has a CPU budget '
-        f'({args.budget:g} s) and counts as failed past it. "RHS evals" = time in units of one '
+        f'({args.budget:g} s unless the run table says otherwise) and counts as failed past '
+        'it. "RHS evals" = time in units of one '
         'evaluation of the baselines\' right-hand side (`pin.aba` plus the joint force law, '
         'the same `AbaDynamics` object SciPy integrates), measured in the same run.',
         '- All baselines integrate `pin.aba` under the case\'s joint force law '
@@ -640,8 +720,12 @@ def write_report(out, probs, results, step_results, args, t_total):
         'RK5 Dormand-Prince 5th-order weights, RK8 the 12-stage 8th-order DOP853 tableau '
         '(`scipy.integrate._ivp.dop853_coefficients`). RKF45: own Fehlberg 4(5), error '
         'control per component tol·(1+|y|), sigma = 0.9, failed steps repeated (paper Eq. 14). '
-        'SciPy methods: rtol = atol = tol. HOP: `Predictor` with fixed steps (Newton '
-        'tolerance rtol = 1e-12, atol = 1e-14) or adaptive steps (rtol = atol = tol); its time '
+        'SciPy methods: rtol = atol = tol. HOP: `Predictor` with fixed steps (default '
+        '`PredictorConfig` Newton tolerances rtol = 1e-8, atol = 1e-10) or adaptive steps '
+        '(rtol = atol = tol); the torque is passed as a jet-capable callable (exact Taylor '
+        'coefficients, the predictor\'s documented input path; the Taylor baseline gets the '
+        'same exact series); the "float-only torque" family passes the case\'s plain callable '
+        '(Chebyshev-interpolated by the predictor) for comparison; its time '
         'is `predict()` only (the dense output `traj.at` for the error samples is not timed; '
         'SciPy\'s `t_eval` interpolation is inside its timing).',
         '- Fixed-step methods take h = '
@@ -701,45 +785,72 @@ def write_report(out, probs, results, step_results, args, t_total):
               'Passive robot from `RobotModel.from_config` (random state, seed 0, velocities '
               '~0.5 rad/s, no torque; floating bases in free fall), horizon 0.5 s = 100 steps. '
               'Step cost = median CPU time of the horizon / steps, as a ratio to `pin.rnea` '
-              '(from Python, same robot, measured in the same run). Kernel share = wall time '
-              'inside `TaylorKernel.residual` / `residual_and_partials` / `frozen_partials` '
-              'divided by the wall time of `predict` (timed with wrappers; the step and '
-              'horizon times are measured without them). The rest is the Python step '
-              'overhead (HOP algebra, Newton, LU, charts, inputs).', '',
+              '(from Python, same robot, measured in the same run, interleaved with the '
+              'horizons). Horizon wall time is `time.perf_counter` around `predict` on this '
+              'shared machine (inflated by the other jobs; the CPU time is what an idle core '
+              'would need). Kernel share = CPU time inside the `TaylorKernel` calls '
+              '(`residual`, `residual_and_partials` = exact sensitivities, `frozen_partials`) '
+              '/ CPU time of an instrumented `predict`; the rest is the Python step overhead '
+              '(HOP algebra, Newton iterations, LU solves, charts, inputs, dense output).', '',
               '| robot | nv | Jacobian | pin.rnea [us] | step CPU [us] | step / rnea | '
-              'horizon CPU [ms] | horizon wall [ms] | Newton it. / step | kernel calls / step | '
-              'kernel share |', '|---|---|---|---|---|---|---|---|---|---|---|']
+              'horizon CPU [ms] | horizon wall [ms] | Newton it. / step | LU / step | '
+              'kernel calls / step (residual, exact partials, frozen) | us per call | '
+              'kernel share |', '|---|---|---|---|---|---|---|---|---|---|---|---|---|']
     for s in step_results:
         for jac in ('exact', 'frozen'):
             d = s[jac]
+            n = d['steps']
+            if 'failed' in d:
+                lines.append(f'| {s["name"]} | {s["nv"]} | {jac} | prediction **failed** '
+                             f'after {n} steps: {d["failed"]} |' + ' |' * 9)
+                continue
+            cps = ', '.join(f'{d["calls"][m] / n:.2f}' for m in KERNEL_METHODS)
+            ups = ', '.join(f'{d["kernel_us"][m]:.0f}' if d['calls'][m] else '—'
+                            for m in KERNEL_METHODS)
             lines.append(f'| {s["name"]} | {s["nv"]} | {jac} | {d["rnea"] * 1e6:.2f} | '
-                         f'{d["cpu"] / d["steps"] * 1e6:.0f} | {d["step_ratio"]:.0f}x | '
+                         f'{d["cpu"] / n * 1e6:.0f} | {d["step_ratio"]:.0f}x | '
                          f'{d["cpu"] * 1e3:.1f} | {d["wall"] * 1e3:.1f} | '
-                         f'{d["newton"] / d["steps"]:.2f} | {d["kernel_calls"] / d["steps"]:.2f} '
+                         f'{d["newton"] / n:.2f} | {d["lu"] / n:.2f} | {cps} | {ups} '
                          f'| {100 * d["share"]:.0f} % |')
     lines.append('')
     solo = next((s for s in step_results if s['name'] == 'solo12'), None)
-    if solo is not None:
+    if solo is not None and 'failed' in solo['exact']:
+        sent = [f'- solo12 step / 0.5 s horizon: the prediction **failed** '
+                f'({solo["exact"]["failed"]}): targets **missed**.']
+        lines += ['Targets (issue 5):', '', *sent, '']
+        summary += sent
+    elif solo is not None:
         d = solo['exact']
         r = d['step_ratio']
         tgt = STEP_TARGETS['solo12_step_vs_rnea']
         step_s = (f'- solo12 step (exact Jacobian, the default): {r:.0f}x `pin.rnea` (target '
                   f'<= {tgt:g}x: **{"met" if r <= tgt else "missed"}**'
                   + ('' if r <= tgt else f', by a factor {r / tgt:.3g}') + f'); '
-                  f'{100 * d["share"]:.0f} % of it is inside the kernel, '
-                  f'{100 * (1 - d["share"]):.0f} % Python step overhead.')
+                  f'{100 * d["share"]:.0f} % of it is inside the kernel (the kernel calls '
+                  f'alone cost {d["kernel_ratio"]:.0f}x `pin.rnea` per step), '
+                  f'{100 * (1 - d["share"]):.0f} % is Python step overhead around it (HOP '
+                  'algebra, Newton updates, LU solves, charts, inputs): that overhead is why '
+                  'the target is ' + ('met.' if r <= tgt else 'missed.'))
         wms = d['wall'] * 1e3
         cms = d['cpu'] * 1e3
         tw = STEP_TARGETS['horizon_wall_ms']
         hor_s = (f'- solo12 0.5 s horizon: {wms:.1f} ms wall, {cms:.1f} ms CPU (target <= '
                  f'{tw:g} ms: **{"met" if wms <= tw else "missed"}**'
                  + ('' if wms <= tw else f', by a factor {wms / tw:.3g}; CPU alone '
-                    f'{"meets" if cms <= tw else "misses"} it') + ').')
+                    f'{"meets" if cms <= tw else "misses"} it') + f'): 100 steps at '
+                 f'{d["cpu"] / d["steps"] * 1e6:.0f} us CPU each; the wall time also '
+                 'includes waiting for the shared cores.')
         lines += ['Targets (issue 5):', '', step_s, hor_s, '']
         summary += [step_s, hor_s]
-        for s in step_results:
-            if s['name'] != 'solo12':
-                d = s['exact']
+    for s in step_results:
+        if s['name'] == 'solo12':
+            continue
+        for jac in ('exact', 'frozen'):
+            d = s[jac]
+            if 'failed' in d:
+                summary.append(f'- {s["name"]} ({jac} Jacobian): prediction failed after '
+                               f'{d["steps"]} steps: {d["failed"]}.')
+            elif jac == 'exact':
                 summary.append(f'- {s["name"]}: step {d["step_ratio"]:.0f}x `pin.rnea`, 0.5 s '
                                f'horizon {d["wall"] * 1e3:.1f} ms wall / {d["cpu"] * 1e3:.1f} ms '
                                f'CPU, kernel share {100 * d["share"]:.0f} %.')
@@ -781,7 +892,7 @@ def main():
         results[prob.key] = dict(runs=runs, rhs_cost=rhs_cost, ref_time=runner.ref_time,
                                  ref_nfev=runner.ref_nfev, ref_check=runner.ref_check)
         target = TARGETS[prob.kind][0] if prob.kind in TARGETS else None
-        plot_problem(prob, runs, out / f'predictor_{prob.key}.png', target)
+        plot_problem(prob, runs, out / f'predictor_{prob.key}.png', target, runner.ref_check)
         print(f'{prob.key}: {time.time() - t_p:.0f} s', flush=True)
     robots = ['solo12'] if args.quick else ['solo12', 'go2', 'ur5']
     step_results = []
