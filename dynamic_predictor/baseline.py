@@ -36,6 +36,10 @@ from scipy.integrate import solve_ivp
 __all__ = ['ScipyPredictor', 'ScipyTrajectory']
 
 
+class _NonFinite(ArithmeticError):
+    """The right-hand side became non-finite."""
+
+
 def _quat_matrix(x, y, z, w):
     return np.array([
         [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
@@ -188,6 +192,9 @@ class ScipyPredictor:
                 dq[6] = -0.5 * np.dot(u, om)
             tau = self._force(t, q, v, torque, command)
             dy[nq:] = pin.aba(self._pm, self._data, q, v, tau)
+            if not np.all(np.isfinite(dy)):
+                # solve_ivp's step control loops forever on NaN derivatives: stop here
+                raise _NonFinite(f'non-finite state derivative at t = {t}')
             return dy
 
         return f
@@ -224,8 +231,12 @@ class ScipyPredictor:
         for a, b in zip(edges[:-1], edges[1:]):
             if b - a <= 0.0:
                 continue
-            sol = solve_ivp(f, (a, b), y, method=self.method, rtol=self.rtol, atol=self.atol,
-                            max_step=self.max_step, dense_output=True)
+            try:
+                sol = solve_ivp(f, (a, b), y, method=self.method, rtol=self.rtol,
+                                atol=self.atol, max_step=self.max_step, dense_output=True)
+            except _NonFinite as err:
+                ok, message = False, f'solve_ivp failed on [{a}, {b}]: {err}'
+                break
             njev += int(getattr(sol, 'njev', 0) or 0)
             nlu += int(getattr(sol, 'nlu', 0) or 0)
             if not sol.success or not np.all(np.isfinite(sol.y[:, -1])):

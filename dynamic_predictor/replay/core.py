@@ -481,7 +481,7 @@ class _Replayer:
         one_rec = None
         if one is not None:
             self.counts['predictions_one_step'] += 1
-            q1, v1 = one.at([nxt.t])
+            q1, v1 = one.at([min(nxt.t, t0 + (nxt.t - t0))])  # never past the end by an ulp
             q1, v1 = q1[0], v1[0]
             dq, dv = self._errors(nxt.q, nxt.v, q1, v1)
             self.one_pos.add(dq)
@@ -509,7 +509,7 @@ class _Replayer:
             if hz is not None and targets:
                 self.counts['predictions_horizon'] += 1
                 times = np.array([s.t for s in targets])
-                qh, vh = hz.at(times)
+                qh, vh = hz.at(np.minimum(times, t0 + H))  # within 1 ns of t0 + H
                 h_rec = (times, qh, vh)
                 leads = times - t0
                 rows, dqs, dvs = [], [], []
