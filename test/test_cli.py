@@ -155,3 +155,23 @@ def test_every_config_runs(config, ur5_bag, tmp_path):
 def test_demo_subcommand_passes_arguments():
     r = run('demo', '--help')
     assert r.returncode == 0 and 'usage: dynamic-predictor demo' in r.stdout
+
+
+def test_progress_bar_only_on_a_tty():
+    import io
+
+    from dynamic_predictor.replay.outputs import ProgressBar
+
+    class Tty(io.StringIO):
+        def isatty(self):
+            return True
+
+    tty, pipe = Tty(), io.StringIO()
+    for stream in (tty, pipe):
+        bar = ProgressBar(stream=stream, min_interval=0.0)
+        for k in range(11):
+            bar(k / 10, 100 * k)
+        bar(1.0, 1000)  # a second 100 % is not drawn again
+    text = tty.getvalue()
+    assert '100.0%' in text and ' 50.0%' in text and text.count('\n') == 1
+    assert pipe.getvalue() == ''
