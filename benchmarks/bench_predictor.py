@@ -159,7 +159,8 @@ def _plan(prob, quick):
                        (2, 3, 2): [0.01, 0.005, 0.0025, 0.002, 0.001]},
             hop_float_torque={(3, 4, 0): [0.01, 0.005, 0.0025]},
             hop_adaptive={(2, 3, 0): [1e-6, 1e-8, 1e-10, 1e-12],
-                          (4, 5, 0): [1e-6, 1e-8, 1e-10, 1e-12]})
+                          (4, 5, 0): [1e-6, 1e-8, 1e-10, 1e-12],
+                          (4, 5, 4): [1e-8, 1e-10, 1e-12]})
     if prob.kind == 'nonstiff':
         return dict(
             taylor={4: [1, 2, 4, 8, 16], 6: [1, 2, 4, 8], 8: [1, 2, 4]},
@@ -175,14 +176,15 @@ def _plan(prob, quick):
                        (2, 3, 2): [0.01, 0.005, 0.0025]},
             hop_float_torque={(3, 4, 0): [0.0125, 0.01, 0.008, 0.005]},
             hop_adaptive={(2, 3, 0): [1e-6, 1e-8, 1e-10, 1e-12],
-                          (4, 5, 0): [1e-6, 1e-8, 1e-10, 1e-12]})
+                          (4, 5, 0): [1e-6, 1e-8, 1e-10, 1e-12],
+                          (4, 5, 4): [1e-8, 1e-10, 1e-12]})
     damped = prob.key.endswith('_damped')
     solo = prob.key.startswith('solo12')
     if damped:
         return dict(
             rk={'RK4': [50, 100], 'RK8': [25, 50]},
             rkf45=[1e-6, 1e-8, 1e-10],
-            scipy={'RK45': [1e-6, 1e-8, 1e-10], 'DOP853': [1e-6, 1e-8, 1e-10],
+            scipy={'RK45': [1e-6, 1e-8, 1e-10], 'DOP853': [1e-4, 1e-6, 1e-8, 1e-10],
                    'Radau': [1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-10],
                    'BDF': [1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-10],
                    'LSODA': [1e-6, 1e-8, 1e-10]},
@@ -191,7 +193,8 @@ def _plan(prob, quick):
                        (2, 3, 2): [0.005, 0.002, 0.001]},
             hop_adaptive={(2, 3, 0): [1e-6, 1e-8, 1e-10],
                           (3, 4, 0): [1e-4, 1e-5, 1e-6, 1e-8, 1e-10],
-                          (4, 5, 0): [1e-3, 1e-4, 1e-5, 1e-6, 1e-8, 1e-10]})
+                          (4, 5, 0): [1e-3, 1e-4, 1e-5, 1e-6, 1e-8, 1e-10],
+                          (4, 5, 4): [1e-4, 1e-6, 1e-8]})
     # lightly damped stiff springs: the oscillation must be resolved; runs are expensive
     if solo:
         return dict(
@@ -361,12 +364,16 @@ class Runner:
     def run(self, family, label, kind, par, repeats, repeat_below):
         times = []
         ok, q, info = False, None, {}
-        for _ in range(repeats):
+        n_rep = 1
+        while len(times) < n_rep:
             t0 = time.process_time()
             ok, q, info = self.run_once(kind, par)
             times.append(time.process_time() - t0)
-            if not ok or times[-1] > repeat_below:
+            if not ok:
                 break
+            if len(times) == 1:     # more repeats for short (noisier) runs
+                n_rep = (repeats + 2 if times[0] < repeat_below / 3 else
+                         repeats if times[0] < repeat_below else 1)
         err = self.error(q) if ok else np.nan
         if 'budget' in par:
             info = dict(info, budget=f"{par['budget']:g} s")
@@ -634,7 +641,8 @@ def verdict_lines(prob, runs, rhs_cost):
         if cheapest is None:
             front = pareto(rs)
             b = front[-1] if front else None
-            lines.append(f'| {f} | not reached (best {fmt_e(b["err"]) if b else "—"}) | | | | |')
+            what = f'not reached (best {fmt_e(b["err"])})' if b else 'all runs failed'
+            lines.append(f'| {f} | {what} | | | | |')
         else:
             lines.append(f'| {f} | {cheapest["label"]} | {fmt_e(cheapest["err"])} | '
                          f'{cheapest["time"]:.3g} | {cheapest["time"] / rhs_cost:.3g} | '
@@ -705,8 +713,10 @@ def write_report(out, probs, results, step_results, args, t_total):
         'Radau at 1e-12 for the `*_damped` variants, an independent implicit method; column '
         '"ref check" below — errors below it are not resolved).',
         '- Time: CPU time of this process (`time.process_time`, BLAS threads pinned to 1), '
-        f'median of up to {args.repeats} repeats for runs shorter than {args.repeat_below:g} s, '
-        'single run otherwise; every run has a CPU budget '
+        f'median of {args.repeats + 2} repeats for runs shorter than '
+        f'{args.repeat_below / 3:.2g} s, of {args.repeats} for runs shorter than '
+        f'{args.repeat_below:g} s, single run otherwise (column "timed runs"); every run '
+        'has a CPU budget '
         f'({args.budget:g} s unless the run table says otherwise) and counts as failed past '
         'it. "RHS evals" = time in units of one '
         'evaluation of the baselines\' right-hand side (`pin.aba` plus the joint force law, '
