@@ -505,8 +505,10 @@ class _Replayer:
             self.counts['horizon_skipped_at_end'] += 1
         else:
             targets = [s for s in list(w)[1:] if s.t <= t0 + H + _EPS_T]
-            hz = self._call('horizon', head.q, head.v, H, t0, torque, command)
-            if hz is not None and targets:
+            hz = None
+            if targets:  # (a horizon shorter than the sample period has nothing to compare)
+                hz = self._call('horizon', head.q, head.v, H, t0, torque, command)
+            if hz is not None:
                 self.counts['predictions_horizon'] += 1
                 times = np.array([s.t for s in targets])
                 qh, vh = hz.at(np.minimum(times, t0 + H))  # within 1 ns of t0 + H
