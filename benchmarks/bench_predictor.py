@@ -484,6 +484,7 @@ def plot_problem(prob, runs, path, target=None, ref_check=None):
     for ax in axes[npan:]:
         ax.set_visible(False)
     for ax in axes[:npan]:
+        ax.tick_params(labelbottom=True, labelleft=True)
         ax.grid(True, which='both', alpha=0.3)
         ax.set_xlabel('CPU time [s]')
         ax.set_ylabel('max joint error [rad]')
@@ -609,14 +610,17 @@ def _work(r, rhs_cost):
     info, t = r['info'], r['time']
     if r['kind'] == 'hop' and info.get('steps'):
         n = info['steps']
+        extra = (' (adaptive: each accepted step also solves two half steps for its error '
+                 'estimate)' if 'adaptive' in r['family'] else '')
         return (f'HOP took {n} steps, {info.get("newton", 0) / n:.1f} Newton iterations per '
                 f'step, {t / n * 1e6:.0f} us = {t / n / rhs_cost:.0f} RHS-evaluation '
-                'equivalents per step')
+                f'equivalents per step{extra}')
     if r['kind'] == 'scipy' and info.get('nfev'):
         n = info['nfev']
-        return (f'{r["family"]} made {n} RHS evaluations (finite-difference Jacobians '
-                f'included), {t / n / rhs_cost:.2f} RHS-evaluation equivalents each with its '
-                'overhead')
+        fd = (' (finite-difference Jacobians included)'
+              if r['family'].endswith(('Radau', 'BDF', 'LSODA')) else '')
+        return (f'{r["family"]} made {n} RHS evaluations{fd}, {t / n / rhs_cost:.2f} '
+                'RHS-evaluation equivalents each with its overhead')
     if info.get('steps'):
         return f'{r["family"]} took {info["steps"]} steps'
     return f'{r["family"]}: no counters'
@@ -688,6 +692,33 @@ def verdict_lines(prob, runs, rhs_cost):
         s += f' Why: {_work(hop_c, rhs_cost)}; {_work(ref_c, rhs_cost)}.'
         sentences.append(s)
     return lines, sentences, (hop_c, hop_i, best)
+
+
+def anomaly_lines(probs, results):
+    """Generated list of HOP runs that failed or missed their tolerance badly."""
+    out = ['## HOP failures and anomalies (generated from the runs above)', '']
+    for prob in probs:
+        runs = [r for r in results[prob.key]['runs'] if r['kind'] == 'hop']
+        failed = [r for r in runs if not r['ok']]
+        for r in failed:
+            msg = r['info'].get('message', 'over the CPU budget')
+            out.append(f'- {prob.key}: {r["family"]} {r["label"]} failed after '
+                       f'{r["info"].get("steps", "?")} steps: {msg}')
+        for r in runs:
+            if not r['ok'] or 'adaptive' not in r['family']:
+                continue
+            tol = float(r['label'].split('=')[1])
+            if r['err'] > 100 * tol:
+                out.append(f'- {prob.key}: {r["family"]} {r["label"]} reported success but its '
+                           f'max error {r["err"]:.2e} is {r["err"] / tol:.0f}x the tolerance '
+                           '(error control accepted too large steps)')
+        for r in runs:
+            if r['ok'] and 'adaptive' not in r['family'] and r['err'] > 1e-2:
+                out.append(f'- {prob.key}: {r["family"]} {r["label"]} reported success with '
+                           f'max error {r["err"]:.2e} rad')
+    if len(out) == 2:
+        out.append('- none')
+    return out + ['']
 
 
 def write_report(out, probs, results, step_results, args, t_total):
@@ -790,6 +821,7 @@ def write_report(out, probs, results, step_results, args, t_total):
                          f'{r["time"]:.3g} | {r["time"] / R["rhs_cost"]:.3g} | {r["n_timed"]} | '
                          f'{info} |')
         lines += ['', '</details>', '']
+    lines += anomaly_lines(probs, results)
     # part 3
     lines += ['## Per-step cost (fixed h = 5 ms, p = 2, q = 3, g = 0)', '',
               'Passive robot from `RobotModel.from_config` (random state, seed 0, velocities '
