@@ -33,7 +33,7 @@ from dynamic_predictor.reference.forces import JointForceLaw, Sinusoid
 from dynamic_predictor.reference.urdf_tools import actuated_joints
 
 __all__ = ['TABLEAUS', 'Budget', 'BudgetExceeded', 'make_rhs', 'fixed_rk', 'rkf45',
-           'TaylorSeries', 'scipy_run', 'sinusoid_series', 'JetTorque']
+           'TaylorSeries', 'scipy_run', 'sinusoid_series', 'JetTorque', 'AbaJacobian']
 
 
 def _tableau(A, b):
@@ -186,12 +186,53 @@ def rkf45(rhs, y0, t_samples, tol, budget, sigma=0.9):
     return True, _samples_q(rhs, out), n_steps, n_failed
 
 
-def scipy_run(rhs, method, y0, t_samples, rtol, atol, budget):
-    """``solve_ivp`` on the right-hand side; returns ``(ok, q at t_samples, nfev)``."""
+class AbaJacobian:
+    """Analytic Jacobian of ``AbaDynamics`` for a fixed-base robot (``nq == nv``).
+
+    ``d/dy [v, a] = [[0, I], [da/dq, da/dv]]`` with ``pin.computeABADerivatives`` plus the
+    joint force law's linear terms through ``M^{-1}``: ``dtau/dq = -(k + kp)``,
+    ``dtau/dv = -(d + kd)`` on the actuated joints. Counts its calls in ``njev``.
+    """
+
+    def __init__(self, rhs):
+        import pinocchio as pin
+
+        if rhs.floating or rhs.nq != rhs.nv:
+            raise ValueError('AbaJacobian supports fixed-base robots with nq == nv only')
+        self._pin, self.rhs = pin, rhs
+        self.data = rhs.model.createData()
+        law = rhs.law
+        n = rhs.nv
+        self.Kq = np.zeros((n, n))
+        self.Kv = np.zeros((n, n))
+        self.Kq[rhs.iv, rhs.iv] = -(law.k + law.kp)
+        self.Kv[rhs.iv, rhs.iv] = -(law.d + law.kd)
+        self.njev = 0
+
+    def __call__(self, t, y):
+        self.njev += 1
+        rhs, n = self.rhs, self.rhs.nv
+        q, v = y[:n], y[n:]
+        tau, _, _ = rhs.generalized_force(t, q, v)
+        dq, dv, minv = self._pin.computeABADerivatives(rhs.model, self.data, q, v, tau)
+        minv = np.triu(minv) + np.triu(minv, 1).T
+        J = np.zeros((2 * n, 2 * n))
+        J[:n, n:] = np.eye(n)
+        J[n:, :n] = dq + minv @ self.Kq
+        J[n:, n:] = dv + minv @ self.Kv
+        return J
+
+
+def scipy_run(rhs, method, y0, t_samples, rtol, atol, budget, jac=None):
+    """``solve_ivp`` on the right-hand side; returns ``(ok, q at t_samples, nfev)``.
+
+    ``jac``: optional analytic Jacobian (implicit methods), e.g. :class:`AbaJacobian`.
+    """
     g = _GuardedRhs(rhs, budget)
+    kw = {} if jac is None else {'jac': jac}
     try:
         sol = solve_ivp(g, (t_samples[0], t_samples[-1]), y0, method=method, t_eval=t_samples,
-                        rtol=rtol, atol=atol)
+                        rtol=rtol, atol=atol, **kw)
     except BudgetExceeded:
         return False, None, g.calls
     if not sol.success or sol.y.shape[1] != len(t_samples):

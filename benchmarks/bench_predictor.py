@@ -170,6 +170,7 @@ def _plan(prob, quick):
                    'DOP853': [1e-7, 1e-8, 1e-9, 1e-10, 1e-11, 1e-12],
                    'Radau': [1e-6, 1e-8, 1e-9, 1e-10, 1e-12],
                    'BDF': [1e-6, 1e-8, 1e-10, 1e-12], 'LSODA': [1e-6, 1e-8, 1e-10, 1e-12]},
+            scipy_jac={'Radau': [1e-8, 1e-9, 1e-10]},
             hop_fixed={(2, 3, 0): [0.01, 0.005, 0.0025],
                        (3, 4, 0): [0.05, 0.025, 0.02, 0.0125, 0.01, 0.008, 0.005],
                        (4, 5, 0): [0.05, 0.025, 0.02, 0.0125, 0.01, 0.008],
@@ -188,6 +189,7 @@ def _plan(prob, quick):
                    'Radau': [1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-10],
                    'BDF': [1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-10],
                    'LSODA': [1e-6, 1e-8, 1e-10]},
+            scipy_jac={} if solo else {'Radau': [1e-6, 1e-7, 1e-8], 'BDF': [1e-6, 1e-7, 1e-8]},
             hop_fixed={(2, 3, 0): [0.01, 0.005, 0.002, 0.001],
                        (4, 5, 0): [0.01, 0.005, 0.002, 0.001],
                        (2, 3, 2): [0.005, 0.002, 0.001]},
@@ -210,6 +212,7 @@ def _plan(prob, quick):
         rkf45=[1e-6, 1e-8, 1e-10],
         scipy={'RK45': [1e-6, 1e-8], 'DOP853': [1e-6, 1e-7, 1e-8, 1e-9, 1e-10],
                'Radau': [1e-6, 1e-7, 1e-8], 'BDF': [1e-6, 1e-8], 'LSODA': [1e-6, 1e-8, 1e-10]},
+        scipy_jac={'Radau': [1e-6, 1e-7]},
         hop_fixed={(2, 3, 0): [0.0005, 0.00025], (4, 5, 0): [0.001, 0.0005, 0.00025]},
         hop_adaptive={(2, 3, 0): [1e-6, 1e-8], (3, 4, 0): [1e-6, 1e-8, 1e-10],
                       (4, 5, 0): [1e-6, 1e-7, 1e-8, 1e-9, 1e-10]})
@@ -242,6 +245,10 @@ def method_list(prob, quick):
             if (f'SciPy {meth}', tol) in plan.get('budget', {}):
                 par['budget'] = plan['budget'][(f'SciPy {meth}', tol)]
             out.append((f'SciPy {meth}', f'tol={tol:g}', 'scipy', par))
+    for meth, tols in plan.get('scipy_jac', {}).items():
+        for tol in tols:
+            out.append((f'SciPy {meth} (analytic Jacobian)', f'tol={tol:g}', 'scipy',
+                        dict(method=meth, tol=tol, jac=True)))
     for (p, q, g), steps in plan.get('hop_fixed', {}).items():
         for h in steps:
             out.append((f'HOP p={p} q={q} g={g}', _h_label(h), 'hop',
@@ -341,9 +348,13 @@ class Runner:
             ok, q, ns, nf = bl.rkf45(self.rhs, self.y0, self.ts, par['tol'], budget)
             return ok, q, {'steps': ns, 'failed': nf}
         if kind == 'scipy':
+            jac = bl.AbaJacobian(self.rhs) if par.get('jac') else None
             ok, q, nfev = bl.scipy_run(self.rhs, par['method'], self.y0, self.ts, par['tol'],
-                                       par['tol'], budget)
-            return ok, q, {'nfev': nfev}
+                                       par['tol'], budget, jac=jac)
+            info = {'nfev': nfev}
+            if jac is not None:
+                info['njev'] = jac.njev
+            return ok, q, info
         if kind == 'hop':
             pred = self._predictor(par['p'], par['q'], par['g'], par['step'], par['tol'])
             torque = self.torque_float if par.get('float_torque') else self.torque
@@ -432,8 +443,8 @@ CLASSES = [   # (label, predicate on family) for the "best of each class" panel
     ('RKF45 (own)', lambda f: f.startswith('RKF')),
     ('SciPy RK45', lambda f: f == 'SciPy RK45'),
     ('SciPy DOP853', lambda f: f == 'SciPy DOP853'),
-    ('SciPy Radau', lambda f: f == 'SciPy Radau'),
-    ('SciPy BDF', lambda f: f == 'SciPy BDF'),
+    ('SciPy Radau (either Jacobian)', lambda f: f.startswith('SciPy Radau')),
+    ('SciPy BDF (either Jacobian)', lambda f: f.startswith('SciPy BDF')),
     ('SciPy LSODA', lambda f: f == 'SciPy LSODA'),
     ('HOP fixed step (best)', lambda f: f.startswith('HOP') and 'adaptive' not in f),
     ('HOP adaptive (best)', lambda f: f.startswith('HOP') and 'adaptive' in f),
@@ -660,14 +671,18 @@ def verdict_lines(prob, runs, rhs_cost):
     lines.append('')
     sentences = []
     for ref_name, need in (('SciPy DOP853', need_dop), ('SciPy Radau', need_radau)):
-        ref_c, ref_i = best.get(ref_name, (None, None))
+        # the strongest variant of the baseline (e.g. Radau with the analytic Jacobian)
+        ref_rs = [r for f, rs in fam.items() if f.startswith(ref_name) for r in rs]
+        ref_c, ref_i = time_to_accuracy(ref_rs, target)
+        if ref_c is not None and ref_c['family'] != ref_name:
+            ref_name = ref_c['family']
         if hop_c is None:
             sentences.append(f'- HOP vs {ref_name}: HOP never reached {target:g} rad in this '
                              'run, so the speed-up is undefined'
                              + (f' (target >= {need:g}x: **missed**).' if need else '.'))
             continue
         if ref_c is None:
-            longest = max((r['time'] for r in fam.get(ref_name, [])), default=np.nan)
+            longest = max((r['time'] for r in ref_rs), default=np.nan)
             sentences.append(
                 f'- HOP vs {ref_name}: {ref_name} never reached {target:g} rad within the '
                 f'measured tolerances / CPU budget (its longest run {longest:.3g} s), so the '
@@ -761,7 +776,10 @@ def write_report(out, probs, results, step_results, args, t_total):
         'RK5 Dormand-Prince 5th-order weights, RK8 the 12-stage 8th-order DOP853 tableau '
         '(`scipy.integrate._ivp.dop853_coefficients`). RKF45: own Fehlberg 4(5), error '
         'control per component tol·(1+|y|), sigma = 0.9, failed steps repeated (paper Eq. 14). '
-        'SciPy methods: rtol = atol = tol. HOP: `Predictor` with fixed steps (default '
+        'SciPy methods: rtol = atol = tol; Radau/BDF use finite-difference Jacobians, and '
+        'for the fixed-base robots also run as "(analytic Jacobian)" with '
+        '`pin.computeABADerivatives` plus the force law\'s linear terms (the comparison '
+        'with Radau takes the faster variant). HOP: `Predictor` with fixed steps (default '
         '`PredictorConfig` Newton tolerances rtol = 1e-8, atol = 1e-10) or adaptive steps '
         '(rtol = atol = tol); the torque is passed as a jet-capable callable (exact Taylor '
         'coefficients, the predictor\'s documented input path; the Taylor baseline gets the '
