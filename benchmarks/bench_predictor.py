@@ -600,10 +600,14 @@ def git_commit():
     try:
         out = subprocess.run(['git', '-C', str(ROOT), 'rev-parse', '--short', 'HEAD'],
                              capture_output=True, text=True, check=True)
-        dirty = subprocess.run(['git', '-C', str(ROOT), 'status', '--porcelain',
-                                'dynamic_predictor'], capture_output=True, text=True).stdout
-        return out.stdout.strip() + (' (+ uncommitted changes in dynamic_predictor/)'
-                                     if dirty.strip() else '')
+        used = ['dynamic_predictor/predictor.py', 'dynamic_predictor/inputs.py',
+                'dynamic_predictor/core', 'dynamic_predictor/model',
+                'dynamic_predictor/reference', 'test/predictor_cases.py',
+                'benchmarks/bench_predictor.py', 'benchmarks/baselines.py']
+        dirty = subprocess.run(['git', '-C', str(ROOT), 'status', '--porcelain', '--', *used],
+                               capture_output=True, text=True).stdout
+        files = ', '.join(line[3:] for line in dirty.splitlines())
+        return out.stdout.strip() + (f' (+ uncommitted changes in {files})' if files else '')
     except (OSError, subprocess.CalledProcessError):
         return 'unknown'
 
