@@ -13,11 +13,16 @@
       integrals: 2              # 0: multi-derivative, p: multi-integral (robust on stiff joints)
       step: 0.005               # s
     horizon: 0.05               # s predicted ahead on ~/predicted_trajectory
+    horizon_steps: 0            # > 0: horizon = horizon_steps * method.step instead
     output_step: 0.005          # s between trajectory points; ~/predicted_joint_states is the first
     torque_source: auto         # auto | command | effort | zero (see README)
     command_timeout: 0.1        # s: older commands are not applied
     max_future: 1.0             # s: joint states stamped further ahead are rejected
     odom_timeout: 0.1           # s: maximum age of the base odometry (floating base)
+    springs:                    # joint springs/dampers; one value or one per joint
+      stiffness: [-1.0]         # N m/rad; [-1.0]: keep the robot config's
+      damping: [-1.0]           # N m s/rad; [-1.0]: keep the robot config's
+      rest_position: [-1.0e9]   # rad; [-1e9]: keep the robot config's
     gains:
       kp: [0.0]                 # PD gains for ~/command (JointTrajectory); [0.0]: robot config
       kd: [0.0]

@@ -437,3 +437,33 @@ def test_messages_faster_than_predictions_drop_the_oldest(tmp_path, ros_context,
     finally:
         peer.close()
         assert node.stop() == 0
+
+
+def test_spring_and_horizon_parameters_take_effect(tmp_path, ros_context, ros_domain_id):
+    from dynamic_predictor.model import RobotModel
+    from dynamic_predictor.predictor import Predictor, PredictorConfig
+    rest = [0.25, -1.15, 1.05, -0.35, 0.35, 0.15]   # 0.05 rad from the state below
+    node = NodeProcess(tmp_path, ros_domain_id, {
+        'robot': 'ur5', 'springs.stiffness': [1.0e4], 'springs.damping': [2.0],
+        'springs.rest_position': rest, 'horizon_steps': 4, 'output_step': 0.005,
+        'torque_source': 'zero', 'diagnostics_period': 0.1})
+    node.wait_ready()
+    peer = Peer(ros_context)
+    try:
+        peer.wait_connected()
+        model = RobotModel.from_config('ur5')
+        q = np.array([0.2, -1.2, 1.0, -0.4, 0.3, 0.1])
+        peer.js.publish(joint_state(model.joint_names, 5.0, q, np.zeros(6)))
+        assert peer.spin_until(lambda: len(peer.got['traj']) > 0, 10.0), peer.counters()
+        traj_msg = peer.got['traj'][-1]
+        assert len(traj_msg.points) == 4            # 4 steps of 5 ms, one point per 5 ms
+        for name, r in zip(model.joint_names, rest):
+            model.set_joint_spring(name, stiffness=1.0e4, damping=2.0, rest_position=r)
+        ref = Predictor(model, PredictorConfig(p=2, q=3, integrals=2, step=0.005)).predict(
+            q, np.zeros(6), 0.02, t0=5.0)
+        q_ref, _ = ref.at([5.02])
+        # the same computation in another process; the springs pull (k dq ~ 500 N m)
+        assert np.abs(np.array(traj_msg.points[-1].positions) - q_ref[0]).max() < 1e-10
+    finally:
+        peer.close()
+        assert node.stop() == 0

@@ -68,13 +68,21 @@ PARAMETERS = {
     'method.integrals': (2, 'integrations g, 0 <= g <= p (0: multi-derivative, p: '
                          'multi-integral)', False),
     'method.step': (0.005, 'step size in seconds (> 0)', False),
-    'horizon': (0.05, 'prediction horizon in seconds', False),
+    'horizon': (0.05, 'prediction horizon in seconds (see horizon_steps)', False),
+    'horizon_steps': (0, 'prediction horizon in steps of method.step; 0: use `horizon`',
+                      False),
     'output_step': (0.005, 'seconds between predicted trajectory points (<= horizon)', False),
     'torque_source': ('auto', f'torque the model applies: one of {TORQUE_SOURCES}', False),
     'command_timeout': (0.1, 'seconds after which a command is no longer applied', False),
     'max_future': (1.0, 'joint states stamped more than this many seconds ahead are rejected',
                    False),
     'odom_timeout': (0.1, 'maximum age (s) of the base state for a floating-base robot', False),
+    'springs.stiffness': ([-1.0], 'joint spring stiffness per joint (N m/rad; one value: all '
+                          'joints; [-1.0]: the robot config)', True),
+    'springs.damping': ([-1.0], 'joint damper per joint (N m s/rad; as springs.stiffness)',
+                        True),
+    'springs.rest_position': ([-1.0e9], 'spring rest position per joint (rad; [-1e9]: the '
+                              'robot config)', True),
     'gains.kp': ([0.0], 'PD position gain per joint for ~/command (one value: all joints; '
                  '[] or [0.0]: the robot config)', False),
     'gains.kd': ([0.0], 'PD velocity gain per joint for ~/command (as gains.kp)', False),
@@ -176,6 +184,7 @@ class DynamicPredictorNode(Node):
             raise ValueError(f'invalid parameters: {reason}')
         self.model = load_robot(values['robot'], values['robot_description'],
                                 values['floating_base'])
+        self._apply_springs(values)
         self._lock = threading.Lock()
         self._values = values
         self.online = self._make_online(values)
@@ -222,7 +231,9 @@ class DynamicPredictorNode(Node):
         try:
             PredictorConfig(p=v['method.p'], q=v['method.q'], integrals=v['method.integrals'],
                             step=v['method.step'])
-            OnlineConfig(horizon=v['horizon'], output_step=v['output_step'],
+            if v['horizon_steps'] < 0:
+                raise ValueError('horizon_steps must be >= 0')
+            OnlineConfig(horizon=DynamicPredictorNode._horizon(v), output_step=v['output_step'],
                          torque_source=v['torque_source'],
                          command_timeout=v['command_timeout'], max_future=v['max_future'],
                          odom_timeout=v['odom_timeout'])
@@ -241,6 +252,31 @@ class DynamicPredictorNode(Node):
                 return f'{key} must be finite and non-negative'
         return ''
 
+    def _apply_springs(self, values):
+        """Override the robot config's joint springs/dampers with the parameters given."""
+        joints = self.model.joints
+        n = len(joints)
+        arrays = {}
+        for key, unset in (('springs.stiffness', -1.0), ('springs.damping', -1.0),
+                           ('springs.rest_position', -1.0e9)):
+            arr = np.asarray(values[key], dtype=float)
+            if arr.size == 0 or (arr.size == 1 and arr[0] == unset):
+                continue
+            if arr.size not in (1, n) or not np.all(np.isfinite(arr)):
+                raise ValueError(f'{key}: need 1 or {n} finite values, got {arr.size}')
+            arrays[key] = np.broadcast_to(arr, (n,))
+        iv = [j.idx_v for j in joints]
+        k = arrays.get('springs.stiffness', self.model.stiffness[iv])
+        d = arrays.get('springs.damping', self.model.damping[iv])
+        r = arrays.get('springs.rest_position', self.model.rest_position[iv])
+        for i, j in enumerate(joints):
+            self.model.set_joint_spring(j.name, stiffness=float(k[i]), damping=float(d[i]),
+                                        rest_position=float(r[i]))
+
+    @staticmethod
+    def _horizon(v):
+        return v['horizon_steps'] * v['method.step'] if v['horizon_steps'] > 0 else v['horizon']
+
     def _gains(self, values):
         n = len(self.model.joint_names)
         out = []
@@ -258,7 +294,7 @@ class DynamicPredictorNode(Node):
     def _make_online(self, v):
         pcfg = PredictorConfig(p=v['method.p'], q=v['method.q'],
                                integrals=v['method.integrals'], step=v['method.step'])
-        ocfg = OnlineConfig(horizon=v['horizon'], output_step=v['output_step'],
+        ocfg = OnlineConfig(horizon=self._horizon(v), output_step=v['output_step'],
                             torque_source=v['torque_source'],
                             command_timeout=v['command_timeout'], max_future=v['max_future'],
                             odom_timeout=v['odom_timeout'],
