@@ -43,6 +43,7 @@ CASES = {
     'solo12_free': 4e-10,          # 3.8e-11
     'solo12_k1e4': 2e-4,           # 2.1e-5 (unresolved spring mode)
     'solo12_k1e6': 7e-5,           # 7.1e-6 (unresolved spring mode)
+    'solo12_pd': 3e-10,            # 2.9e-11
 }
 CONFIG = PredictorConfig(p=3, q=4, integrals=3, step=1e-3)
 
