@@ -16,6 +16,13 @@ PY="${1:-${ROOT}/.venv/bin/python}"
 BUILD_DIR="${ROOT}/build/kernel"
 INSTALL_DIR="${ROOT}/dynamic_predictor/model"
 
+# CMake: the interpreter environment's (PyPI `cmake`) if it has one, else the one on PATH
+CMAKE="$(dirname "${PY}")/cmake"
+[ -x "${CMAKE}" ] || CMAKE="$(command -v cmake || true)"
+if [ -z "${CMAKE}" ]; then
+  echo "build_kernel.sh: cmake not found (install it, or 'pip install cmake' into the venv)" >&2
+  exit 1
+fi
 PYBIND11_DIR="$("${PY}" -c 'import pybind11; print(pybind11.get_cmake_dir())')"
 PY_EXE="$("${PY}" -c 'import sys; print(sys.executable)')"
 
@@ -27,14 +34,14 @@ if [ -f "${BUILD_DIR}/CMakeCache.txt" ] && \
   mkdir -p "${BUILD_DIR}"
 fi
 if [ ! -f "${BUILD_DIR}/CMakeCache.txt" ]; then
-  cmake -S "${ROOT}/kernel" -B "${BUILD_DIR}" \
+  "${CMAKE}" -S "${ROOT}/kernel" -B "${BUILD_DIR}" \
     -DCMAKE_BUILD_TYPE=Release \
     -Dpybind11_DIR="${PYBIND11_DIR}" \
     -DPython3_EXECUTABLE="${PY_EXE}" \
     -DKERNEL_INSTALL_DIR="${INSTALL_DIR}" >/dev/null
   echo "${PY_EXE}" >"${BUILD_DIR}/.python"
 fi
-cmake --build "${BUILD_DIR}" --parallel 2
+"${CMAKE}" --build "${BUILD_DIR}" --parallel 2
 # the POST_BUILD step copies only after a relink; make sure the module is in place
 SO="$(find "${BUILD_DIR}" -maxdepth 1 -name '_kernel*.so' | head -n 1)"
 cmp -s "${SO}" "${INSTALL_DIR}/$(basename "${SO}")" || cp "${SO}" "${INSTALL_DIR}/"
