@@ -366,7 +366,7 @@ class _RobotResidual(ResidualModel):
         if self.frozen:
             E = self.kernel.residual(self.q_centre, X, V, B, order=K - 1)
             q, v, a = self.kernel.model.chart_to_pin(self.q_centre, X[0], V[0], A[0])
-            dq, dv, da = self.kernel.frozen_partials(q, v, a)
+            dq, dv, da = self.kernel.frozen_partials(q, v, a, pinocchio_state=True)
             gens = tuple(np.concatenate([g[None], np.zeros((K - 1,) + g.shape)])
                          for g in (dq, dv, da))
             return E * hp, gens

@@ -106,3 +106,17 @@ def test_torque_schedule_breakpoints():
     assert list(tau.breakpoints(0.0, 0.2)) == [0.1]
     assert list(tau.breakpoints(0.05, 1.0)) == [0.1, 0.2]
     assert TorqueSchedule.constant(np.zeros(2)).breakpoints(0.0, 1.0).size == 0
+
+
+@pytest.mark.parametrize('name', ['ur5_k1e4', 'solo12_free'])
+def test_frozen_jacobian_gives_the_same_trajectory(name):
+    """Newton's matrix only changes the iteration, not the solution (to Newton's tolerance)."""
+    case = get_case(name)
+    model, torque, _ = model_from_case(case)
+    runs = [Predictor(model, PredictorConfig(p=2, q=3, integrals=2, step=2e-3,
+                                             jacobian=jac)).predict(case.q0, case.v0, 0.1,
+                                                                    torque=torque)
+            for jac in ('exact', 'frozen')]
+    assert all(r.success for r in runs), [r.message for r in runs]
+    # Newton tolerance rtol = 1e-8 on states of size ~1: 1e-9 leaves an order of margin.
+    assert np.abs(runs[0].q - runs[1].q).max() < 1e-9
