@@ -1,4 +1,3 @@
-#!/usr/bin/env python3
 # SPDX-License-Identifier: Apache-2.0
 """HOP predictor vs Taylor / Runge-Kutta / SciPy baselines: max trajectory error vs CPU time.
 
