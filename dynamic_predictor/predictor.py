@@ -57,8 +57,11 @@ class PredictorConfig:
     p, q : int
         Orders of the Hermite polynomial / Pade approximant; ``q = p + 1`` or ``p + 2`` is
         A- and L-stable.
-    integrals : int
-        Number of integrations ``g`` (0: multi-derivative, ``p``: multi-integral).
+    integrals : int or None
+        Number of integrations ``g`` (0: multi-derivative, ``p``: multi-integral). The default
+        ``None`` means ``p``: the multi-integral method needs no start derivatives and stays
+        accurate on stiff joints where the multi-derivative one loses precision (patent
+        Sec. 2.2; measured in ``benchmarks/results/predictor.md``).
     step : float or None
         Fixed step size in seconds (control loops); ``None`` selects adaptive steps with
         ``rtol``/``atol``.
@@ -75,7 +78,7 @@ class PredictorConfig:
 
     p: int = 2
     q: int = 3
-    integrals: int = 0
+    integrals: int | None = None
     step: float | None = 0.005
     rtol: float = 1e-8
     atol: float = 1e-10
@@ -84,6 +87,8 @@ class PredictorConfig:
     newton: str = 'simplified'
 
     def __post_init__(self):
+        if self.integrals is None:
+            self.integrals = self.p
         if not (self.p >= 0 and self.q >= 1 and 0 <= self.integrals <= self.p):
             raise ValueError('need p >= 0, q >= 1 and 0 <= integrals <= p')
         if self.step is not None and not (np.isfinite(self.step) and self.step > 0):
