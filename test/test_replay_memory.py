@@ -9,9 +9,13 @@ it exercises the harness, its numbers are not a prediction result), the output b
 Two measurements, because ``tracemalloc`` slows this allocation-heavy loop ~10x here
 (1e6 messages would take ~5 min under it):
 
-* peak RSS (``ru_maxrss``) of the child replaying 2e5 vs 1e6 messages: everything, C
+* peak RSS (``VmHWM``) of the child replaying 2e5 vs 1e6 messages: everything, C
   allocations included;
-* ``tracemalloc`` peak of the Python heap replaying 1e4 vs 5e4 messages (same 5x ratio).
+* ``tracemalloc`` peak of the Python heap replaying 2e4 vs 1e5 messages (same 5x ratio),
+  predicting at every 100th sample, without the output bag (whose writer, rosbags, buffers a
+  fixed 1 MiB chunk; it is in the RSS check). Both bags span more than one input chunk
+  (1 MiB, ~12k messages): the peak includes one decompressed chunk and saturates once the
+  first chunk is full (measured 1.6, 2.4, 3.7 MB for 5e3, 1e4, 2e4 messages).
 """
 
 import json
@@ -25,7 +29,7 @@ import numpy as np
 from dynamic_predictor.replay.bagio import joint_state_msg, make_typestore
 
 CHILD = r'''
-import json, resource, sys, tracemalloc
+import json, sys, tracemalloc
 import numpy as np
 from dynamic_predictor.model import RobotModel
 from dynamic_predictor.replay import ReplayConfig, replay
@@ -61,15 +65,16 @@ class _Traj:
                                                                         times.size, 0)
 
 
-def run(bag, out):
+def run(bag, out, every=1000, write=True):
     model = RobotModel.from_config('double_pendulum')
     cfg = ReplayConfig(robot='double_pendulum', method={'name': 'test-double'},
-                       torque_source='zero', horizon=0.05, every=1000, trace_samples=100)
-    sink = PredictionBagSink(out, model)
+                       torque_source='zero', horizon=0.05, every=every, trace_samples=100)
+    sink = PredictionBagSink(out, model) if write else None
     try:
         res = replay(bag, cfg, predictor=ConstantVelocityTestDouble(model), sink=sink)
     finally:
-        sink.close()
+        if sink is not None:
+            sink.close()
     return res
 
 
@@ -77,13 +82,17 @@ mode = sys.argv[1]
 result = {}
 if mode == 'rss':
     res = run(sys.argv[2], sys.argv[3])
-    result['peak_rss_kb'] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    # VmHWM: peak RSS of this process image (ru_maxrss would include the RSS the parent had
+    # when it forked this child -- Linux keeps the maximum across exec)
+    with open('/proc/self/status') as fh:
+        hwm = [line for line in fh if line.startswith('VmHWM:')][0]
+    result['peak_rss_kb'] = int(hwm.split()[1])
 else:
     peaks = []
     run(sys.argv[2], sys.argv[3] + '_warmup')  # one-time allocations (caches) before tracing
     for bag, out in zip(sys.argv[2::2], sys.argv[3::2]):
         tracemalloc.start()
-        res = run(bag, out)
+        res = run(bag, out, every=100, write=False)
         peaks.append(tracemalloc.get_traced_memory()[1])
         tracemalloc.stop()
     result['tracemalloc_peaks'] = peaks
@@ -121,7 +130,7 @@ def write_bag(path, n):
 
 
 def test_peak_memory_does_not_grow_with_bag_length(tmp_path):
-    sizes = {'small': 200_000, 'large': 1_000_000, 'tm1': 10_000, 'tm5': 50_000}
+    sizes = {'small': 200_000, 'large': 1_000_000, 'tm1': 20_000, 'tm5': 100_000}
     bags = {}
     for key, n in sizes.items():
         bags[key] = tmp_path / f'bag_{key}'
@@ -153,13 +162,13 @@ def test_peak_memory_does_not_grow_with_bag_length(tmp_path):
     assert large['max_error'] < 1e-12
     growth_kb = large['peak_rss_kb'] - small['peak_rss_kb']
     print(f'peak RSS: 2e5 messages {small["peak_rss_kb"] / 1024:.1f} MiB, 1e6 messages '
-          f'{large["peak_rss_kb"] / 1024:.1f} MiB; tracemalloc peaks 1e4 / 5e4 messages: '
+          f'{large["peak_rss_kb"] / 1024:.1f} MiB; tracemalloc peaks 2e4 / 1e5 messages: '
           f'{tm["tracemalloc_peaks"][0] / 1e6:.2f} / {tm["tracemalloc_peaks"][1] / 1e6:.2f} MB')
     # 8e5 more messages: growth below 16 MiB means < 21 bytes per message -- anything kept per
-    # message (a float64 state alone is 32 bytes here, a Python object >= 56) would exceed it;
-    # 16 MiB is well above the RSS noise of allocator arenas (a few MiB).
+    # message (a float64 state alone is 32 bytes here, a Python object >= 56) would exceed it.
+    # Measured: 100.8 -> 101.1 MiB (output bag on); the Python heap below does not grow.
     assert growth_kb < 16 * 1024
     p1, p5 = tm['tracemalloc_peaks']
-    # Python-heap peak: 4e4 more messages may add < 0.5 MB (12 bytes per message; one kept
-    # float per message would add 0.96 MB, a kept message object several MB)
+    # Python-heap peak: 8e4 more messages may add < 0.5 MB (6 bytes per message; one kept
+    # float per message would add 1.9 MB, a kept message object several MB)
     assert p5 - p1 < 0.5e6

@@ -4,14 +4,16 @@
 Reading
 -------
 :class:`BagSource` opens a bare ``.mcap`` file or a rosbag2 directory (``metadata.yaml`` plus
-its MCAP or SQLite 3 files). MCAP files are streamed record by record with ``mcap``'s
-non-seeking reader (CRCs validated), so that a truncated or corrupt file yields every message
-before the damage and then reports the error (``rosbags``' own MCAP reader needs an intact
-footer and cannot do that). ``rosbags``' ``AnyReader`` cannot open a bare ``.mcap`` file
-(it needs ``metadata.yaml``): handled here. SQLite 3 rosbag2 directories are read with
-``AnyReader``. Messages are deserialized with a ``rosbags`` typestore (ROS 2 Jazzy) extended
-with every message definition stored in the bag and with
-``dynamic_predictor_interfaces/msg/JointCommand``.
+its MCAP or SQLite 3 files). MCAP files are streamed record by record by :func:`iter_mcap`
+(one record or decompressed chunk in memory at a time; chunk CRCs checked when present), so
+that a truncated or corrupt file yields every message before the damage and then reports the
+error. (``rosbags``' own MCAP reader needs an intact footer and cannot do that; ``mcap``'s
+non-seeking reader materializes every record of a chunk and its index; ``rosbags``'
+``AnyReader`` cannot open a bare ``.mcap`` file, it needs ``metadata.yaml``.) The ``mcap``
+package reads the summary (topics, time range) when there is one. SQLite 3 rosbag2
+directories are read with ``AnyReader``. Messages are deserialized with a ``rosbags``
+typestore (ROS 2 Jazzy) extended with every message definition stored in the bag and with
+``dynamic_predictor_interfaces/msg/JointCommand``; JointState by :class:`JointStateDecoder`.
 
 Writing
 -------
@@ -22,6 +24,7 @@ Writing
 
 from pathlib import Path
 import struct
+import zlib
 
 import numpy as np
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
@@ -158,6 +161,133 @@ class JointStateDecoder:
         return msg
 
 
+MCAP_MAGIC = b'\x89MCAP0\r\n'
+_OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 0x03, 0x04, 0x05, 0x06
+_OP_FOOTER, _OP_DATA_END = 0x02, 0x0F
+
+
+class McapStreamError(RuntimeError):
+    """Damage found while streaming an MCAP file (truncation, bad CRC, bad record)."""
+
+
+def _string(buf, pos):
+    (n,) = struct.unpack_from('<I', buf, pos)
+    pos += 4
+    if pos + n > len(buf):
+        raise McapStreamError('string runs past its record')
+    return bytes(buf[pos:pos + n]).decode('utf-8'), pos + n
+
+
+def iter_mcap(fh):
+    """Yield the schema, channel and message records of an MCAP stream, in file order.
+
+    Records: ``('schema', id, name, encoding, text)``, ``('channel', id, schema_id, topic)``,
+    ``('message', channel_id, log_time_ns, data)``. A lean streaming reader: one record (or
+    one decompressed chunk) in memory at a time, chunk contents parsed lazily, index records
+    skipped unparsed, chunk CRCs checked when the writer stored them (``rosbags`` stores 0:
+    not computed). Raises :class:`McapStreamError` at the first damage, after everything
+    before it has been yielded.
+    """
+    if fh.read(8) != MCAP_MAGIC:
+        raise McapStreamError('bad MCAP magic')
+    unpack = struct.unpack_from
+    while True:
+        head = fh.read(9)
+        if not head:
+            raise McapStreamError('truncated: no footer')
+        if len(head) < 9:
+            raise McapStreamError('truncated inside a record header')
+        op = head[0]
+        (length,) = unpack('<Q', head, 1)
+        if op in (_OP_DATA_END, _OP_FOOTER):
+            return
+        if length > 1 << 34:
+            raise McapStreamError(f'implausible record length {length}')
+        if op not in (_OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK):
+            if fh.seekable():
+                fh.seek(length, 1)
+                if fh.tell() > _file_size(fh):
+                    raise McapStreamError('truncated inside a record')
+            elif len(fh.read(length)) < length:
+                raise McapStreamError('truncated inside a record')
+            continue
+        body = fh.read(length)
+        if len(body) < length:
+            raise McapStreamError(f'truncated: record of {length} bytes, {len(body)} read')
+        if op != _OP_CHUNK:
+            yield from _records(body, op, 0, len(body))
+            continue
+        _, _, size, crc = unpack('<QQQI', body, 0)
+        comp, pos = _string(body, 28)
+        (clen,) = unpack('<Q', body, pos)
+        pos += 8
+        if pos + clen > len(body):
+            raise McapStreamError('chunk data runs past its record')
+        data = body[pos:pos + clen]
+        if comp == 'zstd':
+            import zstandard
+
+            try:
+                data = zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
+            except zstandard.ZstdError as err:
+                raise McapStreamError(f'chunk decompression failed: {err}') from None
+        elif comp == 'lz4':
+            import lz4.frame
+
+            try:
+                data = lz4.frame.decompress(data)
+            except RuntimeError as err:
+                raise McapStreamError(f'chunk decompression failed: {err}') from None
+        elif comp:
+            raise McapStreamError(f'unsupported chunk compression {comp!r}')
+        if len(data) != size:
+            raise McapStreamError(f'chunk: {len(data)} bytes, header says {size}')
+        if crc and zlib.crc32(data) != crc:
+            raise McapStreamError('chunk CRC mismatch')
+        del body
+        view = memoryview(data)
+        pos, end = 0, len(data)
+        while pos < end:
+            if pos + 9 > end:
+                raise McapStreamError('chunk: truncated record header')
+            op = data[pos]
+            (length,) = unpack('<Q', data, pos + 1)
+            start = pos + 9
+            pos = start + length
+            if pos > end:
+                raise McapStreamError('chunk: record runs past the chunk')
+            if op in (_OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE):
+                yield from _records(view, op, start, pos)
+
+
+def _file_size(fh):
+    here = fh.tell()
+    size = fh.seek(0, 2)
+    fh.seek(here)
+    return size
+
+
+def _records(buf, op, start, end):
+    """Parse one schema/channel/message record of ``buf[start:end]``."""
+    unpack = struct.unpack_from
+    if op == _OP_MESSAGE:
+        if end - start < 22:
+            raise McapStreamError('message record too short')
+        channel_id, _, log_time = unpack('<HIQ', buf, start)
+        yield ('message', channel_id, log_time, bytes(buf[start + 22:end]))
+    elif op == _OP_CHANNEL:
+        cid, sid = unpack('<HH', buf, start)
+        topic, _ = _string(buf, start + 4)
+        yield ('channel', cid, sid, topic)
+    else:
+        (sid,) = unpack('<H', buf, start)
+        name, pos = _string(buf, start + 2)
+        encoding, pos = _string(buf, pos)
+        (n,) = unpack('<I', buf, pos)
+        text = bytes(buf[pos + 4:pos + 4 + n]).decode('utf-8', 'replace')
+        yield ('schema', sid, name, encoding, text)
+
+
 class BagSource:
     """A bag to stream: a bare ``.mcap`` file or a rosbag2 directory.
 
@@ -248,39 +378,38 @@ class BagSource:
         if self.storage != 'mcap':
             yield from self._messages_anyreader(topics)
             return
-        from mcap.reader import NonSeekingReader
-
         fast = JointStateDecoder()
         for f in self.files:
+            schemas, channels, registered = {}, {}, set()
             try:
                 with open(f, 'rb') as fh:
-                    reader = NonSeekingReader(fh, validate_crcs=True)
-                    it = reader.iter_messages(log_time_order=False)
-                    registered = set()
-                    while True:
-                        try:
-                            schema, channel, message = next(it)
-                        except StopIteration:
-                            break
-                        topic = channel.topic
-                        name = schema.name if schema is not None else ''
-                        if topic not in self.topics_seen:
-                            self.topics_seen[topic] = name
-                        if topic not in topics:
-                            continue
-                        if name not in registered:
-                            _register_schema(self.store, name, schema.encoding,
-                                             schema.data.decode('utf-8', 'replace'))
-                            registered.add(name)
-                        msg = None
-                        if name == 'sensor_msgs/msg/JointState':
-                            try:
-                                msg = fast(message.data)
-                            except (struct.error, ValueError, UnicodeDecodeError):
-                                msg = None
-                        if msg is None:
-                            msg = self.store.deserialize_cdr(message.data, name)
-                        yield topic, name, message.log_time, msg
+                    for rec in iter_mcap(fh):
+                        kind = rec[0]
+                        if kind == 'message':
+                            _, cid, log_time, data = rec
+                            topic, name = channels[cid]
+                            if topic not in topics:
+                                continue
+                            msg = None
+                            if name == 'sensor_msgs/msg/JointState':
+                                try:
+                                    msg = fast(data)
+                                except (struct.error, ValueError, UnicodeDecodeError):
+                                    msg = None
+                            if msg is None:
+                                msg = self.store.deserialize_cdr(data, name)
+                            yield topic, name, log_time, msg
+                        elif kind == 'channel':
+                            _, cid, sid, topic = rec
+                            name, encoding, text = schemas.get(sid, ('', '', ''))
+                            channels[cid] = (topic, name)
+                            self.topics_seen.setdefault(topic, name)
+                            if topic in topics and name not in registered:
+                                _register_schema(self.store, name, encoding, text)
+                                registered.add(name)
+                        else:
+                            _, sid, name, encoding, text = rec
+                            schemas[sid] = (name, encoding, text)
             except GeneratorExit:
                 raise
             except Exception as err:
