@@ -329,3 +329,50 @@ def test_sqlite3_rosbag2_directory(tmp_path):
     assert res.complete and res.counts['samples'] == 50
     assert max(res.one_step['position']['max_abs']) < 1e-12
     shutil.rmtree(path)
+
+
+def _mcap_ros2_bag(path, n, compression):
+    """A JointState bag written by mcap-ros2-support (not rosbags): chunk CRCs are stored."""
+    from mcap_ros2.writer import Writer
+
+    msgdef = ('std_msgs/Header header\nstring[] name\nfloat64[] position\nfloat64[] velocity\n'
+              'float64[] effort\n================================================================'
+              '================\nMSG: std_msgs/Header\nbuiltin_interfaces/Time stamp\n'
+              'string frame_id\n================================================================'
+              '================\nMSG: builtin_interfaces/Time\nint32 sec\nuint32 nanosec\n')
+    with open(path, 'wb') as fh:
+        w = Writer(fh, chunk_size=64 * 1024, compression=compression)
+        schema = w.register_msgdef('sensor_msgs/msg/JointState', msgdef)
+        for k in range(n):
+            ns = 10 ** 9 + k * 10 ** 6
+            q = k * DT * V
+            w.write_message('/joint_states', schema, {
+                'header': {'stamp': {'sec': ns // 10 ** 9, 'nanosec': ns % 10 ** 9},
+                           'frame_id': ''},
+                'name': NAMES, 'position': q.tolist(), 'velocity': V.tolist(), 'effort': []},
+                log_time=ns, publish_time=ns)
+        w.finish()
+    return path
+
+
+def test_foreign_writer_and_crc_check(tmp_path):
+    from mcap.reader import make_reader
+    from mcap.writer import CompressionType
+
+    good = _mcap_ros2_bag(tmp_path / 'good.mcap', 5000, CompressionType.NONE)
+    res = replay(good, cfg(every=10), predictor=ConstantVelocityTestDouble(model()))
+    assert res.complete and res.counts['samples'] == 5000
+    assert max(res.one_step['position']['max_abs']) < 1e-12
+    with open(good, 'rb') as fh:
+        chunks = make_reader(fh).get_summary().chunk_indexes
+    assert len(chunks) >= 3
+    data = bytearray(good.read_bytes())
+    # flip one byte inside a message of the second (uncompressed) chunk: only the CRC can tell
+    mid = chunks[1].chunk_start_offset + chunks[1].chunk_length // 2
+    data[mid] ^= 0x01
+    bad = tmp_path / 'bad.mcap'
+    bad.write_bytes(bytes(data))
+    res = replay(bad, cfg(every=10), predictor=ConstantVelocityTestDouble(model()))
+    assert not res.complete and 'CRC' in res.error
+    n_first = chunks[1].message_start_time - 10 ** 9  # ns of the first chunk's messages
+    assert res.counts['samples'] == n_first // 10 ** 6  # exactly the first chunk was used
