@@ -256,6 +256,7 @@ class _Replayer:
         self.h_pos = ErrorStats(m.nv, nrows=len(self.cps))
         self.h_vel = ErrorStats(m.nv, nrows=len(self.cps))
         self.h_lead = [0.0] * len(self.cps)
+        self.one_lead = 0.0
         self.time_one, self.time_h = ScalarStats(), ScalarStats()
         self.work = {}
         self.counts = dict.fromkeys(
@@ -484,6 +485,7 @@ class _Replayer:
             q1, v1 = one.at([min(nxt.t, t0 + (nxt.t - t0))])  # never past the end by an ulp
             q1, v1 = q1[0], v1[0]
             dq, dv = self._errors(nxt.q, nxt.v, q1, v1)
+            self.one_lead += nxt.t - t0
             self.one_pos.add(dq)
             self.one_vel.add(dv)
             tau1 = None
@@ -633,7 +635,9 @@ class _Replayer:
             topics=dict(cfg.topics), torque_source=cfg.torque_source, config=cfg.to_dict(),
             coordinates=self.coords, complete=self.source.complete, error=self.source.error,
             warnings=warnings, counts=dict(self.counts),
-            one_step={'position': self.one_pos.summary(), 'velocity': self.one_vel.summary()},
+            one_step={'mean_lead': (self.one_lead / self.one_pos.count if self.one_pos.count
+                                    else math.nan),
+                      'position': self.one_pos.summary(), 'velocity': self.one_vel.summary()},
             horizon=horizon,
             solve_time={'one_step': self.time_one.summary(), 'horizon': self.time_h.summary()},
             work=work, time_span=(self.first_t if self.first_t is not None else math.nan, last),

@@ -16,6 +16,7 @@ import json
 import math
 import platform
 import sys
+import textwrap
 import time
 
 import numpy as np
@@ -121,12 +122,9 @@ def make_plots(result, out_dir, worst=3):
     leads, pos, vel = [], [], []
     one = result.one_step
     if one and one['position']['count']:
-        tr = result.traces
-        lead1 = float(np.median(np.diff(tr['t']))) if len(tr.get('t', [])) > 1 else math.nan
-        if lead1 == lead1:
-            leads.append(lead1)
-            pos.append(one['position']['rmse'])
-            vel.append(one['velocity']['rmse'])
+        leads.append(one['mean_lead'])
+        pos.append(one['position']['rmse'])
+        vel.append(one['velocity']['rmse'])
     for h in result.horizon:
         if h['position']['count']:
             leads.append(h['mean_lead'])
@@ -144,8 +142,8 @@ def make_plots(result, out_dir, worst=3):
             ax.set_ylabel(f'RMS {label} error')
             ax.grid(True, which='both', alpha=0.3)
         axes[1].legend(fontsize=6, ncol=2)
-    fig.suptitle(f'{result.robot}: {result.predictor}, torque {result.torque_source}',
-                 fontsize=9)
+    fig.suptitle(textwrap.shorten(f'{result.robot}, torque {result.torque_source}: '
+                                  f'{result.predictor}', 150), fontsize=8)
     fig.tight_layout()
     p = out_dir / 'error_vs_horizon.png'
     fig.savefig(p, dpi=110)
