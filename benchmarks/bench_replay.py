@@ -179,6 +179,10 @@ def write_md(args, rows):
         '|---|---|---|---|---|---|---|---|---|---|---|---|',
     ]
     for r in rows:
+        if r['label'] == 'read only':  # its single prediction (sample 0) is not a result
+            lines.append(f'| {r["bag"]} | read only | - | {r["samples_per_s"]:.0f} | - | '
+                         f'{r["x_real_time"]:.3g} | - | - | - | - | - | {r["startup"]:.2f} |')
+            continue
         lines.append(
             f'| {r["bag"]} | {r["label"]} | {r["horizon"] * 1e3:.0f} | '
             f'{r["samples_per_s"]:.0f} | {r["predictions_per_s"]:.1f} | '
