@@ -244,6 +244,7 @@ def test_summary_is_self_describing(tmp_path):
                 'coordinates', 'statistics_note', 'time_origin_ns'):
         assert key in d, key
     assert d['versions']['pinocchio'] and d['versions']['python']
+    assert d['versions']['rosbags'] not in ('unknown', 'not installed')
     assert d['robot'] == 'double_pendulum' and d['complete'] is True
     assert d['one_step']['position']['count'] == 19
     assert d['horizon'][-1]['checkpoint'] == 0.002

@@ -79,13 +79,19 @@ class PredictionBagSink:
 
 def versions():
     """Return the versions of the software a result depends on."""
+    from importlib import metadata
+
     out = {'python': platform.python_version()}
-    for mod in ('dynamic_predictor', 'numpy', 'scipy', 'pinocchio', 'rosbags', 'mcap'):
+    for mod, dist in (('dynamic_predictor', 'dynamic_predictor'), ('numpy', 'numpy'),
+                      ('scipy', 'scipy'), ('pinocchio', 'pin'), ('rosbags', 'rosbags'),
+                      ('mcap', 'mcap')):
         try:
-            pkg = __import__(mod)
-            out[mod] = str(getattr(pkg, '__version__', 'unknown'))
-        except Exception:  # a missing optional package is recorded, not fatal
-            out[mod] = 'not installed'
+            out[mod] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            try:
+                out[mod] = str(getattr(__import__(mod), '__version__', 'unknown'))
+            except ImportError:  # a missing optional package is recorded, not fatal
+                out[mod] = 'not installed'
     return out
 
 
