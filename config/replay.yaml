@@ -1,7 +1,7 @@
 # Offline bag replay (dynamic-predictor replay BAG --config config/replay.yaml).
 # Schema: dynamic_predictor/replay/config.py. Command-line options override these values.
 robot: ur5                       # bundled robot config, robot YAML or URDF path
-method: {name: hop, p: 2, q: 3, integrals: 0, step: 0.001}   # the HOP predictor (issue 5)
+method: {name: hop, p: 2, q: 3, integrals: 2, step: 0.001}   # HOP, multi-integral (g = p)
 topics:
   joint_states: /joint_states    # sensor_msgs/JointState
   command: /dynamic_predictor/command   # trajectory_msgs/JointTrajectory or JointCommand

@@ -4,7 +4,7 @@
 # The bag's commands are samples (500 Hz) of continuous set points; the replay holds each
 # command until the next one (zero-order hold), so part of the error is that hold.
 robot: ur5
-method: {name: hop, p: 2, q: 3, integrals: 0, step: 0.001}
+method: {name: hop, p: 2, q: 3, integrals: 2, step: 0.001}   # multi-integral (g = p)
 model:
   springs:
     shoulder_pan_joint: {stiffness: 10000.0, damping: 2.0, rest_position: 0.0}
