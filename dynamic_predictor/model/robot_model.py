@@ -209,18 +209,27 @@ class RobotModel:
             name=cfg.get("name", p.stem),
         )
         model.config = cfg
-        for jname, val in (cfg.get("armature") or {}).items():
-            model.set_armature(jname, float(val))
-        for jname, spec in (cfg.get("springs") or {}).items():
-            model.set_joint_spring(jname, **{k: float(v) for k, v in spec.items()})
-        act = cfg.get("actuators") or {}
-        default = act.get("default") or {}
-        for j in model.joints:
-            spec = dict(default)
-            spec.update(act.get(j.name) or {})
-            if spec:
-                model.set_actuator(j.name, **{k: float(v) for k, v in spec.items()})
+        model.apply_parameters(cfg)
         return model
+
+    def apply_parameters(self, spec):
+        """Apply the ``armature``, ``springs`` and ``actuators`` sections of a config mapping.
+
+        Same schema as the robot YAML (``config/robots/README.md``): ``armature: {joint:
+        value}``, ``springs: {joint: {stiffness, damping, rest_position}}``, ``actuators:
+        {default: {kp, kd, effort_limit}, joint: {...}}``; other keys are ignored.
+        """
+        for jname, val in (spec.get("armature") or {}).items():
+            self.set_armature(jname, float(val))
+        for jname, joint_spec in (spec.get("springs") or {}).items():
+            self.set_joint_spring(jname, **{k: float(v) for k, v in joint_spec.items()})
+        act = spec.get("actuators") or {}
+        default = act.get("default") or {}
+        for j in self.joints:
+            joint_spec = dict(default)
+            joint_spec.update(act.get(j.name) or {})
+            if joint_spec:
+                self.set_actuator(j.name, **{k: float(v) for k, v in joint_spec.items()})
 
     # ----------------------------------------------------------------------------------
     # properties

@@ -127,17 +127,7 @@ def load_robot(config):
     unknown = sorted(set(extra) - {'springs', 'actuators', 'armature'})
     if unknown:
         raise ValueError(f'model: unknown keys {unknown}; known: actuators, armature, springs')
-    for name, val in (extra.get('armature') or {}).items():
-        model.set_armature(name, float(val))
-    for name, spec in (extra.get('springs') or {}).items():
-        model.set_joint_spring(name, **{k: float(v) for k, v in spec.items()})
-    act = extra.get('actuators') or {}
-    default = act.get('default') or {}
-    for j in model.joints:
-        spec = dict(default)
-        spec.update(act.get(j.name) or {})
-        if spec:
-            model.set_actuator(j.name, **{k: float(v) for k, v in spec.items()})
+    model.apply_parameters(extra)
     return model
 
 

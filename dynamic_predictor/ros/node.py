@@ -337,27 +337,24 @@ class DynamicPredictorNode(Node):
         self._mailbox.put(msg)
 
     def _on_trajectory_command(self, msg):
-        with self._lock:
-            try:
-                arrays = joint_trajectory_to_command(msg.joint_names, msg.points,
-                                                     self.model.joint_names, self._kp, self._kd)
-            except InvalidInput as exc:
-                self.online.invalid_command(str(exc))
-                self._log_error()
-                return
-            if not self.online.set_command(self._stamp(msg.header.stamp), *arrays):
-                self._log_error()
+        self._store_command(msg.header.stamp, lambda: joint_trajectory_to_command(
+            msg.joint_names, msg.points, self.model.joint_names, self._kp, self._kd))
 
     def _on_joint_command(self, msg):
+        self._store_command(msg.header.stamp, lambda: joint_command_to_arrays(
+            msg.name, msg.position, msg.velocity, msg.kp, msg.kd, msg.effort_ff,
+            self.model.joint_names))
+
+    def _store_command(self, stamp, convert):
+        """Convert a command message (``convert()``) and hand it to the online predictor."""
         with self._lock:
             try:
-                arrays = joint_command_to_arrays(msg.name, msg.position, msg.velocity, msg.kp,
-                                                 msg.kd, msg.effort_ff, self.model.joint_names)
+                arrays = convert()
             except InvalidInput as exc:
                 self.online.invalid_command(str(exc))
                 self._log_error()
                 return
-            if not self.online.set_command(self._stamp(msg.header.stamp), *arrays):
+            if not self.online.set_command(self._stamp(stamp), *arrays):
                 self._log_error()
 
     def _on_odometry(self, msg):
