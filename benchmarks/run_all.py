@@ -13,6 +13,7 @@ noisy); absolute times are given for orientation only.
 import argparse
 import datetime
 import pathlib
+import re
 import subprocess
 import sys
 
@@ -38,7 +39,12 @@ def assemble():
     for script, result in BENCHMARKS.values():
         path = RESULTS / result
         if path.exists():
-            parts += [path.read_text().strip(), '']
+            # one level down: each result file's title becomes a section of BENCHMARKS.md
+            text = path.read_text().strip()
+            # figures sit next to the result file: make their links relative to the root
+            text = re.sub(r'\]\((?!https?:|/)([^)/]+\.png)\)', r'](benchmarks/results/\1)', text)
+            parts += ['#' + line if line.startswith('#') else line
+                      for line in text.splitlines()] + ['']
         else:
             missing.append(f'`{script}`')
     if missing:
