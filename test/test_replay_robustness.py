@@ -154,7 +154,8 @@ def test_corrupt_message_bytes_in_an_uncompressed_bag_are_counted(tmp_path):
     res = replay(bad, cfg(every=100), predictor=ConstantVelocityTestDouble(model()))
     c = res.counts
     assert c['joint_states'] >= 29_999
-    assert 1 <= c['invalid_samples'] + c['nan_samples'] + c['out_of_order'] <= 3
+    damaged = c['invalid_samples'] + c['nan_samples'] + c['out_of_order']
+    assert damaged >= 1 and damaged <= 3
     assert any('invalid_samples' in w or 'nan' in w or 'out_of_order' in w
                for w in res.warnings)
     # a zeroed position that survives decoding would show as an error of 1e-3 or more
