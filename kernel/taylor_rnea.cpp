@@ -251,6 +251,21 @@ int aligned_axis(const std::array<double, 3>& u) {
   return -1;
 }
 
+// y = placement^{-1} acting on a parent motion series: angular o, linear v, and their
+// accelerations a (angular) and ac (linear, gravity included at the root). tmp: 3 L scratch.
+inline void to_body(const double* R, const double* p, const double* oP, const double* vP,
+                    const double* aP, const double* acP, double* yo, double* yv, double* ya,
+                    double* yac, double* tmp, int L) {
+  rt_mul(yo, R, oP, L);
+  copy3(tmp, vP, L);
+  ccross_add(tmp, p, oP, L, -1.0);
+  rt_mul(yv, R, tmp, L);
+  rt_mul(ya, R, aP, L);
+  copy3(tmp, acP, L);
+  ccross_add(tmp, p, aP, L, -1.0);
+  rt_mul(yac, R, tmp, L);
+}
+
 }  // namespace
 
 // ---------------------------------------------------------------------------------------
@@ -399,14 +414,8 @@ void TaylorRnea::forward_pass() {
     const double* aP = P < 0 ? zero.data() : &al_[P * 3 * L];
     const double* acP = P < 0 ? grav.data() : &acl_[P * 3 * L];
     // y = placement^{-1} acting on the parent motion
-    rt_mul(yo.data(), B.Rp.data(), oP, L);
-    copy3(tmp.data(), vP, L);
-    ccross_add(tmp.data(), B.pp.data(), oP, L, -1.0);
-    rt_mul(yv.data(), B.Rp.data(), tmp.data(), L);
-    rt_mul(ya.data(), B.Rp.data(), aP, L);
-    copy3(tmp.data(), acP, L);
-    ccross_add(tmp.data(), B.pp.data(), aP, L, -1.0);
-    rt_mul(yac.data(), B.Rp.data(), tmp.data(), L);
+    to_body(B.Rp.data(), B.pp.data(), oP, vP, aP, acP, yo.data(), yv.data(), ya.data(),
+            yac.data(), tmp.data(), L);
 
     double* om = &om_[b * 3 * L];
     double* vl = &vl_[b * 3 * L];
@@ -574,28 +583,16 @@ void TaylorRnea::tangent_sweep(int dir, int j, double* D) {
       const double* dvP = &dvl_[P * 3 * L];
       const double* daP = &dal_[P * 3 * L];
       const double* dacP = &dacl_[P * 3 * L];
-      rt_mul(dyo.data(), B.Rp.data(), doP, L);
-      copy3(tmp.data(), dvP, L);
-      ccross_add(tmp.data(), B.pp.data(), doP, L, -1.0);
-      rt_mul(dyv.data(), B.Rp.data(), tmp.data(), L);
-      rt_mul(dya.data(), B.Rp.data(), daP, L);
-      copy3(tmp.data(), dacP, L);
-      ccross_add(tmp.data(), B.pp.data(), daP, L, -1.0);
-      rt_mul(dyac.data(), B.Rp.data(), tmp.data(), L);
+      to_body(B.Rp.data(), B.pp.data(), doP, dvP, daP, dacP, dyo.data(), dyv.data(),
+              dya.data(), dyac.data(), tmp.data(), L);
     } else if (dx) {
       // y of the base pass, needed for the derivative of the joint motion
       const double* oP = P < 0 ? zero.data() : &om_[P * 3 * L];
       const double* vP = P < 0 ? zero.data() : &vl_[P * 3 * L];
       const double* aP = P < 0 ? zero.data() : &al_[P * 3 * L];
       const double* acP = P < 0 ? grav.data() : &acl_[P * 3 * L];
-      rt_mul(yo.data(), B.Rp.data(), oP, L);
-      copy3(tmp.data(), vP, L);
-      ccross_add(tmp.data(), B.pp.data(), oP, L, -1.0);
-      rt_mul(yv.data(), B.Rp.data(), tmp.data(), L);
-      rt_mul(ya.data(), B.Rp.data(), aP, L);
-      copy3(tmp.data(), acP, L);
-      ccross_add(tmp.data(), B.pp.data(), aP, L, -1.0);
-      rt_mul(yac.data(), B.Rp.data(), tmp.data(), L);
+      to_body(B.Rp.data(), B.pp.data(), oP, vP, aP, acP, yo.data(), yv.data(), ya.data(),
+              yac.data(), tmp.data(), L);
     }
     if (B.type == kRevolute) {
       const double* s = &s_[b * L];
