@@ -27,6 +27,7 @@ import numpy as np
 import pinocchio as pin
 
 from . import chart as _chart
+from .contact import ContactModel
 
 __all__ = ["RobotModel", "example_robot_data_dir", "config_dir", "JointInfo"]
 
@@ -158,6 +159,8 @@ class RobotModel:
         self._data = pin_model.createData()
         # bumped whenever inertial data held by compiled kernels changes (armature)
         self.inertial_version = 0
+        # foot-ground contact (None: no contact); see dynamic_predictor/model/contact.py
+        self.contact = None
 
     # ----------------------------------------------------------------------------------
     # construction
@@ -217,12 +220,15 @@ class RobotModel:
 
         Same schema as the robot YAML (``config/robots/README.md``): ``armature: {joint:
         value}``, ``springs: {joint: {stiffness, damping, rest_position}}``, ``actuators:
-        {default: {kp, kd, effort_limit}, joint: {...}}``; other keys are ignored.
+        {default: {kp, kd, effort_limit}, joint: {...}}``, ``contact: {points, law, ground}``
+        (:meth:`ContactModel.from_spec`); other keys are ignored.
         """
         for jname, val in (spec.get("armature") or {}).items():
             self.set_armature(jname, float(val))
         for jname, joint_spec in (spec.get("springs") or {}).items():
             self.set_joint_spring(jname, **{k: float(v) for k, v in joint_spec.items()})
+        if spec.get("contact") is not None:
+            self.set_contact(ContactModel.from_spec(spec["contact"]))
         act = spec.get("actuators") or {}
         default = act.get("default") or {}
         for j in self.joints:
@@ -293,6 +299,21 @@ class RobotModel:
             if effort_limit <= 0:
                 raise ValueError("effort_limit must be positive")
             self.effort_limit[j.idx_v] = effort_limit
+
+    def set_contact(self, contact):
+        """Set (or with ``None`` remove) the foot-ground :class:`~.contact.ContactModel`.
+
+        Every contact point must name a frame of the Pinocchio model; a compiled kernel
+        built from this model picks the change up at its next call (``contact_version``).
+        """
+        if contact is not None:
+            if not isinstance(contact, ContactModel):
+                raise TypeError("contact must be a ContactModel or None")
+            missing = [f for f in contact.frames if not self.pin_model.existFrame(f)]
+            if missing:
+                raise ValueError(f"contact frames not in the model: {missing}")
+        self.contact = contact
+        self.contact_version = getattr(self, "contact_version", 0) + 1
 
     def set_armature(self, name, value):
         """Set the rotor inertia (Pinocchio armature) of joint ``name``."""
