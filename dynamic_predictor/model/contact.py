@@ -60,6 +60,8 @@ __all__ = [
     "ContactParameters",
     "ContactPoint",
     "contact_forces",
+    "contact_generalized_force",
+    "contact_point_states",
     "softplus",
     "sigmoid",
 ]
@@ -191,3 +193,60 @@ def contact_forces(p, pdot, params, height=0.0, normal=(0.0, 0.0, 1.0)):
     slip = np.sqrt(np.sum(vt * vt, axis=-1) + params.slip_velocity ** 2)
     ft = -(params.friction * params.stiffness * s / slip)[..., None] * vt
     return fn[..., None] * n + ft
+
+
+def contact_point_states(model, q, v):
+    """World positions and velocities of the contact points of a :class:`RobotModel`.
+
+    Plain Pinocchio (``forwardKinematics`` and frame placements): an implementation independent
+    of the compiled kernel. Returns ``p, pdot`` of shape (m, 3).
+    """
+    import pinocchio as pin
+
+    contact = model.contact
+    pm = model.pin_model
+    data = pm.createData()
+    pin.forwardKinematics(pm, data, q, v)
+    pin.updateFramePlacements(pm, data)
+    p = np.zeros((len(contact.points), 3))
+    pdot = np.zeros_like(p)
+    for i, pt in enumerate(contact.points):
+        fid = pm.getFrameId(pt.frame)
+        oMf = data.oMf[fid]
+        off = np.asarray(pt.offset, dtype=float)
+        p[i] = oMf.translation + oMf.rotation @ off
+        vf = pin.getFrameVelocity(pm, data, fid, pin.ReferenceFrame.LOCAL)
+        pdot[i] = oMf.rotation @ (vf.linear + np.cross(vf.angular, off))
+    return p, pdot
+
+
+def contact_generalized_force(model, q, v):
+    """Generalized force ``sum_i J_i(q)^T f_i`` of the contact forces (nv), plain Pinocchio.
+
+    ``J_i`` is the world-aligned translational Jacobian of contact point ``i``; the forces come
+    from :func:`contact_forces`. Zero when the model has no contact.
+    """
+    import pinocchio as pin
+
+    contact = model.contact
+    pm = model.pin_model
+    if contact is None:
+        return np.zeros(pm.nv)
+    p, pdot = contact_point_states(model, q, v)
+    f = contact.forces(p, pdot)
+    data = pm.createData()
+    pin.computeJointJacobians(pm, data, q)
+    pin.updateFramePlacements(pm, data)
+    tau = np.zeros(pm.nv)
+    for i, pt in enumerate(contact.points):
+        fid = pm.getFrameId(pt.frame)
+        J = pin.getFrameJacobian(pm, data, fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+        # the point is offset from the frame origin: v_p = v_o + omega x (R off)
+        r = data.oMf[fid].rotation @ np.asarray(pt.offset, dtype=float)
+        Jp = J[:3] - _skew(r) @ J[3:]
+        tau += Jp.T @ f[i]
+    return tau
+
+
+def _skew(r):
+    return np.array([[0.0, -r[2], r[1]], [r[2], 0.0, -r[0]], [-r[1], r[0], 0.0]])
