@@ -81,6 +81,19 @@ class OnlineResult:
     info: dict = field(default_factory=dict)
 
 
+@dataclass
+class PredictionJob:
+    """A validated state and the inputs to predict with (:meth:`OnlinePredictor.prepare`)."""
+
+    stamp: float
+    q: np.ndarray              # Pinocchio configuration (nq)
+    v: np.ndarray              # Pinocchio velocity (nv)
+    source: str                # torque source: 'command', 'effort' or 'zero'
+    data: object               # the command tuple or the efforts behind the source
+    torque: object             # TorqueSchedule or None
+    command: object            # CommandSchedule or None
+
+
 class OnlinePredictor:
     """Turn measured states and commands into predictions (see the module docstring)."""
 
@@ -192,6 +205,25 @@ class OnlinePredictor:
 
         ``stamp``: the state's time stamp (s); ``now``: the receiver's clock (s), for the
         future-stamp check (defaults to ``stamp``). Returns :class:`OnlineResult` or None.
+        Equivalent to :meth:`prepare`, :meth:`run`, :meth:`finish` and, for a command,
+        :meth:`feedforward`; a threaded front end calls these separately so that only
+        :meth:`prepare` and :meth:`finish` need its lock.
+        """
+        job = self.prepare(stamp, q_joints, v_joints, effort, now)
+        if job is None:
+            return None
+        result = self.finish(job, self.run(job))
+        if result is not None and job.source == 'command' and self.config.feedforward:
+            ff = self.finish_feedforward(self.feedforward(job))
+            result.feedforward = ff
+        return result
+
+    def prepare(self, stamp, q_joints, v_joints, effort=None, now=None):
+        """Validate one measured state against the stored inputs; a :class:`PredictionJob`.
+
+        Reads and updates the stored command/odometry/stamp state and the counters (hold
+        the front end's lock). Returns None, with the reason in :attr:`last_error`, for an
+        invalid input.
         """
         cfg = self.config
         self.counters['joint_states'] += 1
@@ -223,37 +255,75 @@ class OnlinePredictor:
             full = np.zeros(self.model.nv)
             full[self.iv] = data
             torque = TorqueSchedule.constant(full, t0=stamp)
+        return PredictionJob(stamp, q, v, source, data, torque, command)
+
+    def run(self, job):
+        """Predict for a prepared job; an :class:`OnlineResult` or a ``(counter, reason)`` pair.
+
+        Touches no shared state but the predictor's own caches: a threaded front end runs
+        it outside its lock and hands the outcome to :meth:`finish`.
+        """
+        cfg = self.config
+        stamp = job.stamp
         start = time.perf_counter()
         try:
-            traj = self.predictor.predict(q, v, cfg.horizon, t0=stamp, torque=torque,
-                                          command=command)
+            traj = self.predictor.predict(job.q, job.v, cfg.horizon, t0=stamp,
+                                          torque=job.torque, command=job.command)
         except (ValueError, np.linalg.LinAlgError) as exc:
-            return self._fail('failed_predictions', f'prediction: {exc}')
+            return 'failed_predictions', f'prediction: {exc}'
         if not traj.success:
-            return self._fail('failed_predictions', f'prediction failed: {traj.message}')
+            return 'failed_predictions', f'prediction failed: {traj.message}'
         n_out = int(round(cfg.horizon / cfg.output_step))
         times = stamp + cfg.output_step * np.arange(1, n_out + 1)
         times[-1] = min(times[-1], traj.t_end)
         q_out, v_out, a_out = traj.at(times, acceleration=True)
         tau_out = np.array([traj.applied_torque(t, qq, vv)
                             for t, qq, vv in zip(times, q_out, v_out)])
-        ff = None
-        if source == 'command' and cfg.feedforward:
-            ff = self._feedforward(q, v, data, stamp)
         elapsed = time.perf_counter() - start
-        outputs = (q_out, v_out, a_out, tau_out) + (() if ff is None else (ff,))
-        if not all(np.all(np.isfinite(x)) for x in outputs):
-            return self._fail('non_finite_predictions', 'prediction produced non-finite values')
-        self.counters['predictions'] += 1
-        self._solve_times.append(elapsed)
-        del self._solve_times[:-SOLVE_TIME_WINDOW]
-        self._newton += traj.info['newton_iterations']
-        self._rejected += traj.info['rejected_steps']
+        if not all(np.all(np.isfinite(x)) for x in (q_out, v_out, a_out, tau_out)):
+            return 'non_finite_predictions', 'prediction produced non-finite values'
         return OnlineResult(
             t0=stamp, times=times, q=q_out, v=v_out, a=a_out, tau=tau_out,
             joint_q=self.joint_positions(q_out), joint_v=v_out[:, self.iv],
-            joint_a=a_out[:, self.iv], joint_tau=tau_out[:, self.iv], source=source,
-            feedforward=ff, solve_time=elapsed, info=traj.info)
+            joint_a=a_out[:, self.iv], joint_tau=tau_out[:, self.iv], source=job.source,
+            feedforward=None, solve_time=elapsed, info=traj.info)
+
+    def finish(self, job, outcome):
+        """Record the outcome of :meth:`run` (counters, statistics); the result or None."""
+        if not isinstance(outcome, OnlineResult):
+            return self._fail(*outcome)
+        self.counters['predictions'] += 1
+        self._solve_times.append(outcome.solve_time)
+        del self._solve_times[:-SOLVE_TIME_WINDOW]
+        self._newton += outcome.info['newton_iterations']
+        self._rejected += outcome.info['rejected_steps']
+        return outcome
+
+    def feedforward(self, job):
+        """Feed-forward on top of the job's PD command reaching its target one step ahead.
+
+        Returns the torque (joint order) or a ``(counter, reason)`` pair; like :meth:`run`
+        it touches no shared state (record with :meth:`finish_feedforward`).
+        """
+        if job.source != 'command':
+            raise ValueError('feed-forward needs a job with a command')
+        _, q_des, v_des, _, kp, kd = job.data
+        pd_only = CommandSchedule.hold(q_des, v_des, np.zeros_like(q_des), kp, kd,
+                                       t0=job.stamp)
+        ff = self.predictor.feedforward(job.q, job.v, q_des, v_des, self.config.output_step,
+                                        t0=job.stamp, command=pd_only)
+        if not ff.success:
+            return 'feedforward_failures', f'feed-forward: {ff.message}'
+        tau0 = np.asarray(ff.tau0, dtype=float)
+        if not np.all(np.isfinite(tau0)):
+            return 'non_finite_predictions', 'feed-forward produced non-finite values'
+        return tau0
+
+    def finish_feedforward(self, outcome):
+        """Record the outcome of :meth:`feedforward`; the torque or None."""
+        if isinstance(outcome, tuple):
+            return self._fail(*outcome)
+        return outcome
 
     def joint_positions(self, q):
         """Joint positions of the rows of ``q`` (model joint order; continuous: angles)."""
@@ -262,17 +332,6 @@ class OnlinePredictor:
             c = self.iq[self._cont]
             out[:, self._cont] = np.arctan2(q[:, c + 1], q[:, c])
         return out
-
-    def _feedforward(self, q, v, cmd, stamp):
-        """Feed-forward on top of the PD command reaching (q_des, v_des) one step ahead."""
-        _, q_des, v_des, _, kp, kd = cmd
-        pd_only = CommandSchedule.hold(q_des, v_des, np.zeros_like(q_des), kp, kd, t0=stamp)
-        ff = self.predictor.feedforward(q, v, q_des, v_des, self.config.output_step,
-                                        t0=stamp, command=pd_only)
-        if not ff.success:
-            self._fail('feedforward_failures', f'feed-forward: {ff.message}')
-            return None
-        return ff.tau0
 
     # ------------------------------------------------------------------ statistics
     def statistics(self):

@@ -392,6 +392,8 @@ class DynamicPredictorNode(Node):
                 self._log_error()
 
     def _predict_and_publish(self, msg):
+        # Only validation and bookkeeping hold the lock: the prediction itself runs outside
+        # it, so command/odometry callbacks and the service are never blocked by a solve.
         with self._lock:
             self.online.counters['dropped_joint_states'] = self._mailbox.dropped
             try:
@@ -402,11 +404,18 @@ class DynamicPredictorNode(Node):
                 self._log_error()
                 return
             now = self.get_clock().now().nanoseconds * 1e-9
-            result = self.online.step(self._stamp(msg.header.stamp), qj, vj, eff, now=now)
-            if result is None:
+            online = self.online
+            job = online.prepare(self._stamp(msg.header.stamp), qj, vj, eff, now=now)
+            if job is None:
                 self._log_error()
                 return
             publish = dict(self._values)
+        outcome = online.run(job)
+        with self._lock:
+            result = self.online.finish(job, outcome)
+            if result is None:
+                self._log_error()
+                return
         names = list(self.model.joint_names)
         if publish['publish.predicted_joint_states']:
             out = JointState()
@@ -422,12 +431,22 @@ class DynamicPredictorNode(Node):
             self._pub_traj.publish(trajectory_msg(
                 result.t0, result.times, names, result.joint_q, result.joint_v, result.joint_a,
                 result.joint_tau, msg.header.frame_id))
-        if result.feedforward is not None and publish['publish.feedforward']:
-            ff = Float64MultiArray()
-            ff.layout.dim = [MultiArrayDimension(label='joints', size=len(names),
-                                                 stride=len(names))]
-            ff.data = [float(x) for x in result.feedforward]
-            self._pub_ff.publish(ff)
+        if job.source != 'command' or not (publish['publish.feedforward']
+                                           and online.config.feedforward):
+            return
+        # the feed-forward solve comes after the predicted state is out (it is the slower
+        # of the two and the predicted state is what a controller waits for)
+        ff_outcome = online.feedforward(job)
+        with self._lock:
+            tau0 = self.online.finish_feedforward(ff_outcome)
+            if tau0 is None:
+                self._log_error()
+                return
+        ff = Float64MultiArray()
+        ff.layout.dim = [MultiArrayDimension(label='joints', size=len(names),
+                                             stride=len(names))]
+        ff.data = [float(x) for x in tau0]
+        self._pub_ff.publish(ff)
 
     # ------------------------------------------------------------------ service
     def _on_predict(self, request, response):

@@ -1,0 +1,77 @@
+# SPDX-License-Identifier: Apache-2.0
+"""OnlinePredictor without ROS: the split prepare/run/finish equals step(), counters move."""
+
+import numpy as np
+import pytest
+
+from dynamic_predictor.model import RobotModel
+from dynamic_predictor.online import OnlineConfig, OnlinePredictor, PredictionJob
+from dynamic_predictor.predictor import PredictorConfig
+
+PCFG = PredictorConfig(p=2, q=3, step=0.005)
+
+
+@pytest.fixture(scope='module')
+def ur5():
+    model = RobotModel.from_config('ur5')
+    for name in model.joint_names:
+        model.set_actuator(name, kp=200.0, kd=5.0)
+    return model
+
+
+def _state(model, rng):
+    n = len(model.joint_names)
+    return rng.uniform(-1.0, 1.0, n), rng.uniform(-0.5, 0.5, n)
+
+
+def test_split_calls_equal_step(ur5):
+    rng = np.random.default_rng(3)
+    qj, vj = _state(ur5, rng)
+    n = len(qj)
+    cmd = (qj + 0.01, np.zeros(n), np.zeros(n), np.full(n, 200.0), np.full(n, 5.0))
+    a = OnlinePredictor(ur5, PCFG, OnlineConfig(horizon=0.02))
+    b = OnlinePredictor(ur5, PCFG, OnlineConfig(horizon=0.02))
+    for op in (a, b):
+        assert op.set_command(0.0, *cmd)
+    ra = a.step(0.001, qj, vj)
+    job = b.prepare(0.001, qj, vj)
+    assert isinstance(job, PredictionJob) and job.source == 'command'
+    rb = b.finish(job, b.run(job))
+    ffb = b.finish_feedforward(b.feedforward(job))
+    # same inputs, same deterministic computation: bit-identical up to LU-cache history
+    # (both predictors start with empty caches), so only rounding may differ
+    np.testing.assert_allclose(rb.q, ra.q, rtol=0, atol=1e-13)
+    np.testing.assert_allclose(ffb, ra.feedforward, rtol=1e-12, atol=1e-12)
+    assert a.counters == b.counters
+    assert b.counters['predictions'] == 1 and b.counters['joint_states'] == 1
+
+
+def test_run_reports_failure_as_counter(ur5):
+    rng = np.random.default_rng(4)
+    qj, vj = _state(ur5, rng)
+    op = OnlinePredictor(ur5, PCFG, OnlineConfig(horizon=0.02))
+    job = op.prepare(0.0, qj, vj)
+    bad = PredictionJob(job.stamp, job.q, np.full_like(job.v, np.nan), job.source, job.data,
+                        job.torque, job.command)
+    outcome = op.run(bad)
+    assert isinstance(outcome, tuple) and outcome[0] == 'failed_predictions'
+    assert op.finish(bad, outcome) is None
+    assert op.counters['failed_predictions'] == 1 and op.counters['predictions'] == 0
+    assert 'NaN' in op.last_error
+
+
+def test_prepare_rejects_bad_inputs(ur5):
+    rng = np.random.default_rng(5)
+    qj, vj = _state(ur5, rng)
+    op = OnlinePredictor(ur5, PCFG, OnlineConfig(horizon=0.02))
+    bad = qj.copy()
+    bad[2] = np.inf
+    assert op.prepare(1.0, bad, vj) is None
+    assert op.counters['invalid_joint_states'] == 1
+    assert op.prepare(1.0, qj, vj) is not None
+    assert op.prepare(0.5, qj, vj) is None
+    assert op.counters['stamp_backwards'] == 1
+    assert op.prepare(10.0, qj, vj, now=1.0) is None
+    assert op.counters['stamp_future'] == 1
+    with pytest.raises(ValueError, match='command'):
+        op.feedforward(op.prepare(1.5, qj, vj))
