@@ -49,6 +49,7 @@ class OnlineConfig:
     max_future: float = 1.0
     odom_timeout: float = 0.1
     feedforward: bool = True
+    trajectory: bool = True
 
     def __post_init__(self):
         for name in ('horizon', 'output_step', 'command_timeout', 'max_future', 'odom_timeout'):
@@ -266,14 +267,15 @@ class OnlinePredictor:
         cfg = self.config
         stamp = job.stamp
         start = time.perf_counter()
+        n_out = int(round(cfg.horizon / cfg.output_step)) if cfg.trajectory else 1
+        horizon = cfg.horizon if cfg.trajectory else cfg.output_step
         try:
-            traj = self.predictor.predict(job.q, job.v, cfg.horizon, t0=stamp,
+            traj = self.predictor.predict(job.q, job.v, horizon, t0=stamp,
                                           torque=job.torque, command=job.command)
         except (ValueError, np.linalg.LinAlgError) as exc:
             return 'failed_predictions', f'prediction: {exc}'
         if not traj.success:
             return 'failed_predictions', f'prediction failed: {traj.message}'
-        n_out = int(round(cfg.horizon / cfg.output_step))
         times = stamp + cfg.output_step * np.arange(1, n_out + 1)
         times[-1] = min(times[-1], traj.t_end)
         q_out, v_out, a_out = traj.at(times, acceleration=True)

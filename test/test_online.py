@@ -75,3 +75,16 @@ def test_prepare_rejects_bad_inputs(ur5):
     assert op.counters['stamp_future'] == 1
     with pytest.raises(ValueError, match='command'):
         op.feedforward(op.prepare(1.5, qj, vj))
+
+
+def test_state_only_predicts_one_output_step(ur5):
+    rng = np.random.default_rng(6)
+    qj, vj = _state(ur5, rng)
+    full = OnlinePredictor(ur5, PCFG, OnlineConfig(horizon=0.05, output_step=0.005))
+    short = OnlinePredictor(ur5, PCFG, OnlineConfig(horizon=0.05, output_step=0.005,
+                                                    trajectory=False))
+    rf, rs = full.step(0.0, qj, vj), short.step(0.0, qj, vj)
+    assert rf.times.shape == (10,) and rs.times.shape == (1,)
+    assert rs.info['steps'] == 1 and rf.info['steps'] == 10
+    # the first output point is the same step of the same solver (fixed 5 ms steps)
+    np.testing.assert_allclose(rs.q[0], rf.q[0], rtol=0, atol=1e-13)

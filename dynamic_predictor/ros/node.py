@@ -16,8 +16,9 @@ Topics (names are parameters; ``~/`` is the node's private namespace):
   frame -- REP 105).
 * out: ``~/predicted_joint_states`` (JointState at ``t0 + output_step``),
   ``~/predicted_trajectory`` (JointTrajectory over the horizon; effort = torque the model
-  applied), ``~/feedforward`` (std_msgs/Float64MultiArray, joint order of the model) when a
-  command with a target is present, ``/diagnostics``.
+  applied; with ``publish.predicted_trajectory`` false the node predicts only the first
+  output step, not the horizon), ``~/feedforward`` (std_msgs/Float64MultiArray, joint order
+  of the model) when a command with a target is present, ``/diagnostics``.
 * service: ``~/predict`` (dynamic_predictor_interfaces/srv/Predict).
 
 Run: ``dynamic_predictor_node --ros-args --params-file config/dynamic_predictor.yaml``
@@ -87,7 +88,8 @@ PARAMETERS = {
                  '[] or [0.0]: the robot config)', False),
     'gains.kd': ([0.0], 'PD velocity gain per joint for ~/command (as gains.kp)', False),
     'publish.predicted_joint_states': (True, 'publish ~/predicted_joint_states', False),
-    'publish.predicted_trajectory': (True, 'publish ~/predicted_trajectory', False),
+    'publish.predicted_trajectory': (True, 'publish ~/predicted_trajectory (false: predict '
+                                     'only output_step ahead, not the horizon)', False),
     'publish.feedforward': (True, 'compute and publish ~/feedforward for commands', False),
     'topics.joint_states': ('joint_states', 'joint state input topic', True),
     'topics.command': ('~/command', 'JointTrajectory command topic', True),
@@ -298,7 +300,8 @@ class DynamicPredictorNode(Node):
                             torque_source=v['torque_source'],
                             command_timeout=v['command_timeout'], max_future=v['max_future'],
                             odom_timeout=v['odom_timeout'],
-                            feedforward=v['publish.feedforward'])
+                            feedforward=v['publish.feedforward'],
+                            trajectory=v['publish.predicted_trajectory'])
         self._kp, self._kd = self._gains(v)
         online = OnlinePredictor(self.model, pcfg, ocfg)
         old = getattr(self, 'online', None)
