@@ -112,7 +112,7 @@ class OnlinePredictor:
             'feedforward_failures', 'dropped_joint_states'), 0)
         self.last_error = ''
         self._last_stamp = -math.inf
-        self._command = None        # (stamp, q_des, v_des, tau_ff, kp, kd) in joint order
+        self._command = None        # (stamp, offsets, q_des, v_des, tau_ff, kp, kd), (P, n)
         self._odom = None           # (stamp, q_base, v_base)
         self._solve_times = []
         self._newton = 0
@@ -124,17 +124,29 @@ class OnlinePredictor:
         self.last_error = message
         return None
 
-    def set_command(self, stamp, q_des, v_des, tau_ff, kp, kd):
-        """Store a validated command (arrays in ``model.joint_names`` order)."""
+    def set_command(self, stamp, q_des, v_des, tau_ff, kp, kd, offsets=None):
+        """Store a validated command (arrays in ``model.joint_names`` order).
+
+        One set-point (arrays of the number of joints), or a trajectory of ``P`` set-points
+        (arrays (P, n)) taking effect ``offsets`` (P,) seconds after ``stamp``, each held until
+        the next (JointTrajectory ``time_from_start``). The latest command replaces any
+        earlier one.
+        """
         self.counters['commands'] += 1
-        arrays = [np.asarray(x, dtype=float) for x in (q_des, v_des, tau_ff, kp, kd)]
         n = len(self.iv)
-        if any(a.shape != (n,) for a in arrays) or not all(np.all(np.isfinite(a))
-                                                          for a in arrays):
+        arrays = [np.asarray(x, dtype=float) for x in (q_des, v_des, tau_ff, kp, kd)]
+        if offsets is None:
+            offsets = np.zeros(1)
+            arrays = [a.reshape(1, -1) if a.ndim == 1 else a for a in arrays]
+        offsets = np.asarray(offsets, dtype=float).reshape(-1)
+        P = offsets.size
+        if P == 0 or any(a.shape != (P, n) for a in arrays) or not all(
+                np.all(np.isfinite(a)) for a in arrays):
             return self._fail('invalid_commands', 'command: wrong lengths or non-finite values')
-        if not math.isfinite(stamp):
-            return self._fail('invalid_commands', 'command: non-finite stamp')
-        self._command = (float(stamp), *arrays)
+        if not (math.isfinite(stamp) and np.all(np.isfinite(offsets)) and offsets[0] >= 0.0
+                and np.all(np.diff(offsets) >= 0.0)):
+            return self._fail('invalid_commands', 'command: non-finite stamp or offsets')
+        self._command = (float(stamp), offsets, *arrays)
         return True
 
     def invalid_command(self, message):
@@ -189,7 +201,8 @@ class OnlinePredictor:
     def _torque_source(self, stamp, effort):
         cfg = self.config
         cmd = self._command
-        fresh = cmd is not None and 0.0 <= stamp - cmd[0] <= cfg.command_timeout
+        # a trajectory stays valid for the timeout after its last point takes effect
+        fresh = cmd is not None and 0.0 <= stamp - cmd[0] <= cfg.command_timeout + cmd[1][-1]
         if cmd is not None and not fresh and cfg.torque_source in ('auto', 'command'):
             self.counters['stale_commands'] += 1
         if cfg.torque_source in ('auto', 'command') and fresh:
@@ -250,8 +263,8 @@ class OnlinePredictor:
         source, data = self._torque_source(stamp, effort)
         torque = command = None
         if source == 'command':
-            _, q_des, v_des, tau_ff, kp, kd = data
-            command = CommandSchedule.hold(q_des, v_des, tau_ff, kp, kd, t0=stamp)
+            t_cmd, offsets, q_des, v_des, tau_ff, kp, kd = data
+            command = CommandSchedule(t_cmd + offsets, q_des, v_des, tau_ff, kp, kd)
         elif source == 'effort':
             full = np.zeros(self.model.nv)
             full[self.iv] = data
@@ -309,11 +322,15 @@ class OnlinePredictor:
         """
         if job.source != 'command':
             raise ValueError('feed-forward needs a job with a command')
-        _, q_des, v_des, _, kp, kd = job.data
-        pd_only = CommandSchedule.hold(q_des, v_des, np.zeros_like(q_des), kp, kd,
-                                       t0=job.stamp)
-        ff = self.predictor.feedforward(job.q, job.v, q_des, v_des, self.config.output_step,
-                                        t0=job.stamp, command=pd_only)
+        cmd = job.command
+        dt = self.config.output_step
+        # target: the set-point in effect one output step ahead; the PD part of the command
+        # (without its feed-forward) acts over the step
+        q_des, v_des, _, _, _ = cmd(job.stamp + dt)
+        pd_only = CommandSchedule(cmd.times, cmd.q_des, cmd.v_des, np.zeros_like(cmd.tau_ff),
+                                  cmd.kp, cmd.kd)
+        ff = self.predictor.feedforward(job.q, job.v, q_des, v_des, dt, t0=job.stamp,
+                                        command=pd_only)
         if not ff.success:
             return 'feedforward_failures', f'feed-forward: {ff.message}'
         tau0 = np.asarray(ff.tau0, dtype=float)

@@ -88,3 +88,34 @@ def test_state_only_predicts_one_output_step(ur5):
     assert rs.info['steps'] == 1 and rf.info['steps'] == 10
     # the first output point is the same step of the same solver (fixed 5 ms steps)
     np.testing.assert_allclose(rs.q[0], rf.q[0], rtol=0, atol=1e-13)
+
+
+def test_trajectory_command_points_take_effect_at_their_times(ur5):
+    from dynamic_predictor.inputs import CommandSchedule
+    from dynamic_predictor.predictor import Predictor
+    rng = np.random.default_rng(7)
+    qj, vj = _state(ur5, rng)
+    n = len(qj)
+    gains = (np.full((3, n), 200.0), np.full((3, n), 5.0))
+    q_des = qj + np.array([[0.0], [0.05], [-0.05]])
+    offsets = np.array([0.0, 0.004, 0.012])
+    op = OnlinePredictor(ur5, PCFG, OnlineConfig(horizon=0.02, command_timeout=0.01))
+    assert op.set_command(1.0, q_des, np.zeros((3, n)), np.zeros((3, n)), *gains,
+                          offsets=offsets)
+    res = op.step(1.001, qj, vj)
+    assert res.source == 'command'
+    sched = CommandSchedule(1.0 + offsets, q_des, np.zeros((3, n)), np.zeros((3, n)), *gains)
+    q, v = res.q[0], res.v[0]
+    ref = Predictor(ur5, PCFG).predict(*op.configuration(1.001, qj, vj)[:2], 0.02, t0=1.001,
+                                       command=sched)
+    # same schedule, same solver: equal to rounding
+    np.testing.assert_allclose(ref.at(res.times)[0], res.q, rtol=0, atol=1e-12)
+    assert np.all(np.isfinite(q)) and np.all(np.isfinite(v))
+    # valid until the timeout after its last point (1.012 + 0.01), stale afterwards
+    assert op.step(1.02, qj, vj).source == 'command'
+    assert op.step(1.03, qj, vj).source == 'zero'
+    assert op.counters['stale_commands'] == 1
+    # decreasing offsets are refused and counted
+    assert op.set_command(2.0, q_des, np.zeros((3, n)), np.zeros((3, n)), *gains,
+                          offsets=offsets[::-1]) is None
+    assert op.counters['invalid_commands'] == 1

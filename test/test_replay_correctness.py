@@ -42,8 +42,13 @@ def command_at(t, q_ref):
     return q_des, v_des, tau_ff
 
 
-def record_ur5_pd(tmp_path, n_samples=100, message='trajectory', kp=KP, kd=KD):
-    """MuJoCo run of the UR5 under a PD command changing at every sample; write the bag."""
+def record_ur5_pd(tmp_path, n_samples=100, message='trajectory', kp=KP, kd=KD,
+                  points_per_message=1):
+    """MuJoCo run of the UR5 under a PD command changing at every sample; write the bag.
+
+    ``points_per_message > 1``: JointTrajectory messages every that many samples carrying the
+    next set-points at ``time_from_start = 0, DT, ...`` (the plant sees the same commands).
+    """
     model = RobotModel.from_config('ur5')
     names = model.joint_names
     robot = MujocoRobot(robot_urdf('ur5'), False, joint_names=names)
@@ -52,7 +57,7 @@ def record_ur5_pd(tmp_path, n_samples=100, message='trajectory', kp=KP, kd=KD):
     v = rng.uniform(-0.5, 0.5, 6)
     q_ref = q.copy()
     t0 = 2.0
-    path = tmp_path / f'ur5_{message}'
+    path = tmp_path / f'ur5_{message}_{points_per_message}'
     ctype = ('trajectory_msgs/msg/JointTrajectory' if message == 'trajectory'
              else 'dynamic_predictor_interfaces/msg/JointCommand')
     with BagWriter(path, {'/joint_states': 'sensor_msgs/msg/JointState',
@@ -61,13 +66,17 @@ def record_ur5_pd(tmp_path, n_samples=100, message='trajectory', kp=KP, kd=KD):
             t = t0 + k * DT
             q_des, v_des, tau_ff = command_at(t, q_ref)
             if message == 'trajectory':
-                cmd = joint_trajectory_msg(w.store, t, names, [(0.0, q_des, v_des, (), tau_ff)])
+                m = points_per_message
+                cmd = None if k % m else joint_trajectory_msg(
+                    w.store, t, names, [(j * DT, *command_at(t + j * DT, q_ref)[:2], (),
+                                         command_at(t + j * DT, q_ref)[2]) for j in range(m)])
             else:
                 cmd = joint_command_msg(w.store, t, names, q_des, v_des, np.full(6, kp),
                                         np.full(6, kd), tau_ff)
             ns = int(round(t * 1e9))
             w.write('/joint_states', ns, joint_state_msg(w.store, t, names, q, v))
-            w.write('/dynamic_predictor/command', ns, cmd)
+            if cmd is not None:
+                w.write('/dynamic_predictor/command', ns, cmd)
             r = simulate_mujoco(robot, q, v, [t, t + DT], dt=SIM_DT, richardson=True,
                                 actuator=dict(kp=kp, kd=kd, q_des=q_des, v_des=v_des,
                                               tau_ff=tau_ff))
@@ -107,6 +116,26 @@ def test_ur5_pd_trajectory_commands_one_step_at_reference_accuracy(tmp_path):
     # the same bag without the inputs is far off: the commands do enter
     res0 = replay(bag, cfg.replace(torque_source='zero', horizon=DT), predictor=pred)
     assert max(res0.one_step['velocity']['max_abs']) > 1e3 * vel_max
+
+
+def test_multi_point_trajectories_equal_per_sample_commands(tmp_path):
+    # the same plant run, commanded once per sample or by 4-point trajectories every 4
+    # samples (time_from_start 0, DT, 2 DT, 3 DT): the replay must see identical inputs
+    single = record_ur5_pd(tmp_path, n_samples=24)
+    multi = record_ur5_pd(tmp_path, n_samples=24, points_per_message=4)
+    model = RobotModel.from_config(str(ur5_with_gains(tmp_path)))
+    pred = ScipyPredictor(model, rtol=1e-12, atol=1e-12)
+    cfg = ReplayConfig(robot=str(ur5_with_gains(tmp_path)), method={'name': 'dop853'},
+                       torque_source='command', horizon=0.01, checkpoints=[0.002, 0.01])
+    r1, r4 = replay(single, cfg, predictor=pred), replay(multi, cfg, predictor=pred)
+    assert r4.counts['commands'] == 6 and r1.counts['commands'] == 24
+    for key in ('position', 'velocity'):
+        # same inputs and same deterministic solver: equal up to rounding of t + k DT
+        np.testing.assert_allclose(r4.one_step[key]['max_abs'], r1.one_step[key]['max_abs'],
+                                   rtol=1e-6, atol=1e-15)
+        np.testing.assert_allclose(r4.horizon[-1][key]['rmse'], r1.horizon[-1][key]['rmse'],
+                                   rtol=1e-6, atol=1e-15)
+    assert max(r4.one_step['position']['max_abs']) < 1e-12  # as the single-point bag
 
 
 def test_ur5_joint_command_messages_with_own_gains(tmp_path):

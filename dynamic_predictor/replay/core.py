@@ -14,8 +14,10 @@ the future inputs are known, and they are applied as recorded, zero-order held:
 * ``torque_source: command`` -- the command messages (JointTrajectory or JointCommand) drive
   the actuator model ``tau = tau_ff + kp (q_des - q) + kd (v_des - v)``; each command is in
   effect from its time stamp until the next command (a :class:`~dynamic_predictor.inputs.
-  CommandSchedule` with a breakpoint at every command); before the first command the
-  actuator applies nothing.
+  CommandSchedule` with a breakpoint at every command); the points of a JointTrajectory take
+  effect at ``stamp + time_from_start`` each, and a later command replaces the points of an
+  earlier one that lie after its stamp; before the first command the actuator applies
+  nothing.
 * ``torque_source: effort`` -- the recorded ``JointState.effort`` of sample ``k`` is applied
   over ``[t_k, t_{k+1})`` (a :class:`~dynamic_predictor.inputs.TorqueSchedule`); no actuator.
 * ``torque_source: zero`` -- no input (springs and dampers of the model still act).
@@ -45,7 +47,7 @@ import pinocchio as pin
 from dynamic_predictor.inputs import CommandSchedule, TorqueSchedule
 from dynamic_predictor.ros.conversions import (
     ConfigurationMap, InvalidInput, joint_command_to_arrays, JointStateMatcher,
-    joint_trajectory_to_command, odometry_to_base_state)
+    joint_trajectory_to_commands, odometry_to_base_state)
 
 from .bagio import JOINT_COMMAND, BagSource
 from .config import ReplayConfig, load_robot, make_predictor
@@ -268,6 +270,7 @@ class _Replayer:
         self.window = deque()
         self.pending = deque()
         self.commands = deque()
+        self.last_command_t = -math.inf
         self.odom = _Odometry(config.odom_max_gap) if m.floating_base else None
         self.last_t = -math.inf
         self.first_t = None
@@ -343,13 +346,14 @@ class _Replayer:
         self._resolve()
 
     def on_command(self, msg, msgtype, log_ns):
+        offsets = None
         try:
             if msgtype == JOINT_COMMAND:
                 cmd = joint_command_to_arrays(msg.name, msg.position, msg.velocity, msg.kp,
                                               msg.kd, msg.effort_ff, self.joints)
             else:
-                cmd = joint_trajectory_to_command(msg.joint_names, msg.points, self.joints,
-                                                  self.kp, self.kd)
+                offsets, arrays = joint_trajectory_to_commands(msg.joint_names, msg.points,
+                                                               self.joints, self.kp, self.kd)
         except InvalidInput as err:
             if 'not in the model' in str(err):
                 raise ReplayInputError(
@@ -358,11 +362,21 @@ class _Replayer:
             self.counts['invalid_commands'] += 1
             return
         t = self._time(msg, log_ns)
-        if self.commands and t < self.commands[-1][0]:
+        if t < self.last_command_t:
             self.counts['invalid_commands'] += 1
             return
+        self.last_command_t = t
         self.counts['commands'] += 1
-        self.commands.append((t, cmd))
+        # a new command replaces what is left of an earlier trajectory from its own stamp on
+        # (as ros2_control's trajectory controller does); every point is then held until the
+        # next one (time_from_start)
+        while self.commands and self.commands[-1][0] >= t:
+            self.commands.pop()
+        if offsets is None:
+            self.commands.append((t, cmd))
+        else:
+            for i, off in enumerate(offsets):
+                self.commands.append((t + off, tuple(a[i] for a in arrays)))
 
     def _resolve(self, final=False):
         """Turn pending joint states into samples (with the base state for a floating base)."""

@@ -10,10 +10,10 @@ node only converts messages (:mod:`dynamic_predictor.ros.conversions`), publishe
 Topics (names are parameters; ``~/`` is the node's private namespace):
 
 * in: ``joint_states`` (sensor_msgs/JointState, sensor-data QoS), ``~/command``
-  (trajectory_msgs/JointTrajectory: first point = q_des, v_des, effort = tau_ff; gains from
-  parameters), ``~/joint_command`` (dynamic_predictor_interfaces/JointCommand), ``odom``
-  (nav_msgs/Odometry, floating base: pose of the base in the world frame, twist in the base
-  frame -- REP 105).
+  (trajectory_msgs/JointTrajectory: each point's positions, velocities, effort = q_des, v_des,
+  tau_ff from ``stamp + time_from_start``, held to the next point; gains from parameters),
+  ``~/joint_command`` (dynamic_predictor_interfaces/JointCommand), ``odom`` (nav_msgs/Odometry,
+  floating base: pose of the base in the world frame, twist in the base frame -- REP 105).
 * out: ``~/predicted_joint_states`` (JointState at ``t0 + output_step``),
   ``~/predicted_trajectory`` (JointTrajectory over the horizon; effort = torque the model
   applied; with ``publish.predicted_trajectory`` false the node predicts only the first
@@ -50,7 +50,7 @@ from dynamic_predictor.model import RobotModel
 from dynamic_predictor.online import OnlineConfig, OnlinePredictor, TORQUE_SOURCES
 from dynamic_predictor.predictor import Predictor, PredictorConfig
 from dynamic_predictor.ros.conversions import (
-    InvalidInput, joint_command_to_arrays, joint_state_to_arrays, joint_trajectory_to_command,
+    InvalidInput, joint_command_to_arrays, joint_state_to_arrays, joint_trajectory_to_commands,
     odometry_to_base_state, seconds_to_stamp_fields, stamp_to_seconds)
 
 MIN_DIAGNOSTICS_PERIOD = 0.1   # s; /diagnostics at 1-10 Hz
@@ -340,24 +340,27 @@ class DynamicPredictorNode(Node):
         self._mailbox.put(msg)
 
     def _on_trajectory_command(self, msg):
-        self._store_command(msg.header.stamp, lambda: joint_trajectory_to_command(
-            msg.joint_names, msg.points, self.model.joint_names, self._kp, self._kd))
+        def convert():
+            offsets, arrays = joint_trajectory_to_commands(
+                msg.joint_names, msg.points, self.model.joint_names, self._kp, self._kd)
+            return arrays, offsets
+        self._store_command(msg.header.stamp, convert)
 
     def _on_joint_command(self, msg):
-        self._store_command(msg.header.stamp, lambda: joint_command_to_arrays(
+        self._store_command(msg.header.stamp, lambda: (joint_command_to_arrays(
             msg.name, msg.position, msg.velocity, msg.kp, msg.kd, msg.effort_ff,
-            self.model.joint_names))
+            self.model.joint_names), None))
 
     def _store_command(self, stamp, convert):
         """Convert a command message (``convert()``) and hand it to the online predictor."""
         with self._lock:
             try:
-                arrays = convert()
+                arrays, offsets = convert()
             except InvalidInput as exc:
                 self.online.invalid_command(str(exc))
                 self._log_error()
                 return
-            if not self.online.set_command(self._stamp(stamp), *arrays):
+            if not self.online.set_command(self._stamp(stamp), *arrays, offsets=offsets):
                 self._log_error()
 
     def _on_odometry(self, msg):
@@ -497,13 +500,9 @@ class DynamicPredictorNode(Node):
         command = None
         cmd = request.command
         if cmd.points:
-            times, rows = [], []
-            for point in cmd.points:
-                sub = JointTrajectory(joint_names=cmd.joint_names, points=[point])
-                rows.append(joint_trajectory_to_command(sub.joint_names, sub.points,
-                                                        self.model.joint_names, kp, kd))
-                times.append(t0 + stamp_to_seconds(point.time_from_start))
-            command = CommandSchedule(times, *[np.array([r[i] for r in rows]) for i in range(5)])
+            offsets, arrays = joint_trajectory_to_commands(cmd.joint_names, cmd.points,
+                                                           self.model.joint_names, kp, kd)
+            command = CommandSchedule(t0 + offsets, *arrays)
         # Prediction at the configured step and at half of it: the half-step one is returned,
         # their difference is the per-point error estimate (conservative for the result).
         half = Predictor(self.model, dataclasses.replace(
