@@ -63,12 +63,13 @@ def cpu_seconds(pid):
     return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
 
 
-def start(kind, robot, executor, domain, tmp):
+def start(kind, robot, executor, domain, tmp, mode='state'):
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
-    log = open(tmp / f'{kind}_{robot}_{executor}.log', 'w')
+    log = open(tmp / f'{kind}_{robot}_{executor}_{mode}.log', 'w')
     if kind == 'node':
+        traj = 'true' if mode == 'trajectory' else 'false'
         cmd = [PYTHON, '-m', 'dynamic_predictor.ros.node', '--ros-args', '-p', f'robot:={robot}',
-               '-p', f'executor:={executor}', '-p', 'publish.predicted_trajectory:=false']
+               '-p', f'executor:={executor}', '-p', f'publish.predicted_trajectory:={traj}']
     else:
         cmd = [PYTHON, '-c', REPUBLISH, executor]
     proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
@@ -82,7 +83,7 @@ def start(kind, robot, executor, domain, tmp):
     raise RuntimeError(f'{kind} did not start: {(tmp / log.name).read_text()}')
 
 
-def run_one(kind, robot, executor, rate, duration, domain, tmp):
+def run_one(kind, robot, executor, rate, duration, domain, tmp, mode='state'):
     import rclpy
     from rclpy.context import Context
     from rclpy.qos import qos_profile_sensor_data
@@ -91,7 +92,7 @@ def run_one(kind, robot, executor, rate, duration, domain, tmp):
     from dynamic_predictor.model import RobotModel
     names = RobotModel.from_config(robot).joint_names
     floating = RobotModel.from_config(robot).floating_base
-    proc, log = start(kind, robot, executor, domain, tmp)
+    proc, log = start(kind, robot, executor, domain, tmp, mode)
     ctx = Context()
     rclpy.init(context=ctx, domain_id=domain)
     node = rclpy.create_node('bench_peer', context=ctx)
@@ -153,7 +154,7 @@ def run_one(kind, robot, executor, rate, duration, domain, tmp):
         proc.kill()
     log.close()
     lat = np.array([received[k] - sent[k] for k in received if k in sent]) * 1e3
-    return dict(kind=kind, robot=robot, executor=executor, rate=rate, sent=n,
+    return dict(kind=kind, robot=robot, executor=executor, rate=rate, mode=mode, sent=n,
                 received=len(lat), p50=float(np.median(lat)) if lat.size else float('nan'),
                 p99=float(np.quantile(lat, 0.99)) if lat.size else float('nan'),
                 max=float(lat.max()) if lat.size else float('nan'), cpu=cpu)
@@ -174,9 +175,10 @@ def main():
         for robot in robots:
             for executor in executors:
                 for rate in rates:
-                    for kind in ('republish', 'node'):
+                    for kind, mode in (('republish', 'state'), ('node', 'state'),
+                                       ('node', 'trajectory')):
                         r = run_one(kind, robot, executor, rate, duration, domain,
-                                    pathlib.Path(tmp))
+                                    pathlib.Path(tmp), mode)
                         rows.append(r)
                         print(r, flush=True)
     out = pathlib.Path(args.out)
@@ -188,31 +190,42 @@ def main():
         f'Run {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC on commit '
         f'`{commit}`, {os.cpu_count()} cores, {duration:.0f} s per configuration. Latency: '
         'joint_states published -> prediction (or republished message) received, in the '
-        'publishing process. Node: default method (p=2, q=3, g=2, h=5 ms, 50 ms horizon, 10 '
-        'steps per prediction); baseline: a plain republish node with the same executor, '
-        'measured in the same run. CPU: share of one core used by the node process.', '',
-        '| robot | executor | rate (Hz) | node p50 / p99 / max (ms) | republish p50 / p99 / max '
-        '(ms) | added at p50 (ms) | node CPU | node answered |',
-        '|---|---|---|---|---|---|---|---|']
+        'publishing process, matched by frame_id. Node: default method (p=2, q=3, g=2, '
+        'h=5 ms). Outputs *state*: `~/predicted_joint_states` only '
+        '(`publish.predicted_trajectory:=false`: one 5 ms step per input); *trajectory*: '
+        'also `~/predicted_trajectory` over the default 50 ms horizon (10 steps per input; '
+        'the latency is still to the predicted state, which is published first). Baseline: '
+        'a plain republish node with the same executor, measured in the same run. CPU: share '
+        'of one core used by the node process.', '',
+        '| robot | executor | rate (Hz) | outputs | node p50 / p99 / max (ms) | republish p50 / '
+        'p99 / max (ms) | added at p50 (ms) | node CPU | node answered |',
+        '|---|---|---|---|---|---|---|---|---|']
     verdicts = []
     for robot in robots:
         for executor in executors:
             for rate in rates:
-                nd = next(r for r in rows if r['kind'] == 'node' and r['robot'] == robot
-                          and r['executor'] == executor and r['rate'] == rate)
                 rp = next(r for r in rows if r['kind'] == 'republish' and r['robot'] == robot
                           and r['executor'] == executor and r['rate'] == rate)
-                added = nd['p50'] - rp['p50']
-                verdicts.append(added)
-                lines.append(
-                    f'| {robot} | {executor} | {rate} | {nd["p50"]:.2f} / {nd["p99"]:.2f} / '
-                    f'{nd["max"]:.1f} | {rp["p50"]:.2f} / {rp["p99"]:.2f} / {rp["max"]:.1f} | '
-                    f'{added:.2f} | {100 * nd["cpu"]:.0f} % | {nd["received"]}/{nd["sent"]} |')
-    met = sum(a <= 0.5 for a in verdicts)
-    lines += ['', f'Target: the node adds <= 0.5 ms at p50 over a plain republish: met in {met} '
-              f'of {len(verdicts)} configurations (added p50 from {min(verdicts):.2f} to '
-              f'{max(verdicts):.2f} ms). Inputs the node could not predict before the next one '
-              'arrived are dropped and counted (the "answered" column).', '']
+                for mode in ('state', 'trajectory'):
+                    nd = next(r for r in rows if r['kind'] == 'node' and r['robot'] == robot
+                              and r['executor'] == executor and r['rate'] == rate
+                              and r['mode'] == mode)
+                    added = nd['p50'] - rp['p50']
+                    verdicts.append((mode, added))
+                    lines.append(
+                        f'| {robot} | {executor} | {rate} | {mode} | {nd["p50"]:.2f} / '
+                        f'{nd["p99"]:.2f} / {nd["max"]:.1f} | {rp["p50"]:.2f} / '
+                        f'{rp["p99"]:.2f} / {rp["max"]:.1f} | {added:.2f} | '
+                        f'{100 * nd["cpu"]:.0f} % | {nd["received"]}/{nd["sent"]} |')
+    lines.append('')
+    for mode in ('state', 'trajectory'):
+        added = [a for m, a in verdicts if m == mode]
+        met = sum(a <= 0.5 for a in added)
+        lines.append(f'Target (the node adds <= 0.5 ms at p50 over a plain republish), outputs '
+                     f'*{mode}*: met in {met} of {len(added)} configurations (added p50 from '
+                     f'{min(added):.2f} to {max(added):.2f} ms).')
+    lines += ['', 'Inputs the node could not predict before the next one arrived are dropped '
+              'and counted (the "answered" column).', '']
     (out / 'node.md').write_text('\n'.join(lines))
     print('\n'.join(lines))
 
