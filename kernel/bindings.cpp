@@ -247,6 +247,53 @@ PYBIND11_MODULE(_kernel, m) {
           py::arg("R"), py::arg("p"),
           "Body 0 starts a free-flyer chart with this Pinocchio joint placement.")
       .def(
+          "set_contacts",
+          [](Kernel& k, IArr body, Arr r, Arr normal, double height, double stiffness,
+             double damping, double smoothing, double friction, double slip_velocity) {
+            const py::ssize_t m = body.shape(0);
+            check_shape(r, {m, 3}, "r");
+            check_shape(normal, {3}, "normal");
+            std::vector<dp_kernel::ContactPoint> pts(m);
+            for (py::ssize_t i = 0; i < m; ++i) {
+              pts[i].body = body.at(i);
+              for (int c = 0; c < 3; ++c) pts[i].r[c] = r.at(i, c);
+            }
+            dp_kernel::ContactLaw law{stiffness, damping, smoothing, friction, slip_velocity};
+            std::lock_guard<std::mutex> guard(*k.lock);
+            k.core->set_contacts(std::move(pts), normal.data(), height, law);
+          },
+          py::arg("body"), py::arg("r"), py::arg("normal"), py::arg("height"),
+          py::arg("stiffness"), py::arg("damping"), py::arg("smoothing"), py::arg("friction"),
+          py::arg("slip_velocity"),
+          "Contact points (kernel body, position in its frame; none = no contact), ground "
+          "plane n.x = height and the law of dynamic_predictor/model/contact.py.")
+      .def_property_readonly("n_contacts", [](const Kernel& k) { return k.core->ncontacts(); })
+      .def(
+          "contact_partials",
+          [](Kernel& kk, Arr q0, Arr X, Arr V, int K) {
+            const int nv = kk.core->nv();
+            if (K < 0) throw std::invalid_argument("order must be >= 0");
+            check_shape(q0, {kk.nq}, "q0");
+            check_shape(X, {-1, nv}, "X");
+            check_shape(V, {-1, nv}, "V");
+            const int L = K + 1;
+            Arr E({L, nv});
+            Arr Dq({L, nv, nv});
+            Arr Dv({L, nv, nv});
+            double* th = kk.theta0.data();
+            {
+              py::gil_scoped_release rel;
+              std::lock_guard<std::mutex> guard(*kk.lock);
+              kk.core->centre_chart(q0.data(), th);
+              kk.core->contact_partials(th, X.data(), static_cast<int>(X.shape(0)), V.data(),
+                                        static_cast<int>(V.shape(0)), K, E.mutable_data(),
+                                        Dq.mutable_data(), Dv.mutable_data());
+            }
+            return py::make_tuple(E, Dq, Dv);
+          },
+          py::arg("q0"), py::arg("X"), py::arg("V"), py::arg("order"),
+          "Contact terms alone: series of -J^T f and their exact partials (E, Dq, Dv).")
+      .def(
           "chart_offsets",
           [](Kernel& k, Arr q0) {
             check_shape(q0, {k.nq}, "q0");

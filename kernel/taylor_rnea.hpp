@@ -21,6 +21,13 @@
 //   A. Griewank, A. Walther, Evaluating Derivatives, 2nd ed., SIAM 2008, Ch. 13
 //   (Taylor arithmetic: products, sin/cos recurrences).
 //   P. Milenkovic, US patent 9,260,147 (2016), Appendix I.
+//
+// Foot-ground contact (issue 8): optional compliant point contacts with a ground plane, the
+// law of dynamic_predictor/model/contact.py evaluated in power-series arithmetic (exp,
+// division, square root recurrences of Griewank & Walther 2008, Ch. 13). The contact force
+// f (world frame) at a point fixed in a body enters the backward pass as the body-frame
+// wrench (R^T f, r x R^T f) at the body origin, so the residual becomes RNEA - J^T f; its
+// exact tangents extend the sensitivity sweeps. With no contact points none of this runs.
 #pragma once
 
 #include <array>
@@ -57,6 +64,21 @@ struct Body {
 };
 
 
+
+/// Parameters of the smooth compliant contact law (dynamic_predictor/model/contact.py).
+struct ContactLaw {
+  double stiffness = 0.0;      ///< k [N/m]
+  double damping = 0.0;        ///< c [N s/m]
+  double smoothing = 1.0;      ///< eps [m]
+  double friction = 0.0;       ///< mu [-]
+  double slip_velocity = 1.0;  ///< v_eps [m/s]
+};
+
+/// A contact point fixed in a body of the chart tree.
+struct ContactPoint {
+  int body = 0;                ///< kernel body carrying the point
+  std::array<double, 3> r{};   ///< position of the point in that body's frame
+};
 
 /// Scratch series used by the Rodrigues rotation helper.
 struct RotScratch {
@@ -108,6 +130,18 @@ class TaylorRnea {
                              int nvc, int K, double* out, double* Dq, double* Dv,
                              double* Ma);
 
+  /// Set the contact points (none: no contact and no cost), the ground plane
+  /// n . x = height (n unit, pointing out of the ground) and the law's parameters.
+  void set_contacts(std::vector<ContactPoint> points, const double* normal, double height,
+                    const ContactLaw& law);
+  int ncontacts() const { return static_cast<int>(contacts_.size()); }
+
+  /// Contact terms alone: out[(K+1) * nv] = series of -J(x(t))^T f(t) (chart rows) and the
+  /// exact partial series Dq, Dv of that term (same layouts as residual_and_partials; the
+  /// contact force does not depend on accelerations). No inertia, gravity or armature.
+  void contact_partials(const double* theta0, const double* X, int nx, const double* V,
+                        int nvc, int K, double* out, double* Dq, double* Dv);
+
   /// Work counters (number of residual and tangent sweeps since construction).
   long n_residual_sweeps() const { return n_res_; }
   long n_tangent_sweeps() const { return n_tan_; }
@@ -121,6 +155,9 @@ class TaylorRnea {
   void forward_pass();
   void backward_pass(double* out);
   void tangent_sweep(int dir, int j, double* D);
+  void contact_pass(bool tangents);
+  void contact_tangents(int dir, int j, bool rigid);
+  void run_sweeps(double* Dq, double* Dv, double* Ma);
 
   std::vector<Body> bodies_;
   std::array<double, 3> gravity_;
@@ -139,9 +176,26 @@ class TaylorRnea {
   bool ff_ = false;
   std::array<double, 9> ffR_{};
   std::array<double, 3> ffp_{};
-  std::vector<char> skip_x_;                             // x-sweep identically zero                              // subtree flags for a sweep
+  std::vector<char> skip_x_;                             // x-sweep identically zero
   std::vector<std::vector<int>> subtree_;                // subtree (incl. root), DFS order
   std::vector<std::vector<int>> ancestors_;              // strict ancestors, nearest first
+
+  // contact (empty contacts_: none)
+  std::vector<ContactPoint> contacts_;
+  std::array<double, 3> cn_{0.0, 0.0, 1.0};
+  double ch_ = 0.0;
+  ContactLaw law_;
+  bool inertia_off_ = false;                 // contact_partials: contact terms only
+  std::vector<int> chain_;                   // bodies carrying or supporting a contact point
+  std::vector<char> in_chain_;               // the body's subtree holds a contact point
+  std::vector<std::vector<int>> body_contacts_;  // contact points per body
+  std::vector<double> Rw_, pw_;              // world rotation (9L, row-major) and origin (3L)
+  // per contact point: world position, velocity, force, slip velocity (3L each) and the
+  // scalar series kept for the tangents: sigmoid w, g = s / slip, A = df_n/ddelta,
+  // c w, w / slip, g / slip^2 (L each)
+  std::vector<double> cp_, cpd_, cf_, cvt_, cw_, cg_, cA_, ccw_, ciw_, cg3_;
+  std::vector<double> cs_L_;                 // scalar scratch (kContactScalarScratch * L)
+  std::vector<double> cs_3L_;                // 3-vector scratch (kContactVectorScratch * 3L)
 };
 
 }  // namespace dp_kernel

@@ -25,6 +25,13 @@ kernel computes ``Dq, Dv, Ma`` by forward-mode tangents of the Taylor RNEA, one 
 chart coordinate and kind, restricted to the joint's subtree and its ancestors.
 The cheap frozen alternative, :meth:`TaylorKernel.frozen_partials`, uses one
 ``pinocchio.computeRNEADerivatives`` at the step start for the leading blocks only.
+
+Contact (issue 8). With ``model.contact`` set (:mod:`.contact`), the residual also subtracts
+the generalized contact force, ``E(t) = ... - J(x(t))^T f(p(t), pdot(t))``: the kernel
+evaluates the contact law on the power series of the contact points' world positions and
+velocities (exp, division and square-root recurrences) and its tangent sweeps include the
+contact terms exactly (the force depends on x and v, not on a). ``frozen_partials`` adds the
+contact leading blocks from the kernel's contact-only sweep at x = 0.
 """
 
 from dataclasses import dataclass
@@ -98,6 +105,8 @@ class TaylorKernel:
     instance per thread for parallelism). The model's springs, dampers and gains are read at
     every call; armature changes made through :meth:`RobotModel.set_armature` are picked up
     at the next call; the kinematic tree, inertias and gravity are read at construction.
+    ``model.contact`` is sent to the compiled kernel at construction and again whenever
+    ``model.contact_version`` changes (:meth:`RobotModel.set_contact`).
     """
 
     def __init__(self, model):
@@ -172,6 +181,45 @@ class TaylorKernel:
                                      np.array(ff_placement.translation))
         self._data = pm.createData()
         self._zero_b = np.zeros((1, nv))
+        self._last_body = last_body
+        self._send_contact()
+
+    def _send_contact(self):
+        """Pass ``model.contact`` to the compiled kernel (no points: no contact, no cost).
+
+        Each point is carried by the kernel body of its frame's parent joint; its position in
+        that body frame is the frame placement composed with the point's offset.
+        """
+        model = self.model
+        self._contact_version = getattr(model, "contact_version", 0)
+        contact = model.contact
+        pm = model.pin_model
+        if contact is None:
+            self._impl.set_contacts(np.zeros(0, dtype=np.int32), np.zeros((0, 3)),
+                                    np.array([0.0, 0.0, 1.0]), 0.0, 1.0, 0.0, 1.0, 0.0, 1.0)
+            return
+        body = np.zeros(len(contact.points), dtype=np.int32)
+        r = np.zeros((len(contact.points), 3))
+        for i, pt in enumerate(contact.points):
+            frame = pm.frames[pm.getFrameId(pt.frame)]
+            if frame.parentJoint == 0:
+                raise ValueError(f"contact point {pt.frame!r} is fixed to the world: it exerts "
+                                 "no generalized force; remove it")
+            body[i] = self._last_body[frame.parentJoint]
+            pl = frame.placement
+            r[i] = pl.translation + pl.rotation @ np.asarray(pt.offset, dtype=float)
+        law = contact.params
+        self._impl.set_contacts(body, r, np.asarray(contact.normal, dtype=float),
+                                float(contact.height), law.stiffness, law.damping,
+                                law.smoothing, law.friction, law.slip_velocity)
+
+    def _sync(self):
+        """Rebuild after armature changes, re-send the contact after contact changes."""
+        m = self.model
+        if m.inertial_version != self._version:
+            self._build()
+        elif getattr(m, "contact_version", 0) != self._contact_version:
+            self._send_contact()
 
     # ----------------------------------------------------------------------------------
     def chart_offsets(self, q0):
@@ -186,8 +234,7 @@ class TaylorKernel:
         """
         K = len(X) - 1 if order is None else int(order)
         m = self.model
-        if m.inertial_version != self._version:
-            self._build()
+        self._sync()
         return self._impl.residual(q0, X, V, K, m.feedback_stiffness, m.feedback_damping,
                                    self._zero_b if B is None else B)
 
@@ -195,8 +242,7 @@ class TaylorKernel:
         """Return ``(E, Partials)``: residual coefficients and the exact partial series."""
         K = len(X) - 1 if order is None else int(order)
         m = self.model
-        if m.inertial_version != self._version:
-            self._build()
+        self._sync()
         E, dq, dv, da = self._impl.residual_and_partials(
             q0, X, V, K, m.feedback_stiffness, m.feedback_damping,
             self._zero_b if B is None else B)
@@ -213,9 +259,12 @@ class TaylorKernel:
         :meth:`residual_and_partials`: for a free-flyer base the base columns get the
         closed-form chart terms (derivatives of ``v = J(x) x_dot``, of
         ``a = J x_ddot + Jdot x_dot`` and of the ``J(x)^T`` in front of the base wrench at
-        x = 0); derivation in :func:`_freeflyer_chart_terms_doc`.
+        x = 0); derivation in :func:`_freeflyer_chart_terms_doc`. With contact, the contact
+        leading blocks (chart ``Dq[0], Dv[0]`` of ``-J^T f`` at ``q0``, exact) come from the
+        kernel's contact-only sweep (:meth:`contact_terms`) and are added.
         """
         m = self.model
+        self._sync()
         q0 = np.asarray(q0, dtype=float)
         v0 = np.asarray(v0, dtype=float)
         a0 = np.asarray(a0, dtype=float)
@@ -240,7 +289,24 @@ class TaylorKernel:
             dq, dv = np.array(dq), np.array(dv)
         dq.flat[:: m.nv + 1] += m.feedback_stiffness
         dv.flat[:: m.nv + 1] += m.feedback_damping
+        if m.contact is not None:
+            # at x = 0 the chart velocity is Pinocchio's velocity v0 (both conventions)
+            _, cq, cv = self._impl.contact_partials(q0, np.zeros((1, m.nv)), v0[None, :], 0)
+            dq += cq[0]
+            dv += cv[0]
         return dq, dv, da
+
+    def contact_terms(self, q0, X, V, order=None):
+        """Contact terms alone: ``(Ec, Partials)`` with ``Ec`` the series of ``-J^T f``.
+
+        Chart conventions as :meth:`residual_and_partials` (``Ec`` is the contact part of its
+        residual, the partials those of ``Ec``; ``da`` is zero: the force does not depend on
+        accelerations). Zero when the model has no contact.
+        """
+        K = len(X) - 1 if order is None else int(order)
+        self._sync()
+        E, dq, dv = self._impl.contact_partials(np.asarray(q0, dtype=float), X, V, K)
+        return E, Partials(dq, dv, np.zeros_like(dq))
 
     @property
     def work_counters(self):

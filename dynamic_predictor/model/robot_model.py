@@ -27,7 +27,7 @@ import numpy as np
 import pinocchio as pin
 
 from . import chart as _chart
-from .contact import ContactModel
+from .contact import ContactModel, contact_generalized_force
 
 __all__ = ["RobotModel", "example_robot_data_dir", "config_dir", "JointInfo"]
 
@@ -161,6 +161,7 @@ class RobotModel:
         self.inertial_version = 0
         # foot-ground contact (None: no contact); see dynamic_predictor/model/contact.py
         self.contact = None
+        self.contact_version = 0
 
     # ----------------------------------------------------------------------------------
     # construction
@@ -313,7 +314,7 @@ class RobotModel:
             if missing:
                 raise ValueError(f"contact frames not in the model: {missing}")
         self.contact = contact
-        self.contact_version = getattr(self, "contact_version", 0) + 1
+        self.contact_version += 1
 
     def set_armature(self, name, value):
         """Set the rotor inertia (Pinocchio armature) of joint ``name``."""
@@ -393,8 +394,14 @@ class RobotModel:
         return -self.stiffness * (self._joint_angles(q) - self.rest_position) - self.damping * v
 
     def residual(self, q, v, a, q_des=None, v_des=None, tau_ff=None, tau_ext=None):
-        """Point value of the residual E = RNEA - passive - actuator - external (nv)."""
+        """Point value of the residual E = RNEA - passive - actuator - external - contact (nv).
+
+        The contact term is :func:`~.contact.contact_generalized_force` (plain Pinocchio) when
+        ``self.contact`` is set.
+        """
         tau = pin.rnea(self.pin_model, self._data, q, v, a).copy()
+        if self.contact is not None:
+            tau -= contact_generalized_force(self, q, v)
         tau -= self.passive_torque(q, v)
         tau -= self.actuator_torque(q, v, q_des, v_des, tau_ff)
         if tau_ext is not None:
