@@ -12,7 +12,10 @@ N = 4 and 8 (orders K = N), measures from Python, each call including its Python
   which give every dE[k]/dX[j], dE[k]/dV[j] by the Toeplitz rule);
 * exact dense: the same plus ``dense_sensitivities`` (the explicit (K+1, nv, N+1, nv) arrays);
 * frozen Jacobian: ``TaylorKernel.frozen_partials`` (one ``pin.computeRNEADerivatives``);
-* for context ``pin.computeRNEADerivatives`` alone.
+* for context ``pin.computeRNEADerivatives`` alone;
+* with foot-ground contact (solo12, go2; issue 8): the same residual, exact and frozen calls
+  on a model with four feet in contact (``model.contact``, every foot below the ground), plus
+  for context the plain-Pinocchio ``contact_generalized_force`` alone.
 
 Baseline: ``pin.rnea`` from Python on the same robot, measured in the same run, interleaved with
 the other measurements. Times are process CPU times (``time.process_time``), the best of several
@@ -35,10 +38,31 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from dynamic_predictor.model import RobotModel, TaylorKernel, dense_sensitivities  # noqa: E402
+from dynamic_predictor.model.contact import (  # noqa: E402
+    ContactModel,
+    ContactParameters,
+    ContactPoint,
+    contact_generalized_force,
+    contact_point_states,
+)
 
 ROBOTS = ["ur5", "solo12", "go2", "talos"]
 DEGREES = [4, 8]
 TARGETS = {"residual": 20.0, "exact": 200.0}  # solo12, N = 8
+CONTACT_FEET = {"solo12": ("FL_FOOT", "FR_FOOT", "HL_FOOT", "HR_FOOT"),
+                "go2": ("FL_foot", "FR_foot", "RL_foot", "RR_foot")}
+CONTACT_DEPTH = 1e-3  # m: the ground plane this far above the highest foot (all in contact)
+
+
+def contact_model(name, q, v):
+    """``name`` with its four feet in contact at state (q, v) (the law's default parameters)."""
+    model = RobotModel.from_config(name)
+    points = tuple(ContactPoint(f) for f in CONTACT_FEET[name])
+    model.set_contact(ContactModel(points=points))
+    p, _ = contact_point_states(model, q, v)
+    model.set_contact(ContactModel(points=points, params=ContactParameters(),
+                                   height=float(np.max(p[:, 2]) + CONTACT_DEPTH)))
+    return model
 
 
 def per_call(fn, number, timer=time.process_time):
@@ -74,6 +98,20 @@ def measure(name, repeats, budget):
                                 kern.residual_and_partials(q, X, V, B, order=N))
         cases[f"exactdense_N{N}"] = exact_dense
     cases["frozen"] = lambda: kern.frozen_partials(q, V[0], V[1])
+    if name in CONTACT_FEET:
+        cmodel = contact_model(name, q, v)
+        ckern = TaylorKernel(cmodel)
+        for N in DEGREES:
+            X = np.zeros((N + 1, model.nv))
+            X[1:] = 0.3 * rng.normal(size=(N, model.nv))
+            V = 0.3 * rng.normal(size=(N + 1, model.nv))
+            V[0] = v
+            cases[f"c_residual_N{N}"] = (lambda X=X, V=V, N=N:
+                                         ckern.residual(q, X, V, order=N))
+            cases[f"c_exact_N{N}"] = (lambda X=X, V=V, N=N:
+                                      ckern.residual_and_partials(q, X, V, order=N))
+        cases["c_frozen"] = lambda: ckern.frozen_partials(q, v, a, pinocchio_state=True)
+        cases["c_pinocchio"] = lambda: contact_generalized_force(cmodel, q, v)
     # calls per measurement so that one measurement takes about `budget` seconds
     number = {}
     for key, fn in cases.items():
@@ -116,6 +154,19 @@ def main():
                          t[f"residual_N{N}"], t[f"exact_N{N}"]))
         print(f"{name}: " + ", ".join(f"{k} {v:.1f} us" for k, v in t.items()), flush=True)
 
+    crows = []
+    for name in ROBOTS:
+        t = results[name]
+        if "c_frozen" not in t:
+            continue
+        base = t["rnea"]
+        for N in DEGREES:
+            crows.append((name, N, base, t[f"c_residual_N{N}"] / base, t[f"c_exact_N{N}"] / base,
+                          t["c_frozen"] / base, t["c_pinocchio"] / base,
+                          t[f"c_residual_N{N}"] / t[f"residual_N{N}"],
+                          t[f"c_exact_N{N}"] / t[f"exact_N{N}"], t[f"c_residual_N{N}"],
+                          t[f"c_exact_N{N}"]))
+
     solo = results["solo12"]
     r_res = solo["residual_N8"] / solo["rnea"]
     r_jac = solo["exact_N8"] / solo["rnea"]
@@ -152,7 +203,24 @@ def main():
         f"{r_jac:.1f}x (target <= {TARGETS['exact']:.0f}x: "
         f"{'met' if r_jac <= TARGETS['exact'] else 'NOT met'}).",
         "",
+        "## With foot-ground contact (four feet in contact)",
+        "",
+        "The same calls on a model with `model.contact` set (four feet, the law's default "
+        "parameters, the ground 1 mm above the highest foot so every foot is in contact). "
+        "Ratios to `pin.rnea` (same run); *vs no contact* = time with contact / time of the "
+        "same call without contact; *contact_generalized_force* = the plain-Pinocchio "
+        "reference of the contact term alone (Python).",
+        "",
+        "| robot | N | pin.rnea [us] | residual | exact Jacobian | frozen Jacobian | "
+        "contact_generalized_force | residual vs no contact | exact vs no contact | "
+        "residual [us] | exact [us] |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
+    for r in crows:
+        lines.append(f"| {r[0]} | {r[1]} | {r[2]:.2f} | {r[3]:.1f}x | {r[4]:.1f}x | "
+                     f"{r[5]:.1f}x | {r[6]:.1f}x | {r[7]:.2f} | {r[8]:.2f} | {r[9]:.1f} | "
+                     f"{r[10]:.1f} |")
+    lines.append("")
     out = pathlib.Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text("\n".join(lines))
