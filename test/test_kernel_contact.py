@@ -39,15 +39,15 @@ POINT_OFFSET = 0.01  # m, scale of the random offsets of the points in their fra
 LAW = dict(stiffness=1.0e5, damping=150.0, friction=0.8, slip_velocity=0.05)
 
 
-def _place_ground(model, q, v, regime, rng, smoothing=None):
+def _place_ground(model, q, v, regime, rng, smoothing=None, frames=None):
     """Contact model whose plane puts the four feet of state (q, v) in ``regime``.
 
     ``contact``: every point at least 3 eps below the plane; ``air``: every point at least
     3 eps above (force ~ exp(-3) k eps, small but non-zero); ``transition``: eps equal to the
     spread of the point heights about the plane, so every x = delta / eps is O(1).
     """
-    name = model.name
-    pts = tuple(ContactPoint(f, tuple(POINT_OFFSET * rng.normal(size=3))) for f in FEET[name])
+    frames = FEET[model.name] if frames is None else frames
+    pts = tuple(ContactPoint(f, tuple(POINT_OFFSET * rng.normal(size=3))) for f in frames)
     probe = ContactModel(points=pts, normal=TILTED_NORMAL)
     model.set_contact(probe)
     p, _ = contact_point_states(model, q, v)
@@ -392,3 +392,71 @@ def test_contact_on_a_world_frame_is_refused():
     model.set_contact(ContactModel(points=(ContactPoint("universe"),)))
     with pytest.raises(ValueError, match="fixed to the world"):
         TaylorKernel(model)
+
+
+# ------------------------------------------------------------------------------------------
+# general joints: prismatic (at the root and inside the tree) and unaligned axes
+# ------------------------------------------------------------------------------------------
+
+def _general_chain():
+    """Fixed-base chain P(x) - R(z) - P(unaligned) - R(unaligned) - R(y), points on two links.
+
+    Exercises what the quadrupeds do not: the rigid-translation sweep of a root prismatic
+    joint, a prismatic joint inside the tree, unaligned revolute axes (general Rodrigues path).
+    """
+    from dynamic_predictor.reference.urdf_tools import chain_urdf
+
+    joints = [
+        dict(type="prismatic", axis=(1, 0, 0), origin=(0, 0, 0.5), mass=1.0, com=(0, 0, 0)),
+        dict(type="revolute", axis=(0, 0, 1), origin=(0.1, 0, 0), mass=0.8, com=(0.1, 0, 0)),
+        dict(type="prismatic", axis=(0.3, 0.2, 0.9), origin=(0.2, 0, 0.1), mass=0.5,
+             com=(0, 0.05, 0)),
+        dict(type="revolute", axis=(1, 1, 0.3), origin=(0, 0.3, 0), mass=0.4,
+             com=(0.05, 0, 0.02), inertia=(2e-3, 1e-3, 3e-3, 4e-3, 5e-4, 2e-3)),
+        dict(type="revolute", axis=(0, 1, 0), origin=(0.3, 0, 0), mass=0.3, com=(0.1, 0, 0)),
+    ]
+    model = RobotModel.from_urdf(chain_urdf("general_chain", joints), name="general_chain")
+    return model, ("link5", "link3")
+
+
+def test_general_joints_all_orders_and_sensitivities():
+    rng = np.random.default_rng(87)
+    model, frames = _general_chain()
+    kern = TaylorKernel(model)
+    q0, v0, a0 = model.random_state(rng, scale_v=0.5)
+    # order 0 against plain Pinocchio
+    _place_ground(model, q0, v0, "contact", rng, frames=frames)
+    E = kern.residual(q0, np.zeros((1, model.nv)), np.vstack([v0, a0]), order=0)
+    ref = model.residual(q0, v0, a0)
+    assert np.max(np.abs(E[0] - ref)) <= 1e-13 * np.max(np.abs(ref))  # round-off
+    # every order of the contact term against the independent reference
+    N = K = 8
+    X, V = _random_poly(model, rng, N, scale=0.3)
+    V[0] = v0
+    _place_ground(model, q0, v0, "transition", rng, smoothing=0.02, frames=frames)
+    Ec, Pc = kern.contact_terms(q0, X, V, order=K)
+    Er = _reference_contact_term(model, q0, X, V, K)
+    for k in range(K + 1):
+        scale = np.max(np.abs(Er[k]))
+        assert scale > 1e-8 * np.max(np.abs(Er[0]))
+        # exact vs exact, round-off only (see the quadruped test)
+        assert np.max(np.abs(Ec[k] - Er[k])) <= 1e-11 * scale, k
+    # exact partials against central differences of the reference (directional)
+    dX, dV = dense_sensitivities(Pc, N + 1, N + 1)
+    dirX = np.zeros_like(X)
+    dirX[1:] = rng.normal(size=(N, model.nv))
+    dirV = rng.normal(size=V.shape)
+    hh = 1e-6
+    fd = (_reference_contact_term(model, q0, X + hh * dirX, V + hh * dirV, K)
+          - _reference_contact_term(model, q0, X - hh * dirX, V - hh * dirV, K)) / (2 * hh)
+    lin = np.einsum("kijl,jl->ki", dX, dirX) + np.einsum("kijl,jl->ki", dV, dirV)
+    for k in range(K + 1):
+        # central differences: truncation h^2 |d3E| ~ 1e-12 (0.3 / 0.02)^3 |E| ~ 3e-9 |E|,
+        # round-off eps |E| / h ~ 2e-10 |E|; 1e-6 of each order's scale is a wide margin
+        scale = np.max(np.abs(fd[k]))
+        assert np.max(np.abs(fd[k] - lin[k])) <= 1e-6 * scale, k
+    # frozen blocks with contact = exact leading blocks
+    _, P = kern.residual_and_partials(q0, X, V, order=K)
+    dq, dv, da = kern.frozen_partials(q0, V[0], V[1])
+    for A, B in ((dq, P.dq[0]), (dv, P.dv[0]), (da, P.da[0])):
+        assert np.max(np.abs(A - B)) <= 1e-12 * max(1.0, np.max(np.abs(B)))

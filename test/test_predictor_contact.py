@@ -170,6 +170,6 @@ def test_stiff_ground_large_fixed_steps_are_stable(stiffness):
         assert np.max(np.abs(q - q_ref)) <= 1e-6, h
         assert err_v <= 0.1 * PUSH, h
         assert np.max(np.abs(v[-1] - v_ref[-1])) <= 2e-6, h
-    # explicit RK4 at the largest step diverges: its stability limit h omega < 2.8 needs
-    # steps below ~1 ms on this ground
+    # explicit RK4 at the largest step diverges (its stability limit |h lambda| < 2.8 is
+    # exceeded by the stiff contact modes of this ground)
     assert _rk4_diverges(_aba_rhs(model), np.r_[q0, v0], 5e-3, int(T / 5e-3))
