@@ -91,7 +91,7 @@ def test_order0_equals_pinocchio_with_contact(name, regime):
         assert np.max(np.abs(fc)) > 1e-6  # the contact term is present in every regime
         worst = max(worst, np.max(np.abs(E[0] - ref)) / np.max(np.abs(ref)))
     # two O(n) recursions of the same quantities; the contact forces reach 1e4 N in contact
-    # and enter through a chain of rotations: round-off, measured ~2e-15
+    # and enter through a chain of rotations: round-off, measured <= 4e-15
     assert worst <= 1e-13
 
 
@@ -227,9 +227,10 @@ def test_all_orders_of_contact_term_against_independent_reference(name, regime):
     for k in range(K + 1):
         scale = max(1e-300, np.max(np.abs(Er[k])))
         assert scale > 1e-8 * np.max(np.abs(Er[0]))  # high orders not trivially zero
-        # both exact; round-off grows with the order through the Cauchy products (as in
-        # test_kernel_residual): measured <= 1e-13 relative per order up to K = 10
-        assert np.max(np.abs(Ec[k] - Er[k])) <= 1e-11 * scale, k
+        # both exact; round-off grows with the order through the Cauchy products (about
+        # x2.5 per order from 2e-16 at k = 0): measured <= 3.1e-12 relative at k = 9-10
+        # (transition regime); 3e-11 leaves a 10x margin
+        assert np.max(np.abs(Ec[k] - Er[k])) <= 3e-11 * scale, k
         # the full residual is the contact-free one plus the contact term
         full = max(np.max(np.abs(E_full[k])), scale)
         assert np.max(np.abs(E_full[k] - E_free[k] - Ec[k])) <= 1e-12 * full, k
@@ -261,16 +262,16 @@ def test_orders_1_to_3_against_finite_differences_in_time(name):
     V[0] = v0
     _place_ground(model, q0, v0, "transition", rng, smoothing=0.02)
     E = kern.residual(q0, X, V, model.applied_torque_coefficients(3), order=3)  # rest torques
-    # exact least-squares polynomial through 2M+1 samples (see test_kernel_residual): with
-    # h = 2.5e-3 the window +-0.0125 s is well inside the radius of convergence in t
-    # (~eps / |pdot| ~ 0.05 s), truncation ~ (0.0125 / 0.05)^11 ~ 2e-7 of the scale at k = 0
-    # and smaller relative to each order's own scale; round-off eps |E| / h^k * 10 ~ 1e-7
-    # relative at k = 3
+    # exact least-squares polynomial through 2M+1 samples (see test_kernel_residual); the
+    # window +-0.0125 s lies well inside the radius of convergence in t (~eps / |pdot| ~
+    # 0.05 s). Errors relative to max|E| / (h M)^k, the size a k-th coefficient can have
+    # over the window: measured <= 1.6e-15, 7.4e-15, 6.3e-14, 1.3e-13 for k = 0..3 on both
+    # robots; the bounds are ~15x that (a wrong contact coefficient is O(1e-3) or more)
     M, h = 5, 2.5e-3
     ts = h * np.arange(-M, M + 1)
     samples = np.array([_manifold_residual(model, q0, X, V, t) for t in ts])
     coef = np.polynomial.polynomial.polyfit(ts, samples, 2 * M)
-    tol = {0: 1e-12, 1: 1e-8, 2: 1e-6, 3: 1e-4}  # ~10-100x the estimates above
+    tol = {0: 2e-14, 1: 1e-13, 2: 1e-12, 3: 2e-12}
     for k in range(4):
         scale = np.max(np.abs(samples)) / (h * M) ** k
         err = np.max(np.abs(coef[k] - E[k])) / scale
@@ -440,7 +441,7 @@ def test_general_joints_all_orders_and_sensitivities():
         scale = np.max(np.abs(Er[k]))
         assert scale > 1e-8 * np.max(np.abs(Er[0]))
         # exact vs exact, round-off only (see the quadruped test)
-        assert np.max(np.abs(Ec[k] - Er[k])) <= 1e-11 * scale, k
+        assert np.max(np.abs(Ec[k] - Er[k])) <= 3e-11 * scale, k
     # exact partials against central differences of the reference (directional)
     dX, dV = dense_sensitivities(Pc, N + 1, N + 1)
     dirX = np.zeros_like(X)
@@ -452,9 +453,9 @@ def test_general_joints_all_orders_and_sensitivities():
     lin = np.einsum("kijl,jl->ki", dX, dirX) + np.einsum("kijl,jl->ki", dV, dirV)
     for k in range(K + 1):
         # central differences: truncation h^2 |d3E| ~ 1e-12 (0.3 / 0.02)^3 |E| ~ 3e-9 |E|,
-        # round-off eps |E| / h ~ 2e-10 |E|; 1e-6 of each order's scale is a wide margin
+        # round-off eps |E| / h ~ 2e-10 |E|; measured <= 2.6e-10 of each order's scale
         scale = np.max(np.abs(fd[k]))
-        assert np.max(np.abs(fd[k] - lin[k])) <= 1e-6 * scale, k
+        assert np.max(np.abs(fd[k] - lin[k])) <= 1e-8 * scale, k
     # frozen blocks with contact = exact leading blocks
     _, P = kern.residual_and_partials(q0, X, V, order=K)
     dq, dv, da = kern.frozen_partials(q0, V[0], V[1])
