@@ -513,6 +513,11 @@ void TaylorRnea::forward_pass() {
       rot_gen(om, yo.data(), u, ax, 1.0, c, 1.0, s, -1.0, L, sc);
       usc_add(om, u, thd, L, 1.0);
       rot_gen(vl, yv.data(), u, ax, 1.0, c, 1.0, s, -1.0, L, sc);
+      if (inertia_off_) {  // contact terms only: no accelerations, no body forces
+        zero3(&f_[b * 3 * L], L);
+        zero3(&n_[b * 3 * L], L);
+        continue;
+      }
       rot_gen(al, ya.data(), u, ax, 1.0, c, 1.0, s, -1.0, L, sc);
       usc_add(al, u, thdd, L, 1.0);
       // + omega x (u thd) = (omega x u) * thd
@@ -530,6 +535,11 @@ void TaylorRnea::forward_pass() {
       ccross_add(tmp.data(), u, om, L, 1.0);
       svec_add(vl, th, tmp.data(), L, -1.0, ax);
       usc_add(vl, u, thd, L, 1.0);
+      if (inertia_off_) {
+        zero3(&f_[b * 3 * L], L);
+        zero3(&n_[b * 3 * L], L);
+        continue;
+      }
       copy3(al, ya.data(), L);
       copy3(acl, yac.data(), L);
       zero3(tmp.data(), L);
@@ -639,6 +649,8 @@ void TaylorRnea::tangent_sweep(int dir, int j, double* D) {
   // rigid translation of the whole robot (prismatic joint with prismatic ancestors only):
   // every body motion and inertial force is unchanged, only the contact forces vary
   const bool rigid = dx && skip_x_[j];
+  // accelerations and inertial forces (off in the contact-only mode of contact_partials)
+  const bool acc = !inertia_off_;
   const std::vector<int>& sub = subtree_[j];
   for (int b : sub) {
     const Body& B = bodies_[b];
@@ -688,17 +700,21 @@ void TaylorRnea::tangent_sweep(int dir, int j, double* D) {
           rot_gen(dom, dyo.data(), u, ax, 1.0, c, 1.0, s, -1.0, L, sc);
           rot_gen(dvl, dyv.data(), u, ax, 1.0, c, 1.0, s, -1.0, L, sc);
         }
-        rot_gen(dal, dya.data(), u, ax, 1.0, c, 1.0, s, -1.0, L, sc);
-        rot_gen(dacl, dyac.data(), u, ax, 1.0, c, 1.0, s, -1.0, L, sc);
+        if (acc) {
+          rot_gen(dal, dya.data(), u, ax, 1.0, c, 1.0, s, -1.0, L, sc);
+          rot_gen(dacl, dyac.data(), u, ax, 1.0, c, 1.0, s, -1.0, L, sc);
+        }
       } else if (dx) {
         rot_gen(dom, yo.data(), u, ax, 0.0, s, -1.0, c, -1.0, L, sc);
         rot_gen(dvl, yv.data(), u, ax, 0.0, s, -1.0, c, -1.0, L, sc);
-        rot_gen(dal, ya.data(), u, ax, 0.0, s, -1.0, c, -1.0, L, sc);
-        rot_gen(dacl, yac.data(), u, ax, 0.0, s, -1.0, c, -1.0, L, sc);
+        if (acc) {
+          rot_gen(dal, ya.data(), u, ax, 0.0, s, -1.0, c, -1.0, L, sc);
+          rot_gen(dacl, yac.data(), u, ax, 0.0, s, -1.0, c, -1.0, L, sc);
+        }
       }
       if (root && dv) usc_add(dom, u, unit.data(), L, 1.0);
       if (root && da) usc_add(dal, u, unit.data(), L, 1.0);
-      if (!da) {
+      if (!da && acc) {
         // d(omega x u thd) = (domega x u) thd + [root, v-dir] omega x u
         zero3(tmp.data(), L);
         crossc_add(tmp.data(), dom, u, L, 1.0);
@@ -720,19 +736,21 @@ void TaylorRnea::tangent_sweep(int dir, int j, double* D) {
           ccross_add(tmp.data(), u, dom, L, 1.0);
           svec_add(dvl, th, tmp.data(), L, -1.0, ax);
         }
-        copy3(dal, dya.data(), L);
-        copy3(dacl, dyac.data(), L);
-        zero3(tmp.data(), L);
-        ccross_add(tmp.data(), u, dal, L, 1.0);
-        svec_add(dacl, th, tmp.data(), L, -1.0, ax);
+        if (acc) {
+          copy3(dal, dya.data(), L);
+          copy3(dacl, dyac.data(), L);
+          zero3(tmp.data(), L);
+          ccross_add(tmp.data(), u, dal, L, 1.0);
+          svec_add(dacl, th, tmp.data(), L, -1.0, ax);
+        }
       } else if (dx) {
         // d/dd of (-d u x omega) and (-d u x alpha)
         ccross_add(dvl, u, om, L, -1.0);
-        ccross_add(dacl, u, al, L, -1.0);
+        if (acc) ccross_add(dacl, u, al, L, -1.0);
       }
       if (root && dv) usc_add(dvl, u, unit.data(), L, 1.0);
       if (root && da) usc_add(dacl, u, unit.data(), L, 1.0);
-      if (!da) {
+      if (!da && acc) {
         zero3(tmp.data(), L);
         crossc_add(tmp.data(), dom, u, L, 1.0);
         svec_add(dacl, thd, tmp.data(), L, 1.0, ax);
