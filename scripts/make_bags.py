@@ -6,6 +6,9 @@ Bags (ROS 2 Jazzy message types, rosbags pure-Python typestore, no rclpy):
   bags/ur5_stiff_pd/     fixed-base ur5, stiff joint springs + PD actuators, gravity on
   bags/solo12_float_pd/  solo12 free-floating in FREE FALL (gravity on, no contacts),
                          stiff joint springs + PD actuators
+  bags/solo12_stand_pd/  solo12 on compliant ground (issue 8, config/robots/solo12_ground.yaml):
+                         released 2 mm above the ground, stands under PD for 2 s
+  bags/solo12_trot_pd/   the same robot: stands, then trots in place (diagonal pairs, 1.1 s)
 Topics:
   /joint_states               sensor_msgs/JointState at JOINT_RATE: name, position, velocity,
                               effort = actuator torque tau_ff + kp (q_des - q) + kd (v_des - v)
@@ -14,13 +17,21 @@ Topics:
                               positions = q_des(t), velocities = v_des(t), effort = tau_ff(t)
   /odom                       nav_msgs/Odometry at JOINT_RATE (solo12 only): pose of base_link in
                               frame 'odom', twist in child frame 'base_link' (REP 105)
-The plant follows the *continuous* command q_des(t), v_des(t), tau_ff(t) (the same smooth
-functions that are sampled into the command messages), with the joint force law of
+The free-space bags' plant follows the *continuous* command q_des(t), v_des(t), tau_ff(t) (the
+same smooth functions that are sampled into the command messages), with the joint force law of
 dynamic_predictor.reference.forces, integrated by MuJoCo RK4 at DT with the force law evaluated
 at every RK4 stage. Each bag is cross-checked against SciPy DOP853 on pin.aba (printed and
 written to bags/<name>.json with all parameters).
 
-Usage: python scripts/make_bags.py [--noise] [--out bags]
+The contact bags (CONTACT_BAGS) record a scenario of dynamic_predictor.reference.contact_cases:
+the plant applies the scenario's command samples ZERO-ORDER HELD (1 kHz; sample k on
+[t_k, t_k+1)) -- exactly what is written to the command topic -- with the contact law of
+dynamic_predictor.model.contact applied in MuJoCo's passive-force callback
+(dynamic_predictor.reference.contact_reference), RK4 at DT; cross-checked against SciPy DOP853
+(rtol = atol = CONTACT_RTOL) on pin.aba + contact_generalized_force. Effort is the actuator
+torque of the command in effect at the sample.
+
+Usage: python scripts/make_bags.py [name ...] [--noise] [--out bags]   (default: all bags)
 """
 
 import argparse
@@ -36,6 +47,7 @@ sys.path.insert(0, str(ROOT))
 
 from dynamic_predictor.reference import (MujocoRobot, Sinusoid, load_pinocchio,  # noqa: E402
                                          robot_urdf, simulate_aba, simulate_mujoco)
+from dynamic_predictor.reference.contact_cases import get_contact_case  # noqa: E402
 
 # ---------------------------------------------------------------- parameters (all of them)
 DURATION = 2.0          # s
@@ -68,6 +80,12 @@ SOLO12 = dict(
 )
 # tau_ff = small smooth feed-forward (N m), seed cmd_seed + 100, amplitude TAU_FF_FRACTION * kp
 TAU_FF_FRACTION = 0.005
+# contact bags (issue 8): scenario of dynamic_predictor.reference.contact_cases; robot config
+CONTACT_BAGS = (
+    dict(name='solo12_stand_pd', case='solo12_stand', robot='solo12_ground', floating=True),
+    dict(name='solo12_trot_pd', case='solo12_trot', robot='solo12_ground', floating=True),
+)
+CONTACT_RTOL = 1e-11    # DOP853 rtol = atol of the contact cross-check
 
 
 def command_signals(cfg, n):
@@ -110,19 +128,67 @@ def simulate(cfg):
     return robot.joint_names, t, mj, (q_des, v_des, tau_ff), check
 
 
+def simulate_contact(cfg):
+    """Run a contact scenario in MuJoCo (recorded) and DOP853 (cross-check) at JOINT_RATE."""
+    case = get_contact_case(cfg['case'])
+    model = case.robot_model()
+    cmd = case.command
+    if not np.allclose(np.diff(cmd.times), 1.0 / JOINT_RATE):
+        raise ValueError('contact bags expect commands at the joint-state rate')
+    t = case.t_eval(JOINT_RATE)
+    mj = case.run_mujoco(t, dt=DT, model=model)
+    assert mj.success, mj.message
+    dop = case.run_aba(t, method='DOP853', rtol=CONTACT_RTOL, atol=CONTACT_RTOL, model=model)
+    assert dop.success, dop.message
+    n = len(model.joint_names)
+    fz = mj.extra['contact_force'][:, :, 2]
+    check = dict(max_abs_q_vs_dop853=float(np.max(np.abs(mj.q - dop.q))),
+                 max_abs_v_vs_dop853=float(np.max(np.abs(mj.v - dop.v))),
+                 max_abs_effort_vs_dop853=float(np.max(np.abs(mj.tau_actuator
+                                                              - dop.tau_actuator))),
+                 mujoco_wall_time=mj.wall_time, dop853_wall_time=dop.wall_time,
+                 joint_motion_range=float(np.max(np.ptp(mj.q[:, -n:], axis=0))),
+                 base_z_range=[float(mj.q[:, 2].min()), float(mj.q[:, 2].max())],
+                 max_normal_force=float(fz.max()),
+                 max_abs_effort=float(np.max(np.abs(mj.tau_actuator))))
+    commands = [(ti, cmd.q_des[k], cmd.v_des[k], cmd.tau_ff[k])
+                for k, ti in enumerate(cmd.times)]
+    extra = dict(case=cfg['case'], description=case.description, scenario=case.params,
+                 duration=case.duration, kp=cmd.kp[0].tolist(), kd=cmd.kd[0].tolist(),
+                 contact=dict(params=vars(model.contact.params), height=model.contact.height,
+                              normal=list(model.contact.normal),
+                              points=[[p.frame, list(p.offset)]
+                                      for p in model.contact.points]),
+                 command_hold='zero-order hold of each command sample until the next',
+                 dop853_rtol=CONTACT_RTOL)
+    return model.joint_names, t, mj, commands, check, extra
+
+
 def stamp(ts, t_ns):
     return ts.types['builtin_interfaces/msg/Time'](sec=int(t_ns // 10**9),
                                                    nanosec=int(t_ns % 10**9))
 
 
-def write_bag(cfg, names, t, mj, signals, path, noise, rng):
+def sampled_commands(signals, t):
+    """Command messages (t, q_des, v_des, tau_ff) of smooth signals every JOINT/COMMAND rate."""
+    q_des, v_des, tau_ff = signals
+    cmd_every = int(round(JOINT_RATE / COMMAND_RATE))
+    return [(ti, np.asarray(q_des(ti), float), np.asarray(v_des(ti), float),
+             np.asarray(tau_ff(ti), float)) for i, ti in enumerate(t) if i % cmd_every == 0]
+
+
+def write_bag(cfg, names, t, mj, commands, path, noise, rng):
+    """Write joint states (and odometry) at the times ``t`` and the ``commands`` list.
+
+    ``commands``: (t, q_des, v_des, tau_ff) in time order; a command is written before the
+    joint state of the same stamp (it is what the controller sent at t).
+    """
     from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
 
     ts = get_typestore(Stores.ROS2_JAZZY)
     T = ts.types
     header = T['std_msgs/msg/Header']
-    q_des, v_des, tau_ff = signals
     nb, nvb = (7, 6) if cfg['floating'] else (0, 0)
     if path.exists():
         shutil.rmtree(path)
@@ -137,7 +203,7 @@ def write_bag(cfg, names, t, mj, signals, path, noise, rng):
         c_cmd = writer.add_connection('/dynamic_predictor/command', cmd_type, typestore=ts)
         c_odom = (writer.add_connection('/odom', odom_type, typestore=ts)
                   if cfg['floating'] else None)
-        cmd_every = int(round(JOINT_RATE / COMMAND_RATE))
+        pending = list(commands)
         for i, ti in enumerate(t):
             t_ns = START_NS + int(round(ti * 1e9))
             pos = mj.q[i, nb:].copy()
@@ -147,15 +213,17 @@ def write_bag(cfg, names, t, mj, signals, path, noise, rng):
                 pos += rng.normal(0.0, NOISE_STD['position'], pos.shape)
                 vel += rng.normal(0.0, NOISE_STD['velocity'], vel.shape)
                 eff += rng.normal(0.0, NOISE_STD['effort'], eff.shape)
-            if i % cmd_every == 0:  # command first: it is what the controller sent at t
+            # commands first: what the controller sent up to and at t
+            while pending and START_NS + int(round(pending[0][0] * 1e9)) <= t_ns:
+                tc, qd, vd, ff = pending.pop(0)
+                tc_ns = START_NS + int(round(tc * 1e9))
                 point = T['trajectory_msgs/msg/JointTrajectoryPoint'](
-                    positions=np.asarray(q_des(ti), float),
-                    velocities=np.asarray(v_des(ti), float),
-                    accelerations=np.zeros(0), effort=np.asarray(tau_ff(ti), float),
+                    positions=np.asarray(qd, float), velocities=np.asarray(vd, float),
+                    accelerations=np.zeros(0), effort=np.asarray(ff, float),
                     time_from_start=T['builtin_interfaces/msg/Duration'](sec=0, nanosec=0))
-                msg = T[cmd_type](header=header(stamp=stamp(ts, t_ns), frame_id=''),
+                msg = T[cmd_type](header=header(stamp=stamp(ts, tc_ns), frame_id=''),
                                   joint_names=list(names), points=[point])
-                writer.write(c_cmd, t_ns, ts.serialize_cdr(msg, cmd_type))
+                writer.write(c_cmd, tc_ns, ts.serialize_cdr(msg, cmd_type))
             msg = T[js_type](header=header(stamp=stamp(ts, t_ns), frame_id=''),
                              name=list(names), position=pos, velocity=vel, effort=eff)
             writer.write(c_js, t_ns, ts.serialize_cdr(msg, js_type))
@@ -213,23 +281,36 @@ def verify(path, cfg, names, t, mj):
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('names', nargs='*', help='bags to make (default: all)')
     parser.add_argument('--noise', action='store_true', help='add Gaussian measurement noise')
     parser.add_argument('--out', default=str(ROOT / 'bags'))
     args = parser.parse_args()
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(SEED)
-    for cfg in (UR5, SOLO12):
-        names, t, mj, signals, check = simulate(cfg)
+    known = [UR5['name'], SOLO12['name']] + [c['name'] for c in CONTACT_BAGS]
+    unknown = sorted(set(args.names) - set(known))
+    if unknown:
+        parser.error(f'unknown bags {unknown}; known: {known}')
+    for cfg in (UR5, SOLO12, *CONTACT_BAGS):
+        if args.names and cfg['name'] not in args.names:
+            continue
+        if 'case' in cfg:
+            names, t, mj, commands, check, extra = simulate_contact(cfg)
+            rates = dict(duration=extra.pop('duration'), command_rate=JOINT_RATE)
+        else:
+            names, t, mj, signals, check = simulate(cfg)
+            commands = sampled_commands(signals, t)
+            extra = dict(tau_ff_fraction=TAU_FF_FRACTION)
+            rates = dict(duration=DURATION, command_rate=COMMAND_RATE)
         path = out / cfg['name']
-        write_bag(cfg, names, t, mj, signals, path, args.noise, rng)
+        write_bag(cfg, names, t, mj, commands, path, args.noise, rng)
         counts, dev = verify(path, cfg, names, t, mj)
         size = sum(f.stat().st_size for f in path.iterdir())
         assert size <= 5 * 2**20, size
-        meta = dict(cfg, duration=DURATION, dt=DT, joint_rate=JOINT_RATE,
-                    command_rate=COMMAND_RATE, start_ns=START_NS, noise=args.noise,
-                    noise_std=NOISE_STD if args.noise else None, seed=SEED,
-                    tau_ff_fraction=TAU_FF_FRACTION, joint_names=list(names),
+        meta = dict(cfg, **rates, dt=DT, joint_rate=JOINT_RATE, start_ns=START_NS,
+                    noise=args.noise, noise_std=NOISE_STD if args.noise else None, seed=SEED,
+                    **extra, joint_names=list(names),
                     message_counts=counts, size_bytes=size, verification=check,
                     readback_max_abs_position_deviation=dev)
         (out / f'{cfg["name"]}.json').write_text(json.dumps(meta, indent=2) + '\n')
