@@ -80,7 +80,9 @@ def test_commands_are_the_scenario_samples_and_effort_is_what_was_applied(bag):
 def test_bag_states_match_the_committed_references(bag):
     """The bag (MuJoCo, plain dt = 1e-5) vs the committed Richardson reference at 100 Hz.
 
-    The difference is the plain run's error, which the stored estimate bounds (10x allowed).
+    The bag's run is the plain dt run inside the reference's Richardson extrapolation, so
+    per sample they differ by exactly the stored correction ``mj_err`` (max over q and v):
+    bounded by it, with 1e-13 for the quaternion re-normalization and round-off.
     """
     name, _, msgs = bag
     ref = np.load(DATA / f'contact_reference_{NAMES[name]}.npz')
@@ -94,10 +96,10 @@ def test_bag_states_match_the_committed_references(bag):
     twist = np.array([[o.twist.twist.linear.x, o.twist.twist.linear.y, o.twist.twist.linear.z,
                        o.twist.twist.angular.x, o.twist.twist.angular.y,
                        o.twist.twist.angular.z] for o in odom])
-    tol = 10 * np.max(ref['mj_err']) + 1e-13
-    assert np.max(np.abs(q - ref['mj_q'][:, 7:])) < tol
-    assert np.max(np.abs(base - ref['mj_q'][:, :7])) < tol
-    assert np.max(np.abs(twist - ref['mj_v'][:, :6])) < 10 * tol
+    bound = ref['mj_err'] + 1e-13
+    assert np.all(np.max(np.abs(q - ref['mj_q'][:, 7:]), axis=1) <= bound)
+    assert np.all(np.max(np.abs(base - ref['mj_q'][:, :7]), axis=1) <= bound)
+    assert np.all(np.max(np.abs(twist - ref['mj_v'][:, :6]), axis=1) <= bound)
 
 
 def test_replay_harness_reads_the_contact_bags():
@@ -118,4 +120,6 @@ def test_replay_harness_reads_the_contact_bags():
     assert meta['kp'] == model.kp[6:].tolist() and meta['kd'] == model.kd[6:].tolist()
     result = core.replay(BAGS / 'solo12_trot_pd', cfg.replace(method={'name': 'dop853'}))
     assert result.complete, result.error
-    assert result.counts['samples'] == 30
+    counts = result.counts
+    assert counts['samples'] == counts['commands'] == counts['odometry'] == 30
+    assert counts['invalid_commands'] == counts['unsynced_samples'] == 0
