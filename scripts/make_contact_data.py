@@ -14,7 +14,8 @@ go2_stand ~2).
 
 Usage: python scripts/make_contact_data.py [case ...] [--out test/data]
 Each file holds t, mj_q, mj_v, mj_err, mj_force (world contact forces, N, per point),
-mj_tau (actuator torque), dop_q, dop_v, radau_t, radau_q, radau_v and a JSON string 'meta'
+mj_tau (actuator torque), dop_q, dop_v, radau_t, radau_q, radau_v, the command in effect at
+each sample (cmd_q_des, cmd_v_des, cmd_tau_ff, cmd_kp, cmd_kd) and a JSON string 'meta'
 (case, parameters, command checksum, timings, agreement, versions).
 """
 
@@ -32,6 +33,7 @@ sys.path.insert(0, str(ROOT))
 
 from dynamic_predictor.reference.contact_cases import (contact_case_names,  # noqa: E402
                                                        get_contact_case)
+from dynamic_predictor.reference.contact_reference import held_index  # noqa: E402
 
 DT = 1e-5              # MuJoCo RK4 step (s); Richardson against 2 * DT
 SAMPLE_RATE = 100.0    # Hz, stored samples
@@ -108,7 +110,13 @@ def make(name, out_dir):
                       python=platform.python_version()),
     )
     path = pathlib.Path(out_dir) / f'contact_reference_{name}.npz'
+    # the command in effect at the stored samples (checked with a tolerance by the tests:
+    # the checksum above changes with the last bit of e.g. the gravity feed-forward)
+    k = [held_index(case.command, ti) for ti in t]
+    cmd = case.command
     np.savez_compressed(path, t=t, mj_q=mj.q, mj_v=mj.v, mj_err=mj.error_estimate,
+                        cmd_q_des=cmd.q_des[k], cmd_v_des=cmd.v_des[k],
+                        cmd_tau_ff=cmd.tau_ff[k], cmd_kp=cmd.kp[k], cmd_kd=cmd.kd[k],
                         mj_force=mj.extra['contact_force'], mj_tau=mj.tau_actuator,
                         dop_q=dop.q, dop_v=dop.v, radau_t=t_rad, radau_q=rad.q,
                         radau_v=rad.v, meta=json.dumps(meta))

@@ -46,13 +46,15 @@ import mujoco
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from dynamic_predictor.model.contact import contact_forces, contact_generalized_force
+from dynamic_predictor.model.contact import (contact_forces, contact_generalized_force,
+                                             contact_point_states)
 
 from .aba import SimResult, quat_derivative, quat_to_matrix
 from .mujoco_sim import MujocoRobot, _mujoco_warnings_to_python
 
-__all__ = ['MujocoContactRobot', 'command_segments', 'fixed_frame_placement',
-           'simulate_aba_contact', 'simulate_mujoco_contact']
+__all__ = ['AbaContactDynamics', 'MujocoContactRobot', 'command_segments',
+           'fixed_frame_placement', 'held_index', 'simulate_aba_contact',
+           'simulate_mujoco_contact']
 
 #: relative slack when checking that command times are multiples of the step
 _GRID_TOL = 1e-9
@@ -117,14 +119,23 @@ def _matrix_to_quat_wxyz(rot):
 
 
 # ---------------------------------------------------------------------------- commands
+def held_index(command, t: float) -> int:
+    """Return the index of the command in effect at ``t``: the last with ``times[k] <= t``.
+
+    Before the first sample the first one applies -- the zero-order-hold convention of
+    :class:`~dynamic_predictor.inputs.CommandSchedule`.
+    """
+    return max(int(np.searchsorted(command.times, t, side='right')) - 1, 0)
+
+
 def command_segments(command, t0: float, t1: float):
     """Return the hold intervals of a CommandSchedule over ``[t0, t1]``.
 
-    A list of ``(a, b, index)``: command ``index`` is in effect on ``[a, b)``. Before the
-    first sample the first command applies (the schedule's own convention).
+    A list of ``(a, b, index)``: command ``index`` is in effect on ``[a, b)``
+    (:func:`held_index`); the edges are ``t0``, the sample times inside and ``t1``.
     """
     edges = [t0, *command.breakpoints(t0, t1), t1]
-    return [(a, b, command._index(a)) for a, b in zip(edges[:-1], edges[1:]) if b > a]
+    return [(a, b, held_index(command, a)) for a, b in zip(edges[:-1], edges[1:]) if b > a]
 
 
 def _actuator_torque(command, k, qj, vj):
@@ -268,11 +279,10 @@ def _finish(model, dyn, command, t_eval, y, ok, message, wall, method, extra,
             norm = np.linalg.norm(q[i, 3:7])
             quat_err = max(quat_err, abs(norm - 1.0))
             q[i, 3:7] /= norm
-        dyn.k = command._index(t_eval[i])
+        dyn.k = held_index(command, t_eval[i])
         _, tau_act[i] = dyn.forces(q[i], v[i])
         a[i] = dyn.acceleration(q[i], v[i])
         if model.contact is not None:
-            from dynamic_predictor.model.contact import contact_point_states
             p, pdot = contact_point_states(model, q[i], v[i])
             force[i] = model.contact.forces(p, pdot)
     extra = dict(extra, contact_force=force)
@@ -411,12 +421,12 @@ def _run_mujoco(robot, command, q0, v0, steps, t0, dt):
                     t = t0 + k * dt  # exact step start, no accumulated round-off
                     d.time = t
                     # the command in effect on [t, t + dt): decided at the step's midpoint
-                    held[0] = command._index(t + 0.5 * dt)
+                    held[0] = held_index(command, t + 0.5 * dt)
                     mujoco.mj_step(m, d)
                     k += 1
                 t = t0 + k * dt
                 d.time = t
-                held[0] = command._index(t)  # the sample reports the command in effect at t
+                held[0] = held_index(command, t)  # the sample reports the command at t
                 mujoco.mj_forward(m, d)
                 if not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qacc))
                         and np.max(np.abs(d.qvel)) < _DIVERGED_SPEED):
