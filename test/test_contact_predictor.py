@@ -14,10 +14,12 @@ contact support in ``dynamic_predictor.model.kernel``). The tolerances are a-pri
 with their reasons; tighten them to ~10x the measured errors after the first run.
 
 Method: p = 3, q = 4, g = 3 (order 7, L-stable) at a fixed h = 0.25 ms (4 steps per 1 ms
-command sample, so steps never straddle a command). Why 0.25 ms: at touch-down (~0.2 m/s in
-solo12_stand) the softplus argument delta / eps sweeps 0.5 per step; the series of softplus
-converges within |x| < pi of its argument, so a step covers 1/6 of the radius and the
-order-7 truncation is ~(1/6)^8 ~ 6e-7 relative. The fast contact modes (shank on the ground
+command sample, so steps never straddle a command). Why 0.25 ms: at touch-down (feet at
+~0.37 m/s in solo12_stand) the softplus argument delta / eps sweeps ~0.9 per step; the series
+of softplus converges within |x| < pi of its argument, so a step covers ~0.3 of the radius
+and the order-7 truncation is ~0.3^8 ~ 7e-5 of the force change over that one step (~1e-2 N
+s of impulse), i.e. ~1e-8 m of position -- far below the tolerance. If touch-down limits the
+accuracy, halve STEP (8 steps per command). The fast contact modes (shank on the ground
 ~1e3 rad/s, regularised friction ~1e4 1/s, real and decaying) are damped by the L-stable
 step as in the references.
 
@@ -81,7 +83,7 @@ def test_contact_prediction_against_references(name):
     ref_gap = max_position_error(model, ref['dop_q'], ref['mj_q'])
     assert err_dop < TOL, f'vs DOP853: {err_dop:.2e} (tolerance {TOL:.0e})'
     assert err_mj < TOL + 2 * ref_gap, f'vs MuJoCo: {err_mj:.2e} (references {ref_gap:.1e})'
-    # velocities: the contact transients reach ~0.2 m/s; 1e-4 m/s is 0.05 % of that
+    # velocities: the contact transients reach ~0.4 m/s; 1e-4 m/s is 0.03 % of that
     assert np.max(np.abs(v - ref['dop_v'])) < 1e-4
 
 

@@ -188,18 +188,37 @@ def test_trot_setpoints():
 
 
 def test_mujoco_and_scipy_agree_over_touch_down():
-    """Both references over the first 40 ms of solo12_stand (the feet touch down at ~20 ms).
+    """Both references over the first 20 ms of solo12_stand (the feet touch down at ~7 ms).
 
-    MuJoCo RK4 at dt = 1e-5 without Richardson (error ~1e-12 m here) vs DOP853 at rtol = atol
-    = 1e-11 (error ~1e-11): the bound 1e-10 m / 1e-7 m/s leaves 10x for the velocity error of
-    the stiff contact transient (measured ~3e-9 m/s over touch-down).
+    MuJoCo RK4 at dt = 1e-5 without Richardson (error ~5e-13 m, ~3e-9 m/s over the
+    touch-down, see the convergence test) vs DOP853 at rtol = atol = 1e-11 (~1e-11): the
+    bounds 1e-10 m / 1e-7 m/s leave > 30x.
     """
     case = get_contact_case('solo12_stand')
     model = case.robot_model()
-    t = case.t_eval(1000.0, duration=0.04)
+    t = case.t_eval(1000.0, duration=0.02)
     mj = case.run_mujoco(t, dt=1e-5, model=model)
     dop = case.run_aba(t, model=model)
     assert mj.success and dop.success
     assert np.max(mj.extra['contact_force'][-1, :, 2]) > 1.0  # in contact at the end
     assert np.max(np.abs(mj.q - dop.q)) < 1e-10
     assert np.max(np.abs(mj.v - dop.v)) < 1e-7
+
+
+@pytest.mark.parametrize('name', ['solo12_stand', 'go2_stand'])
+def test_mujoco_rk4_converges_at_order_4_through_touch_down(name):
+    """The Richardson extrapolation of the references assumes RK4's asymptotic regime.
+
+    Over the first 20 ms (touch-down at ~5-7 ms, the contact force rising to 1.4x the weight
+    within ~1 ms) the differences of dt = 4e-5, 2e-5, 1e-5 runs shrink by 2^4 = 16 (measured
+    17.1 for both robots); 12..22 accepts order 4 and rejects order 3 (8) or 5 (32).
+    """
+    case = get_contact_case(name)
+    model = case.robot_model()
+    robot = case.mujoco_robot(model)
+    t = case.t_eval(1000.0, duration=0.02)
+    runs = [case.run_mujoco(t, dt=dt, model=model, robot=robot) for dt in (4e-5, 2e-5, 1e-5)]
+    assert np.max(runs[-1].extra['contact_force'][-1, :, 2]) > 1.0  # touched down
+    y = [np.concatenate([r.q, r.v], axis=1) for r in runs]
+    ratio = np.max(np.abs(y[0] - y[1])) / np.max(np.abs(y[1] - y[2]))
+    assert 12.0 < ratio < 22.0, ratio

@@ -15,7 +15,8 @@ Cases
     Solo-12 (``config/robots/solo12_ground.yaml``) released with the base level and the
     lowest foot point ``STAND_CLEARANCE`` above the ground, at rest; the PD holds the
     standing pose with a gravity-compensating feed-forward (static 4-foot load share). It
-    drops, touches down on all four feet and settles over 2 s. 1 kHz commands.
+    drops (the legs extending under the feed-forward), touches down on all four feet after
+    ~7 ms at ~0.37 m/s and settles over 2 s. 1 kHz commands.
 ``solo12_trot``
     The same robot, released ``TROT_CLEARANCE`` above the ground, stands until
     ``TROT_START``, then trots in place: diagonal pairs (FL, HR) and (FR, HL) alternately
@@ -49,8 +50,9 @@ __all__ = ['ContactCase', 'contact_case_names', 'get_contact_case', 'gravity_fee
 SOLO12_STAND = (0.0, 0.8, -1.6, 0.0, 0.8, -1.6, 0.0, -0.8, 1.6, 0.0, -0.8, 1.6)
 #: Go2 standing pose (hip, thigh, calf per leg FL FR RL RR), rad
 GO2_STAND = (0.0, 0.9, -1.8) * 4
-#: height of the lowest contact point above the ground at release, m (drop of 2 mm:
-#: touch-down at ~0.2 m/s)
+#: height of the lowest contact point above the ground at release, m. The legs also
+#: extend under the feed-forward (no ground reaction yet): solo12 touches down after ~7 ms
+#: with the feet at ~0.37 m/s (2 mm) / ~5 ms, 0.31 m/s (1 mm)
 STAND_CLEARANCE = 2.0e-3
 TROT_CLEARANCE = 1.0e-3
 SOLO12_COMMAND_RATE = 1000.0   # Hz (ODRI Solo-12 joint control loop)
