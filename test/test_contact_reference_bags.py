@@ -65,15 +65,19 @@ def test_commands_are_the_scenario_samples_and_effort_is_what_was_applied(bag):
     stamps = np.array([s for s, _ in msgs['/dynamic_predictor/command']])
     np.testing.assert_array_equal(stamps, START_NS + np.rint(cmd.times * 1e9).astype(np.int64))
     pts = [m.points[0] for _, m in msgs['/dynamic_predictor/command']]
-    np.testing.assert_array_equal([p.positions for p in pts], cmd.q_des)
-    np.testing.assert_array_equal([p.velocities for p in pts], cmd.v_des)
-    np.testing.assert_array_equal([p.effort for p in pts], cmd.tau_ff)
+    # the scenario regenerated here (to round-off: tau_ff comes from Pinocchio, q_des from sin)
+    np.testing.assert_allclose([p.positions for p in pts], cmd.q_des, rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose([p.velocities for p in pts], cmd.v_des, rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose([p.effort for p in pts], cmd.tau_ff, rtol=1e-12, atol=1e-14)
     js = [m for _, m in msgs['/joint_states']]
     q = np.array([m.position for m in js])
     v = np.array([m.velocity for m in js])
     eff = np.array([m.effort for m in js])
     k = np.minimum(np.arange(len(js)), len(cmd.times) - 1)  # command in effect at sample i
-    expected = cmd.tau_ff[k] + cmd.kp[k] * (cmd.q_des[k] - q) + cmd.kd[k] * (cmd.v_des[k] - v)
+    qd, vd, ff = (np.array(x)[k] for x in ([p.positions for p in pts],
+                                            [p.velocities for p in pts],
+                                            [p.effort for p in pts]))
+    expected = ff + cmd.kp[k] * (qd - q) + cmd.kd[k] * (vd - v)
     np.testing.assert_allclose(eff, expected, rtol=0, atol=1e-13)  # same formula, round-off
 
 

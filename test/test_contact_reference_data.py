@@ -18,6 +18,7 @@ import pytest
 
 from dynamic_predictor.reference.contact_cases import (TROT_CYCLES, contact_case_names,
                                                        get_contact_case)
+from dynamic_predictor.reference.contact_reference import held_index
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 DATA = ROOT / 'test' / 'data'
@@ -30,8 +31,8 @@ AGREE_Q = 1e-10   # m / rad
 AGREE_V = 1e-7    # m/s, rad/s
 AGREE_F = 1e-4    # N, contact forces (k = 2e4-1e5 N/m times AGREE_Q, plus c times AGREE_V)
 # live reproduction windows: (start s, length s) -- solo12_stand and go2_stand over the
-# touch-down (~20 ms), solo12_trot over the (FL, HR) touch-down / (FR, HL) lift-off at 0.5 s
-WINDOWS = {'solo12_stand': (0.01, 0.02), 'solo12_trot': (0.49, 0.02), 'go2_stand': (0.01, 0.02)}
+# touch-down (~5-7 ms), solo12_trot over the (FL, HR) touch-down / (FR, HL) lift-off at 0.5 s
+WINDOWS = {'solo12_stand': (0.0, 0.02), 'solo12_trot': (0.49, 0.02), 'go2_stand': (0.0, 0.02)}
 
 
 def _load(name):
@@ -41,16 +42,6 @@ def _load(name):
         out = {k: f[k] for k in f.files}
     out['meta'] = json.loads(str(out['meta']))
     return out
-
-
-def _make_data_module():
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location('make_contact_data',
-                                                  ROOT / 'scripts' / 'make_contact_data.py')
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
 
 
 def test_every_contact_case_has_data():
@@ -64,14 +55,19 @@ def test_data_match_the_case_and_references_agree(name):
     meta = ref['meta']
     case = get_contact_case(name)
     model = case.robot_model()
-    mk = _make_data_module()
-    assert meta['command_checksum'] == mk.command_checksum(case.command), \
-        'the scenario changed: rerun scripts/make_contact_data.py'
+    # the scenario is unchanged: same command at the samples (to round-off: the feed-forward
+    # comes from Pinocchio) and the same number of command samples
     np.testing.assert_array_equal(ref['t'], case.t_eval(meta['sample_rate']))
+    k = [held_index(case.command, ti) for ti in ref['t']]
+    for key in ('q_des', 'v_des', 'tau_ff', 'kp', 'kd'):
+        np.testing.assert_allclose(ref[f'cmd_{key}'], getattr(case.command, key)[k],
+                                   rtol=1e-12, atol=1e-14,
+                                   err_msg='scenario changed: rerun make_contact_data.py')
+    assert meta['command_samples'] == len(case.command.times)
     assert meta['contact']['params'] == vars(model.contact.params)
     assert meta['contact']['points'] == [[p.frame, list(p.offset)]
                                          for p in model.contact.points]
-    np.testing.assert_array_equal(ref['mj_q'][0], case.q0)
+    np.testing.assert_allclose(ref['mj_q'][0], case.q0, rtol=0, atol=1e-15)
     assert np.max(ref['mj_err']) < 1e-9  # the plain dt = 1e-5 run is already this accurate
     assert np.max(np.abs(ref['mj_q'] - ref['dop_q'])) < AGREE_Q
     assert np.max(np.abs(ref['mj_v'] - ref['dop_v'])) < AGREE_V
