@@ -88,11 +88,12 @@ def test_contact_prediction_against_references(name):
 
 
 def test_stand_settles_to_the_laws_equilibrium():
-    """After 2 s the robot is at rest on its feet: base height and attitude are set by the
-    static balance of the law alone (not by the transient), so they must match tightly."""
+    """After 2 s the robot is nearly at rest on its feet (only a frictional creep of ~1e-3
+    rad/s is left): base height and attitude are set by the static balance of the law, not
+    by the transient, so a prediction restarted from the reference state must match tightly."""
     case = get_contact_case('solo12_stand')
     ref = _reference('solo12_stand')
-    assert np.max(np.abs(ref['mj_v'][-1])) < 1e-3  # the reference has settled
+    assert np.max(np.abs(ref['mj_v'][-1])) < 2e-3  # the reference has (nearly) settled
     model = case.robot_model()
     t0 = float(ref['t'][-11])  # restart 0.1 s before the end from the reference state
     traj = _predictor(model).predict(ref['mj_q'][-11], ref['mj_v'][-11], 0.1, t0=t0,

@@ -111,8 +111,14 @@ def test_data_reproduced_over_a_short_window(name):
     assert np.max(np.abs(mj.v - dop.v)) < AGREE_V
 
 
-@pytest.mark.parametrize('name', ['solo12_stand', 'go2_stand'])
-def test_stand_touches_down_and_settles(name):
+# speeds (m/s, rad/s) left at the end of the standing cases: solo12 after 2 s only creeps
+# (regularised friction cannot hold a tangential load: the feet slide at ~v_eps f_t / (mu f_n);
+# ~1e-3 rad/s measured), go2 after 1 s still sways slowly under its light PD damping (~1e-2)
+END_SPEED = {'solo12_stand': 2e-3, 'go2_stand': 2e-2}
+
+
+@pytest.mark.parametrize('name', sorted(END_SPEED))
+def test_stand_touches_down_and_comes_to_rest(name):
     ref = _load(name)
     f = ref['mj_force']
     weight = ref['meta']['motion']['weight']
@@ -121,7 +127,7 @@ def test_stand_touches_down_and_settles(name):
     assert np.all(f[-1, :, 2] > 0.2 * weight / 4)  # standing on all four feet
     # at rest: the feet carry the weight (1 %: the remaining settling motion)
     assert np.sum(f[-1, :, 2]) == pytest.approx(weight, rel=1e-2)
-    assert np.max(np.abs(ref['mj_v'][-1])) < 1e-2
+    assert np.max(np.abs(ref['mj_v'][-1])) < END_SPEED[name]
     # the PD never needs more than the actuators' limits (the predictor does not saturate)
     assert ref['meta']['motion']['max_abs_actuator_torque'] < (
         2.7 if name.startswith('solo12') else 23.7)

@@ -16,7 +16,9 @@ Cases
     lowest foot point ``STAND_CLEARANCE`` above the ground, at rest; the PD holds the
     standing pose with a gravity-compensating feed-forward (static 4-foot load share). It
     drops (the legs extending under the feed-forward), touches down on all four feet after
-    ~7 ms at ~0.37 m/s and settles over 2 s. 1 kHz commands.
+    ~7 ms at ~0.37 m/s and comes to rest within ~0.3 s; after that only a slow creep of
+    the feet is left (regularised friction cannot hold a tangential load statically; ~1e-3
+    rad/s at 2 s). 2 s, 1 kHz commands.
 ``solo12_trot``
     The same robot, released ``TROT_CLEARANCE`` above the ground, stands until
     ``TROT_START``, then trots in place: diagonal pairs (FL, HR) and (FR, HL) alternately
@@ -27,8 +29,9 @@ Cases
     time. 1 kHz commands.
 ``go2_stand``
     Unitree Go2 (``config/robots/go2_ground.yaml``) released ``STAND_CLEARANCE`` above the
-    ground and standing for 1 s under PD with gravity feed-forward. 500 Hz commands (the
-    rate of Go2's low-level command interface).
+    ground and standing for 1 s under PD with gravity feed-forward (touch-down ~5 ms; still
+    swaying slowly, ~1e-2 m/s, at 1 s). 500 Hz commands (the rate of Go2's low-level
+    command interface).
 
 Nothing here integrates; the gravity feed-forward uses plain Pinocchio
 (``computeGeneralizedGravity`` and the contact-point Jacobians).
