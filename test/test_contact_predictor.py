@@ -8,57 +8,41 @@ rtol = atol = 1e-11 on ``pin.aba`` + ``contact_generalized_force``; they agree t
 :class:`~dynamic_predictor.inputs.CommandSchedule` -- the very samples the references'
 plant applied -- and the robot config ``solo12_ground`` with its ``contact`` section.
 
-NOT RUN before the kernel branch (contact-kernel, issue 8) is merged: until the compiled
-kernel implements the contact terms the whole module is skipped (the gate below looks for
-contact support in ``dynamic_predictor.model.kernel``). The tolerances are a-priori bounds
-with their reasons; tighten them to ~10x the measured errors after the first run.
+Methods. solo12_stand: p = 3, q = 4, g = 3 (order 7, L-stable) at a fixed h = 0.25 ms (4 steps
+per 1 ms command sample, so steps never straddle a command). solo12_trot: the same method with
+adaptive steps (rtol 1e-9): its touch-downs at ~0.87 m/s sweep the softplus argument
+delta / eps by ~2.2 per 0.25 ms step, close to the series' radius of convergence (|x| < pi
+around the step start's argument), and fixed steps of 0.25 ms and 0.125 ms fail in Newton there
+(measured; reported as a failed prediction, never as a state). At 1 ms fixed steps the stand
+case fails at its touch-down too.
 
-Method: p = 3, q = 4, g = 3 (order 7, L-stable) at a fixed h = 0.25 ms (4 steps per 1 ms
-command sample, so steps never straddle a command). Why 0.25 ms: at touch-down (feet at
-~0.37 m/s in solo12_stand) the softplus argument delta / eps sweeps ~0.9 per step; the series
-of softplus converges within |x| < pi of its argument, so a step covers ~0.3 of the radius
-and the order-7 truncation is ~0.3^8 ~ 7e-5 of the force change over that one step (~1e-2 N
-s of impulse), i.e. ~1e-8 m of position -- far below the tolerance. If touch-down limits the
-accuracy, halve STEP (8 steps per command). The fast contact modes (shank on the ground
-~1e3 rad/s, regularised friction ~1e4 1/s, real and decaying) are damped by the L-stable
-step as in the references.
-
-Tolerance 1e-6 (m / rad, max-norm of ``pin.difference`` at the 100 Hz reference samples):
-in stance the penetration is the law's static answer m g / (n k) = 0.31 mm (4 feet) / 0.61 mm
-(2 feet); a contact force wrong by a fraction r shifts it by r x 0.31 mm, so 1e-6 fails any
-contact term off by more than ~0.3 %, while leaving ~10x room above the expected
-truncation error.
+Tolerances, from measured errors (max-norm of ``pin.difference`` at the 100 Hz reference
+samples, 2026-12-16): stand 2.2e-8 m/rad and 5.1e-6 (velocity; the touch-down transient is
+truncated at order 7 with h = 0.25 ms), bound 10x; trot 7.4e-12 and 4.4e-10, bound ~13x. For
+scale: in stance the penetration is the law's static answer m g / (n k) = 0.31 mm (4 feet), so
+a contact force wrong by 0.01 % already shifts it by 3e-8 m -- any wrong contact term fails.
 """
 
-import inspect
 import pathlib
 
 import numpy as np
 import pytest
 
-import dynamic_predictor.model.kernel as kernel_module
 from dynamic_predictor.reference.contact_cases import get_contact_case
 from predictor_cases import max_position_error
 
 DATA = pathlib.Path(__file__).parent / 'data'
 
 
-def _kernel_has_contact():
-    return 'contact' in inspect.getsource(kernel_module)
+STEP = 2.5e-4   # s, fixed step of the stand case (module docstring)
+# (fixed step or None, position tolerance m/rad, velocity tolerance) per case, measured x 10
+CASES = {'solo12_stand': (STEP, 2e-7, 5e-5), 'solo12_trot': (None, 1e-10, 5e-9)}
 
 
-pytestmark = pytest.mark.skipif(
-    not _kernel_has_contact(),
-    reason='the compiled Taylor kernel has no contact terms yet (branch contact-kernel, '
-           'issue 8); runs once it is merged')
-
-STEP = 2.5e-4   # s, see the module docstring
-TOL = 1e-6      # m / rad, see the module docstring
-
-
-def _predictor(model):
+def _predictor(model, step=STEP):
     from dynamic_predictor.predictor import Predictor, PredictorConfig
-    return Predictor(model, PredictorConfig(p=3, q=4, integrals=3, step=STEP))
+    return Predictor(model, PredictorConfig(p=3, q=4, integrals=3, step=step, rtol=1e-9,
+                                            atol=1e-11))
 
 
 def _reference(name):
@@ -75,16 +59,20 @@ def test_contact_prediction_against_references(name):
     ref = _reference(name)
     model = case.robot_model()
     assert model.contact is not None
-    traj = _predictor(model).predict(case.q0, case.v0, case.duration, command=case.command)
+    step, tol_q, tol_v = CASES[name]
+    traj = _predictor(model, step).predict(case.q0, case.v0, case.duration,
+                                           command=case.command)
     assert traj.success, traj.message
     q, v = traj.at(ref['t'])
     err_dop = max_position_error(model, ref['dop_q'], q)
     err_mj = max_position_error(model, ref['mj_q'], q)
     ref_gap = max_position_error(model, ref['dop_q'], ref['mj_q'])
-    assert err_dop < TOL, f'vs DOP853: {err_dop:.2e} (tolerance {TOL:.0e})'
-    assert err_mj < TOL + 2 * ref_gap, f'vs MuJoCo: {err_mj:.2e} (references {ref_gap:.1e})'
-    # velocities: the contact transients reach ~0.4 m/s; 1e-4 m/s is 0.03 % of that
-    assert np.max(np.abs(v - ref['dop_v'])) < 1e-4
+    err_v = np.max(np.abs(v - ref['dop_v']))
+    print(f'{name}: vs DOP853 {err_dop:.2e}, vs MuJoCo {err_mj:.2e} (references '
+          f'{ref_gap:.1e}), velocity {err_v:.2e}')
+    assert err_dop < tol_q, f'vs DOP853: {err_dop:.2e} (tolerance {tol_q:.0e})'
+    assert err_mj < tol_q + 2 * ref_gap, f'vs MuJoCo: {err_mj:.2e} (references {ref_gap:.1e})'
+    assert err_v < tol_v
 
 
 def test_stand_settles_to_the_laws_equilibrium():
@@ -100,6 +88,7 @@ def test_stand_settles_to_the_laws_equilibrium():
                                      command=case.command)
     assert traj.success, traj.message
     _, q, _ = traj.final_state()
-    # 1e-8 m: 3e-5 of the static penetration; the restart removes the touch-down error
-    assert abs(q[2] - ref['mj_q'][-1, 2]) < 1e-8
-    assert max_position_error(model, ref['mj_q'][-1:], q[None]) < 1e-7
+    # measured 4e-16 m (height) and 7e-15 (all coordinates): settled, no touch-down in the
+    # window, so only rounding and the references' ~1e-13 gap remain; bound 1e-11 (>= 100x)
+    assert abs(q[2] - ref['mj_q'][-1, 2]) < 1e-11
+    assert max_position_error(model, ref['mj_q'][-1:], q[None]) < 1e-11
