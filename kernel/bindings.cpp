@@ -17,6 +17,9 @@
 #include <string>
 #include <vector>
 
+#include "bound_kernel.hpp"
+#include "residual_terms.hpp"
+#include "stepper_bindings.hpp"
 #include "taylor_rnea.hpp"
 
 namespace py = pybind11;
@@ -88,14 +91,8 @@ struct Inputs {
   int nv, nx, nvc, L;
 };
 
-// The bound kernel: the core plus Pinocchio's nq (to check q0).
-struct Kernel {
-  std::unique_ptr<TaylorRnea> core;
-  int nq;
-  std::vector<double> theta0;
-  // the GIL is released while computing: serialise calls that share the work arrays
-  std::unique_ptr<std::mutex> lock = std::make_unique<std::mutex>();
-};
+// The bound kernel: the core plus Pinocchio's nq (to check q0); see bound_kernel.hpp.
+using Kernel = dp_kernel::BoundKernel;
 
 Inputs check_inputs(const Kernel& kk, const Arr& q0, const Arr& X, const Arr& V, int K,
                     const Arr& stiff, const Arr& damp, const Arr& B) {
@@ -113,23 +110,8 @@ Inputs check_inputs(const Kernel& kk, const Arr& q0, const Arr& X, const Arr& V,
 
 void add_linear_terms(const Inputs& in, const double* th0, const Arr& X, const Arr& V,
                       const Arr& stiff, const Arr& damp, const Arr& B, double* E) {
-  const double* x = X.data();
-  const double* v = V.data();
-  const double* ks = stiff.data();
-  const double* ds = damp.data();
-  const double* b = B.data();
-  const int nb = static_cast<int>(B.shape(0));
-  for (int k = 0; k < in.L; ++k) {
-    double* e = E + k * in.nv;
-    for (int i = 0; i < in.nv; ++i) {
-      double q = (k < in.nx) ? x[k * in.nv + i] : 0.0;
-      if (k == 0) q += th0[i];
-      double val = ks[i] * q;
-      if (k < in.nvc) val += ds[i] * v[k * in.nv + i];
-      if (k < nb) val -= b[k * in.nv + i];
-      e[i] += val;
-    }
-  }
+  dp_kernel::add_linear_terms(in.L, in.nv, in.nx, in.nvc, static_cast<int>(B.shape(0)), th0,
+                              X.data(), V.data(), stiff.data(), damp.data(), B.data(), E);
 }
 
 // Free-flyer chart terms of the frozen (t = 0) blocks; see _freeflyer_chart_correction in
@@ -294,12 +276,7 @@ PYBIND11_MODULE(_kernel, m) {
                                              dv, Ma.mutable_data());
               add_linear_terms(in, th, X, V, stiff, damp, B, e);
             }
-            const double* ks = stiff.data();
-            const double* ds = damp.data();
-            for (int i = 0; i < in.nv; ++i) {
-              dq[i * in.nv + i] += ks[i];
-              dv[i * in.nv + i] += ds[i];
-            }
+            dp_kernel::add_linear_partials(in.nv, stiff.data(), damp.data(), dq, dv);
             return py::make_tuple(E, Dq, Dv, Ma);
           },
           py::arg("q0"), py::arg("X"), py::arg("V"), py::arg("order"), py::arg("stiffness"),
@@ -327,4 +304,6 @@ PYBIND11_MODULE(_kernel, m) {
       py::arg("dq"), py::arg("dv"), py::arg("da"), py::arg("tau_base"), py::arg("xd"),
       py::arg("xdd"),
       "Add the free-flyer chart terms to Pinocchio's RNEA derivatives at x = 0.");
+
+  dp_kernel::register_stepper(m);
 }
