@@ -1,0 +1,199 @@
+// SPDX-License-Identifier: Apache-2.0
+//
+// pybind11 bindings of the compiled fixed-step HOP stepper: class _kernel.HopStepper.
+// Python side: dynamic_predictor/compiled_stepper.py (which takes every constant from the
+// Python HOPMethod and core/newton.py, core/hop.py).
+#include "stepper_bindings.hpp"
+
+#include <pybind11/numpy.h>
+#include <pybind11/stl.h>
+
+#include <memory>
+#include <mutex>
+#include <optional>
+#include <stdexcept>
+#include <string>
+#include <vector>
+
+#include "bound_kernel.hpp"
+#include "hop_stepper.hpp"
+
+namespace py = pybind11;
+
+namespace dp_kernel {
+
+namespace {
+
+using Arr = py::array_t<double, py::array::c_style | py::array::forcecast>;
+
+void check_shape(const Arr& a, std::vector<py::ssize_t> shape, const char* name) {
+  if (a.ndim() != static_cast<py::ssize_t>(shape.size()))
+    throw std::invalid_argument(std::string(name) + ": wrong number of dimensions");
+  for (std::size_t i = 0; i < shape.size(); ++i)
+    if (shape[i] >= 0 && a.shape(i) != shape[i])
+      throw std::invalid_argument(std::string(name) + ": wrong shape");
+}
+
+std::vector<double> to_vec(const Arr& a) { return {a.data(), a.data() + a.size()}; }
+
+// The bound stepper: the core plus the lock serialising runs (the GIL is released in run).
+struct BoundStepper {
+  std::unique_ptr<HopStepper> core;
+  std::unique_ptr<std::mutex> lock = std::make_unique<std::mutex>();
+};
+
+const char* status_name(int s) {
+  switch (s) {
+    case HopRunResult::kFinished: return "finished";
+    case HopRunResult::kRecentre: return "recentre";
+    case HopRunResult::kFailed: return "failed";
+    default: return "step_limit";
+  }
+}
+
+py::dict counters_dict(const HopCounters& c) {
+  py::dict d;
+  d["residual_evaluations"] = c.nfev;
+  d["jacobian_evaluations"] = c.njev;
+  d["lu_decompositions"] = c.nlu;
+  d["newton_iterations"] = c.nnewton;
+  d["failed_solves"] = c.nfailed;
+  return d;
+}
+
+}  // namespace
+
+void register_stepper(py::module_& m) {
+  py::class_<BoundStepper>(m, "HopStepper",
+                           "Compiled fixed-step HOP stepper (kernel/hop_stepper.hpp).")
+      .def(py::init([](int nv, int p, int q, int g, Arr L, Arr M, Arr Cy, Arr Csel, Arr Ca,
+                       Arr binom, int max_iter, double max_rate, double first_update_factor,
+                       int full_iter_factor, double recompute_rate, Arr lu_keep,
+                       double last_step_tol, double t_bound_tol) {
+             check_shape(L, {q, -1}, "L");
+             const py::ssize_t K = L.shape(1);
+             check_shape(M, {q, q + 1}, "M");
+             check_shape(Cy, {K, q, q}, "C_y_pair");
+             check_shape(Csel, {K, q, q}, "C_sel");
+             check_shape(Ca, {K, q, q}, "C_a");
+             check_shape(binom, {p - g + q + 1, p - g + q + 1}, "binom");
+             check_shape(lu_keep, {-1}, "lu_keep");
+             HopMethodData md;
+             md.p = p;
+             md.q = q;
+             md.g = g;
+             md.K = static_cast<int>(K);
+             md.L = to_vec(L);
+             md.M = to_vec(M);
+             md.Cy = to_vec(Cy);
+             md.Csel = to_vec(Csel);
+             md.Ca = to_vec(Ca);
+             md.binom = to_vec(binom);
+             HopConstants c;
+             c.max_iter = max_iter;
+             c.max_rate = max_rate;
+             c.first_update_factor = first_update_factor;
+             c.full_iter_factor = full_iter_factor;
+             c.recompute_rate = recompute_rate;
+             c.lu_keep = to_vec(lu_keep);
+             c.last_step_tol = last_step_tol;
+             c.t_bound_tol = t_bound_tol;
+             BoundStepper s;
+             s.core = std::make_unique<HopStepper>(nv, std::move(md), std::move(c));
+             return s;
+           }),
+           py::arg("nv"), py::arg("p"), py::arg("q"), py::arg("g"), py::arg("L"), py::arg("M"),
+           py::arg("C_y_pair"), py::arg("C_sel"), py::arg("C_a"), py::arg("binom"),
+           py::arg("max_iter"), py::arg("max_rate"), py::arg("first_update_factor"),
+           py::arg("full_iter_factor"), py::arg("recompute_rate"), py::arg("lu_keep"),
+           py::arg("last_step_tol"), py::arg("t_bound_tol"))
+      .def_property_readonly("nv", [](const BoundStepper& s) { return s.core->nv(); })
+      .def_property_readonly(
+          "counters", [](const BoundStepper& s) { return counters_dict(s.core->totals()); },
+          "Work since construction (residual/Jacobian evaluations, LUs, Newton iterations, "
+          "failed solves).")
+      .def_property_readonly("lu_cache_size",
+                             [](const BoundStepper& s) { return s.core->lu_cache_size(); })
+      .def("clear_lu_cache",
+           [](BoundStepper& s) {
+             std::lock_guard<std::mutex> guard(*s.lock);
+             s.core->clear_lu_cache();
+           })
+      .def(
+          "run",
+          [](BoundStepper& s, BoundKernel& k, Arr q_centre, Arr stiff, Arr damp, Arr B,
+             double t, double t_bound, double h_fixed, double h_first, Arr Yf, Arr Vf,
+             Arr guess, Arr y, double rtol, Arr atol, double newton_tol, bool full_newton,
+             std::optional<double> max_chart_angle, int max_steps) {
+            const int nv = s.core->nv();
+            if (k.core->nv() != nv) throw std::invalid_argument("kernel nv mismatch");
+            check_shape(q_centre, {k.nq}, "q_centre");
+            check_shape(stiff, {nv}, "stiffness");
+            check_shape(damp, {nv}, "damping");
+            check_shape(B, {-1, nv}, "B");
+            check_shape(Yf, {s.core->n_start_rows(), nv}, "Yf");
+            check_shape(Vf, {s.core->n_start_rows(), nv}, "Vf");
+            check_shape(guess, {s.core->n_unknowns()}, "guess");
+            check_shape(y, {2 * nv}, "y");
+            check_shape(atol, {2 * nv}, "atol");
+            if (!(h_fixed > 0.0 && h_first > 0.0 && t_bound > t))
+              throw std::invalid_argument("need h > 0 and t_bound > t");
+            HopRunInput in;
+            in.q_centre = q_centre.data();
+            in.stiffness = stiff.data();
+            in.damping = damp.data();
+            in.B = B.data();
+            in.nb = static_cast<int>(B.shape(0));
+            in.t = t;
+            in.t_bound = t_bound;
+            in.h_fixed = h_fixed;
+            in.h_first = h_first;
+            in.Yf = Yf.data();
+            in.Vf = Vf.data();
+            in.guess = guess.data();
+            in.y = y.data();
+            in.rtol = rtol;
+            in.atol = atol.data();
+            in.newton_tol = newton_tol;
+            in.full_newton = full_newton;
+            in.check_chart = max_chart_angle.has_value();
+            in.max_chart_angle = max_chart_angle.value_or(0.0);
+            in.max_steps = max_steps;
+            HopRunResult r;
+            {
+              py::gil_scoped_release rel;
+              std::lock_guard<std::mutex> g1(*s.lock);
+              std::lock_guard<std::mutex> g2(*k.lock);
+              r = s.core->run(*k.core, in);
+            }
+            const py::ssize_t ns = r.n_steps;
+            Arr coeffs({ns, static_cast<py::ssize_t>(s.core->n_coeff_rows()),
+                        static_cast<py::ssize_t>(2 * nv)});
+            std::copy(r.coeffs.begin(), r.coeffs.end(), coeffs.mutable_data());
+            Arr t0(std::vector<py::ssize_t>{ns}), hs(std::vector<py::ssize_t>{ns});
+            std::copy(r.t0.begin(), r.t0.end(), t0.mutable_data());
+            std::copy(r.h.begin(), r.h.end(), hs.mutable_data());
+            Arr yo(std::vector<py::ssize_t>{2 * nv});
+            std::copy(r.y.begin(), r.y.end(), yo.mutable_data());
+            py::dict out = counters_dict(r.work);
+            out["status"] = status_name(r.status);
+            out["message"] = r.message;
+            out["steps"] = r.n_steps;
+            out["t"] = r.t;
+            out["t0"] = t0;
+            out["h"] = hs;
+            out["coeffs"] = coeffs;
+            out["y"] = yo;
+            return out;
+          },
+          py::arg("kernel"), py::arg("q_centre"), py::arg("stiffness"), py::arg("damping"),
+          py::arg("B"), py::arg("t"), py::arg("t_bound"), py::arg("h_fixed"),
+          py::arg("h_first"), py::arg("Yf"), py::arg("Vf"), py::arg("guess"), py::arg("y"),
+          py::arg("rtol"), py::arg("atol"), py::arg("newton_tol"), py::arg("full_newton"),
+          py::arg("max_chart_angle"), py::arg("max_steps"),
+          "Run fixed steps of one input segment; returns a dict (status 'finished', "
+          "'recentre', 'failed' or 'step_limit', message, steps, t, t0, h, coeffs (steps, "
+          "D+1, 2 nv) = [Y | V], y, and the work counters of this run).");
+}
+
+}  // namespace dp_kernel
