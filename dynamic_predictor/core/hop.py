@@ -65,6 +65,11 @@ ADAPTIVE_REUSE_LU = False  # adaptive default: fresh Jacobian per solve (measure
 #   Newton iterations, 30 % more LUs, slightly less CPU with jets than reusing across solves)
 INITIAL_INVERSE_MAXITER = 20  # Newton iterations for E(t0, y0, v0, a0) = 0
 STAGNATION_RATE = 0.5  # start procedure: an update not halving the last one is round-off
+FULL_NEWTON_ITER_FACTOR = 2  # last attempt of a solve: exact Newton with this x NEWTON_MAXITER
+LU_CACHE_KEEP_FACTORS = (1.0, 0.5, 2.0)  # factorisations kept for steps of these multiples of h
+FIXED_LAST_STEP_TOL = 1e-9  # fixed steps: a remainder within this x h of h is the last step
+T_BOUND_TOL = 1e-12  # finished when within this x max(1, |t_bound|) of t_bound
+FINISHED_MESSAGE = 'The solver successfully reached the end of the integration interval.'
 
 
 @functools.lru_cache(maxsize=64)
@@ -471,7 +476,7 @@ class HOPSolver:
             self.nfailed += 1
         if res is None or not res.converged:
             res = newton_solve(residual, guess, scale, self.newton_tol, full=True,
-                               max_iter=2 * NEWTON_MAXITER,
+                               max_iter=FULL_NEWTON_ITER_FACTOR * NEWTON_MAXITER,
                                rel_scale=float(np.min(self.rtol)))
             self.nnewton += res.n_iter
             self.nlu += res.n_lu
@@ -483,7 +488,8 @@ class HOPSolver:
             if res.n_iter > 2 and np.isfinite(rate) and rate > RECOMPUTE_RATE:
                 self._lu_cache.pop(key, None)
             else:
-                for k in [k for k in self._lu_cache if k not in (h, h / 2, 2 * h)]:
+                keep = tuple(f * h for f in LU_CACHE_KEEP_FACTORS)
+                for k in [k for k in self._lu_cache if k not in keep]:
                     del self._lu_cache[k]     # in place: the dict may be shared
                 self._lu_cache[key] = res.lu
         Y, V, _ = self._build(h, Yf, Vf, res.x)
@@ -581,9 +587,9 @@ class HOPSolver:
             self.status = 'failed'
             self.message = msg
             return msg
-        if self.t_bound - self.t <= 1e-12 * max(1.0, abs(self.t_bound)):
+        if self.t_bound - self.t <= T_BOUND_TOL * max(1.0, abs(self.t_bound)):
             self.status = 'finished'
-            self.message = 'The solver successfully reached the end of the integration interval.'
+            self.message = FINISHED_MESSAGE
         return None
 
     def _accept(self, h, Y, V, y_end):
@@ -593,11 +599,48 @@ class HOPSolver:
         self.t = self.t + h
         self.y = y_end
 
-    def _step_fixed(self):
+    def next_fixed_step(self):
+        """Return ``(h, start, guess)`` of the next fixed step: size, start data and guess.
+
+        ``start = (Yf, Vf)`` are the fixed scaled coefficients ``0..p-g`` (the rescaled start
+        procedure's after a (re)start, else Eq. 18 from the last step), ``guess`` the free
+        parameters' initial values. What :meth:`step` solves in fixed-step mode; a compiled
+        stepper continuing this solver starts from it (see :meth:`adopt_fixed_steps`).
+        """
         h = self.fixed_step
-        if self.t_bound - self.t - h <= 1e-9 * h:
+        if self.t_bound - self.t - h <= FIXED_LAST_STEP_TOL * h:
             h = self.t_bound - self.t  # last step lands exactly on t_bound
         start, guess = self._start_and_guess(h)
+        return h, start, guess
+
+    def adopt_fixed_steps(self, t, y, h_last, coeffs_last, n_steps, work, message=None):
+        """Take over ``n_steps`` fixed steps that a compiled stepper took from this solver.
+
+        ``t``, ``y``: time and state reached; ``h_last``, ``coeffs_last`` ((D+1, 2n) scaled
+        ``[Y | V]``): the last step's polynomial (start of the next step, Eq. 18); ``work``:
+        dict of the counters ``residual_evaluations``, ``jacobian_evaluations``,
+        ``lu_decompositions``, ``newton_iterations``, ``failed_solves``. ``message`` (not
+        ``None``) marks the solver failed with it. Dense output of the adopted steps is the
+        caller's (they are not appended to :attr:`segments`).
+        """
+        if n_steps:
+            n = self.n
+            self.t, self.y = float(t), np.asarray(y, dtype=float).copy()
+            self._last_poly = (h_last, coeffs_last[:, :n], coeffs_last[:, n:])
+        self.nsteps += n_steps
+        self.nfev += work['residual_evaluations']
+        self.njev += work['jacobian_evaluations']
+        self.nlu += work['lu_decompositions']
+        self.nnewton += work['newton_iterations']
+        self.nfailed += work['failed_solves']
+        if message is not None:
+            self.status, self.message = 'failed', message
+        elif self.t_bound - self.t <= T_BOUND_TOL * max(1.0, abs(self.t_bound)):
+            self.status = 'finished'
+            self.message = FINISHED_MESSAGE
+
+    def _step_fixed(self):
+        h, start, guess = self.next_fixed_step()
         try:
             Y, V, y_end = self._solve(self.t, h, start, guess, self.y)
         except StepFailure as exc:

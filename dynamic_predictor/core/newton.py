@@ -23,11 +23,13 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import lu_factor, lu_solve
 
-__all__ = ['NEWTON_MAXITER', 'NewtonResult', 'newton_solve', 'rms_norm', 'EPS']
+__all__ = ['NEWTON_MAXITER', 'NEWTON_MAX_RATE', 'NEWTON_FIRST_UPDATE_FACTOR', 'NewtonResult',
+           'newton_solve', 'rms_norm', 'EPS']
 
 EPS = np.finfo(float).eps
 NEWTON_MAXITER = 7  # maximum number of Newton iterations per solve
 NEWTON_MAX_RATE = 0.9  # a contraction rate above this is treated as divergence
+NEWTON_FIRST_UPDATE_FACTOR = 1e-3  # converged at once when the first update is below this x tol
 
 
 def rms_norm(x):
@@ -122,7 +124,7 @@ def newton_solve(residual, x0, scale, tol, lu=None, full=False, max_iter=NEWTON_
         if rate is not None and rate < 1 and rate / (1 - rate) * dx_norm < tol:
             converged = True
             break
-        if rate is None and dx_norm < tol * 1e-3:
+        if rate is None and dx_norm < tol * NEWTON_FIRST_UPDATE_FACTOR:
             # first correction already negligible (e.g. linear problem with exact LU)
             converged = True
             break
