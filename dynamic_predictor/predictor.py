@@ -33,6 +33,7 @@ import time
 
 import numpy as np
 
+from dynamic_predictor.compiled_stepper import CompiledStepper, ineligibility
 from dynamic_predictor.core import HOPSolver, Jet
 from dynamic_predictor.core.models import ResidualModel
 from dynamic_predictor.inputs import CommandSchedule, FunctionCommand, TorqueSchedule
@@ -42,6 +43,7 @@ __all__ = ['Predictor', 'PredictorConfig', 'Trajectory', 'PredictionError']
 MAX_CHART_ANGLE = 1.0      # rad: re-centre the floating-base chart beyond this base rotation
 BREAKPOINT_MERGE = 1e-12   # s: breakpoints closer than this to a segment end are merged
 MAX_SEGMENTS = 1_000_000   # guard against a schedule with absurdly many samples
+ENGINES = ('auto', 'compiled', 'python')  # PredictorConfig.engine
 
 
 class PredictionError(RuntimeError):
@@ -74,6 +76,14 @@ class PredictorConfig:
         a single ``computeRNEADerivatives`` at the step start (cheaper, converges linearly).
     newton : {'simplified', 'full'}
         Reuse factorisations across steps, or re-factor at every iteration.
+    engine : {'auto', 'compiled', 'python'}
+        Who runs the fixed steps: the compiled stepper
+        (:mod:`dynamic_predictor.compiled_stepper`, the same algorithm in C++: tens of
+        microseconds per step instead of a millisecond), the Python
+        :class:`~dynamic_predictor.core.HOPSolver`, or (``'auto'``) the compiled one whenever
+        it can run the prediction: fixed steps, exact Jacobian, pairing, inputs piecewise
+        constant (no callable torque or :class:`~dynamic_predictor.inputs.FunctionCommand`), no
+        contact model. ``'compiled'`` raises ``ValueError`` when it cannot.
     """
 
     p: int = 2
@@ -85,6 +95,7 @@ class PredictorConfig:
     pairing: bool = True
     jacobian: str = 'exact'
     newton: str = 'simplified'
+    engine: str = 'auto'
 
     def __post_init__(self):
         if self.integrals is None:
@@ -97,6 +108,8 @@ class PredictorConfig:
             raise ValueError("jacobian must be 'exact' or 'frozen'")
         if self.newton not in ('simplified', 'full'):
             raise ValueError("newton must be 'simplified' or 'full'")
+        if self.engine not in ENGINES:
+            raise ValueError(f'engine must be one of {ENGINES}, got {self.engine!r}')
 
 
 class Trajectory:
@@ -398,6 +411,11 @@ class Predictor:
         # convergence and refactors a stale one): a control loop predicts similar problems.
         self._lu_cache = {}
         self._act_idx = np.array([j.idx_v for j in model.joints], dtype=int)
+        self._stepper = None          # compiled stepper, built at the first prediction using it
+        if self.config.engine == 'compiled':
+            reason = ineligibility(self.config)
+            if reason is not None:
+                raise ValueError(f"engine='compiled' cannot run this configuration: {reason}")
 
     # ------------------------------------------------------------------ validation
     def _check_state(self, q0, v0):
@@ -451,6 +469,7 @@ class Predictor:
             if n_cmd != len(m.joints):
                 raise ValueError(f'command has {n_cmd} joints, the model {len(m.joints)}')
         inputs = _StepInputs(m, torque, command)
+        stepper = self._compiled_stepper(inputs)
         saved_gains = (m.kp.copy(), m.kd.copy())
         start = time.perf_counter()
         t1 = t0 + horizon
@@ -464,7 +483,7 @@ class Predictor:
             t_cur, i = t0, 0
             while success and i < len(edges) - 1:
                 ok, msg, t_cur, i, q_cur, v_cur = self._run_segments(
-                    inputs, edges, i, t_cur, q_cur, v_cur, ts, chart, pieces, work)
+                    inputs, edges, i, t_cur, q_cur, v_cur, ts, chart, pieces, work, stepper)
                 if not ok:
                     success, message = False, msg
         finally:
@@ -482,12 +501,30 @@ class Predictor:
         """
         return _feedforward(self, q0, v0, q_target, v_target, dt, t0, torque, command)
 
+    def _compiled_stepper(self, inputs):
+        """Return the compiled stepper if this prediction runs on it (``engine``), else None."""
+        cfg = self.config
+        if cfg.engine == 'python':
+            return None
+        reason = ineligibility(cfg, self.model, inputs)
+        if reason is not None:
+            if cfg.engine == 'compiled':
+                raise ValueError(f"engine='compiled' cannot run this prediction: {reason}")
+            return None
+        if self._stepper is None:
+            from dynamic_predictor.core.hop import _method
+            meth = _method(cfg.p, cfg.q, cfg.integrals, 'second', True, None)
+            self._stepper = CompiledStepper(meth, self.model.nv)
+        return self._stepper
+
     def _run_segments(self, inputs, edges, i, t_start, q_start, v_start, ts, chart, pieces,
-                      work):
+                      work, stepper=None):
         """Solve from ``t_start`` (in input segment ``i``) in a chart centred at ``q_start``.
 
         One solver runs through successive input segments, restarted at each breakpoint
         (:meth:`HOPSolver.restart`); it stops early (ok) to re-centre a floating-base chart.
+        With a :class:`~dynamic_predictor.compiled_stepper.CompiledStepper` the steps of each
+        segment run in C++ (same algorithm; start data, restarts and dense output as here).
         Returns ``(ok, message, t_reached, segment_index, q, v)``.
         """
         cfg = self.config
@@ -521,6 +558,12 @@ class Predictor:
                 if msg is not None:
                     ok, message = False, msg
                     break
+            if stepper is not None:
+                ok, message, recentre = self._compiled_run(stepper, solver, inputs, q_centre,
+                                                           ts, chart, pieces)
+                if not ok or recentre:
+                    break
+                continue
             msg = solver.step()
             if msg is not None:
                 ok, message = False, msg
@@ -548,6 +591,33 @@ class Predictor:
         else:
             q, v = q_start, v_start
         return ok, message, ts[-1], i, q, v
+
+    def _compiled_run(self, stepper, solver, inputs, q_centre, ts, chart, pieces):
+        """Advance ``solver`` through its segment on the compiled stepper.
+
+        Appends the accepted steps to ``ts``, ``chart`` and ``pieces`` exactly as the Python
+        loop of :meth:`_run_segments` does (``_piece_state`` at tau = 1, vectorised). Returns
+        ``(ok, message, recentre)``.
+        """
+        m = self.model
+        n = m.nv
+        h = min(solver.fixed_step, solver.t_bound - solver.t)
+        B = inputs.coefficients(solver.t, h, solver.method.K - 1)
+        out = stepper.advance(solver, self.kernel, q_centre, B, m.feedback_stiffness,
+                              m.feedback_damping,
+                              MAX_CHART_ANGLE if m.floating_base else None)
+        coeffs, hs, t0s = out['coeffs'], out['h'], out['t0']
+        if len(hs):
+            k = np.arange(coeffs.shape[1], dtype=float)
+            yv = coeffs.sum(axis=1)
+            dyv = np.einsum('k,skm->sm', k, coeffs) / hs[:, None]
+            for s_, (t0, h_) in enumerate(zip(t0s.tolist(), hs.tolist())):
+                pieces.append((t0, h_, coeffs[s_], q_centre))
+                ts.append(t0 + h_)
+                chart.append((yv[s_, :n], yv[s_, n:], dyv[s_, n:], q_centre))
+        if out['status'] == 'failed':
+            return False, out['message'], False
+        return True, 'ok', out['status'] == 'recentre'
 
 
 FEEDFORWARD_MAXITER = 12     # Newton iterations of the joint feed-forward solve
