@@ -19,7 +19,13 @@ Writes ``predictor.md`` and ``predictor_*.png`` into ``--out``. Three parts (iss
    issue's targets.
 3. Per-step cost of a fixed 5 ms step (p = 2, q = 3) on solo12, go2 and ur5 as a ratio to
    ``pin.rnea`` measured in the same run, the wall time of a 0.5 s horizon (100 steps) and the
-   share of the time spent inside the kernel calls.
+   share of the time spent inside the kernel calls, for the compiled stepper
+   (``PredictorConfig.engine='compiled'``, what the default ``'auto'`` runs here) and the Python
+   path (``engine='python'``, exact and frozen Jacobians), and their speed ratio.
+
+Parts 1 and 2 pass smooth (jet) torques and commands: those predictions are not eligible for
+the compiled stepper (it needs inputs piecewise constant over each segment) and run on the
+Python path, as before.
 
 Measurement: CPU time of this process (``time.process_time``; BLAS threads pinned to 1), median
 of repeats (runs shorter than REPEAT_BELOW seconds are repeated, see ``--quick``). Every run
@@ -530,12 +536,20 @@ def _instrument(kern, originals, acc, on):
         setattr(kern, m, timed)
 
 
+STEP_VARIANTS = (('exact', 'python'), ('exact', 'compiled'), ('frozen', 'python'))
+DEFAULT_VARIANT = 'exact/compiled'   # what PredictorConfig() runs on these (held-input) cases
+
+
 def step_cost(name, repeats, horizon=0.5, h=0.005):
     """Per-step cost of a fixed-step (p=2, q=3) prediction and its kernel share.
 
-    Per repeat (interleaved, so all see the same machine load): one horizon without
-    instrumentation (CPU and wall time), one with CPU timers around the kernel calls, and a
-    batch of ``pin.rnea`` calls. Medians over the repeats.
+    Per variant (Jacobian, engine) and repeat (interleaved, so all see the same machine
+    load): one horizon without instrumentation (CPU and wall time), one with CPU timers around
+    the Python-side kernel calls, and a batch of ``pin.rnea`` calls. Medians over the repeats.
+    The compiled stepper calls the kernel from C++ (only the inverse start procedure calls it
+    from Python): its kernel time is estimated from its call counts and the per-call times
+    measured on the Python path of the same robot in the same run (an upper estimate: those
+    include the binding's overhead).
     """
     model = RobotModel.from_config(name)
     pm = model.pin_model
@@ -545,15 +559,17 @@ def step_cost(name, repeats, horizon=0.5, h=0.005):
     if model.floating_base:
         q0[:3] = (0.0, 0.0, 0.5)
     res = {'name': name, 'nv': model.nv}
-    for jac in ('exact', 'frozen'):
-        pred = Predictor(model, PredictorConfig(p=2, q=3, integrals=0, step=h, jacobian=jac))
+    for jac, engine in STEP_VARIANTS:
+        var = f'{jac}/{engine}'
+        pred = Predictor(model, PredictorConfig(p=2, q=3, integrals=0, step=h, jacobian=jac,
+                                                engine=engine))
         kern = pred.kernel
         originals = {m: getattr(kern, m) for m in KERNEL_METHODS}
         acc = {m: [0.0, 0] for m in KERNEL_METHODS}
 
         warm = pred.predict(q0, v0, horizon)      # warm-up
         if not warm.success:
-            res[jac] = dict(failed=warm.message, steps=warm.info['steps'])
+            res[var] = dict(failed=warm.message, steps=warm.info['steps'])
             continue
         cpu, wall, cpu_instr, rnea, kern_t = [], [], [], [], {m: [] for m in KERNEL_METHODS}
         calls = {}
@@ -582,14 +598,25 @@ def step_cost(name, repeats, horizon=0.5, h=0.005):
         t_rnea = float(np.median(rnea))
         c = float(np.median(cpu))
         kmed = {m: float(np.median(kern_t[m])) for m in KERNEL_METHODS}
-        share = sum(kmed.values()) / float(np.median(cpu_instr))
-        res[jac] = dict(steps=steps, newton=traj.info['newton_iterations'],
+        kernel_us = {m: (1e6 * kmed[m] / calls[m] if calls[m] else 0.0)
+                     for m in KERNEL_METHODS}
+        estimated = engine == 'compiled'
+        if estimated:
+            info = traj.info
+            calls = {'residual': info['residual_evaluations'] - info['jacobian_evaluations'],
+                     'residual_and_partials': info['jacobian_evaluations'],
+                     'frozen_partials': 0}
+            ref = res.get(f'{jac}/python', {}).get('kernel_us', {})
+            kernel_us = {m: ref.get(m, np.nan) if calls[m] else 0.0 for m in KERNEL_METHODS}
+            kmed = {m: calls[m] * kernel_us[m] * 1e-6 for m in KERNEL_METHODS}
+            share = sum(kmed.values()) / c
+        else:
+            share = sum(kmed.values()) / float(np.median(cpu_instr))
+        res[var] = dict(steps=steps, newton=traj.info['newton_iterations'],
                         lu=traj.info['lu_decompositions'], cpu=c,
                         wall=float(np.median(wall)), share=share, rnea=t_rnea,
-                        step_ratio=c / steps / t_rnea, calls=calls,
-                        kernel_us={m: (1e6 * kmed[m] / calls[m] if calls[m] else 0.0)
-                                   for m in KERNEL_METHODS},
-                        kernel_calls=sum(calls.values()),
+                        step_ratio=c / steps / t_rnea, calls=calls, kernel_us=kernel_us,
+                        kernel_calls=sum(calls.values()), estimated=estimated,
                         kernel_ratio=sum(kmed.values()) / steps / t_rnea)
     return res
 
@@ -852,53 +879,75 @@ def write_report(out, probs, results, step_results, args, t_total, commit):
     lines += ['## Per-step cost (fixed h = 5 ms, p = 2, q = 3, g = 0)', '',
               'Passive robot from `RobotModel.from_config` (random state, seed 0, velocities '
               '~0.5 rad/s, no torque; floating bases in free fall), horizon 0.5 s = 100 steps. '
+              'Engine `compiled` = the compiled fixed-step stepper (`kernel/hop_stepper.cpp`, '
+              'what the default `engine=\'auto\'` runs for these inputs), `python` = the '
+              'Python `HOPSolver` path (same algorithm, same Newton work). '
               'Step cost = median CPU time of the horizon / steps, as a ratio to `pin.rnea` '
               '(from Python, same robot, measured in the same run, interleaved with the '
               'horizons). Horizon wall time is `time.perf_counter` around `predict` on this '
               'shared machine (inflated by the other jobs; the CPU time is what an idle core '
               'would need). Kernel share = CPU time inside the `TaylorKernel` calls '
               '(`residual`, `residual_and_partials` = exact sensitivities, `frozen_partials`) '
-              '/ CPU time of an instrumented `predict`; the rest is the Python step overhead '
-              '(HOP algebra, Newton iterations, LU solves, charts, inputs, dense output).', '',
-              '| robot | nv | Jacobian | pin.rnea [us] | step CPU [us] | step / rnea | '
+              '/ CPU time of an instrumented `predict`; the rest is the step overhead '
+              '(HOP algebra, Newton iterations, LU solves, charts, inputs, dense output). The '
+              'compiled stepper calls the kernel from C++: its calls are its counters and its '
+              'kernel share (marked ~) is estimated with the per-call times of the Python path '
+              'of the same robot (an upper estimate: they include the binding overhead).', '',
+              '| robot | nv | Jacobian / engine | pin.rnea [us] | step CPU [us] | step / rnea | '
               'horizon CPU [ms] | horizon wall [ms] | Newton it. / step | LU / step | '
               'kernel calls / step (residual, exact partials, frozen) | us per call | '
               'kernel share |', '|---|---|---|---|---|---|---|---|---|---|---|---|---|']
     for s in step_results:
-        for jac in ('exact', 'frozen'):
-            d = s[jac]
+        for jac, engine in STEP_VARIANTS:
+            d = s[f'{jac}/{engine}']
             n = d['steps']
             if 'failed' in d:
-                lines.append(f'| {s["name"]} | {s["nv"]} | {jac} | prediction **failed** '
-                             f'after {n} steps: {d["failed"]} |' + ' |' * 9)
+                lines.append(f'| {s["name"]} | {s["nv"]} | {jac} / {engine} | prediction '
+                             f'**failed** after {n} steps: {d["failed"]} |' + ' |' * 9)
                 continue
             cps = ', '.join(f'{d["calls"][m] / n:.2f}' for m in KERNEL_METHODS)
             ups = ', '.join(f'{d["kernel_us"][m]:.0f}' if d['calls'][m] else '—'
                             for m in KERNEL_METHODS)
-            lines.append(f'| {s["name"]} | {s["nv"]} | {jac} | {d["rnea"] * 1e6:.2f} | '
+            est = '~' if d['estimated'] else ''
+            lines.append(f'| {s["name"]} | {s["nv"]} | {jac} / {engine} | '
+                         f'{d["rnea"] * 1e6:.2f} | '
                          f'{d["cpu"] / n * 1e6:.0f} | {d["step_ratio"]:.0f}x | '
                          f'{d["cpu"] * 1e3:.1f} | {d["wall"] * 1e3:.1f} | '
                          f'{d["newton"] / n:.2f} | {d["lu"] / n:.2f} | {cps} | {ups} '
-                         f'| {100 * d["share"]:.0f} % |')
+                         f'| {est}{100 * d["share"]:.0f} % |')
     lines.append('')
+    lines += ['Compiled vs Python path (exact Jacobian, same Newton work):', '']
+    for s in step_results:
+        dc, dp = s['exact/compiled'], s['exact/python']
+        if 'failed' in dc or 'failed' in dp:
+            lines.append(f'- {s["name"]}: a prediction failed (see the table).')
+            continue
+        lines.append(f'- {s["name"]}: step {dc["cpu"] / dc["steps"] * 1e6:.0f} us compiled vs '
+                     f'{dp["cpu"] / dp["steps"] * 1e6:.0f} us Python: **'
+                     f'{dp["cpu"] / dc["cpu"]:.1f}x** faster ({dc["step_ratio"]:.0f}x vs '
+                     f'{dp["step_ratio"]:.0f}x `pin.rnea`); 0.5 s horizon '
+                     f'{dc["wall"] * 1e3:.1f} ms vs {dp["wall"] * 1e3:.1f} ms wall; Newton '
+                     f'iterations {dc["newton"]} vs {dp["newton"]}, LUs {dc["lu"]} vs '
+                     f'{dp["lu"]}.')
+    lines.append('')
+    summary += [line for line in lines[-len(step_results) - 1:-1]]
     solo = next((s for s in step_results if s['name'] == 'solo12'), None)
-    if solo is not None and 'failed' in solo['exact']:
+    if solo is not None and 'failed' in solo[DEFAULT_VARIANT]:
         sent = [f'- solo12 step / 0.5 s horizon: the prediction **failed** '
-                f'({solo["exact"]["failed"]}): targets **missed**.']
+                f'({solo[DEFAULT_VARIANT]["failed"]}): targets **missed**.']
         lines += ['Targets (issue 5):', '', *sent, '']
         summary += sent
     elif solo is not None:
-        d = solo['exact']
+        d = solo[DEFAULT_VARIANT]
         r = d['step_ratio']
         tgt = STEP_TARGETS['solo12_step_vs_rnea']
-        step_s = (f'- solo12 step (exact Jacobian, the default): {r:.0f}x `pin.rnea` (target '
-                  f'<= {tgt:g}x: **{"met" if r <= tgt else "missed"}**'
+        step_s = (f'- solo12 step (exact Jacobian, default engine: compiled stepper): {r:.0f}x '
+                  f'`pin.rnea` (target <= {tgt:g}x: **{"met" if r <= tgt else "missed"}**'
                   + ('' if r <= tgt else f', by a factor {r / tgt:.3g}') + f'); '
-                  f'{100 * d["share"]:.0f} % of it is inside the kernel (the kernel calls '
-                  f'alone cost {d["kernel_ratio"]:.0f}x `pin.rnea` per step), '
-                  f'{100 * (1 - d["share"]):.0f} % is Python step overhead around it (HOP '
-                  'algebra, Newton updates, LU solves, charts, inputs): that overhead is why '
-                  'the target is ' + ('met.' if r <= tgt else 'missed.'))
+                  f'~{100 * d["share"]:.0f} % of it is inside the kernel (estimated; the '
+                  f'kernel calls alone cost ~{d["kernel_ratio"]:.0f}x `pin.rnea` per step), '
+                  f'the rest is the compiled Newton/LU work, the Python start procedure and '
+                  'the dense output.')
         wms = d['wall'] * 1e3
         cms = d['cpu'] * 1e3
         tw = STEP_TARGETS['horizon_wall_ms']
@@ -913,15 +962,16 @@ def write_report(out, probs, results, step_results, args, t_total, commit):
     for s in step_results:
         if s['name'] == 'solo12':
             continue
-        for jac in ('exact', 'frozen'):
-            d = s[jac]
+        for jac, engine in STEP_VARIANTS:
+            var = f'{jac}/{engine}'
+            d = s[var]
             if 'failed' in d:
-                summary.append(f'- {s["name"]} ({jac} Jacobian): prediction failed after '
-                               f'{d["steps"]} steps: {d["failed"]}.')
-            elif jac == 'exact':
+                summary.append(f'- {s["name"]} ({jac} Jacobian, {engine}): prediction failed '
+                               f'after {d["steps"]} steps: {d["failed"]}.')
+            elif var == DEFAULT_VARIANT:
                 summary.append(f'- {s["name"]}: step {d["step_ratio"]:.0f}x `pin.rnea`, 0.5 s '
                                f'horizon {d["wall"] * 1e3:.1f} ms wall / {d["cpu"] * 1e3:.1f} ms '
-                               f'CPU, kernel share {100 * d["share"]:.0f} %.')
+                               f'CPU, kernel share ~{100 * d["share"]:.0f} % (estimated).')
     head = lines[:4]
     body = lines[4:]
     summ = ['## Summary of the targets', '', *summary, '']
