@@ -6,6 +6,7 @@
 #include "hop_stepper.hpp"
 
 #include <algorithm>
+#include <chrono>
 #include <cmath>
 #include <cstdio>
 #include <limits>
@@ -172,11 +173,14 @@ bool HopStepper::evaluate(const double* x, bool jac, HopCounters& work) {
     for (int c = 0; c < n; ++c)
       Vs_[k * n + c] = (A_[(k - 1) * n + c] * inv_hp_[k - 1]) * inv_k_[k - 1];
   const HopRunInput& in = *in_;
+  const auto t_start = std::chrono::steady_clock::now();
   if (jac)
     core_->residual_and_partials(theta0_.data(), X_.data(), K, Vs_.data(), K, K - 1,
                                  E_.data(), Dq_.data(), Dv_.data(), Ma_.data());
   else
     core_->residual(theta0_.data(), X_.data(), K, Vs_.data(), K, K - 1, E_.data());
+  const std::chrono::duration<double> t_kernel = std::chrono::steady_clock::now() - t_start;
+  (jac ? work.t_partials : work.t_residual) += t_kernel.count();
   add_linear_terms(K, n, K, K, in.nb, theta0_.data(), X_.data(), Vs_.data(), in.stiffness,
                    in.damping, in.B, E_.data());
   ++work.nfev;

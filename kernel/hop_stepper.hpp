@@ -74,15 +74,19 @@ void lu_factor(int n, const double* a, DenseLu& lu);
 /// Solve A x = b in place (b overwritten by x).
 void lu_solve(const DenseLu& lu, double* b);
 
-/// Work counters (same meaning as HOPSolver's nfev, njev, nlu, nnewton, nfailed).
+/// Work counters (same meaning as HOPSolver's nfev, njev, nlu, nnewton, nfailed), and the
+/// (steady-clock) time spent inside the kernel's residual / residual-and-partials calls.
 struct HopCounters {
   long nfev = 0, njev = 0, nlu = 0, nnewton = 0, nfailed = 0;
+  double t_residual = 0.0, t_partials = 0.0;  // seconds
   void add(const HopCounters& o) {
     nfev += o.nfev;
     njev += o.njev;
     nlu += o.nlu;
     nnewton += o.nnewton;
     nfailed += o.nfailed;
+    t_residual += o.t_residual;
+    t_partials += o.t_partials;
   }
 };
 

@@ -58,6 +58,8 @@ py::dict counters_dict(const HopCounters& c) {
   d["lu_decompositions"] = c.nlu;
   d["newton_iterations"] = c.nnewton;
   d["failed_solves"] = c.nfailed;
+  d["kernel_residual_seconds"] = c.t_residual;
+  d["kernel_partials_seconds"] = c.t_partials;
   return d;
 }
 
@@ -111,7 +113,8 @@ void register_stepper(py::module_& m) {
       .def_property_readonly(
           "counters", [](const BoundStepper& s) { return counters_dict(s.core->totals()); },
           "Work since construction (residual/Jacobian evaluations, LUs, Newton iterations, "
-          "failed solves).")
+          "failed solves; steady-clock seconds inside the kernel's residual and "
+          "residual-and-partials calls).")
       .def_property_readonly("lu_cache_size",
                              [](const BoundStepper& s) { return s.core->lu_cache_size(); })
       .def("clear_lu_cache",
