@@ -538,6 +538,8 @@ def _instrument(kern, originals, acc, on):
 
 STEP_VARIANTS = (('exact', 'python'), ('exact', 'compiled'), ('frozen', 'python'))
 DEFAULT_VARIANT = 'exact/compiled'   # what PredictorConfig() runs on these (held-input) cases
+COMPILED_KERNEL_KEYS = ('kernel_residual_seconds', 'kernel_partials_seconds',
+                        'residual_evaluations', 'jacobian_evaluations')
 
 
 def step_cost(name, repeats, horizon=0.5, h=0.005):
@@ -547,9 +549,7 @@ def step_cost(name, repeats, horizon=0.5, h=0.005):
     load): one horizon without instrumentation (CPU and wall time), one with CPU timers around
     the Python-side kernel calls, and a batch of ``pin.rnea`` calls. Medians over the repeats.
     The compiled stepper calls the kernel from C++ (only the inverse start procedure calls it
-    from Python): its kernel time is estimated from its call counts and the per-call times
-    measured on the Python path of the same robot in the same run (an upper estimate: those
-    include the binding's overhead).
+    from Python) and times those calls itself (steady clock, its ``counters``).
     """
     model = RobotModel.from_config(name)
     pm = model.pin_model
@@ -572,6 +572,7 @@ def step_cost(name, repeats, horizon=0.5, h=0.005):
             res[var] = dict(failed=warm.message, steps=warm.info['steps'])
             continue
         cpu, wall, cpu_instr, rnea, kern_t = [], [], [], [], {m: [] for m in KERNEL_METHODS}
+        wall_instr, compiled_kern = [], []     # compiled: C++ kernel time and calls per run
         calls = {}
         number = 20000
         traj = None
@@ -583,9 +584,14 @@ def step_cost(name, repeats, horizon=0.5, h=0.005):
             _instrument(kern, originals, acc, True)
             for m in KERNEL_METHODS:
                 acc[m][:] = [0.0, 0]
-            c0 = time.process_time()
+            before = None if pred._stepper is None else dict(pred._stepper.counters)
+            c0, w0 = time.process_time(), time.perf_counter()
             pred.predict(q0, v0, horizon)
             cpu_instr.append(time.process_time() - c0)
+            wall_instr.append(time.perf_counter() - w0)
+            if before is not None:
+                after = pred._stepper.counters
+                compiled_kern.append({k: after[k] - before[k] for k in COMPILED_KERNEL_KEYS})
             _instrument(kern, originals, acc, False)
             for m in KERNEL_METHODS:
                 kern_t[m].append(acc[m][0])
@@ -598,25 +604,35 @@ def step_cost(name, repeats, horizon=0.5, h=0.005):
         t_rnea = float(np.median(rnea))
         c = float(np.median(cpu))
         kmed = {m: float(np.median(kern_t[m])) for m in KERNEL_METHODS}
+        share = sum(kmed.values()) / float(np.median(cpu_instr))
         kernel_us = {m: (1e6 * kmed[m] / calls[m] if calls[m] else 0.0)
                      for m in KERNEL_METHODS}
-        estimated = engine == 'compiled'
-        if estimated:
+        compiled = engine == 'compiled'
+        if compiled:
+            # the stepper's own kernel timers (steady clock) plus the Python-side calls of
+            # the inverse start procedure; share of the instrumented run's wall time
+            ck = {k: float(np.median([d[k] for d in compiled_kern]))
+                  for k in COMPILED_KERNEL_KEYS}
+            last = compiled_kern[-1]
+            n_res = last['residual_evaluations'] - last['jacobian_evaluations']
+            n_jac = last['jacobian_evaluations']
+            kernel_us = {'residual': 1e6 * ck['kernel_residual_seconds'] / max(n_res, 1),
+                         'residual_and_partials':
+                             1e6 * ck['kernel_partials_seconds'] / max(n_jac, 1),
+                         'frozen_partials': 0.0}
             info = traj.info
             calls = {'residual': info['residual_evaluations'] - info['jacobian_evaluations'],
                      'residual_and_partials': info['jacobian_evaluations'],
                      'frozen_partials': 0}
-            ref = res.get(f'{jac}/python', {}).get('kernel_us', {})
-            kernel_us = {m: ref.get(m, np.nan) if calls[m] else 0.0 for m in KERNEL_METHODS}
-            kmed = {m: calls[m] * kernel_us[m] * 1e-6 for m in KERNEL_METHODS}
-            share = sum(kmed.values()) / c
-        else:
-            share = sum(kmed.values()) / float(np.median(cpu_instr))
+            kmed = {'residual': kmed['residual'] + ck['kernel_residual_seconds'],
+                    'residual_and_partials': kmed['residual_and_partials']
+                    + ck['kernel_partials_seconds'], 'frozen_partials': 0.0}
+            share = sum(kmed.values()) / float(np.median(wall_instr))
         res[var] = dict(steps=steps, newton=traj.info['newton_iterations'],
                         lu=traj.info['lu_decompositions'], cpu=c,
                         wall=float(np.median(wall)), share=share, rnea=t_rnea,
                         step_ratio=c / steps / t_rnea, calls=calls, kernel_us=kernel_us,
-                        kernel_calls=sum(calls.values()), estimated=estimated,
+                        kernel_calls=sum(calls.values()), compiled=compiled,
                         kernel_ratio=sum(kmed.values()) / steps / t_rnea)
     return res
 
@@ -890,9 +906,10 @@ def write_report(out, probs, results, step_results, args, t_total, commit):
               '(`residual`, `residual_and_partials` = exact sensitivities, `frozen_partials`) '
               '/ CPU time of an instrumented `predict`; the rest is the step overhead '
               '(HOP algebra, Newton iterations, LU solves, charts, inputs, dense output). The '
-              'compiled stepper calls the kernel from C++: its calls are its counters and its '
-              'kernel share (marked ~) is estimated with the per-call times of the Python path '
-              'of the same robot (an upper estimate: they include the binding overhead).', '',
+              'compiled stepper calls the kernel from C++ and times those calls itself (steady '
+              'clock); its rows (*) give the C++ per-call times and the kernel share of the '
+              'instrumented run\'s wall time (C++ kernel time plus the Python-side calls of '
+              'the start procedure).', '',
               '| robot | nv | Jacobian / engine | pin.rnea [us] | step CPU [us] | step / rnea | '
               'horizon CPU [ms] | horizon wall [ms] | Newton it. / step | LU / step | '
               'kernel calls / step (residual, exact partials, frozen) | us per call | '
@@ -908,13 +925,13 @@ def write_report(out, probs, results, step_results, args, t_total, commit):
             cps = ', '.join(f'{d["calls"][m] / n:.2f}' for m in KERNEL_METHODS)
             ups = ', '.join(f'{d["kernel_us"][m]:.0f}' if d['calls'][m] else '—'
                             for m in KERNEL_METHODS)
-            est = '~' if d['estimated'] else ''
+            est = '*' if d['compiled'] else ''
             lines.append(f'| {s["name"]} | {s["nv"]} | {jac} / {engine} | '
                          f'{d["rnea"] * 1e6:.2f} | '
                          f'{d["cpu"] / n * 1e6:.0f} | {d["step_ratio"]:.0f}x | '
                          f'{d["cpu"] * 1e3:.1f} | {d["wall"] * 1e3:.1f} | '
                          f'{d["newton"] / n:.2f} | {d["lu"] / n:.2f} | {cps} | {ups} '
-                         f'| {est}{100 * d["share"]:.0f} % |')
+                         f'| {100 * d["share"]:.0f} %{est} |')
     lines.append('')
     lines += ['Compiled vs Python path (exact Jacobian, same Newton work):', '']
     for s in step_results:
@@ -944,10 +961,10 @@ def write_report(out, probs, results, step_results, args, t_total, commit):
         step_s = (f'- solo12 step (exact Jacobian, default engine: compiled stepper): {r:.0f}x '
                   f'`pin.rnea` (target <= {tgt:g}x: **{"met" if r <= tgt else "missed"}**'
                   + ('' if r <= tgt else f', by a factor {r / tgt:.3g}') + f'); '
-                  f'~{100 * d["share"]:.0f} % of it is inside the kernel (estimated; the '
-                  f'kernel calls alone cost ~{d["kernel_ratio"]:.0f}x `pin.rnea` per step), '
-                  f'the rest is the compiled Newton/LU work, the Python start procedure and '
-                  'the dense output.')
+                  f'{100 * d["share"]:.0f} % of it is inside the kernel (the kernel calls '
+                  f'alone cost {d["kernel_ratio"]:.0f}x `pin.rnea` per step), the rest is '
+                  'the compiled Newton/LU work and the Python around the runs (start '
+                  'procedure, dense output, charts).')
         wms = d['wall'] * 1e3
         cms = d['cpu'] * 1e3
         tw = STEP_TARGETS['horizon_wall_ms']
@@ -971,7 +988,7 @@ def write_report(out, probs, results, step_results, args, t_total, commit):
             elif var == DEFAULT_VARIANT:
                 summary.append(f'- {s["name"]}: step {d["step_ratio"]:.0f}x `pin.rnea`, 0.5 s '
                                f'horizon {d["wall"] * 1e3:.1f} ms wall / {d["cpu"] * 1e3:.1f} ms '
-                               f'CPU, kernel share ~{100 * d["share"]:.0f} % (estimated).')
+                               f'CPU, kernel share {100 * d["share"]:.0f} %.')
     head = lines[:4]
     body = lines[4:]
     summ = ['## Summary of the targets', '', *summary, '']

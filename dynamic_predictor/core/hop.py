@@ -626,7 +626,7 @@ class HOPSolver:
         if n_steps:
             n = self.n
             self.t, self.y = float(t), np.asarray(y, dtype=float).copy()
-            self._last_poly = (h_last, coeffs_last[:, :n], coeffs_last[:, n:])
+            self._last_poly = (float(h_last), coeffs_last[:, :n], coeffs_last[:, n:])
         self.nsteps += n_steps
         self.nfev += work['residual_evaluations']
         self.njev += work['jacobian_evaluations']
