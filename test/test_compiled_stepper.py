@@ -308,3 +308,75 @@ def test_stepper_checks_shapes():
     with pytest.raises(ValueError, match='C_sel'):
         type(st._impl)(6, 2, 3, 0, meth.L, meth.M, meth.C_y_pair, meth.C_sel[:-1], meth.C_a,
                        np.eye(meth.D + 1), 7, 0.9, 1e-3, 2, 1e-3, np.ones(3), 1e-9, 1e-12)
+
+
+
+
+GIL_MAX_GAP_SHARE = 0.5     # longest main-thread stall inside the run / its duration
+GIL_GAP_RECORD = 1e-3       # s: main-thread gaps longer than this are recorded
+
+
+def _longest_stall(fn):
+    """Run ``fn`` in a thread: ``(stall, duration, result)``.
+
+    ``stall`` is the longest time within the call during which the main thread ran no Python.
+    """
+    import threading
+    import time
+    state = {'done': False}
+
+    def worker():
+        state['enter'] = time.perf_counter()
+        state['out'] = fn()
+        state['exit'] = time.perf_counter()
+        state['done'] = True
+
+    thread = threading.Thread(target=worker)
+    gaps, first = [], None
+    thread.start()
+    last = time.perf_counter()
+    while not state['done']:
+        now = time.perf_counter()
+        if now - last > GIL_GAP_RECORD:
+            gaps.append((last, now))
+        first = now if first is None else first
+        last = now
+    thread.join()
+    t0, t1 = state['enter'], state['exit']
+    # main-thread gaps clipped to the call, plus the call's parts before the first and after
+    # the last main-thread iteration
+    edges = [(t0, first if first is not None else t1), (last, t1)] + gaps
+    stall = max(max(0.0, min(b, t1) - max(a, t0)) for a, b in edges)
+    return stall, t1 - t0, state['out']
+
+
+def test_compiled_run_releases_the_gil():
+    """Python threads keep running while a compiled run computes (the GIL is released).
+
+    With the GIL held for the C++ call the main thread could not execute anything during it
+    (stall = the whole call, as for a GIL-holding builtin such as ``math.factorial``, checked
+    here too so that the measurement itself is shown to detect it); released, the stalls are
+    scheduling noise (milliseconds) against a call of a few tenths of a second.
+    """
+    import math
+
+    from dynamic_predictor.compiled_stepper import CompiledStepper
+    from dynamic_predictor.core.hop import HOPMethod
+    model = RobotModel.from_config('solo12')
+    q0, v0, _ = model.random_state(np.random.default_rng(0), scale_v=0.2)
+    q0[:3] = (0.0, 0.0, 0.5)
+    pred = Predictor(model, PredictorConfig(step=STEP))
+    meth = HOPMethod(2, 3, 2, 'second', True)
+    st = CompiledStepper(meth, model.nv)
+    n = model.nv
+    y = np.concatenate([np.zeros(n), model.pin_to_chart(q0, q0, v0)[1]])
+    n_steps = 3000
+    args = (pred.kernel._impl, q0, model.feedback_stiffness, model.feedback_damping,
+            np.zeros((1, n)), 0.0, n_steps * STEP, STEP, STEP, y[None, :n], y[None, n:],
+            np.zeros(meth.q * n), y, 1e-8, np.full(2 * n, 1e-10), 1e-4, False, None,
+            n_steps + 2)
+    stall, duration, out = _longest_stall(lambda: st._impl.run(*args))
+    assert out['status'] == 'finished' and out['steps'] == n_steps
+    assert stall < GIL_MAX_GAP_SHARE * duration, (stall, duration)
+    stall, duration, _ = _longest_stall(lambda: math.factorial(100_000))   # holds the GIL
+    assert stall > GIL_MAX_GAP_SHARE * duration, (stall, duration)
