@@ -80,7 +80,8 @@ class CompiledStepper:
         self.method = method
         self.nv = nv
         self._impl = _kernel_module().HopStepper(
-            nv, method.p, method.q, method.g, method.L, method.M, method.C_y_pair,
+            nv, method.p, method.q, method.g, method.pp, method.D, method.L, method.M,
+            method.C_y_pair,
             method.C_sel, method.C_a, hermite.shift_matrix(method.D + 1, 1.0),
             max_iter=_newton.NEWTON_MAXITER, max_rate=_newton.NEWTON_MAX_RATE,
             first_update_factor=_newton.NEWTON_FIRST_UPDATE_FACTOR,

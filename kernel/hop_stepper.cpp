@@ -99,9 +99,11 @@ HopStepper::HopStepper(int nv, HopMethodData method, HopConstants constants)
   g_ = m_.g;
   if (n_ < 1 || q_ < 1 || p_ < 0 || g_ < 0 || g_ > p_)
     throw std::invalid_argument("HopStepper: need nv >= 1, q >= 1, 0 <= g <= p");
-  pp_ = p_ - g_;
-  D_ = pp_ + q_;
+  pp_ = m_.pp;
+  D_ = m_.D;
   K_ = m_.K;
+  if (pp_ != p_ - g_ || D_ != pp_ + q_)
+    throw std::invalid_argument("HopStepper: need pp = p - g and D = p - g + q");
   nu_ = q_ * n_;
   const std::size_t Kqq = static_cast<std::size_t>(K_) * q_ * q_;
   if (K_ < D_ + 1 || m_.L.size() != static_cast<std::size_t>(q_) * K_ ||

@@ -41,6 +41,8 @@ namespace dp_kernel {
 /// Constant algebra of one HOP configuration (copied from the Python HOPMethod).
 struct HopMethodData {
   int p = 0, q = 1, g = 0;
+  int pp = 0;                 ///< p - g: highest fixed coefficient (HOPMethod.pp)
+  int D = 1;                  ///< p - g + q: polynomial degree (HOPMethod.D)
   std::vector<double> L;      ///< (q, K) end-condition matrix, K = N + 1
   std::vector<double> M;      ///< (q, q + 1) pairing matrix
   std::vector<double> Cy;     ///< (K, q, q) C_y_pair

@@ -68,7 +68,7 @@ py::dict counters_dict(const HopCounters& c) {
 void register_stepper(py::module_& m) {
   py::class_<BoundStepper>(m, "HopStepper",
                            "Compiled fixed-step HOP stepper (kernel/hop_stepper.hpp).")
-      .def(py::init([](int nv, int p, int q, int g, Arr L, Arr M, Arr Cy, Arr Csel, Arr Ca,
+      .def(py::init([](int nv, int p, int q, int g, int pp, int D, Arr L, Arr M, Arr Cy, Arr Csel, Arr Ca,
                        Arr binom, int max_iter, double max_rate, double first_update_factor,
                        int full_iter_factor, double recompute_rate, Arr lu_keep,
                        double last_step_tol, double t_bound_tol) {
@@ -78,12 +78,14 @@ void register_stepper(py::module_& m) {
              check_shape(Cy, {K, q, q}, "C_y_pair");
              check_shape(Csel, {K, q, q}, "C_sel");
              check_shape(Ca, {K, q, q}, "C_a");
-             check_shape(binom, {p - g + q + 1, p - g + q + 1}, "binom");
+             check_shape(binom, {D + 1, D + 1}, "binom");
              check_shape(lu_keep, {-1}, "lu_keep");
              HopMethodData md;
              md.p = p;
              md.q = q;
              md.g = g;
+             md.pp = pp;
+             md.D = D;
              md.K = static_cast<int>(K);
              md.L = to_vec(L);
              md.M = to_vec(M);
@@ -104,7 +106,8 @@ void register_stepper(py::module_& m) {
              s.core = std::make_unique<HopStepper>(nv, std::move(md), std::move(c));
              return s;
            }),
-           py::arg("nv"), py::arg("p"), py::arg("q"), py::arg("g"), py::arg("L"), py::arg("M"),
+           py::arg("nv"), py::arg("p"), py::arg("q"), py::arg("g"), py::arg("pp"), py::arg("D"),
+           py::arg("L"), py::arg("M"),
            py::arg("C_y_pair"), py::arg("C_sel"), py::arg("C_a"), py::arg("binom"),
            py::arg("max_iter"), py::arg("max_rate"), py::arg("first_update_factor"),
            py::arg("full_iter_factor"), py::arg("recompute_rate"), py::arg("lu_keep"),

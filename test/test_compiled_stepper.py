@@ -306,8 +306,13 @@ def test_stepper_checks_shapes():
     with pytest.raises(ValueError, match='guess'):
         st._impl.run(impl, **dict(args, guess=z(5)))
     with pytest.raises(ValueError, match='C_sel'):
-        type(st._impl)(6, 2, 3, 0, meth.L, meth.M, meth.C_y_pair, meth.C_sel[:-1], meth.C_a,
-                       np.eye(meth.D + 1), 7, 0.9, 1e-3, 2, 1e-3, np.ones(3), 1e-9, 1e-12)
+        type(st._impl)(6, 2, 3, 0, meth.pp, meth.D, meth.L, meth.M, meth.C_y_pair,
+                       meth.C_sel[:-1], meth.C_a, np.eye(meth.D + 1), 7, 0.9, 1e-3, 2, 1e-3,
+                       np.ones(3), 1e-9, 1e-12)
+    with pytest.raises(ValueError, match='pp = p - g'):
+        type(st._impl)(6, 2, 3, 0, meth.pp - 1, meth.D - 1, meth.L, meth.M, meth.C_y_pair,
+                       meth.C_sel, meth.C_a, np.eye(meth.D), 7, 0.9, 1e-3, 2, 1e-3,
+                       np.ones(3), 1e-9, 1e-12)
 
 
 
