@@ -44,9 +44,9 @@ def ineligibility(config, model=None, inputs=None):
     """Why the compiled stepper cannot run this prediction, or ``None`` if it can.
 
     Needs fixed steps, the exact Jacobian, pairing, inputs that are piecewise constant over
-    each input segment (then the applied torque ``B`` is one constant row per segment), no
-    contact model (the contact terms are not in the stepper's residual yet) and the built
-    extension.
+    each input segment (then the applied torque ``B`` is one constant row per segment) and
+    the built extension. A contact model needs nothing more: the contact terms are part of
+    the kernel's residual and partial series that the stepper calls.
     """
     if config.step is None:
         return 'adaptive steps (config.step is None)'
@@ -54,8 +54,6 @@ def ineligibility(config, model=None, inputs=None):
         return f"jacobian={config.jacobian!r} (needs 'exact')"
     if not config.pairing:
         return 'pairing=False'
-    if model is not None and getattr(model, 'contact', None) is not None:
-        return 'a contact model is set'
     if inputs is not None and inputs._piecewise_key(0.0) is None:
         return 'inputs are not piecewise constant (a callable torque or FunctionCommand)'
     if not compiled_available():
@@ -104,7 +102,8 @@ class CompiledStepper:
         """Forget the kept factorisations."""
         self._impl.clear_lu_cache()
 
-    def advance(self, solver, kernel, q_centre, B, stiffness, damping, max_chart_angle=None):
+    def advance(self, solver, kernel, q_centre, B, stiffness, damping, max_chart_angle=None,
+                defer_failure=False):
         """Run ``solver`` (fixed steps) to its ``t_bound`` or to an early stop.
 
         ``kernel``: the :class:`~dynamic_predictor.model.TaylorKernel` (its chart is centred on
@@ -113,7 +112,9 @@ class CompiledStepper:
         stop after a step (not the last) whose ``max |y[3:6]|`` exceeds it (free-flyer chart
         re-centring), ``None`` for no check. The solver adopts the accepted steps; returns the
         run's dict (``status`` 'finished', 'recentre' or 'failed', ``t0``, ``h``, ``coeffs``
-        (steps, D+1, 2 nv), ``message`` and the counters).
+        (steps, D+1, 2 nv), ``message`` and the counters). ``defer_failure``: a failed solve
+        leaves the solver running at the start of the failed step (status 'failed' in the
+        returned dict only), for the caller to retry that step (``solver.step(split_only=True)``).
         """
         impl = _fresh_impl(kernel)
         h, (Yf, Vf), guess = solver.next_fixed_step()
@@ -131,15 +132,15 @@ class CompiledStepper:
         n_steps = out['steps']
         solver.adopt_fixed_steps(out['t'], out['y'], out['h'][-1] if n_steps else None,
                                  out['coeffs'][-1] if n_steps else None, n_steps, out,
-                                 message)
+                                 None if defer_failure and status == 'failed' else message)
         return out
 
 
 def _fresh_impl(kernel):
-    """Return the compiled object of a TaylorKernel, rebuilt if the model's inertias changed.
+    """Return the compiled object of a TaylorKernel, synchronised with its model.
 
-    (What ``TaylorKernel.residual`` does at every call.)
+    Rebuilt if the model's inertias changed, the contact re-sent if it changed (what
+    ``TaylorKernel.residual`` does at every call).
     """
-    if kernel.model.inertial_version != kernel._version:
-        kernel._build()
+    kernel._sync()
     return kernel._impl

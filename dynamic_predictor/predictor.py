@@ -475,7 +475,8 @@ class Predictor:
         t1 = t0 + horizon
         ts, chart, pieces = [t0], [], []
         work = dict(steps=0, rejected_steps=0, newton_iterations=0, residual_evaluations=0,
-                    jacobian_evaluations=0, lu_decompositions=0, failed_solves=0, restarts=0)
+                    jacobian_evaluations=0, lu_decompositions=0, failed_solves=0, restarts=0,
+                    split_steps=0)
         success, message = True, 'ok'
         q_cur, v_cur = q0, v0
         try:
@@ -581,7 +582,7 @@ class Predictor:
         for key, attr in (('steps', 'nsteps'), ('rejected_steps', 'nrejected'),
                           ('newton_iterations', 'nnewton'), ('residual_evaluations', 'nfev'),
                           ('jacobian_evaluations', 'njev'), ('lu_decompositions', 'nlu'),
-                          ('failed_solves', 'nfailed')):
+                          ('failed_solves', 'nfailed'), ('split_steps', 'nsplit')):
             work[key] += getattr(solver, attr)
         if recentre:
             work['recentred'] = work.get('recentred', 0) + 1
@@ -605,7 +606,7 @@ class Predictor:
         B = inputs.coefficients(solver.t, h, solver.method.K - 1)
         out = stepper.advance(solver, self.kernel, q_centre, B, m.feedback_stiffness,
                               m.feedback_damping,
-                              MAX_CHART_ANGLE if m.floating_base else None)
+                              MAX_CHART_ANGLE if m.floating_base else None, defer_failure=True)
         coeffs, hs, t0s = out['coeffs'], out['h'], out['t0']
         if len(hs):
             k = np.arange(coeffs.shape[1], dtype=float)
@@ -616,7 +617,20 @@ class Predictor:
                 ts.append(t0 + h_)
                 chart.append((yv[s_, :n], yv[s_, n:], dyv[s_, n:], q_centre))
         if out['status'] == 'failed':
-            return False, out['message'], False
+            # the whole step failed: the Python solver retries it in sub-steps (same rule as
+            # the Python path), then the compiled stepper continues
+            n_seg = len(solver.segments)
+            msg = solver.step(split_only=True)
+            if msg is not None:
+                return False, msg, False
+            for seg in solver.segments[n_seg:]:
+                x, xd, xdd = _piece_state(seg.coeffs, seg.h, 1.0, n)
+                pieces.append((seg.t0, seg.h, seg.coeffs, q_centre))
+                ts.append(seg.t0 + seg.h)
+                chart.append((x, xd, xdd, q_centre))
+            recentre = (m.floating_base and solver.status == 'running'
+                        and np.max(np.abs(solver.y[3:6])) > MAX_CHART_ANGLE)
+            return True, 'ok', bool(recentre)
         return True, 'ok', out['status'] == 'recentre'
 
 

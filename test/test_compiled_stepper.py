@@ -21,6 +21,7 @@ from predictor_cases import model_from_case
 
 from dynamic_predictor import Predictor, PredictorConfig, RobotModel
 from dynamic_predictor.compiled_stepper import compiled_available, ineligibility
+from dynamic_predictor.core.hop import FIXED_STEP_MAX_SPLITS
 from dynamic_predictor.inputs import CommandSchedule, TorqueSchedule
 from dynamic_predictor.reference import get_case
 
@@ -75,7 +76,7 @@ def _rel_err(a, b):
     return float(np.max(np.abs(a - b))) / max(1.0, float(np.max(np.abs(a))))
 
 
-def _assert_same_trajectory(ref, traj, inverse_starts=False):
+def _assert_same_trajectory(ref, traj, inverse_starts=False, work=True):
     assert traj.success == ref.success
     assert traj.message == ref.message
     np.testing.assert_array_equal(traj.t, ref.t)      # same step sizes, same additions
@@ -96,7 +97,7 @@ def _assert_same_trajectory(ref, traj, inverse_starts=False):
     for key in ('steps', 'rejected_steps', 'restarts', 'recentred'):
         assert traj.info.get(key) == ref.info.get(key), key
     n_inverse = 1 + ref.info['restarts'] + ref.info.get('recentred', 0)
-    for key in WORK_COUNTERS:
+    for key in WORK_COUNTERS if work else ():
         margin = WORK_MARGIN + (n_inverse if inverse_starts and key in EVALUATION_COUNTERS
                                 else 0)
         assert abs(traj.info[key] - ref.info[key]) <= margin, (key, traj.info, ref.info)
@@ -177,7 +178,8 @@ def _ur5_state():
 @pytest.mark.parametrize('amplitude,reason', [(1e6, 'iteration limit reached'),
                                               (1e200, 'non-finite residual')])
 def test_compiled_failure_reported_without_nan(amplitude, reason):
-    """A torque jump Newton cannot follow: the prediction stops at the last accepted step."""
+    """A torque jump Newton cannot follow, even in 2**FIXED_STEP_MAX_SPLITS sub-steps: the
+    prediction stops at the last accepted step."""
     model, q0, v0 = _ur5_state()
     t_jump = 0.1
     sched = TorqueSchedule([0.0, t_jump], [np.zeros(model.nv), np.full(model.nv, amplitude)])
@@ -185,12 +187,16 @@ def test_compiled_failure_reported_without_nan(amplitude, reason):
                         torque=sched)
     ref, traj = res['python'][1], res['compiled'][1]
     assert not ref.success
-    assert traj.message == ref.message == \
-        f'Newton solve failed at t={t_jump:.6g} (h={STEP:.3g}): {reason}'
+    n_sub = 2 ** FIXED_STEP_MAX_SPLITS
+    assert traj.message == ref.message == (
+        f'Newton solve failed at t={t_jump:.6g} (h={STEP:.3g}, also in {n_sub} sub-steps): '
+        f'{reason}')
     assert traj.t[-1] == pytest.approx(t_jump)
     for arr in (traj.q, traj.v, traj.a, traj.at(traj.t)[0]):
         assert np.all(np.isfinite(arr))
-    _assert_same_trajectory(ref, traj)
+    # the sub-step retries run in Python on both paths, but the compiled path's factorisation
+    # cache lives in C++: the retries' Newton work differs, the accepted steps do not
+    _assert_same_trajectory(ref, traj, work=False)
     assert res['compiled'][0]._stepper.counters['failed_solves'] >= 2
 
 
@@ -201,7 +207,8 @@ def test_compiled_failure_at_first_step():
         model.set_joint_spring(name, stiffness=1e300, damping=0.0, rest_position=0.0)
     traj = Predictor(model, PredictorConfig(step=STEP, engine='compiled')).predict(q0, v0, 0.1)
     assert not traj.success
-    assert traj.message == f'Newton solve failed at t=0 (h={STEP:.3g}): non-finite residual'
+    assert traj.message == (f'Newton solve failed at t=0 (h={STEP:.3g}, also in '
+                            f'{2 ** FIXED_STEP_MAX_SPLITS} sub-steps): non-finite residual')
     assert traj.info['steps'] == 0 and len(traj.t) == 1
     t, q, v = traj.final_state()
     assert np.all(np.isfinite(q)) and np.all(np.isfinite(v))
@@ -272,13 +279,28 @@ def test_ineligible_configs(kw, match):
         Predictor(model, PredictorConfig(engine='compiled', **kw))
 
 
-def test_contact_model_is_ineligible():
-    """The stepper's residual has no contact terms yet: a model with contact falls back."""
-    model, _, _ = _ur5_state()
-    model.contact = object()             # any contact model
-    assert 'contact' in ineligibility(PredictorConfig(), model)
-    model.contact = None
+def test_contact_model_agrees_with_python_path():
+    """Foot contact is part of the kernel's residual: compiled and Python paths agree on the
+    solo12 stand case through touch-down (0.1 s at 0.25 ms); at 1 ms the touch-down step
+    fails in Newton on both and is retried in sub-steps (Python on both paths)."""
+    from dynamic_predictor.reference.contact_cases import get_contact_case
+    case = get_contact_case('solo12_stand')
+    model = case.robot_model()
     assert ineligibility(PredictorConfig(), model) is None
+    out = _predict_both(model, case.q0, case.v0, 0.1, dict(p=3, q=4, integrals=3, step=2.5e-4),
+                        command=case.command)
+    (_, ref), (pred, traj) = out['python'], out['compiled']
+    assert pred._stepper is not None and ref.success
+    _assert_same_trajectory(ref, traj)
+    out = _predict_both(model, case.q0, case.v0, 0.05, dict(p=2, q=3, integrals=2, step=1e-3),
+                        command=case.command)
+    (_, ref), (_, traj) = out['python'], out['compiled']
+    assert ref.success and traj.success
+    assert ref.info['split_steps'] == traj.info['split_steps'] >= 1
+    # the retries start from different factorisation caches (Python dict / C++), so Newton's
+    # iterates may differ within its tolerance; measured 1.4e-16 relative (2 iterations more
+    # on the compiled path), bound at Newton's scaled tolerance level
+    assert _rel_err(ref.q, traj.q) < 1e-8
 
 
 def test_engine_validated():

@@ -68,6 +68,8 @@ STAGNATION_RATE = 0.5  # start procedure: an update not halving the last one is 
 FULL_NEWTON_ITER_FACTOR = 2  # last attempt of a solve: exact Newton with this x NEWTON_MAXITER
 LU_CACHE_KEEP_FACTORS = (1.0, 0.5, 2.0)  # factorisations kept for steps of these multiples of h
 FIXED_LAST_STEP_TOL = 1e-9  # fixed steps: a remainder within this x h of h is the last step
+FIXED_STEP_MAX_SPLITS = 4  # a fixed step whose Newton solve fails is retried as 2, 4, ... 2**4
+#   equal sub-steps (the output grid keeps the fixed step; the sub-steps are dense output)
 T_BOUND_TOL = 1e-12  # finished when within this x max(1, |t_bound|) of t_bound
 FINISHED_MESSAGE = 'The solver successfully reached the end of the integration interval.'
 
@@ -226,11 +228,12 @@ class HOPSolver:
     t, y : current time and state.
     status : {'running', 'finished', 'failed'}
     message : str
-    nfev, njev, nlu, nnewton, nrejected, nsteps, nfailed : int
+    nfev, njev, nlu, nnewton, nrejected, nsteps, nfailed, nsplit : int
         Residual-model evaluations (all / those with sensitivities), LU
         decompositions, Newton iterations, rejected step attempts, accepted
-        steps, and Newton solves that did not converge (including attempts with
-        a reused factorisation that were then retried with a fresh one).
+        steps, Newton solves that did not converge (including attempts with
+        a reused factorisation that were then retried with a fresh one), and fixed
+        steps that were taken as sub-steps after a failed solve.
     segments : list of HermiteSegment
         Dense output, one Hermite polynomial per (sub-)step.  For ``g > 0`` the
         state polynomial has degree ``p - g + q`` only, so between step ends the
@@ -270,6 +273,7 @@ class HOPSolver:
         self.message = ''
         self.nfev = self.njev = self.nlu = self.nnewton = 0
         self.nrejected = self.nsteps = self.nfailed = 0
+        self.nsplit = 0
         # factorisations by step size; a caller solving many similar problems (a control loop)
         # may share one dict across solvers: simplified Newton still checks convergence and
         # refactors when a reused matrix converges too slowly.
@@ -575,12 +579,19 @@ class HOPSolver:
         return None
 
     # ------------------------------------------------------------ stepping
-    def step(self):
-        """Advance one (accepted) step; returns ``None`` or a failure message."""
+    def step(self, split_only=False):
+        """Advance one (accepted) step; returns ``None`` or a failure message.
+
+        Fixed steps: a step whose Newton solve fails is retried as 2, 4, ...
+        ``2**FIXED_STEP_MAX_SPLITS`` equal sub-steps (counted in :attr:`nsplit`; e.g. a foot
+        touching down within the step, where the contact force's series converges only over a
+        fraction of it). ``split_only``: skip the attempt with the whole step (a compiled
+        stepper continuing this solver already made it).
+        """
         if self.status != 'running':
             raise RuntimeError('attempt to step on a failed or finished solver')
         if self.fixed_step is not None:
-            ok, msg = self._step_fixed()
+            ok, msg = self._step_fixed(first_level=1 if split_only else 0)
         else:
             ok, msg = self._step_adaptive()
         if not ok:
@@ -607,11 +618,15 @@ class HOPSolver:
         parameters' initial values. What :meth:`step` solves in fixed-step mode; a compiled
         stepper continuing this solver starts from it (see :meth:`adopt_fixed_steps`).
         """
+        h = self._fixed_h()
+        start, guess = self._start_and_guess(h)
+        return h, start, guess
+
+    def _fixed_h(self):
         h = self.fixed_step
         if self.t_bound - self.t - h <= FIXED_LAST_STEP_TOL * h:
             h = self.t_bound - self.t  # last step lands exactly on t_bound
-        start, guess = self._start_and_guess(h)
-        return h, start, guess
+        return h
 
     def adopt_fixed_steps(self, t, y, h_last, coeffs_last, n_steps, work, message=None):
         """Take over ``n_steps`` fixed steps that a compiled stepper took from this solver.
@@ -639,18 +654,39 @@ class HOPSolver:
             self.status = 'finished'
             self.message = FINISHED_MESSAGE
 
-    def _step_fixed(self):
-        h, start, guess = self.next_fixed_step()
+    def _step_fixed(self, first_level=0):
+        h = self._fixed_h()
+        last = h == self.t_bound - self.t
+        t_end = self.t + h
+        message = None
+        for level in range(first_level, FIXED_STEP_MAX_SPLITS + 1):
+            exc = self._substeps(h, 2 ** level)
+            if exc is None:
+                if last:
+                    self.t = self.t_bound
+                elif level:
+                    self.t = t_end   # the sub-steps' sum, rounded like an unsplit step's end
+                self.nsteps += 1
+                self.nsplit += level > 0
+                return True, None
+            message = f'Newton solve failed at t={self.t:.6g} (h={h:.3g}'
+            message += f', also in {2 ** level} sub-steps): {exc}' if level else f'): {exc}'
+        return False, message
+
+    def _substeps(self, h, n_sub):
+        """Take ``n_sub`` equal steps of ``h / n_sub``; on failure undo them, return the error."""
+        saved = (self.t, self.y, self._last_poly, len(self.segments))
+        hs = h / n_sub
         try:
-            Y, V, y_end = self._solve(self.t, h, start, guess, self.y)
+            for _ in range(n_sub):
+                start, guess = self._start_and_guess(hs)
+                Y, V, y_end = self._solve(self.t, hs, start, guess, self.y)
+                self._accept(hs, Y, V, y_end)
         except StepFailure as exc:
-            return False, f'Newton solve failed at t={self.t:.6g} (h={h:.3g}): {exc}'
-        t_end = self.t_bound if h == self.t_bound - self.t else None
-        self._accept(h, Y, V, y_end)
-        if t_end is not None:
-            self.t = t_end
-        self.nsteps += 1
-        return True, None
+            self.t, self.y, self._last_poly = saved[:3]
+            del self.segments[saved[3]:]
+            return exc
+        return None
 
     def _step_adaptive(self):
         t = self.t
