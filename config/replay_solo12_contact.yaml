@@ -3,9 +3,8 @@
 #   dynamic-predictor replay bags/solo12_stand_pd --config config/replay_solo12_contact.yaml --out OUT
 #   dynamic-predictor replay bags/solo12_trot_pd --config config/replay_solo12_contact.yaml --out OUT
 # The robot config solo12_ground carries the plant: PD gains (kp 8, kd 0.2) and the foot-ground
-# contact law (config/robots/solo12_ground.yaml). The predictions include contact only once
-# the compiled kernel implements it (branch contact-kernel); before that the predictor sees a
-# robot in free fall and the errors are meaningless.
+# contact law (config/robots/solo12_ground.yaml), which the compiled kernel applies with exact
+# Taylor coefficients.
 # Commands: 1 kHz, and the plant held each one until the next (zero-order hold) -- exactly
 # what the replay does, so the inputs are the same.
 robot: solo12_ground

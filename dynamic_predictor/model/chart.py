@@ -21,6 +21,8 @@ Pinocchio free-flyer conventions: ``q = [p, qx, qy, qz, qw]`` and the base veloc
 base frame.
 """
 
+import math
+
 import numpy as np
 import pinocchio as pin
 
@@ -47,14 +49,28 @@ def _rz(a):
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
+def _cross(u, w):
+    """``u x w`` of two 3-vectors (np.cross costs ~10x more for one pair)."""
+    u0, u1, u2 = float(u[0]), float(u[1]), float(u[2])
+    w0, w1, w2 = float(w[0]), float(w[1]), float(w[2])
+    return np.array([u1 * w2 - u2 * w1, u2 * w0 - u0 * w2, u0 * w1 - u1 * w0])
+
+
 def _skew(w):
     return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
 
 
 def euler_xyz(angles):
-    """Return ``Rx(a) Ry(b) Rz(c)`` for ``angles = (a, b, c)``."""
-    a, b, c = angles
-    return _rx(a) @ _ry(b) @ _rz(c)
+    """Return ``Rx(a) Ry(b) Rz(c)`` for ``angles = (a, b, c)``.
+
+    Written out: it runs in the per-prediction conversions of the node.
+    """
+    a, b, c = angles[0], angles[1], angles[2]
+    ca, sa, cb, sb, cc, sc = (math.cos(a), math.sin(a), math.cos(b), math.sin(b), math.cos(c),
+                              math.sin(c))
+    return np.array([[cb * cc, -cb * sc, sb],
+                     [ca * sc + sa * sb * cc, ca * cc - sa * sb * sc, -sa * cb],
+                     [sa * sc - ca * sb * cc, sa * cc + ca * sb * sc, ca * cb]])
 
 
 def euler_xyz_from_matrix(R):
@@ -66,33 +82,37 @@ def euler_xyz_from_matrix(R):
 
 
 def angular_jacobian(angles):
-    """Body angular velocity ``omega = Jr(angles) @ angles_dot`` of ``Rx Ry Rz``."""
-    _, b, c = angles
-    rzt = _rz(c).T
-    col0 = rzt @ _ry(b).T @ np.array([1.0, 0.0, 0.0])
-    col1 = rzt @ np.array([0.0, 1.0, 0.0])
-    return np.column_stack([col0, col1, np.array([0.0, 0.0, 1.0])])
+    """Body angular velocity ``omega = Jr(angles) @ angles_dot`` of ``Rx Ry Rz``.
+
+    Columns: ``Rz(c)^T Ry(b)^T e_x``, ``Rz(c)^T e_y``, ``e_z``.
+    """
+    b, c = float(angles[1]), float(angles[2])
+    cb, sb, cc, sc = math.cos(b), math.sin(b), math.cos(c), math.sin(c)
+    return np.array([[cb * cc, sc, 0.0], [-cb * sc, cc, 0.0], [sb, 0.0, 1.0]])
 
 
 def angular_jacobian_dot(angles, rates):
     """Time derivative of :func:`angular_jacobian` along ``angles_dot = rates``."""
-    _, b, c = angles
-    _, bd, cd = rates
-    ez = np.array([0.0, 0.0, 1.0])
-    ey = np.array([0.0, 1.0, 0.0])
-    ex = np.array([1.0, 0.0, 0.0])
-    rzt, ryt = _rz(c).T, _ry(b).T
-    # d(Rz^T)/dt = -cd [ez]x Rz^T, d(Ry^T)/dt = -bd [ey]x Ry^T
-    d0 = -cd * _skew(ez) @ rzt @ ryt @ ex + rzt @ (-bd * _skew(ey) @ ryt @ ex)
-    d1 = -cd * _skew(ez) @ rzt @ ey
-    return np.column_stack([d0, d1, np.zeros(3)])
+    b, c = float(angles[1]), float(angles[2])
+    bd, cd = float(rates[1]), float(rates[2])
+    cb, sb, cc, sc = math.cos(b), math.sin(b), math.cos(c), math.sin(c)
+    return np.array([[-sb * bd * cc - cb * sc * cd, cc * cd, 0.0],
+                     [sb * bd * sc - cb * cc * cd, -sc * cd, 0.0],
+                     [cb * bd, 0.0, 0.0]])
 
 
 def se3_from_freeflyer(q7):
-    """Return (R, p) of a Pinocchio free-flyer configuration ``[p, qx, qy, qz, qw]``."""
-    quat = pin.Quaternion(q7[6], q7[3], q7[4], q7[5])  # (w, x, y, z) constructor
-    quat.normalize()
-    return quat.matrix(), np.asarray(q7[:3], dtype=float)
+    """Return (R, p) of a Pinocchio free-flyer configuration ``[p, qx, qy, qz, qw]``.
+
+    The quaternion is normalised first (rotation matrix of a unit quaternion, written out).
+    """
+    x, y, z, w = q7[3], q7[4], q7[5], q7[6]
+    n = math.sqrt(x * x + y * y + z * z + w * w)
+    x, y, z, w = x / n, y / n, z / n, w / n
+    R = np.array([[1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - z * w), 2.0 * (x * z + y * w)],
+                  [2.0 * (x * y + z * w), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - x * w)],
+                  [2.0 * (x * z - y * w), 2.0 * (y * z + x * w), 1.0 - 2.0 * (x * x + y * y)]])
+    return R, np.asarray(q7[:3], dtype=float)
 
 
 def freeflyer_from_se3(R, p):
@@ -115,7 +135,7 @@ def base_chart_to_pin(q0_7, x6, xd6=None, xdd6=None):
     v = np.concatenate([vlin, omega])
     if xdd6 is None:
         return q, v, None
-    alin = Rrel.T @ xdd6[0:3] - np.cross(omega, vlin)
+    alin = Rrel.T @ xdd6[0:3] - _cross(omega, vlin)
     alpha = Jr @ xdd6[3:6] + angular_jacobian_dot(x6[3:6], xd6[3:6]) @ xd6[3:6]
     return q, v, np.concatenate([alin, alpha])
 
@@ -134,6 +154,6 @@ def base_pin_to_chart(q0_7, q7, v6=None, a6=None):
     xd = np.concatenate([Rrel @ v6[0:3], xd_rot])
     if a6 is None:
         return x, xd, None
-    xdd_lin = Rrel @ (a6[0:3] + np.cross(v6[3:6], v6[0:3]))
+    xdd_lin = Rrel @ (a6[0:3] + _cross(v6[3:6], v6[0:3]))
     xdd_rot = np.linalg.solve(Jr, a6[3:6] - angular_jacobian_dot(ang, xd_rot) @ xd_rot)
     return x, xd, np.concatenate([xdd_lin, xdd_rot])

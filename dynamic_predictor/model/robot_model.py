@@ -159,6 +159,13 @@ class RobotModel:
         self._data = pin_model.createData()
         # bumped whenever inertial data held by compiled kernels changes (armature)
         self.inertial_version = 0
+        # index arrays of the chart conversions (joints are fixed after construction)
+        lin = [j for j in self.joints if j.kind != "continuous"]
+        cont = [j for j in self.joints if j.kind == "continuous"]
+        self._lin_q = np.array([j.idx_q for j in lin], dtype=int)
+        self._lin_v = np.array([j.idx_v for j in lin], dtype=int)
+        self._cont_q = np.array([j.idx_q for j in cont], dtype=int)
+        self._cont_v = np.array([j.idx_v for j in cont], dtype=int)
         # foot-ground contact (None: no contact); see dynamic_predictor/model/contact.py
         self.contact = None
         self.contact_version = 0
@@ -416,13 +423,11 @@ class RobotModel:
         q = np.array(q0, dtype=float)
         v = None if x_dot is None else np.array(x_dot, dtype=float)
         a = None if x_ddot is None else np.array(x_ddot, dtype=float)
-        for j in self.joints:
-            i, iv = j.idx_q, j.idx_v
-            if j.kind == "continuous":
-                th = np.arctan2(q0[i + 1], q0[i]) + x[iv]
-                q[i], q[i + 1] = np.cos(th), np.sin(th)
-            else:
-                q[i] = q0[i] + x[iv]
+        q[self._lin_q] += x[self._lin_v]
+        if self._cont_q.size:
+            c = self._cont_q
+            th = np.arctan2(q0[c + 1], q0[c]) + x[self._cont_v]
+            q[c], q[c + 1] = np.cos(th), np.sin(th)
         if self.floating_base:
             qb, vb, ab = _chart.base_chart_to_pin(
                 q0[:7], x[:6], None if x_dot is None else x_dot[:6],
@@ -451,13 +456,13 @@ class RobotModel:
         x = np.zeros(self.nv)
         xd = None if v is None else np.array(v, dtype=float)
         xdd = None if a is None else np.array(a, dtype=float)
-        for j in self.joints:
-            i, iv = j.idx_q, j.idx_v
-            if j.kind == "continuous":
-                d = np.arctan2(q[i + 1], q[i]) - np.arctan2(q0[i + 1], q0[i])
-                x[iv] = (d + np.pi) % (2 * np.pi) - np.pi
-            else:
-                x[iv] = q[i] - q0[i]
+        q = np.asarray(q, dtype=float)
+        q0 = np.asarray(q0, dtype=float)
+        x[self._lin_v] = q[self._lin_q] - q0[self._lin_q]
+        if self._cont_q.size:
+            c = self._cont_q
+            d = np.arctan2(q[c + 1], q[c]) - np.arctan2(q0[c + 1], q0[c])
+            x[self._cont_v] = (d + np.pi) % (2 * np.pi) - np.pi
         if self.floating_base:
             xb, xdb, xddb = _chart.base_pin_to_chart(
                 q0[:7], q[:7], None if v is None else v[:6],
