@@ -133,10 +133,13 @@ def main():
                    predictor=ConstantVelocityTestDouble(model))
             warm = False
         for label, pred in preds:
-            for horizon in (0.001, 0.02):
-                if pred is None and horizon > 0.001:
-                    continue
-                every = 10 ** 9 if pred is None else args.every
+            if pred is None:
+                runs = [(0.001, 10 ** 9)]
+            elif label.startswith('hop'):   # the issue's target: one step at every sample
+                runs = [(0.001, 1), (0.001, args.every), (0.02, args.every)]
+            else:
+                runs = [(0.001, args.every), (0.02, args.every)]
+            for horizon, every in runs:
                 cfg = base.replace(horizon=horizon, every=every, trace_samples=1,
                                    checkpoints=[0.001, 0.005, 0.01],
                                    max_samples=None if pred is None else max_samples)
@@ -164,30 +167,38 @@ def write_md(args, rows):
         '',
         'Bundled bags (1 kHz joint states, 500 Hz JointTrajectory commands, '
         f'{"first 300 samples" if args.quick else "2 s"}), torque source `command` (recorded '
-        'commands, zero-order hold, through the actuator model). Predictions at every '
-        f'{args.every}-th sample: one step (to the next sample, 1 ms) and a horizon (H); with '
-        'H = 1 ms the horizon prediction is a second one-step prediction. *read only*: stream '
+        'commands, zero-order hold, through the actuator model). Predictions at every k-th '
+        f'sample (column *every*; {args.every} by default, and every sample for the HOP '
+        'one-step row the target refers to): one step (to the next sample, 1 ms) and a '
+        'horizon (H); with '
+        'H = 1 ms the one-step prediction serves as the horizon prediction. *read only*: stream '
         'and decode, no prediction. *harness double*: a constant-velocity HARNESS TEST DOUBLE '
         '(no dynamics) -- the harness\'s own cost, not a prediction result. *samples/s* counts '
         'every streamed sample; *x real time* = bag time / wall time (both without *startup*: '
         'opening the bag, building the typestore); solve times are medians per prediction '
         '(histogram, 2.3 % resolution). *read only* always streams the whole bag.',
         '',
-        '| bag | predictor | H [ms] | samples/s | predictions/s | x real time | one step '
-        '[ms] | horizon [ms] | max one-step pos. error [rad] | RMS pos. error at H [rad] | '
+        '| bag | predictor | every | H [ms] | samples/s | predictions/s | x real time | one '
+        'step [ms] | horizon [ms] | max one-step pos. error [rad] | RMS pos. error at H [rad] | '
         'failed | startup [s] |',
-        '|---|---|---|---|---|---|---|---|---|---|---|---|',
+        '|---|---|---|---|---|---|---|---|---|---|---|---|---|',
     ]
     for r in rows:
         if r['label'] == 'read only':  # its single prediction (sample 0) is not a result
-            lines.append(f'| {r["bag"]} | read only | - | {r["samples_per_s"]:.0f} | - | '
+            lines.append(f'| {r["bag"]} | read only | - | - | {r["samples_per_s"]:.0f} | - | '
                          f'{r["x_real_time"]:.3g} | - | - | - | - | - | {r["startup"]:.2f} |')
             continue
         lines.append(
-            f'| {r["bag"]} | {r["label"]} | {r["horizon"] * 1e3:.0f} | '
+            f'| {r["bag"]} | {r["label"]} | {r["every"]} | {r["horizon"] * 1e3:.0f} | '
             f'{r["samples_per_s"]:.0f} | {r["predictions_per_s"]:.1f} | '
             f'{r["x_real_time"]:.3g} | {r["one_ms"]:.3g} | {r["hz_ms"]:.3g} | '
             f'{r["one_err"]:.2e} | {r["hz_err"]:.2e} | {r["failed"]} | {r["startup"]:.2f} |')
+    target = [r for r in rows if r['bag'].startswith('solo12') and r['label'].startswith('hop')
+              and r['every'] == 1 and r['horizon'] == 0.001]
+    if target:
+        xrt = target[0]['x_real_time']
+        lines += ['', f'Target (issue 7): >= 5x real time on solo12 with one-step predictions '
+                  f'(at every sample): {xrt:.2f}x, **{"met" if xrt >= 5 else "missed"}**.']
     lines += [
         '',
         'The errors are against the recording, whose plant followed the *continuous* set points '

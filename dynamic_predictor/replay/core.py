@@ -27,7 +27,9 @@ checkpoint lead ``c`` (``checkpoints``, always including ``H``) at the first rec
 with lead ``>= c`` (and ``<= H``); the actual leads are averaged and reported. The position
 error is ``pin.difference(q_recorded, q_predicted)`` (nv; for a floating base the first six
 entries are the base displacement in the recorded base frame), the velocity error ``v_pred -
-v_rec``. Samples within ``H`` of the end of the bag get a one-step prediction only.
+v_rec``. Samples within ``H`` of the end of the bag get a one-step prediction only. When ``H``
+equals the sample interval the one-step prediction is also the horizon prediction (it is not
+solved twice; its solve time is counted once, as a one-step time).
 
 Memory
 ------
@@ -522,7 +524,9 @@ class _Replayer:
         else:
             targets = [s for s in list(w)[1:] if s.t <= t0 + H + _EPS_T]
             hz = None
-            if targets:  # (a horizon shorter than the sample period has nothing to compare)
+            if targets and one is not None and abs(H - (nxt.t - t0)) <= _EPS_T:
+                hz = one   # the horizon is the one step: the same prediction, not solved twice
+            elif targets:  # (a horizon shorter than the sample period has nothing to compare)
                 hz = self._call('horizon', head.q, head.v, H, t0, torque, command)
             if hz is not None:
                 self.counts['predictions_horizon'] += 1
