@@ -25,7 +25,7 @@ import time
 import numpy as np
 
 from dynamic_predictor.inputs import CommandSchedule, TorqueSchedule
-from dynamic_predictor.predictor import Predictor, PredictorConfig
+from dynamic_predictor.predictor import PredictionError, Predictor, PredictorConfig
 
 TORQUE_SOURCES = ('auto', 'command', 'effort', 'zero')
 QUATERNION_NORM_TOL = 1e-3   # |q| of an odometry quaternion must be within this of 1
@@ -283,17 +283,27 @@ class OnlinePredictor:
         n_out = int(round(cfg.horizon / cfg.output_step)) if cfg.trajectory else 1
         horizon = cfg.horizon if cfg.trajectory else cfg.output_step
         try:
-            traj = self.predictor.predict(job.q, job.v, horizon, t0=stamp,
-                                          torque=job.torque, command=job.command)
-        except (ValueError, np.linalg.LinAlgError) as exc:
+            if cfg.trajectory:
+                traj = self.predictor.predict(job.q, job.v, horizon, t0=stamp,
+                                              torque=job.torque, command=job.command)
+            else:   # only the first output point: the one-step fast path where it applies
+                traj = self.predictor.predict_step(job.q, job.v, horizon, t0=stamp,
+                                                   torque=job.torque, command=job.command)
+        except (ValueError, np.linalg.LinAlgError, PredictionError) as exc:
             return 'failed_predictions', f'prediction: {exc}'
-        if not traj.success:
-            return 'failed_predictions', f'prediction failed: {traj.message}'
-        times = stamp + cfg.output_step * np.arange(1, n_out + 1)
-        times[-1] = min(times[-1], traj.t_end)
-        q_out, v_out, a_out = traj.at(times, acceleration=True)
-        tau_out = np.array([traj.applied_torque(t, qq, vv)
-                            for t, qq, vv in zip(times, q_out, v_out)])
+        if isinstance(traj, tuple):
+            t1, q1, v1, a1, tau1, info = traj
+            times = np.array([t1])
+            q_out, v_out, a_out, tau_out = q1[None], v1[None], a1[None], tau1[None]
+        else:
+            if not traj.success:
+                return 'failed_predictions', f'prediction failed: {traj.message}'
+            info = traj.info
+            times = stamp + cfg.output_step * np.arange(1, n_out + 1)
+            times[-1] = min(times[-1], traj.t_end)
+            q_out, v_out, a_out = traj.at(times, acceleration=True)
+            tau_out = np.array([traj.applied_torque(t, qq, vv)
+                                for t, qq, vv in zip(times, q_out, v_out)])
         elapsed = time.perf_counter() - start
         if not all(np.all(np.isfinite(x)) for x in (q_out, v_out, a_out, tau_out)):
             return 'non_finite_predictions', 'prediction produced non-finite values'
@@ -301,7 +311,7 @@ class OnlinePredictor:
             t0=stamp, times=times, q=q_out, v=v_out, a=a_out, tau=tau_out,
             joint_q=self.joint_positions(q_out), joint_v=v_out[:, self.iv],
             joint_a=a_out[:, self.iv], joint_tau=tau_out[:, self.iv], source=job.source,
-            feedforward=None, solve_time=elapsed, info=traj.info)
+            feedforward=None, solve_time=elapsed, info=info)
 
     def finish(self, job, outcome):
         """Record the outcome of :meth:`run` (counters, statistics); the result or None."""

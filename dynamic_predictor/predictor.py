@@ -33,8 +33,11 @@ import time
 
 import numpy as np
 
-from dynamic_predictor.compiled_stepper import CompiledStepper, ineligibility
+from dynamic_predictor.compiled_stepper import (STEP_LIMIT_MARGIN, CompiledStepper, _fresh_impl,
+                                                ineligibility)
 from dynamic_predictor.core import HOPSolver, Jet
+from dynamic_predictor.core.hop import newton_tolerance
+from dynamic_predictor.core.newton import EPS
 from dynamic_predictor.core.models import ResidualModel
 from dynamic_predictor.inputs import CommandSchedule, FunctionCommand, TorqueSchedule
 
@@ -43,6 +46,7 @@ __all__ = ['Predictor', 'PredictorConfig', 'Trajectory', 'PredictionError']
 MAX_CHART_ANGLE = 1.0      # rad: re-centre the floating-base chart beyond this base rotation
 BREAKPOINT_MERGE = 1e-12   # s: breakpoints closer than this to a segment end are merged
 MAX_SEGMENTS = 1_000_000   # guard against a schedule with absurdly many samples
+FAST_STEP_RTOL = 1e-9      # predict_step: dt up to config.step (1 + this) is one fixed step
 ENGINES = ('auto', 'compiled', 'python')  # PredictorConfig.engine
 
 
@@ -501,6 +505,67 @@ class Predictor:
         :class:`Feedforward`; check ``success`` and the reported mismatch.
         """
         return _feedforward(self, q0, v0, q_target, v_target, dt, t0, torque, command)
+
+    def predict_step(self, q0, v0, dt, t0=0.0, torque=None, command=None):
+        """Predict one step of ``dt``: ``(t0 + dt, q, v, a, tau, info)`` or a :class:`Trajectory`.
+
+        The fast path of a control loop that needs only the state one step ahead: when the
+        step can run on the compiled stepper as a single fixed step (``dt <= config.step``,
+        multi-integral ``g = p``, inputs constant over the step, no contact model) it does
+        so without building a :class:`Trajectory` (the same algorithm and numbers as
+        ``predict(q0, v0, dt)``, tens of microseconds less Python). Otherwise -- and when the
+        fast step fails in Newton (:meth:`predict` then retries it in sub-steps) -- it returns
+        the :class:`Trajectory` of :meth:`predict` (check ``success``). ``tau`` is the torque
+        the model applies at the end.
+        """
+        cfg = self.config
+        m = self.model
+        inputs = _StepInputs(m, torque, command)
+        fast = (cfg.step is not None and dt <= cfg.step * (1.0 + FAST_STEP_RTOL)
+                and cfg.integrals == cfg.p and m.contact is None
+                and isinstance(command, (type(None), CommandSchedule))
+                and isinstance(torque, (type(None), TorqueSchedule))
+                and not any(len(s.breakpoints(t0, t0 + dt)) for s in (torque, command)
+                            if s is not None))
+        stepper = self._compiled_stepper(inputs) if fast else None
+        if stepper is None:
+            return self.predict(q0, v0, dt, t0=t0, torque=torque, command=command)
+        q0, v0 = self._check_state(q0, v0)
+        if not (np.isfinite(dt) and dt > 0):
+            raise ValueError('dt must be positive')
+        n = m.nv
+        meth = stepper.method
+        _, xdot0, _ = m.pin_to_chart(q0, q0, v0)
+        y0 = np.concatenate([np.zeros(n), xdot0])
+        rtol = max(cfg.rtol, 100 * EPS)
+        atol = np.full(2 * n, float(cfg.atol))
+        saved_gains = (m.kp.copy(), m.kd.copy())
+        start = time.perf_counter()
+        try:
+            inputs.apply_gains(t0 + 0.5 * dt)
+            B = inputs.coefficients(t0, dt, meth.K - 1)
+            out = stepper._impl.run(
+                _fresh_impl(self.kernel), q0, m.feedback_stiffness, m.feedback_damping, B,
+                float(t0), float(t0 + dt), float(dt), float(dt), np.zeros((1, n)),
+                xdot0[None, :], np.zeros(meth.q * n), y0, rtol, atol, newton_tolerance(rtol),
+                cfg.newton == 'full', None, 1 + STEP_LIMIT_MARGIN)
+        finally:
+            m.kp[:], m.kd[:] = saved_gains
+        info = {key: int(out[key]) for key in ('newton_iterations', 'residual_evaluations',
+                                               'jacobian_evaluations', 'lu_decompositions',
+                                               'failed_solves')}
+        info.update(steps=int(out['steps']), rejected_steps=0, restarts=0, split_steps=0)
+        if out['status'] != 'finished' or out['steps'] != 1:
+            # the whole step failed: predict() retries it in sub-steps and reports the outcome
+            return self.predict(q0, v0, dt, t0=t0, torque=torque, command=command)
+        coeffs = out['coeffs'][0]
+        k = np.arange(coeffs.shape[0], dtype=float)
+        yv = coeffs.sum(axis=0)
+        dyv = (k @ coeffs) / dt
+        q, v, a = m.chart_to_pin(q0, yv[:n], yv[n:], dyv[n:])
+        info['solve_time'] = time.perf_counter() - start
+        t1 = float(t0 + dt)
+        return t1, q, v, a, inputs.applied_torque(t1, q, v), info
 
     def _compiled_stepper(self, inputs):
         """Return the compiled stepper if this prediction runs on it (``engine``), else None."""

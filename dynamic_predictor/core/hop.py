@@ -80,6 +80,12 @@ def _method(p, q, g, kind, pairing, N):
     return HOPMethod(p, q, g, kind, pairing, N)
 
 
+def newton_tolerance(rtol):
+    """Newton's convergence tolerance for relative tolerance(s) ``rtol`` (as in SciPy's Radau)."""
+    r = float(np.min(np.maximum(np.asarray(rtol, dtype=float), 100 * EPS)))
+    return max(10 * EPS / r, min(0.03, r ** 0.5))
+
+
 class StepFailure(Exception):
     """Raised internally when a Newton solve fails."""
 
@@ -266,8 +272,7 @@ class HOPSolver:
             else bool(reuse_lu)
         if newton not in ('simplified', 'full'):
             raise ValueError("newton must be 'simplified' or 'full'")
-        self.newton_tol = max(10 * EPS / float(np.min(self.rtol)),
-                              min(0.03, float(np.min(self.rtol)) ** 0.5))
+        self.newton_tol = newton_tolerance(self.rtol)
         self.max_step = max_step
         self.status = 'running'
         self.message = ''
