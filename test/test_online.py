@@ -119,3 +119,30 @@ def test_trajectory_command_points_take_effect_at_their_times(ur5):
     assert op.set_command(2.0, q_des, np.zeros((3, n)), np.zeros((3, n)), *gains,
                           offsets=offsets[::-1]) is None
     assert op.counters['invalid_commands'] == 1
+
+
+def test_contact_robot_config_through_the_online_predictor():
+    """The robot config's contact section reaches the node's numerics: solo12_ground standing,
+    predicted 10 ms ahead from the reference state, against the MuJoCo/SciPy reference."""
+    import pathlib
+    from dynamic_predictor.reference.contact_cases import get_contact_case
+    case = get_contact_case('solo12_stand')
+    model = RobotModel.from_config('solo12_ground')
+    assert model.contact is not None and len(model.contact.points) == 4
+    ref = np.load(pathlib.Path(__file__).parent / 'data' / 'contact_reference_solo12_stand.npz')
+    i = 100                                     # t = 1 s: standing on four feet
+    t0, q0, v0 = float(ref['t'][i]), ref['dop_q'][i], ref['dop_v'][i]
+    op = OnlinePredictor(model, PredictorConfig(p=3, q=4, integrals=3, step=2.5e-4),
+                         OnlineConfig(horizon=0.01, output_step=0.01))
+    q_des, v_des, tau_ff, kp, kd = case.command(t0)   # constant over the stand case
+    assert op.set_command(t0, q_des, v_des, tau_ff, kp, kd)
+    assert op.set_odometry(t0, q0[:7], v0[:6])
+    iq = [j.idx_q for j in model.joints]
+    iv = [j.idx_v for j in model.joints]
+    res = op.step(t0, q0[iq], v0[iv])
+    assert res is not None and res.source == 'command', op.last_error
+    err = np.max(np.abs(res.q[0] - ref['dop_q'][i + 1]))
+    # settled stance, no touch-down in the window: measured 1.1e-15 (1.8e-14 vs MuJoCo); bound
+    # 1e-10, far above rounding and far below any contact-force error (the
+    # references agree to ~1e-13, quaternion components compared directly)
+    assert err < 1e-10, err
