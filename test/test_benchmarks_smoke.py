@@ -1,5 +1,6 @@
 # SPDX-License-Identifier: Apache-2.0
-"""Smoke test of benchmarks/bench_predictor.py: ``--quick`` writes a report with finite errors."""
+"""Smoke tests of the benchmarks (``--quick``): bench_predictor.py and bench_contact.py write a
+report with finite errors."""
 
 import math
 import subprocess
@@ -47,3 +48,37 @@ def test_bench_predictor_quick(tmp_path):
     step_rows = _tables_after(text, 'kernel share')
     assert any(r[0] == 'solo12' and r[5].endswith('x') and math.isfinite(float(r[5][:-1]))
                for r in step_rows)
+
+
+def test_bench_contact_quick(tmp_path):
+    """benchmarks/bench_contact.py --quick: report, plots, finite errors, per-step ratios."""
+    out = subprocess.run([PYTHON, str(ROOT / 'benchmarks' / 'bench_contact.py'), '--quick',
+                          '--out', str(tmp_path)], cwd=ROOT, capture_output=True, text=True,
+                         timeout=180)
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    report = tmp_path / 'contact.md'
+    assert report.exists()
+    for key in ('solo12_stand', 'solo12_trot'):
+        png = tmp_path / f'contact_{key}.png'
+        assert png.exists() and png.stat().st_size > 1000, png
+    text = report.read_text()
+    assert '## Summary' in text and 'interpolated speed-up at equal max error' in text
+    rows = [r for r in _tables_after(text, 'CPU [s] at ') if r[0] == 'SciPy DOP853']
+    assert len(rows) == 2     # one equal-error table per case
+    # the run tables of both cases (their header lines hold the marker)
+    data = [r for r in _tables_after(text, '| end error |') if r[0].startswith(('SciPy', 'HOP'))]
+    assert all(len(r) == 8 for r in data)
+    scipy = [r for r in data if r[0].startswith('SciPy')]
+    hop = [r for r in data if r[0].startswith('HOP')]
+    assert len(scipy) >= 8 and len(hop) >= 16
+    # every SciPy run finishes with a finite error; a failed HOP run says why
+    assert all(math.isfinite(float(r[2])) for r in scipy)
+    for r in hop:
+        assert (r[2] == 'fail' and 'failed' in r[7]) or math.isfinite(float(r[2])), r
+    # the adaptive HOP runs meet a loose bound on these short windows
+    adaptive = [float(r[2]) for r in hop if r[0].endswith('adaptive') and r[2] != 'fail']
+    assert len(adaptive) >= 4 and max(adaptive) < 1e-6
+    steps = [r for r in _tables_after(text, 'step / pin.rnea') if r[0] == 'solo12']
+    assert len(steps) == 8
+    ratios = [float(r[8][:-1]) for r in steps if r[8].endswith('x')]
+    assert ratios and all(math.isfinite(x) and x > 0 for x in ratios)
