@@ -101,6 +101,9 @@ RNEA_CALLS = 5000         # pin.rnea calls per timing batch
 STEP_COST_H = 1e-3
 STEP_COST_STEPS = 100
 QUICK_STEP_COST_STEPS = 20
+#: the marginal step cost is measured between horizons of n and LONG_FACTOR * n steps (the
+#: difference drops the per-prediction start procedure)
+LONG_FACTOR = 3
 STEP_COST_METHODS = ((2, 3, 2), (3, 4, 3))
 STEP_COST_REPEATS = 5
 KERNEL_ORDERS = (4, 8)    # polynomial degree N = order K of the kernel-residual timing
@@ -439,8 +442,10 @@ COMMANDS = ('held', 'schedule')   # part 2: the command variants (see step_cost)
 def step_cost(robot, n_steps, repeats):
     """Per-step cost of fixed-step HOP (compiled) with four feet in contact, vs ``pin.rnea``.
 
-    From the settled state at the end of the robot's stand reference, ``n_steps`` steps of
-    ``STEP_COST_H``, with and without the contact model, under two commands: ``held`` = the
+    From the settled state at the end of the robot's stand reference, ``n_steps`` and
+    ``LONG_FACTOR * n_steps`` steps of ``STEP_COST_H`` (their difference gives the marginal
+    cost of a step, without the start procedure of a prediction), with and without the
+    contact model, under two commands: ``held`` = the
     case's last command sample held constant (one input segment: the steps run back to back in
     the compiled stepper) and ``schedule`` = the case's command schedule over its last
     ``n_steps * STEP_COST_H`` seconds (a new input segment at every command sample, 1 kHz for
@@ -451,11 +456,13 @@ def step_cost(robot, n_steps, repeats):
 
     case = get_contact_case(STEP_ROBOTS[robot])
     t_end, q0, v0, fz = _settled_state(case.name)
-    horizon = n_steps * STEP_COST_H
+    horizons = (n_steps * STEP_COST_H, LONG_FACTOR * n_steps * STEP_COST_H)
+    horizon = horizons[0]
     c = case.command
-    commands = {'held': (CommandSchedule.hold(c.q_des[-1], c.v_des[-1], c.tau_ff[-1],
-                                              c.kp[-1], c.kd[-1]), 0.0),
-                'schedule': (c, t_end - horizon)}   # (command, t0)
+    held = CommandSchedule.hold(c.q_des[-1], c.v_des[-1], c.tau_ff[-1], c.kp[-1], c.kd[-1])
+    # (command, t0) per variant and horizon: the schedule runs up to its last sample
+    commands = {('held', H): (held, 0.0) for H in horizons}
+    commands.update({('schedule', H): (c, t_end - H) for H in horizons})
     with_c = case.robot_model()
     without = case.robot_model()
     without.set_contact(None)
@@ -474,27 +481,28 @@ def step_cost(robot, n_steps, repeats):
                     preds[key] = Predictor(model, cfg)
                 except ValueError as exc:
                     out['runs'][key] = dict(failed=str(exc))
-    cpu = {k: [] for k in preds}
+    cpu = {(k, H): [] for k in preds for H in horizons}
     rnea = []
     info = {}
     for rep in range(repeats + 1):          # the first round is a warm-up
         for key, pred in preds.items():
-            if key in out['runs']:
-                continue
-            command, t0 = commands[key[4]]
-            c0 = time.process_time()
-            try:
-                traj = pred.predict(q0, v0, horizon, t0=t0, command=command)
-            except Exception as exc:     # reported, not hidden
-                out['runs'][key] = dict(failed=f'{type(exc).__name__}: {exc}')
-                continue
-            dt = time.process_time() - c0
-            if not traj.success:
-                out['runs'][key] = dict(failed=traj.message, steps=traj.info['steps'])
-                continue
-            if rep:
-                cpu[key].append(dt)
-            info[key] = traj.info
+            for H in horizons:
+                if key in out['runs']:
+                    continue
+                command, t0 = commands[(key[4], H)]
+                c0 = time.process_time()
+                try:
+                    traj = pred.predict(q0, v0, H, t0=t0, command=command)
+                except Exception as exc:     # reported, not hidden
+                    out['runs'][key] = dict(failed=f'{type(exc).__name__}: {exc}')
+                    continue
+                dt = time.process_time() - c0
+                if not traj.success:
+                    out['runs'][key] = dict(failed=traj.message, steps=traj.info['steps'])
+                    continue
+                if rep:
+                    cpu[(key, H)].append(dt)
+                info[(key, H)] = traj.info
         c0 = time.process_time()
         for _ in range(RNEA_CALLS):
             pin.rnea(pm, data, q0, v0, a0)
@@ -503,14 +511,16 @@ def step_cost(robot, n_steps, repeats):
     t_rnea = float(np.median(rnea))
     out['rnea'] = t_rnea
     for key in preds:
-        if key in out['runs'] or not cpu[key]:
+        if key in out['runs'] or not all(cpu[(key, H)] for H in horizons):
             continue
-        n = info[key]['steps']
-        cpu_med = float(np.median(cpu[key]))
-        out['runs'][key] = dict(steps=n, cpu=cpu_med, step=cpu_med / n,
-                                ratio=cpu_med / n / t_rnea,
-                                newton=info[key]['newton_iterations'] / n,
-                                lu=info[key]['lu_decompositions'] / n)
+        short, long_ = ((info[(key, H)], float(np.median(cpu[(key, H)]))) for H in horizons)
+        n = short[0]['steps']
+        marginal = (long_[1] - short[1]) / (long_[0]['steps'] - n)
+        out['runs'][key] = dict(steps=n, cpu=short[1], step=short[1] / n,
+                                ratio=short[1] / n / t_rnea, marginal=marginal,
+                                marginal_ratio=marginal / t_rnea,
+                                newton=short[0]['newton_iterations'] / n,
+                                lu=short[0]['lu_decompositions'] / n)
     # kernel residual / exact partials with and without contact
     rng = np.random.default_rng(0)
     kern = {'contact': TaylorKernel(with_c), 'no contact': TaylorKernel(without)}
@@ -643,12 +653,15 @@ def write_report(path, args, probs, results, steps, t_total, commit):
              'schedule over its last horizon (a new input segment at every command sample, '
              'i.e. every step for solo12 at 1 kHz, every 2nd for go2 at 500 Hz). "no contact" '
              '= the same prediction with the contact model removed (the robot then falls: '
-             'Newton work in the columns). Step cost = median CPU time of the horizon / steps, '
-             'ratio to `pin.rnea` (from Python, same robot and state) measured in the same '
-             'run, interleaved.', '',
+             'Newton work in the columns). Step cost = median CPU time of a prediction over the '
+             'horizon / its steps (start procedure included); marginal step = (CPU of a '
+             f'{LONG_FACTOR}x longer horizon - CPU of the horizon) / (difference of their '
+             'steps): the cost of one more step. Ratios to `pin.rnea` (from Python, same '
+             'robot and state) measured in the same run, interleaved.', '',
              '| robot | nv | foot forces z [N] | method | command | contact | steps | '
-             'step CPU [us] | step / pin.rnea | Newton it. / step | LU / step |',
-             '|---|---|---|---|---|---|---|---|---|---|---|']
+             'step CPU [us] | step / pin.rnea | marginal step [us] | marginal / pin.rnea | '
+             'Newton it. / step | LU / step |',
+             '|---|---|---|---|---|---|---|---|---|---|---|---|---|']
     for s in steps:
         forces = ', '.join(f'{f:.1f}' for f in s['fz'])
         for (p, q, g) in STEP_COST_METHODS:
@@ -658,10 +671,12 @@ def write_report(path, args, probs, results, steps, t_total, commit):
                     lead = (f'| {s["robot"]} | {s["nv"]} | {forces} | p={p} q={q} g={g} | '
                             f'{cmd} | {contact} |')
                     if 'failed' in d:
-                        body.append(lead + f' **failed**: {d["failed"]} |' + ' |' * 4)
+                        body.append(lead + f' **failed**: {d["failed"]} |' + ' |' * 6)
                         continue
                     body.append(lead + f' {d["steps"]} | {d["step"] * 1e6:.0f} | '
-                                f'{d["ratio"]:.0f}x | {d["newton"]:.2f} | {d["lu"]:.2f} |')
+                                f'{d["ratio"]:.0f}x | {d["marginal"] * 1e6:.0f} | '
+                                f'{d["marginal_ratio"]:.0f}x | {d["newton"]:.2f} | '
+                                f'{d["lu"]:.2f} |')
     body += ['', 'Kernel series at the same state (CPU per call from Python, ratio to '
              '`pin.rnea` measured right after), with and without the four contacts:', '',
              '| robot | order N | call | no contact [us] | contact [us] | no contact / rnea | '
@@ -686,10 +701,13 @@ def write_report(path, args, probs, results, steps, t_total, commit):
                 if 'ratio' not in d:
                     parts.append(f'{what}: failed ({d.get("failed", "not run")})')
                     continue
-                extra = f'; without contact {d0["ratio"]:.0f}x' if 'ratio' in d0 else ''
+                extra = (f'; without contact {d0["ratio"]:.0f}x, marginal '
+                         f'{d0["marginal_ratio"]:.0f}x' if 'ratio' in d0 else '')
                 parts.append(f'{what}: {d["step"] * 1e6:.0f} us = **{d["ratio"]:.0f}x '
-                             f'`pin.rnea`** ({d["newton"]:.2f} Newton it., {d["lu"]:.2f} LU '
-                             f'per step{extra})')
+                             f'`pin.rnea`** over {d["steps"]} steps, marginal step '
+                             f'{d["marginal"] * 1e6:.0f} us = {d["marginal_ratio"]:.0f}x '
+                             f'({d["newton"]:.2f} Newton it., {d["lu"]:.2f} LU per step'
+                             f'{extra})')
             summary.append(f'- {s["robot"]} fixed step with four feet in contact (compiled, '
                            f'h = {STEP_COST_H * 1e3:g} ms, p={p} q={q} g={g}): '
                            + '; '.join(parts) + '.')
