@@ -86,7 +86,8 @@ class CompiledStepper:
             full_iter_factor=_hop.FULL_NEWTON_ITER_FACTOR,
             recompute_rate=_hop.RECOMPUTE_RATE,
             lu_keep=np.asarray(_hop.LU_CACHE_KEEP_FACTORS, dtype=float),
-            last_step_tol=_hop.FIXED_LAST_STEP_TOL, t_bound_tol=_hop.T_BOUND_TOL)
+            last_step_tol=_hop.FIXED_LAST_STEP_TOL, t_bound_tol=_hop.T_BOUND_TOL,
+            lu_key_digits=_hop.LU_KEY_DIGITS)
 
     @property
     def counters(self):

@@ -9,6 +9,7 @@
 #include <chrono>
 #include <cmath>
 #include <cstdio>
+#include <cstdlib>
 #include <limits>
 #include <stdexcept>
 
@@ -298,6 +299,14 @@ HopStepper::Newton HopStepper::newton(const double* x0, const double* scale, dou
   return res;
 }
 
+// core/hop.py lu_key: h rounded to `digits` significant digits, through the same decimal
+// formatting Python's f'{h:.{digits}g}' uses (correctly rounded both ways).
+static double lu_key(double h, int digits) {
+  char buf[64];
+  std::snprintf(buf, sizeof buf, "%.*g", digits, h);
+  return std::strtod(buf, nullptr);
+}
+
 // HOPSolver._solve: attempts cached LU -> fresh LU -> exact Newton; LU cache update; the
 // step polynomial is left in Y_, V_ (rows 0..D) and the step-end state in X_[0 .. 2n).
 bool HopStepper::solve(double h, const HopRunInput& in, const double* y_ref,
@@ -309,9 +318,10 @@ bool HopStepper::solve(double h, const HopRunInput& in, const double* y_ref,
     for (int i = 0; i < n; ++i)
       scale[f * n + i] = in.atol[n + i] + in.rtol * std::fabs(y_ref[n + i]);
   std::shared_ptr<const DenseLu> cached;
+  const double key = lu_key(h, c_.lu_key_digits);
   if (!in.full_newton)
     for (auto& e : lu_cache_)
-      if (e.first == h) cached = e.second;
+      if (e.first == key) cached = e.second;
   Newton res;
   bool done = false;
   if (!in.full_newton) {
@@ -340,23 +350,24 @@ bool HopStepper::solve(double h, const HopRunInput& in, const double* y_ref,
   if (!in.full_newton) {
     if (res.n_iter > 2 && std::isfinite(res.rate) && res.rate > c_.recompute_rate) {
       lu_cache_.erase(std::remove_if(lu_cache_.begin(), lu_cache_.end(),
-                                     [h](const auto& e) { return e.first == h; }),
+                                     [key](const auto& e) { return e.first == key; }),
                       lu_cache_.end());
     } else {
       lu_cache_.erase(std::remove_if(lu_cache_.begin(), lu_cache_.end(),
                                      [&](const auto& e) {
                                        for (double f : c_.lu_keep)
-                                         if (e.first == f * h) return false;
+                                         if (e.first == lu_key(f * h, c_.lu_key_digits))
+                                           return false;
                                        return true;
                                      }),
                       lu_cache_.end());
       bool stored = false;
       for (auto& e : lu_cache_)
-        if (e.first == h) {
+        if (e.first == key) {
           e.second = res.lu;
           stored = true;
         }
-      if (!stored) lu_cache_.emplace_back(h, res.lu);
+      if (!stored) lu_cache_.emplace_back(key, res.lu);
     }
   }
   build(x_.data());

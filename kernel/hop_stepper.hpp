@@ -60,6 +60,7 @@ struct HopConstants {
   int full_iter_factor = 0;          ///< FULL_NEWTON_ITER_FACTOR
   double recompute_rate = 0.0;       ///< RECOMPUTE_RATE
   std::vector<double> lu_keep;       ///< LU_CACHE_KEEP_FACTORS
+  int lu_key_digits = 17;            ///< LU_KEY_DIGITS (cache key: h to this many digits)
   double last_step_tol = 0.0;        ///< FIXED_LAST_STEP_TOL
   double t_bound_tol = 0.0;          ///< T_BOUND_TOL
 };

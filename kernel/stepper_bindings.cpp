@@ -71,7 +71,7 @@ void register_stepper(py::module_& m) {
       .def(py::init([](int nv, int p, int q, int g, int pp, int D, Arr L, Arr M, Arr Cy, Arr Csel, Arr Ca,
                        Arr binom, int max_iter, double max_rate, double first_update_factor,
                        int full_iter_factor, double recompute_rate, Arr lu_keep,
-                       double last_step_tol, double t_bound_tol) {
+                       double last_step_tol, double t_bound_tol, int lu_key_digits) {
              check_shape(L, {q, -1}, "L");
              const py::ssize_t K = L.shape(1);
              check_shape(M, {q, q + 1}, "M");
@@ -100,6 +100,9 @@ void register_stepper(py::module_& m) {
              c.full_iter_factor = full_iter_factor;
              c.recompute_rate = recompute_rate;
              c.lu_keep = to_vec(lu_keep);
+             if (lu_key_digits < 1 || lu_key_digits > 17)
+               throw std::invalid_argument("lu_key_digits must be in [1, 17]");
+             c.lu_key_digits = lu_key_digits;
              c.last_step_tol = last_step_tol;
              c.t_bound_tol = t_bound_tol;
              BoundStepper s;
@@ -111,7 +114,7 @@ void register_stepper(py::module_& m) {
            py::arg("C_y_pair"), py::arg("C_sel"), py::arg("C_a"), py::arg("binom"),
            py::arg("max_iter"), py::arg("max_rate"), py::arg("first_update_factor"),
            py::arg("full_iter_factor"), py::arg("recompute_rate"), py::arg("lu_keep"),
-           py::arg("last_step_tol"), py::arg("t_bound_tol"))
+           py::arg("last_step_tol"), py::arg("t_bound_tol"), py::arg("lu_key_digits"))
       .def_property_readonly("nv", [](const BoundStepper& s) { return s.core->nv(); })
       .def_property_readonly(
           "counters", [](const BoundStepper& s) { return counters_dict(s.core->totals()); },

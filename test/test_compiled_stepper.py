@@ -330,11 +330,11 @@ def test_stepper_checks_shapes():
     with pytest.raises(ValueError, match='C_sel'):
         type(st._impl)(6, 2, 3, 0, meth.pp, meth.D, meth.L, meth.M, meth.C_y_pair,
                        meth.C_sel[:-1], meth.C_a, np.eye(meth.D + 1), 7, 0.9, 1e-3, 2, 1e-3,
-                       np.ones(3), 1e-9, 1e-12)
+                       np.ones(3), 1e-9, 1e-12, 12)
     with pytest.raises(ValueError, match='pp = p - g'):
         type(st._impl)(6, 2, 3, 0, meth.pp - 1, meth.D - 1, meth.L, meth.M, meth.C_y_pair,
                        meth.C_sel, meth.C_a, np.eye(meth.D), 7, 0.9, 1e-3, 2, 1e-3,
-                       np.ones(3), 1e-9, 1e-12)
+                       np.ones(3), 1e-9, 1e-12, 12)
 
 
 
@@ -407,3 +407,28 @@ def test_compiled_run_releases_the_gil():
     assert stall < GIL_MAX_GAP_SHARE * duration, (stall, duration)
     stall, duration, _ = _longest_stall(lambda: math.factorial(100_000))   # holds the GIL
     assert stall > GIL_MAX_GAP_SHARE * duration, (stall, duration)
+
+
+@pytest.mark.parametrize('engine', ['python', 'compiled'])
+def test_factorisation_survives_breakpoint_restarts(engine):
+    """Steps that land on a command sample (h = t_bound - t) differ from the fixed step by
+    rounding; the factorisation cache is keyed by h to LU_KEY_DIGITS digits, so a 1 kHz
+    command schedule does not refactor at every sample (it did: 10 LUs in 10 steps)."""
+    import pinocchio as pin
+    model, _, _ = _ur5_state()
+    for name in model.joint_names:
+        model.set_actuator(name, kp=100.0, kd=2.0)
+    # near rest: Newton converges fast, so the rate rule (RECOMPUTE_RATE) keeps the LU and
+    # only the cache key decides (measured with 17 digits, i.e. exact keys: 10 LUs per run)
+    q0, v0 = pin.neutral(model.pin_model), np.zeros(model.nv)
+    n = len(model.joint_names)
+    times = 1.0 + 1e-3 * np.arange(12)
+    rows = np.full((12, n), 0.1)   # one sample per ms, all equal: restarts, no input jumps
+    cmd = CommandSchedule(times, rows, np.zeros((12, n)), np.zeros((12, n)),
+                          np.full((12, n), 100.0), np.full((12, n), 2.0))
+    pred = Predictor(model, PredictorConfig(p=2, q=3, integrals=2, step=1e-3, engine=engine))
+    first = pred.predict(q0, v0, 0.01, t0=1.0, command=cmd)
+    again = pred.predict(q0, v0, 0.01, t0=1.0, command=cmd)
+    assert first.success and again.success and again.info['restarts'] == 9
+    assert first.info['lu_decompositions'] == 1, first.info   # not one per sample
+    assert again.info['lu_decompositions'] == 0, again.info

@@ -67,6 +67,8 @@ INITIAL_INVERSE_MAXITER = 20  # Newton iterations for E(t0, y0, v0, a0) = 0
 STAGNATION_RATE = 0.5  # start procedure: an update not halving the last one is round-off
 FULL_NEWTON_ITER_FACTOR = 2  # last attempt of a solve: exact Newton with this x NEWTON_MAXITER
 LU_CACHE_KEEP_FACTORS = (1.0, 0.5, 2.0)  # factorisations kept for steps of these multiples of h
+LU_KEY_DIGITS = 12  # factorisations are cached by h rounded to this many significant digits:
+#   a step landing on a breakpoint, h = t_bound - t, differs from the fixed step by rounding
 FIXED_LAST_STEP_TOL = 1e-9  # fixed steps: a remainder within this x h of h is the last step
 FIXED_STEP_MAX_SPLITS = 4  # a fixed step whose Newton solve fails is retried as 2, 4, ... 2**4
 #   equal sub-steps (the output grid keeps the fixed step; the sub-steps are dense output)
@@ -78,6 +80,11 @@ FINISHED_MESSAGE = 'The solver successfully reached the end of the integration i
 def _method(p, q, g, kind, pairing, N):
     """Shared :class:`HOPMethod` per configuration (its algebra is read-only after set-up)."""
     return HOPMethod(p, q, g, kind, pairing, N)
+
+
+def lu_key(h):
+    """Key of the factorisation cache for step size ``h`` (``LU_KEY_DIGITS`` digits)."""
+    return float(f'{h:.{LU_KEY_DIGITS}g}')
 
 
 def newton_tolerance(rtol):
@@ -469,7 +476,7 @@ class HOPSolver:
         Yf, Vf = start
         residual = self._system(t0, h, Yf, Vf)
         scale = self._unknown_scale(y_ref)
-        key = h
+        key = lu_key(h)
         lu = None if (self.newton_full or not self.reuse_lu) else self._lu_cache.get(key)
         # attempts: simplified Newton with the cached factorisation (if any), then
         # with a fresh one, then exact Newton with a doubled iteration limit.
@@ -497,7 +504,7 @@ class HOPSolver:
             if res.n_iter > 2 and np.isfinite(rate) and rate > RECOMPUTE_RATE:
                 self._lu_cache.pop(key, None)
             else:
-                keep = tuple(f * h for f in LU_CACHE_KEEP_FACTORS)
+                keep = tuple(lu_key(f * h) for f in LU_CACHE_KEEP_FACTORS)
                 for k in [k for k in self._lu_cache if k not in keep]:
                     del self._lu_cache[k]     # in place: the dict may be shared
                 self._lu_cache[key] = res.lu
