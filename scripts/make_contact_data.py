@@ -39,7 +39,7 @@ DT = 1e-5              # MuJoCo RK4 step (s); Richardson against 2 * DT
 SAMPLE_RATE = 100.0    # Hz, stored samples
 RTOL = ATOL = 1e-11    # solve_ivp tolerances (DOP853 and Radau)
 RADAU_SPAN = 0.05      # s
-RADAU_START = {'solo12_stand': 0.0, 'solo12_trot': 0.5, 'go2_stand': 0.0}  # s
+RADAU_START = {'solo12_stand': 0.0, 'solo12_trot': 0.5, 'go2_stand': 0.0, 'go2_trot': 0.5}  # s
 
 
 def command_checksum(command):

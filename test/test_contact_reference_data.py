@@ -30,9 +30,23 @@ DATA = ROOT / 'test' / 'data'
 AGREE_Q = 1e-10   # m / rad
 AGREE_V = 1e-7    # m/s, rad/s
 AGREE_F = 1e-4    # N, contact forces (k = 2e4-1e5 N/m times AGREE_Q, plus c times AGREE_V)
+MJ_ERR = 1e-9     # MuJoCo's stored error estimate of its plain dt = 1e-5 run
+# go2_trot: k = 1e5 N/m ground and 6 cm swings land harder (3x the impact speed of the stand):
+# MuJoCo RK4 at dt = 1e-5 is less accurate there. Measured: error estimate 5.9e-7, Richardson
+# vs DOP853 3.4e-10 m / 2.5e-7 m/s; bounds ~2-4x those: (MJ_ERR, AGREE_Q, AGREE_V)
+LOOSER = {'go2_trot': (2e-6, 1e-9, 1e-6)}
+
+
+def _bounds(name):
+    return LOOSER.get(name, (MJ_ERR, AGREE_Q, AGREE_V))
 # live reproduction windows: (start s, length s) -- solo12_stand and go2_stand over the
-# touch-down (~5-7 ms), solo12_trot over the (FL, HR) touch-down / (FR, HL) lift-off at 0.5 s
-WINDOWS = {'solo12_stand': (0.0, 0.02), 'solo12_trot': (0.49, 0.02), 'go2_stand': (0.0, 0.02)}
+# touch-down (~5-7 ms), the trots over the first pair's touch-down / second pair's lift-off
+# at 0.5 s
+WINDOWS = {'solo12_stand': (0.0, 0.02), 'solo12_trot': (0.49, 0.02), 'go2_stand': (0.0, 0.02),
+           'go2_trot': (0.49, 0.02)}
+# actuator torque limits (N m) the references' PD must stay below (the predictor does not
+# saturate): Solo-12's module peak torque, Go2's hip/thigh limit
+TORQUE_LIMIT = {'solo12': 2.7, 'go2': 23.7}
 
 
 def _load(name):
@@ -68,15 +82,16 @@ def test_data_match_the_case_and_references_agree(name):
     assert meta['contact']['points'] == [[p.frame, list(p.offset)]
                                          for p in model.contact.points]
     np.testing.assert_allclose(ref['mj_q'][0], case.q0, rtol=0, atol=1e-15)
-    assert np.max(ref['mj_err']) < 1e-9  # the plain dt = 1e-5 run is already this accurate
-    assert np.max(np.abs(ref['mj_q'] - ref['dop_q'])) < AGREE_Q
-    assert np.max(np.abs(ref['mj_v'] - ref['dop_v'])) < AGREE_V
+    mj_err, agree_q, agree_v = _bounds(name)
+    assert np.max(ref['mj_err']) < mj_err  # the plain dt = 1e-5 run is already this accurate
+    assert np.max(np.abs(ref['mj_q'] - ref['dop_q'])) < agree_q
+    assert np.max(np.abs(ref['mj_v'] - ref['dop_v'])) < agree_v
     assert meta['agreement']['max_abs_force'] < AGREE_F
     # Radau (implicit, an independent method) over its window agrees with DOP853
     i0 = int(np.searchsorted(ref['t'], ref['radau_t'][0]))
     n = len(ref['radau_t'])
-    assert np.max(np.abs(ref['radau_q'] - ref['dop_q'][i0:i0 + n])) < AGREE_Q
-    assert np.max(np.abs(ref['radau_v'] - ref['dop_v'][i0:i0 + n])) < AGREE_V
+    assert np.max(np.abs(ref['radau_q'] - ref['dop_q'][i0:i0 + n])) < agree_q
+    assert np.max(np.abs(ref['radau_v'] - ref['dop_v'][i0:i0 + n])) < agree_v
 
 
 @pytest.mark.parametrize('name', contact_case_names())
@@ -107,8 +122,9 @@ def test_data_reproduced_over_a_short_window(name):
     assert np.max(np.abs(mj.q - ref['mj_q'][i0:i1])) < 1e-12
     assert np.max(np.abs(mj.v - ref['mj_v'][i0:i1])) < 1e-10
     assert np.max(np.abs(mj.extra['contact_force'] - ref['mj_force'][i0:i1])) < AGREE_F
-    assert np.max(np.abs(mj.q - dop.q)) < AGREE_Q
-    assert np.max(np.abs(mj.v - dop.v)) < AGREE_V
+    _, agree_q, agree_v = _bounds(name)
+    assert np.max(np.abs(mj.q - dop.q)) < agree_q
+    assert np.max(np.abs(mj.v - dop.v)) < agree_v
 
 
 # speeds (m/s, rad/s) left at the end of the standing cases: solo12 after 2 s only creeps
@@ -129,15 +145,15 @@ def test_stand_touches_down_and_comes_to_rest(name):
     assert np.sum(f[-1, :, 2]) == pytest.approx(weight, rel=1e-2)
     assert np.max(np.abs(ref['mj_v'][-1])) < END_SPEED[name]
     # the PD never needs more than the actuators' limits (the predictor does not saturate)
-    assert ref['meta']['motion']['max_abs_actuator_torque'] < (
-        2.7 if name.startswith('solo12') else 23.7)
+    assert ref['meta']['motion']['max_abs_actuator_torque'] < TORQUE_LIMIT[name.split('_')[0]]
 
 
-def test_trot_lifts_and_lands_each_pair():
+@pytest.mark.parametrize('name', ['solo12_trot', 'go2_trot'])
+def test_trot_lifts_and_lands_each_pair(name):
     from dynamic_predictor.model.contact import contact_point_states
 
-    ref = _load('solo12_trot')
-    case = get_contact_case('solo12_trot')
+    ref = _load(name)
+    case = get_contact_case(name)
     model = case.robot_model()
     fz = ref['mj_force'][:, :, 2]
     loaded = fz > 0.05 * ref['meta']['motion']['weight'] / 4
@@ -149,4 +165,4 @@ def test_trot_lifts_and_lands_each_pair():
     heights = np.array([contact_point_states(model, q, v)[0][:, 2]
                         for q, v in zip(ref['mj_q'], ref['mj_v'])])
     assert np.all(heights.max(axis=0) > 0.02)  # feet lift by more than 2 cm
-    assert ref['meta']['motion']['max_abs_actuator_torque'] < 2.7
+    assert ref['meta']['motion']['max_abs_actuator_torque'] < TORQUE_LIMIT[name.split('_')[0]]

@@ -27,6 +27,11 @@ Cases
     ``u`` the swing fraction, which keeps the foot under the hip), two gait cycles with
     stance/swing transitions. ``v_des`` is the exact derivative of ``q_des`` at the sample
     time. 1 kHz commands.
+``go2_trot``
+    The Go2 released ``TROT_CLEARANCE`` above the ground, trotting in place like
+    ``solo12_trot`` (diagonal pairs (FL, RR) and (FR, RL); thigh ``+= A sin^2(pi u)``, calf
+    ``-= 2 A sin^2(pi u)`` on every leg, the legs of the Go2 all bending the same way;
+    ``GO2_TROT_LIFT``), 500 Hz commands.
 ``go2_stand``
     Unitree Go2 (``config/robots/go2_ground.yaml``) released ``STAND_CLEARANCE`` above the
     ground and standing for 1 s under PD with gravity feed-forward (touch-down ~5 ms; still
@@ -68,6 +73,22 @@ TROT_CYCLES = 2
 TROT_LIFT = 0.25               # rad, hip flexion amplitude A of a swing (foot lift ~5 cm)
 #: diagonal pairs: legs (by prefix) swinging in the first / second half of a cycle
 TROT_PAIRS = (('FL', 'HR'), ('FR', 'HL'))
+GO2_TROT_PAIRS = (('FL', 'RR'), ('FR', 'RL'))
+GO2_TROT_LIFT = 0.3            # rad, thigh amplitude of a Go2 swing (foot lift ~6 cm)
+#: per robot: (hip-flexion joint, knee joint) name patterns of leg L, and the bending sign of
+#: a leg (+1: flexion raises the thigh joint angle and lowers the knee's)
+SOLO12_LEG_JOINTS = ('{leg}_HFE', '{leg}_KFE')
+GO2_LEG_JOINTS = ('{leg}_thigh_joint', '{leg}_calf_joint')
+
+
+def solo12_leg_sign(leg):
+    """Front legs of Solo-12 bend forward (+1), hind legs backward (-1)."""
+    return 1.0 if leg.startswith('F') else -1.0
+
+
+def same_leg_sign(leg):
+    """All legs bend the same way (Go2)."""
+    return 1.0
 
 
 @dataclass
@@ -210,7 +231,8 @@ def _stand_case(name, config, pose, clearance, duration, rate):
 
 
 def trot_setpoints(model, t, pose=SOLO12_STAND, start=TROT_START, period=TROT_PERIOD,
-                   cycles=TROT_CYCLES, lift=TROT_LIFT, pairs=TROT_PAIRS):
+                   cycles=TROT_CYCLES, lift=TROT_LIFT, pairs=TROT_PAIRS,
+                   leg_joints=SOLO12_LEG_JOINTS, leg_sign=solo12_leg_sign):
     """Trot-in-place set points ``(q_des, v_des)`` at times ``t`` (shape (len(t), n)).
 
     Leg ``L`` of pair ``p`` swings while the gait phase ``(t - start) / period - p / 2``
@@ -231,9 +253,9 @@ def trot_setpoints(model, t, pose=SOLO12_STAND, start=TROT_START, period=TROT_PE
         # d/dt sin^2(pi u) = pi sin(2 pi u) du/dt, du/dt = 2 / period
         dbump = np.where(swing, np.pi * np.sin(2.0 * np.pi * u) * 2.0 / period, 0.0)
         for leg in pair:
-            sign = 1.0 if leg.startswith('F') else -1.0
-            hfe = names.index(f'{leg}_HFE')
-            kfe = names.index(f'{leg}_KFE')
+            sign = leg_sign(leg)
+            hfe = names.index(leg_joints[0].format(leg=leg))
+            kfe = names.index(leg_joints[1].format(leg=leg))
             q_des[:, hfe] += sign * lift * bump
             q_des[:, kfe] -= 2.0 * sign * lift * bump
             v_des[:, hfe] += sign * lift * dbump
@@ -241,26 +263,28 @@ def trot_setpoints(model, t, pose=SOLO12_STAND, start=TROT_START, period=TROT_PE
     return q_des, v_des
 
 
-def _trot_case():
+def _trot_case(name='solo12_trot', config='solo12_ground', pose=SOLO12_STAND,
+               rate=SOLO12_COMMAND_RATE, lift=TROT_LIFT, pairs=TROT_PAIRS,
+               leg_joints=SOLO12_LEG_JOINTS, leg_sign=solo12_leg_sign):
     from dynamic_predictor.model import RobotModel
 
-    config = 'solo12_ground'
     model = RobotModel.from_config(config)
-    q0, v0 = standing_state(model, SOLO12_STAND, TROT_CLEARANCE)
+    q0, v0 = standing_state(model, pose, TROT_CLEARANCE)
     tau_ff = gravity_feedforward(model, q0)
     duration = TROT_START + TROT_CYCLES * TROT_PERIOD
-    times = _command_times(duration, SOLO12_COMMAND_RATE)
-    q_des, v_des = trot_setpoints(model, times)
+    times = _command_times(duration, rate)
+    q_des, v_des = trot_setpoints(model, times, pose=pose, lift=lift, pairs=pairs,
+                                  leg_joints=leg_joints, leg_sign=leg_sign)
     cmd = _schedule(model, times, q_des, v_des, tau_ff)
     return ContactCase(
-        name='solo12_trot', robot_config=config, q0=q0, v0=v0, command=cmd,
+        name=name, robot_config=config, q0=q0, v0=v0, command=cmd,
         duration=duration,
         description=(f'{config}: released {TROT_CLEARANCE * 1e3:g} mm above the ground, '
                      f'stands until {TROT_START} s, then {TROT_CYCLES} trot-in-place cycles '
-                     f'of {TROT_PERIOD} s (diagonal pairs {TROT_PAIRS})'),
-        params=dict(pose=list(SOLO12_STAND), clearance=TROT_CLEARANCE,
-                    command_rate=SOLO12_COMMAND_RATE, start=TROT_START, period=TROT_PERIOD,
-                    cycles=TROT_CYCLES, lift=TROT_LIFT, pairs=[list(p) for p in TROT_PAIRS],
+                     f'of {TROT_PERIOD} s (diagonal pairs {pairs})'),
+        params=dict(pose=list(pose), clearance=TROT_CLEARANCE,
+                    command_rate=rate, start=TROT_START, period=TROT_PERIOD,
+                    cycles=TROT_CYCLES, lift=lift, pairs=[list(p) for p in pairs],
                     tau_ff=tau_ff.tolist()))
 
 
@@ -270,6 +294,9 @@ _CASES = {
     'solo12_trot': _trot_case,
     'go2_stand': lambda: _stand_case('go2_stand', 'go2_ground', GO2_STAND, STAND_CLEARANCE,
                                      GO2_STAND_DURATION, GO2_COMMAND_RATE),
+    'go2_trot': lambda: _trot_case('go2_trot', 'go2_ground', GO2_STAND, GO2_COMMAND_RATE,
+                                   GO2_TROT_LIFT, GO2_TROT_PAIRS, GO2_LEG_JOINTS,
+                                   same_leg_sign),
 }
 
 
