@@ -34,6 +34,7 @@ import time
 import numpy as np
 
 from dynamic_predictor.compiled_stepper import CompiledStepper, ineligibility
+from dynamic_predictor.contact_limiter import ContactStepLimiter
 from dynamic_predictor.core import HOPSolver, Jet
 from dynamic_predictor.core.models import ResidualModel
 from dynamic_predictor.inputs import CommandSchedule, FunctionCommand, TorqueSchedule
@@ -84,6 +85,10 @@ class PredictorConfig:
         it can run the prediction: fixed steps, exact Jacobian, pairing, inputs piecewise
         constant (no callable torque or :class:`~dynamic_predictor.inputs.FunctionCommand`), no
         contact model. ``'compiled'`` raises ``ValueError`` when it cannot.
+    contact_limit : bool
+        Fixed steps on a model with contact: take a step as ``2**k`` equal sub-steps where the
+        contact law's series radius is small (touch-down, lift-off; the contact step limiter,
+        :mod:`dynamic_predictor.contact_limiter`). ``False`` only to measure what it buys.
     """
 
     p: int = 2
@@ -96,6 +101,7 @@ class PredictorConfig:
     jacobian: str = 'exact'
     newton: str = 'simplified'
     engine: str = 'auto'
+    contact_limit: bool = True
 
     def __post_init__(self):
         if self.integrals is None:
@@ -412,6 +418,7 @@ class Predictor:
         self._lu_cache = {}
         self._act_idx = np.array([j.idx_v for j in model.joints], dtype=int)
         self._stepper = None          # compiled stepper, built at the first prediction using it
+        self._limiter = None          # contact step limiter, built at the first one needing it
         if self.config.engine == 'compiled':
             reason = ineligibility(self.config)
             if reason is not None:
@@ -470,13 +477,14 @@ class Predictor:
                 raise ValueError(f'command has {n_cmd} joints, the model {len(m.joints)}')
         inputs = _StepInputs(m, torque, command)
         stepper = self._compiled_stepper(inputs)
+        limiter = self._contact_limiter()
         saved_gains = (m.kp.copy(), m.kd.copy())
         start = time.perf_counter()
         t1 = t0 + horizon
         ts, chart, pieces = [t0], [], []
         work = dict(steps=0, rejected_steps=0, newton_iterations=0, residual_evaluations=0,
                     jacobian_evaluations=0, lu_decompositions=0, failed_solves=0, restarts=0,
-                    split_steps=0)
+                    split_steps=0, contact_limited_steps=0, contact_substeps=0)
         success, message = True, 'ok'
         q_cur, v_cur = q0, v0
         try:
@@ -484,7 +492,8 @@ class Predictor:
             t_cur, i = t0, 0
             while success and i < len(edges) - 1:
                 ok, msg, t_cur, i, q_cur, v_cur = self._run_segments(
-                    inputs, edges, i, t_cur, q_cur, v_cur, ts, chart, pieces, work, stepper)
+                    inputs, edges, i, t_cur, q_cur, v_cur, ts, chart, pieces, work, stepper,
+                    limiter)
                 if not ok:
                     success, message = False, msg
         finally:
@@ -518,14 +527,25 @@ class Predictor:
             self._stepper = CompiledStepper(meth, self.model.nv)
         return self._stepper
 
+    def _contact_limiter(self):
+        """Return the contact step limiter (fixed steps on a contact model), else None."""
+        m = self.model
+        if self.config.step is None or not self.config.contact_limit or m.contact is None:
+            return None
+        if self._limiter is None or self._limiter.model is not m:
+            self._limiter = ContactStepLimiter(m)
+        return self._limiter
+
     def _run_segments(self, inputs, edges, i, t_start, q_start, v_start, ts, chart, pieces,
-                      work, stepper=None):
+                      work, stepper=None, limiter=None):
         """Solve from ``t_start`` (in input segment ``i``) in a chart centred at ``q_start``.
 
         One solver runs through successive input segments, restarted at each breakpoint
         (:meth:`HOPSolver.restart`); it stops early (ok) to re-centre a floating-base chart.
         With a :class:`~dynamic_predictor.compiled_stepper.CompiledStepper` the steps of each
         segment run in C++ (same algorithm; start data, restarts and dense output as here).
+        With a contact step ``limiter`` every fixed step goes through :meth:`_limited_step`
+        (both engines, one fixed step at a time).
         Returns ``(ok, message, t_reached, segment_index, q, v)``.
         """
         cfg = self.config
@@ -559,6 +579,12 @@ class Predictor:
                 if msg is not None:
                     ok, message = False, msg
                     break
+            if limiter is not None:
+                ok, message, recentre = self._limited_step(limiter, stepper, solver, inputs,
+                                                           q_centre, ts, chart, pieces, work)
+                if not ok or recentre:
+                    break
+                continue
             if stepper is not None:
                 ok, message, recentre = self._compiled_run(stepper, solver, inputs, q_centre,
                                                            ts, chart, pieces)
@@ -593,12 +619,65 @@ class Predictor:
             q, v = q_start, v_start
         return ok, message, ts[-1], i, q, v
 
-    def _compiled_run(self, stepper, solver, inputs, q_centre, ts, chart, pieces):
+    def _limited_step(self, limiter, stepper, solver, inputs, q_centre, ts, chart, pieces, work):
+        """Take the next fixed step of ``solver`` in the sub-steps the contact limiter asks for.
+
+        The limiter (:mod:`dynamic_predictor.contact_limiter`) sees the step-start state and
+        acceleration (exact, from the kernel's order-0 residual: the same on both engines); the
+        step is taken as ``n_sub`` fixed sub-steps (:meth:`HOPSolver.substep_window`) by the
+        compiled stepper or the Python solver -- the same sub-steps on both. The free-flyer
+        chart is re-centred only at the end of the fixed step. Cost (solo12, 4 feet): ~0.45 ms
+        per fixed step (order-0 kernel call, chart conversion, forward kinematics), about
+        the cost of the compiled p2q3 step itself. Returns ``(ok, message, recentre)``.
+        """
+        m = self.model
+        n = m.nv
+        h = solver._fixed_h()
+        x, xd = solver.y[:n], solver.y[n:]
+        # the step-start acceleration: the residual at order 0 is linear in it, with the mass
+        # matrix as its partial. (The previous step polynomial's end acceleration is cheaper
+        # but, for g > 0, of low order: with it trot p2q3g2 at 1 ms limits 62 instead of 148
+        # steps and ends 7e-6 off instead of 4e-7.)
+        B = inputs.coefficients(solver.t, h, solver.method.K - 1)[:1]
+        E, P = self.kernel.residual_and_partials(q_centre, x[None], np.stack([xd, 0 * xd]), B,
+                                                 order=0)
+        xdd = -np.linalg.solve(P.da[0], E[0])
+        q, v, a = m.chart_to_pin(q_centre, x, xd, xdd)
+        n_sub = limiter.substeps(q, v, a, h)
+        if n_sub > 1:
+            work['contact_limited_steps'] += 1
+            work['contact_substeps'] += n_sub
+        with solver.substep_window(n_sub):
+            while solver.status == 'running':
+                if stepper is not None:
+                    ok, message, _ = self._compiled_run(stepper, solver, inputs, q_centre, ts,
+                                                        chart, pieces, recentre_check=False)
+                    if not ok:
+                        return False, message, False
+                    continue
+                n_seg = len(solver.segments)
+                msg = solver.step()
+                if msg is not None:
+                    return False, msg, False
+                for seg in solver.segments[n_seg:]:
+                    x, xd, xdd = _piece_state(seg.coeffs, seg.h, 1.0, n)
+                    pieces.append((seg.t0, seg.h, seg.coeffs, q_centre))
+                    ts.append(seg.t0 + seg.h)
+                    chart.append((x, xd, xdd, q_centre))
+        if solver.status == 'failed':
+            return False, solver.message, False
+        recentre = (m.floating_base and solver.status == 'running'
+                    and np.max(np.abs(solver.y[3:6])) > MAX_CHART_ANGLE)
+        return True, 'ok', bool(recentre)
+
+    def _compiled_run(self, stepper, solver, inputs, q_centre, ts, chart, pieces,
+                      recentre_check=True):
         """Advance ``solver`` through its segment on the compiled stepper.
 
         Appends the accepted steps to ``ts``, ``chart`` and ``pieces`` exactly as the Python
-        loop of :meth:`_run_segments` does (``_piece_state`` at tau = 1, vectorised). Returns
-        ``(ok, message, recentre)``.
+        loop of :meth:`_run_segments` does (``_piece_state`` at tau = 1, vectorised).
+        ``recentre_check``: stop early for a free-flyer chart re-centring (else the caller
+        checks). Returns ``(ok, message, recentre)``.
         """
         m = self.model
         n = m.nv
@@ -606,7 +685,8 @@ class Predictor:
         B = inputs.coefficients(solver.t, h, solver.method.K - 1)
         out = stepper.advance(solver, self.kernel, q_centre, B, m.feedback_stiffness,
                               m.feedback_damping,
-                              MAX_CHART_ANGLE if m.floating_base else None, defer_failure=True)
+                              MAX_CHART_ANGLE if m.floating_base and recentre_check else None,
+                              defer_failure=True)
         coeffs, hs, t0s = out['coeffs'], out['h'], out['t0']
         if len(hs):
             k = np.arange(coeffs.shape[1], dtype=float)
@@ -628,7 +708,7 @@ class Predictor:
                 pieces.append((seg.t0, seg.h, seg.coeffs, q_centre))
                 ts.append(seg.t0 + seg.h)
                 chart.append((x, xd, xdd, q_centre))
-            recentre = (m.floating_base and solver.status == 'running'
+            recentre = (recentre_check and m.floating_base and solver.status == 'running'
                         and np.max(np.abs(solver.y[3:6])) > MAX_CHART_ANGLE)
             return True, 'ok', bool(recentre)
         return True, 'ok', out['status'] == 'recentre'

@@ -46,6 +46,7 @@ References
        Equations I", 2nd ed., Springer, 1993.
 .. [2] P. H. Milenkovic, US patent 9,260,147 B2, 2016.
 """
+import contextlib
 import functools
 
 import numpy as np
@@ -602,6 +603,33 @@ class HOPSolver:
             self.status = 'finished'
             self.message = FINISHED_MESSAGE
         return None
+
+    @contextlib.contextmanager
+    def substep_window(self, n_sub):
+        """Within the block, fixed steps are ``1 / n_sub`` of the next fixed step, up to its end.
+
+        For an a priori step limit (the contact step limiter,
+        :mod:`dynamic_predictor.contact_limiter`): the next fixed step ``h`` (as
+        :meth:`next_fixed_step` would take it) is to be taken as ``n_sub`` equal sub-steps by
+        the caller's :meth:`step` calls (or a compiled stepper) inside the block; each is an
+        ordinary fixed step of ``h / n_sub`` (Eq. 18 start data, dense output per sub-step,
+        the split-on-failure fallback below it). The block ends the window at ``t + h``;
+        afterwards the solver's fixed step and ``t_bound`` are its own again. Yields the
+        window's end time.
+        """
+        h = self._fixed_h()
+        saved = (self.fixed_step, self.t_bound)
+        t_stop = saved[1] if h == saved[1] - self.t else self.t + h
+        self.fixed_step, self.t_bound = h / n_sub, t_stop
+        try:
+            yield t_stop
+        finally:
+            self.fixed_step, self.t_bound = saved
+            if self.status == 'finished':
+                self.status, self.message = 'running', ''
+            if self.status == 'running' and \
+                    self.t_bound - self.t <= T_BOUND_TOL * max(1.0, abs(self.t_bound)):
+                self.status, self.message = 'finished', FINISHED_MESSAGE
 
     def _accept(self, h, Y, V, y_end):
         self.segments.append(HermiteSegment(
