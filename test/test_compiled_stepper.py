@@ -281,8 +281,10 @@ def test_ineligible_configs(kw, match):
 
 def test_contact_model_agrees_with_python_path():
     """Foot contact is part of the kernel's residual: compiled and Python paths agree on the
-    solo12 stand case through touch-down (0.1 s at 0.25 ms); at 1 ms the touch-down step
-    fails in Newton on both and is retried in sub-steps (Python on both paths)."""
+    solo12 stand case through touch-down (0.1 s at 0.25 ms, with the contact step limiter);
+    at 1 ms without the limiter the touch-down step fails in Newton on both and is retried in
+    sub-steps (Python on both paths; with the limiter no step fails:
+    test/test_contact_fixed_step.py)."""
     from dynamic_predictor.reference.contact_cases import get_contact_case
     case = get_contact_case('solo12_stand')
     model = case.robot_model()
@@ -292,7 +294,8 @@ def test_contact_model_agrees_with_python_path():
     (_, ref), (pred, traj) = out['python'], out['compiled']
     assert pred._stepper is not None and ref.success
     _assert_same_trajectory(ref, traj)
-    out = _predict_both(model, case.q0, case.v0, 0.05, dict(p=2, q=3, integrals=2, step=1e-3),
+    out = _predict_both(model, case.q0, case.v0, 0.05, dict(p=2, q=3, integrals=2, step=1e-3,
+                                                           contact_limit=False),
                         command=case.command)
     (_, ref), (_, traj) = out['python'], out['compiled']
     assert ref.success and traj.success

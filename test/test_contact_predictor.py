@@ -9,16 +9,18 @@ rtol = atol = 1e-11 on ``pin.aba`` + ``contact_generalized_force``; they agree t
 plant applied -- and the robot config ``solo12_ground`` with its ``contact`` section.
 
 Methods. solo12_stand: p = 3, q = 4, g = 3 (order 7, L-stable) at a fixed h = 0.25 ms (4 steps
-per 1 ms command sample, so steps never straddle a command). solo12_trot: the same method with
-adaptive steps (rtol 1e-9): its touch-downs at ~0.87 m/s sweep the softplus argument
-delta / eps by ~2.2 per 0.25 ms step, close to the series' radius of convergence (|x| < pi
-around the step start's argument), and fixed steps of 0.25 ms and 0.125 ms fail in Newton there
-(measured; reported as a failed prediction, never as a state). At 1 ms fixed steps the stand
-case fails at its touch-down too.
+per 1 ms command sample, so steps never straddle a command), with the contact step limiter
+(:mod:`dynamic_predictor.contact_limiter`: sub-steps where the law's series radius is small).
+solo12_trot: the same method with adaptive steps (rtol 1e-9): its touch-downs at ~0.87 m/s
+sweep the softplus argument delta / eps by ~2.2 per 0.25 ms step, close to the series' radius
+of convergence (|x| < sqrt(x0^2 + pi^2) around the step start's argument x0). Without the
+limiter fixed steps are inaccurate or fail there; with it, fixed 1 ms steps reach ~4e-7
+(p2q3g2) -- test/test_contact_fixed_step.py.
 
 Tolerances, from measured errors (max-norm of ``pin.difference`` at the 100 Hz reference
-samples, 2026-12-16): stand 2.2e-8 m/rad and 5.1e-6 (velocity; the touch-down transient is
-truncated at order 7 with h = 0.25 ms), bound 10x; trot 7.4e-12 and 4.4e-10, bound ~13x. For
+samples, 2026-12-16): stand 5.9e-11 m/rad and 3.8e-8 (velocity), bound 10x (without the
+limiter: 2.2e-8 and 5.1e-6, the touch-down transient truncated at order 7 with h = 0.25 ms);
+trot 7.4e-12 and 4.4e-10, bound ~13x. For
 scale: in stance the penetration is the law's static answer m g / (n k) = 0.31 mm (4 feet), so
 a contact force wrong by 0.01 % already shifts it by 3e-8 m -- any wrong contact term fails.
 """
@@ -36,7 +38,7 @@ DATA = pathlib.Path(__file__).parent / 'data'
 
 STEP = 2.5e-4   # s, fixed step of the stand case (module docstring)
 # (fixed step or None, position tolerance m/rad, velocity tolerance) per case, measured x 10
-CASES = {'solo12_stand': (STEP, 2e-7, 5e-5), 'solo12_trot': (None, 1e-10, 5e-9)}
+CASES = {'solo12_stand': (STEP, 6e-10, 4e-7), 'solo12_trot': (None, 1e-10, 5e-9)}
 
 
 def _predictor(model, step=STEP):
