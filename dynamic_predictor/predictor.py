@@ -26,6 +26,24 @@ Inputs (:mod:`dynamic_predictor.inputs`) enter the series exactly:
 Schedules are piecewise constant: a step never straddles one of their sample times; the
 solver restarts there (start derivatives by the inverse procedure, patent Sec. 3), because
 the state's derivatives jump with the input.
+
+Contact and fixed steps. The contact law (:mod:`dynamic_predictor.model.contact`) is analytic,
+but its softplus / sigmoid of ``x = delta / eps`` have complex poles at ``x = +-i pi``: the
+Taylor series in time of the contact force converges only within
+``r = eps sqrt(x0^2 + pi^2) / |d delta/dt|`` of a step start (``x0`` the start's argument; at
+touch-down ``eps pi / v``, 0.36 ms for eps = 0.1 mm at 0.87 m/s), and the regularised friction
+within ``sqrt(|v_t|^2 + v_eps^2) / |d v_t/dt|``. A fixed step near or beyond that radius is
+inaccurate whether or not Newton converges. With ``config.contact_limit`` (default) every fixed
+step of a contact model first asks the contact step limiter
+(:mod:`dynamic_predictor.contact_limiter`) for the smallest radius over the contact points in
+the coming interval (positions, velocities and the exact step-start acceleration of the
+points) and is taken as ``2**k`` equal sub-steps with ``h / 2**k <= RHO r``; both engines take
+the same sub-steps (:meth:`Predictor._limited_step`); they are dense output and samples of the
+trajectory like the sub-steps of the split-on-failure fallback, and the grid of fixed steps is
+unchanged. ``Trajectory.info``: ``contact_limited_steps`` (fixed steps sub-stepped) and
+``contact_substeps`` (their sub-steps). Measured (test/test_contact_fixed_step.py): solo12 at
+fixed 1 ms, p2q3g2, stand 2.2e-4 -> 2.0e-10 and trot (fails without) 3.9e-7 m/rad; models
+without contact take the code path of before, bitwise.
 """
 
 from dataclasses import dataclass
