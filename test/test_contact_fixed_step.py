@@ -7,22 +7,31 @@ where the contact law's Taylor series in time has a small radius (softplus/sigmo
 MuJoCo/SciPy contact references of test/test_contact_predictor.py (test/data, agree to ~1e-11).
 
 Measured on 2026-12-16 (compiled engine, fixed h = 1 ms, rtol 1e-9, atol 1e-11; max-norm of
-``pin.difference`` at the 100 Hz reference samples), position error without -> with the limiter:
+``pin.difference`` at the 100 Hz reference samples), position error and wall time:
 
-==============  ==========================  ========================
-case, method    without limiter             with limiter
-==============  ==========================  ========================
-stand p2q3g2    2.2e-4                      2.0e-10
-stand p3q4g3    8.9e-3                      1.3e-8
-trot  p2q3g2    fails at t = 0.666 s        3.9e-7 (velocity 3.5e-4)
-trot  p3q4g3    fails                       3.1e-5 (velocity 9.6e-3)
-==============  ==========================  ========================
+==============  ==========================  ==============================  ============
+case, method    without limiter             with limiter                    adaptive
+==============  ==========================  ==============================  ============
+stand p2q3g2    2.2e-4, 0.90 s              2.0e-10, 2.02 s (8 of 2000)
+stand p3q4g3    8.9e-3, 1.06 s              1.3e-8, 2.21 s (8 of 2000)      6.8e-13, 7.5 s
+trot  p2q3g2    fails at t = 0.666 s        3.9e-7, 1.83 s (148 of 1100)
+trot  p3q4g3    fails at t = 0.466 s        3.1e-5, 4.79 s (161 of 1100)    7.4e-12, 23 s
+==============  ==========================  ==============================  ============
+
+(wall time of the prediction, one process on a shared 2-core machine; in brackets the fixed
+steps the limiter sub-stepped; adaptive: p3q4g3 at rtol 1e-9.) The limiter costs ~0.45 ms
+per fixed step on solo12 (order-0 kernel call for the step-start acceleration, chart
+conversion, forward kinematics of the feet), about one compiled p2q3 step; the sub-steps
+themselves are a small part (76 of 2068 steps on stand).
 
 trot p3q4g3 misses the 1e-6 target: its error grows in steps the limiter leaves whole (radius
 estimate >= 8 ms, e.g. t = 8 ms, 0.47 s) and in one touch-down (t = 0.688 s) where even 2**7
 sub-steps do not help, with Newton failures and split steps in stance (88 per run) that p2q3g2
 does not have; the cause is not the contact radius (open; see the report of branch
-contact-step). Its tolerance below guards the measured value, not the target.
+contact-step). With the limiter it reaches 5.3e-6 at h = 0.5 ms and 2.8e-7 at 0.25 ms (1e-4
+without), and on stand 1.3e-8 / 1.0e-10 / 5.9e-11 at 1 / 0.5 / 0.25 ms: a step-size error of
+p3q4g3 in stance (stiff, nonlinear regularised friction) rather than a touch-down one. Its
+tolerance below guards the measured value, not the target.
 """
 
 import pathlib
