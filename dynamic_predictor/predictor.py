@@ -644,9 +644,11 @@ class Predictor:
         acceleration (exact, from the kernel's order-0 residual: the same on both engines); the
         step is taken as ``n_sub`` fixed sub-steps (:meth:`HOPSolver.substep_window`) by the
         compiled stepper or the Python solver -- the same sub-steps on both. The free-flyer
-        chart is re-centred only at the end of the fixed step. Cost (solo12, 4 feet): ~0.45 ms
-        per fixed step (order-0 kernel call, chart conversion, forward kinematics), about
-        the cost of the compiled p2q3 step itself. Returns ``(ok, message, recentre)``.
+        chart is re-centred only at the end of the fixed step. Cost (solo12, 4 feet): ~0.55 ms
+        per fixed step (order-0 kernel call ~0.11 ms, chart conversion ~0.14 ms, forward
+        kinematics and radii ~0.2 ms, one compiled call per fixed step), about that of the
+        compiled p2q3 step itself (solo12 stand at 1 ms: 0.90 s -> 2.02 s for 2 s).
+        Returns ``(ok, message, recentre)``.
         """
         m = self.model
         n = m.nv

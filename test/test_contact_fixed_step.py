@@ -19,7 +19,7 @@ trot  p3q4g3    fails at t = 0.466 s        3.1e-5, 4.79 s (161 of 1100)    7.4e
 ==============  ==========================  ==============================  ============
 
 (wall time of the prediction, one process on a shared 2-core machine; in brackets the fixed
-steps the limiter sub-stepped; adaptive: p3q4g3 at rtol 1e-9.) The limiter costs ~0.45 ms
+steps the limiter sub-stepped; adaptive: p3q4g3 at rtol 1e-9.) The limiter costs ~0.55 ms
 per fixed step on solo12 (order-0 kernel call for the step-start acceleration, chart
 conversion, forward kinematics of the feet), about one compiled p2q3 step; the sub-steps
 themselves are a small part (76 of 2068 steps on stand).
