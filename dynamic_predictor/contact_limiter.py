@@ -116,7 +116,7 @@ class ContactStepLimiter:
         p, pd, pdd = self.point_states(q, v, a)
         n = self._n
         eps = self._eps
-        T = INTERVAL_MARGIN * h
+        T = INTERVAL_MARGIN * h      # extrapolation interval
         delta = self._height - p @ n
         ddelta = -(pd @ n)
         dd2 = np.zeros_like(delta) if pdd is None else -(pdd @ n)
@@ -138,9 +138,13 @@ class ContactStepLimiter:
                     r_t = min(r_t, np.hypot(vt_min, self._veps) / at_norm)
         return r_n, r_t
 
-    def substeps(self, q, v, a, h):
-        """Return the number of equal sub-steps (a power of two) of a fixed step ``h``."""
-        r_n, r_t = self.radii(q, v, a, h)
+    def substeps(self, q, v, a, h, interval=None):
+        """Return the number of equal sub-steps (a power of two) of a fixed step ``h``.
+
+        ``interval`` (>= h): the radii are the smallest over ``[0, interval]`` (default
+        ``h``): a caller asking for a whole input segment of several fixed steps at once.
+        """
+        r_n, r_t = self.radii(q, v, a, h if interval is None else max(h, interval))
         r = min(r_n, r_t)
         level = 0
         while level < self.max_level and h / 2 ** level > self.rho * r:

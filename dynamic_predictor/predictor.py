@@ -62,6 +62,7 @@ __all__ = ['Predictor', 'PredictorConfig', 'Trajectory', 'PredictionError']
 MAX_CHART_ANGLE = 1.0      # rad: re-centre the floating-base chart beyond this base rotation
 BREAKPOINT_MERGE = 1e-12   # s: breakpoints closer than this to a segment end are merged
 MAX_SEGMENTS = 1_000_000   # guard against a schedule with absurdly many samples
+LIMITER_SEGMENT_TOL = 1e-9  # a segment longer than (1 + this) x the fixed step holds more steps
 ENGINES = ('auto', 'compiled', 'python')  # PredictorConfig.engine
 
 
@@ -640,6 +641,10 @@ class Predictor:
     def _limited_step(self, limiter, stepper, solver, inputs, q_centre, ts, chart, pieces, work):
         """Take the next fixed step of ``solver`` in the sub-steps the contact limiter asks for.
 
+        When the input segment holds several fixed steps the limiter is first asked about the
+        rest of the segment: if nothing limits there, those steps run as without the limiter
+        (one compiled run; the limiter's cost is paid once per segment). Otherwise (and for
+        the last step of a segment) the next fixed step alone is limited.
         The limiter (:mod:`dynamic_predictor.contact_limiter`) sees the step-start state and
         acceleration (exact, from the kernel's order-0 residual: the same on both engines); the
         step is taken as ``n_sub`` fixed sub-steps (:meth:`HOPSolver.substep_window`) by the
@@ -663,7 +668,28 @@ class Predictor:
                                                  order=0)
         xdd = -np.linalg.solve(P.da[0], E[0])
         q, v, a = m.chart_to_pin(q_centre, x, xd, xdd)
-        n_sub = limiter.substeps(q, v, a, h)
+        remaining = solver.t_bound - solver.t
+        whole = remaining > h * (1.0 + LIMITER_SEGMENT_TOL)   # more steps in this segment
+        n_sub = limiter.substeps(q, v, a, h, interval=remaining if whole else None)
+        if n_sub == 1 and whole:
+            # nothing limits over the rest of the input segment: its steps run as without
+            # the limiter (one compiled run, or the Python steps with their re-centring test)
+            if stepper is not None:
+                return self._compiled_run(stepper, solver, inputs, q_centre, ts, chart, pieces)
+            while solver.status == 'running':
+                n_seg = len(solver.segments)
+                msg = solver.step()
+                if msg is not None:
+                    return False, msg, False
+                for seg in solver.segments[n_seg:]:
+                    x, xd, xdd = _piece_state(seg.coeffs, seg.h, 1.0, n)
+                    pieces.append((seg.t0, seg.h, seg.coeffs, q_centre))
+                    ts.append(seg.t0 + seg.h)
+                    chart.append((x, xd, xdd, q_centre))
+                if m.floating_base and solver.status == 'running' \
+                        and np.max(np.abs(solver.y[3:6])) > MAX_CHART_ANGLE:
+                    return True, 'ok', True
+            return True, 'ok', False
         if n_sub > 1:
             work['contact_limited_steps'] += 1
             work['contact_substeps'] += n_sub

@@ -28,8 +28,8 @@ trot p3q4g3 misses the 1e-6 target: its error grows in steps the limiter leaves 
 estimate >= 8 ms, e.g. t = 8 ms, 0.47 s) and in one touch-down (t = 0.688 s) where even 2**7
 sub-steps do not help, with Newton failures and split steps in stance (88 per run) that p2q3g2
 does not have; the cause is not the contact radius (open; see the report of branch
-contact-step). With the limiter it reaches 5.3e-6 at h = 0.5 ms and 2.8e-7 at 0.25 ms (1e-4
-without), and on stand 1.3e-8 / 1.0e-10 / 5.9e-11 at 1 / 0.5 / 0.25 ms: a step-size error of
+contact-step). With the limiter it reaches 5.3e-6 at h = 0.5 ms and 2.4e-7 at 0.25 ms (1e-4
+without), and on stand 1.3e-8 / 1.0e-10 / 5.7e-11 at 1 / 0.5 / 0.25 ms: a step-size error of
 p3q4g3 in stance (stiff, nonlinear regularised friction) rather than a touch-down one. Its
 tolerance below guards the measured value, not the target.
 """
@@ -63,8 +63,8 @@ AGREE_RTOL = 1e-12  # engines: same sub-steps; only the order of floating-point 
 EVENT_WINDOW = 0.02   # s: limited steps lie within this of a touch-down / lift-off
 
 
-def _config(p, q, **kw):
-    return PredictorConfig(p=p, q=q, integrals=p, step=STEP, rtol=1e-9, atol=1e-11, **kw)
+def _config(p, q, step=STEP, **kw):
+    return PredictorConfig(p=p, q=q, integrals=p, step=step, rtol=1e-9, atol=1e-11, **kw)
 
 
 def _reference(name):
@@ -154,15 +154,18 @@ def _window_start(name, t0):
     return case, float(ref['t'][i]), ref['dop_q'][i], ref['dop_v'][i]
 
 
-@pytest.mark.parametrize('name,t0,horizon', [('solo12_stand', 0.0, 0.02),
-                                             ('solo12_trot', 0.45, 0.02)])
-def test_engines_agree_through_touch_down(name, t0, horizon):
-    """Both engines take the same sub-steps (the limiter sees the same step-start state)."""
+@pytest.mark.parametrize('name,t0,horizon,step', [('solo12_stand', 0.0, 0.02, STEP),
+                                                  ('solo12_trot', 0.45, 0.02, STEP),
+                                                  ('solo12_trot', 0.45, 0.02, STEP / 4)])
+def test_engines_agree_through_touch_down(name, t0, horizon, step):
+    """Both engines take the same sub-steps (the limiter sees the same step-start state);
+    with 4 fixed steps per command sample also the same whole-segment runs where nothing
+    limits."""
     case, t0, q0, v0 = _window_start(name, t0)
     model = case.robot_model()
     out = {}
     for engine in ('python', 'compiled'):
-        out[engine] = Predictor(model, _config(2, 3, engine=engine)).predict(
+        out[engine] = Predictor(model, _config(2, 3, step, engine=engine)).predict(
             q0, v0, horizon, t0=t0, command=case.command)
     a, b = out['python'], out['compiled']
     assert a.success and b.success

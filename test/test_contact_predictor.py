@@ -18,7 +18,7 @@ limiter fixed steps are inaccurate or fail there; with it, fixed 1 ms steps reac
 (p2q3g2) -- test/test_contact_fixed_step.py.
 
 Tolerances, from measured errors (max-norm of ``pin.difference`` at the 100 Hz reference
-samples, 2026-12-16): stand 5.9e-11 m/rad and 3.8e-8 (velocity), bound 10x (without the
+samples, 2026-12-16): stand 5.7e-11 m/rad and 4.0e-8 (velocity), bound 10x (without the
 limiter: 2.2e-8 and 5.1e-6, the touch-down transient truncated at order 7 with h = 0.25 ms);
 trot 7.4e-12 and 4.4e-10, bound ~13x. For
 scale: in stance the penetration is the law's static answer m g / (n k) = 0.31 mm (4 feet), so
