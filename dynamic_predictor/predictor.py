@@ -26,6 +26,24 @@ Inputs (:mod:`dynamic_predictor.inputs`) enter the series exactly:
 Schedules are piecewise constant: a step never straddles one of their sample times; the
 solver restarts there (start derivatives by the inverse procedure, patent Sec. 3), because
 the state's derivatives jump with the input.
+
+Contact and fixed steps. The contact law (:mod:`dynamic_predictor.model.contact`) is analytic,
+but its softplus / sigmoid of ``x = delta / eps`` have complex poles at ``x = +-i pi``: the
+Taylor series in time of the contact force converges only within
+``r = eps sqrt(x0^2 + pi^2) / |d delta/dt|`` of a step start (``x0`` the start's argument; at
+touch-down ``eps pi / v``, 0.36 ms for eps = 0.1 mm at 0.87 m/s), and the regularised friction
+within ``sqrt(|v_t|^2 + v_eps^2) / |d v_t/dt|``. A fixed step near or beyond that radius is
+inaccurate whether or not Newton converges. With ``config.contact_limit`` (default) every fixed
+step of a contact model first asks the contact step limiter
+(:mod:`dynamic_predictor.contact_limiter`) for the smallest radius over the contact points in
+the coming interval (positions, velocities and the exact step-start acceleration of the
+points) and is taken as ``2**k`` equal sub-steps with ``h / 2**k <= RHO r``; both engines take
+the same sub-steps (:meth:`Predictor._limited_step`); they are dense output and samples of the
+trajectory like the sub-steps of the split-on-failure fallback, and the grid of fixed steps is
+unchanged. ``Trajectory.info``: ``contact_limited_steps`` (fixed steps sub-stepped) and
+``contact_substeps`` (their sub-steps). Measured (test/test_contact_fixed_step.py): solo12 at
+fixed 1 ms, p2q3g2, stand 2.2e-4 -> 2.0e-10 and trot (fails without) 3.9e-7 m/rad; models
+without contact take the code path of before, bitwise.
 """
 
 from dataclasses import dataclass
@@ -35,6 +53,7 @@ import numpy as np
 
 from dynamic_predictor.compiled_stepper import (STEP_LIMIT_MARGIN, CompiledStepper, _fresh_impl,
                                                 ineligibility)
+from dynamic_predictor.contact_limiter import ContactStepLimiter
 from dynamic_predictor.core import HOPSolver, Jet
 from dynamic_predictor.core.hop import newton_tolerance
 from dynamic_predictor.core.newton import EPS
@@ -47,6 +66,7 @@ MAX_CHART_ANGLE = 1.0      # rad: re-centre the floating-base chart beyond this 
 BREAKPOINT_MERGE = 1e-12   # s: breakpoints closer than this to a segment end are merged
 MAX_SEGMENTS = 1_000_000   # guard against a schedule with absurdly many samples
 FAST_STEP_RTOL = 1e-9      # predict_step: dt up to config.step (1 + this) is one fixed step
+LIMITER_SEGMENT_TOL = 1e-9  # a segment longer than (1 + this) x the fixed step holds more steps
 ENGINES = ('auto', 'compiled', 'python')  # PredictorConfig.engine
 
 
@@ -88,6 +108,10 @@ class PredictorConfig:
         it can run the prediction: fixed steps, exact Jacobian, pairing, inputs piecewise
         constant (no callable torque or :class:`~dynamic_predictor.inputs.FunctionCommand`), no
         contact model. ``'compiled'`` raises ``ValueError`` when it cannot.
+    contact_limit : bool
+        Fixed steps on a model with contact: take a step as ``2**k`` equal sub-steps where the
+        contact law's series radius is small (touch-down, lift-off; the contact step limiter,
+        :mod:`dynamic_predictor.contact_limiter`). ``False`` only to measure what it buys.
     """
 
     p: int = 2
@@ -100,6 +124,7 @@ class PredictorConfig:
     jacobian: str = 'exact'
     newton: str = 'simplified'
     engine: str = 'auto'
+    contact_limit: bool = True
 
     def __post_init__(self):
         if self.integrals is None:
@@ -416,6 +441,7 @@ class Predictor:
         self._lu_cache = {}
         self._act_idx = np.array([j.idx_v for j in model.joints], dtype=int)
         self._stepper = None          # compiled stepper, built at the first prediction using it
+        self._limiter = None          # contact step limiter, built at the first one needing it
         if self.config.engine == 'compiled':
             reason = ineligibility(self.config)
             if reason is not None:
@@ -474,13 +500,14 @@ class Predictor:
                 raise ValueError(f'command has {n_cmd} joints, the model {len(m.joints)}')
         inputs = _StepInputs(m, torque, command)
         stepper = self._compiled_stepper(inputs)
+        limiter = self._contact_limiter()
         saved_gains = (m.kp.copy(), m.kd.copy())
         start = time.perf_counter()
         t1 = t0 + horizon
         ts, chart, pieces = [t0], [], []
         work = dict(steps=0, rejected_steps=0, newton_iterations=0, residual_evaluations=0,
                     jacobian_evaluations=0, lu_decompositions=0, failed_solves=0, restarts=0,
-                    split_steps=0)
+                    split_steps=0, contact_limited_steps=0, contact_substeps=0)
         success, message = True, 'ok'
         q_cur, v_cur = q0, v0
         try:
@@ -488,7 +515,8 @@ class Predictor:
             t_cur, i = t0, 0
             while success and i < len(edges) - 1:
                 ok, msg, t_cur, i, q_cur, v_cur = self._run_segments(
-                    inputs, edges, i, t_cur, q_cur, v_cur, ts, chart, pieces, work, stepper)
+                    inputs, edges, i, t_cur, q_cur, v_cur, ts, chart, pieces, work, stepper,
+                    limiter)
                 if not ok:
                     success, message = False, msg
         finally:
@@ -554,7 +582,8 @@ class Predictor:
         info = {key: int(out[key]) for key in ('newton_iterations', 'residual_evaluations',
                                                'jacobian_evaluations', 'lu_decompositions',
                                                'failed_solves')}
-        info.update(steps=int(out['steps']), rejected_steps=0, restarts=0, split_steps=0)
+        info.update(steps=int(out['steps']), rejected_steps=0, restarts=0, split_steps=0,
+                    contact_limited_steps=0, contact_substeps=0)
         if out['status'] != 'finished' or out['steps'] != 1:
             # the whole step failed: predict() retries it in sub-steps and reports the outcome
             return self.predict(q0, v0, dt, t0=t0, torque=torque, command=command)
@@ -583,14 +612,25 @@ class Predictor:
             self._stepper = CompiledStepper(meth, self.model.nv)
         return self._stepper
 
+    def _contact_limiter(self):
+        """Return the contact step limiter (fixed steps on a contact model), else None."""
+        m = self.model
+        if self.config.step is None or not self.config.contact_limit or m.contact is None:
+            return None
+        if self._limiter is None or self._limiter.model is not m:
+            self._limiter = ContactStepLimiter(m)
+        return self._limiter
+
     def _run_segments(self, inputs, edges, i, t_start, q_start, v_start, ts, chart, pieces,
-                      work, stepper=None):
+                      work, stepper=None, limiter=None):
         """Solve from ``t_start`` (in input segment ``i``) in a chart centred at ``q_start``.
 
         One solver runs through successive input segments, restarted at each breakpoint
         (:meth:`HOPSolver.restart`); it stops early (ok) to re-centre a floating-base chart.
         With a :class:`~dynamic_predictor.compiled_stepper.CompiledStepper` the steps of each
         segment run in C++ (same algorithm; start data, restarts and dense output as here).
+        With a contact step ``limiter`` every fixed step goes through :meth:`_limited_step`
+        (both engines, one fixed step at a time).
         Returns ``(ok, message, t_reached, segment_index, q, v)``.
         """
         cfg = self.config
@@ -624,6 +664,12 @@ class Predictor:
                 if msg is not None:
                     ok, message = False, msg
                     break
+            if limiter is not None:
+                ok, message, recentre = self._limited_step(limiter, stepper, solver, inputs,
+                                                           q_centre, ts, chart, pieces, work)
+                if not ok or recentre:
+                    break
+                continue
             if stepper is not None:
                 ok, message, recentre = self._compiled_run(stepper, solver, inputs, q_centre,
                                                            ts, chart, pieces)
@@ -658,12 +704,92 @@ class Predictor:
             q, v = q_start, v_start
         return ok, message, ts[-1], i, q, v
 
-    def _compiled_run(self, stepper, solver, inputs, q_centre, ts, chart, pieces):
+    def _limited_step(self, limiter, stepper, solver, inputs, q_centre, ts, chart, pieces, work):
+        """Take the next fixed step of ``solver`` in the sub-steps the contact limiter asks for.
+
+        When the input segment holds several fixed steps the limiter is first asked about the
+        rest of the segment: if nothing limits there, those steps run as without the limiter
+        (one compiled run; the limiter's cost is paid once per segment). Otherwise (and for
+        the last step of a segment) the next fixed step alone is limited.
+        The limiter (:mod:`dynamic_predictor.contact_limiter`) sees the step-start state and
+        acceleration (exact, from the kernel's order-0 residual: the same on both engines); the
+        step is taken as ``n_sub`` fixed sub-steps (:meth:`HOPSolver.substep_window`) by the
+        compiled stepper or the Python solver -- the same sub-steps on both. The free-flyer
+        chart is re-centred only at the end of the fixed step. Cost (solo12, 4 feet): ~0.55 ms
+        per fixed step (order-0 kernel call ~0.11 ms, chart conversion ~0.14 ms, forward
+        kinematics and radii ~0.2 ms, one compiled call per fixed step), about that of the
+        compiled p2q3 step itself (solo12 stand at 1 ms: 0.90 s -> 2.02 s for 2 s).
+        Returns ``(ok, message, recentre)``.
+        """
+        m = self.model
+        n = m.nv
+        h = solver._fixed_h()
+        x, xd = solver.y[:n], solver.y[n:]
+        # the step-start acceleration: the residual at order 0 is linear in it, with the mass
+        # matrix as its partial. (The previous step polynomial's end acceleration is cheaper
+        # but, for g > 0, of low order: with it trot p2q3g2 at 1 ms limits 62 instead of 148
+        # steps and ends 7e-6 off instead of 4e-7.)
+        B = inputs.coefficients(solver.t, h, solver.method.K - 1)[:1]
+        E, P = self.kernel.residual_and_partials(q_centre, x[None], np.stack([xd, 0 * xd]), B,
+                                                 order=0)
+        xdd = -np.linalg.solve(P.da[0], E[0])
+        q, v, a = m.chart_to_pin(q_centre, x, xd, xdd)
+        remaining = solver.t_bound - solver.t
+        whole = remaining > h * (1.0 + LIMITER_SEGMENT_TOL)   # more steps in this segment
+        n_sub = limiter.substeps(q, v, a, h, interval=remaining if whole else None)
+        if n_sub == 1 and whole:
+            # nothing limits over the rest of the input segment: its steps run as without
+            # the limiter (one compiled run, or the Python steps with their re-centring test)
+            if stepper is not None:
+                return self._compiled_run(stepper, solver, inputs, q_centre, ts, chart, pieces)
+            while solver.status == 'running':
+                n_seg = len(solver.segments)
+                msg = solver.step()
+                if msg is not None:
+                    return False, msg, False
+                for seg in solver.segments[n_seg:]:
+                    x, xd, xdd = _piece_state(seg.coeffs, seg.h, 1.0, n)
+                    pieces.append((seg.t0, seg.h, seg.coeffs, q_centre))
+                    ts.append(seg.t0 + seg.h)
+                    chart.append((x, xd, xdd, q_centre))
+                if m.floating_base and solver.status == 'running' \
+                        and np.max(np.abs(solver.y[3:6])) > MAX_CHART_ANGLE:
+                    return True, 'ok', True
+            return True, 'ok', False
+        if n_sub > 1:
+            work['contact_limited_steps'] += 1
+            work['contact_substeps'] += n_sub
+        with solver.substep_window(n_sub):
+            while solver.status == 'running':
+                if stepper is not None:
+                    ok, message, _ = self._compiled_run(stepper, solver, inputs, q_centre, ts,
+                                                        chart, pieces, recentre_check=False)
+                    if not ok:
+                        return False, message, False
+                    continue
+                n_seg = len(solver.segments)
+                msg = solver.step()
+                if msg is not None:
+                    return False, msg, False
+                for seg in solver.segments[n_seg:]:
+                    x, xd, xdd = _piece_state(seg.coeffs, seg.h, 1.0, n)
+                    pieces.append((seg.t0, seg.h, seg.coeffs, q_centre))
+                    ts.append(seg.t0 + seg.h)
+                    chart.append((x, xd, xdd, q_centre))
+        if solver.status == 'failed':
+            return False, solver.message, False
+        recentre = (m.floating_base and solver.status == 'running'
+                    and np.max(np.abs(solver.y[3:6])) > MAX_CHART_ANGLE)
+        return True, 'ok', bool(recentre)
+
+    def _compiled_run(self, stepper, solver, inputs, q_centre, ts, chart, pieces,
+                      recentre_check=True):
         """Advance ``solver`` through its segment on the compiled stepper.
 
         Appends the accepted steps to ``ts``, ``chart`` and ``pieces`` exactly as the Python
-        loop of :meth:`_run_segments` does (``_piece_state`` at tau = 1, vectorised). Returns
-        ``(ok, message, recentre)``.
+        loop of :meth:`_run_segments` does (``_piece_state`` at tau = 1, vectorised).
+        ``recentre_check``: stop early for a free-flyer chart re-centring (else the caller
+        checks). Returns ``(ok, message, recentre)``.
         """
         m = self.model
         n = m.nv
@@ -671,7 +797,8 @@ class Predictor:
         B = inputs.coefficients(solver.t, h, solver.method.K - 1)
         out = stepper.advance(solver, self.kernel, q_centre, B, m.feedback_stiffness,
                               m.feedback_damping,
-                              MAX_CHART_ANGLE if m.floating_base else None, defer_failure=True)
+                              MAX_CHART_ANGLE if m.floating_base and recentre_check else None,
+                              defer_failure=True)
         coeffs, hs, t0s = out['coeffs'], out['h'], out['t0']
         if len(hs):
             k = np.arange(coeffs.shape[1], dtype=float)
@@ -693,7 +820,7 @@ class Predictor:
                 pieces.append((seg.t0, seg.h, seg.coeffs, q_centre))
                 ts.append(seg.t0 + seg.h)
                 chart.append((x, xd, xdd, q_centre))
-            recentre = (m.floating_base and solver.status == 'running'
+            recentre = (recentre_check and m.floating_base and solver.status == 'running'
                         and np.max(np.abs(solver.y[3:6])) > MAX_CHART_ANGLE)
             return True, 'ok', bool(recentre)
         return True, 'ok', out['status'] == 'recentre'
