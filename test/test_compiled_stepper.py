@@ -25,8 +25,6 @@ from dynamic_predictor.core.hop import FIXED_STEP_MAX_SPLITS
 from dynamic_predictor.inputs import CommandSchedule, TorqueSchedule
 from dynamic_predictor.reference import get_case
 
-pytestmark = pytest.mark.skipif(not compiled_available(),
-                                reason='kernel extension without the compiled stepper')
 
 AGREE_RTOL = 2e-12      # relative to max(1, max |quantity|) over the trajectory (see docstring)
 WORK_COUNTERS = ('newton_iterations', 'residual_evaluations', 'jacobian_evaluations',
@@ -41,6 +39,11 @@ EVALUATION_COUNTERS = ('residual_evaluations', 'jacobian_evaluations', 'lu_decom
 SAMPLE_DT = 0.02        # s: zero-order-hold interval of the inputs (restarts every 4 steps)
 STEP = 0.005
 HORIZON = 0.2
+
+
+def test_compiled_stepper_is_built():
+    # the build (make kernel) always includes it: its absence is a failure, not a skip
+    assert compiled_available()
 
 
 def _zoh_inputs(case, model, torque, dt=SAMPLE_DT, horizon=HORIZON):

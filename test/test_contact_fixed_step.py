@@ -40,14 +40,11 @@ import numpy as np
 import pytest
 
 from dynamic_predictor import Predictor, PredictorConfig
-from dynamic_predictor.compiled_stepper import compiled_available
 from dynamic_predictor.contact_limiter import MAX_LEVEL, ContactStepLimiter
 from dynamic_predictor.model.contact import contact_point_states
 from dynamic_predictor.reference.contact_cases import get_contact_case
 from predictor_cases import max_position_error
 
-pytestmark = pytest.mark.skipif(not compiled_available(),
-                                reason='kernel extension without the compiled stepper')
 
 DATA = pathlib.Path(__file__).parent / 'data'
 STEP = 1e-3     # s: the ROS node's / bag replay's fixed step and the command sample time

@@ -4,12 +4,9 @@ import numpy as np
 import pytest
 
 from dynamic_predictor import Predictor, PredictorConfig, RobotModel
-from dynamic_predictor.compiled_stepper import compiled_available
 from dynamic_predictor.inputs import CommandSchedule, TorqueSchedule
 from dynamic_predictor.predictor import Trajectory
 
-pytestmark = pytest.mark.skipif(not compiled_available(),
-                                reason='kernel extension without the compiled stepper')
 
 STEP = 0.001
 
