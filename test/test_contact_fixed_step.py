@@ -18,6 +18,9 @@ trot  p2q3g2    fails at t = 0.666 s        3.9e-7, 1.83 s (148 of 1100)
 trot  p3q4g3    fails at t = 0.466 s        3.1e-5, 4.79 s (161 of 1100)    7.4e-12, 23 s
 ==============  ==========================  ==============================  ============
 
+go2 (k = 1e5 N/m, 500 Hz commands), p2q3g2 with the limiter: stand 2.7e-9 (7 of 1000 steps
+limited, 0.4 s), trot 1.2e-5 (220 of 1100, 1.9 s); the trot misses 1e-6 like solo12's p3q4g3.
+
 (wall time of the prediction, one process on a shared 2-core machine; in brackets the fixed
 steps the limiter sub-stepped; adaptive: p3q4g3 at rtol 1e-9.) The limiter costs ~0.55 ms
 per fixed step on solo12 (order-0 kernel call for the step-start acceleration, chart
@@ -54,6 +57,9 @@ ACCURACY = {
     ('solo12_stand', 3, 4): (1e-7, 6e-6),      # measured 1.3e-8, 6.2e-7
     ('solo12_trot', 2, 3): (2e-6, 2e-3),       # measured 3.9e-7, 3.5e-4
     ('solo12_trot', 3, 4): (1e-4, 5e-2),       # measured 3.1e-5, 9.6e-3 (target missed)
+    # go2 (k = 1e5 N/m ground, 500 Hz commands: two fixed steps per command sample)
+    ('go2_stand', 2, 3): (3e-8, 5e-6),         # measured 2.7e-9, 5.6e-7
+    ('go2_trot', 2, 3): (1e-4, 5e-2),          # measured 1.2e-5, 7.7e-3 (target 1e-6 missed)
 }
 AGREE_RTOL = 1e-12  # engines: same sub-steps; only the order of floating-point operations differs
 #   (see test_compiled_stepper.py); measured <= 3.8e-14 relative on the windows below
