@@ -252,6 +252,15 @@ class Trajectory:
         return self._inputs.applied_torque(t, q, v)
 
 
+def _record_segments(segments, q_centre, n, ts, chart, pieces):
+    """Append solver segments (dense output of accepted (sub-)steps) to a prediction's lists."""
+    for seg in segments:
+        x, xd, xdd = _piece_state(seg.coeffs, seg.h, 1.0, n)
+        pieces.append((seg.t0, seg.h, seg.coeffs, q_centre))
+        ts.append(seg.t0 + seg.h)
+        chart.append((x, xd, xdd, q_centre))
+
+
 def _piece_state(coeffs, h, tau, n):
     """Chart position, velocity and acceleration of a step polynomial at scaled time tau."""
     powers = tau ** np.arange(coeffs.shape[0])
@@ -680,11 +689,7 @@ class Predictor:
             if msg is not None:
                 ok, message = False, msg
                 break
-            for seg in solver.segments[n_done:]:
-                x, xd, xdd = _piece_state(seg.coeffs, seg.h, 1.0, n)
-                pieces.append((seg.t0, seg.h, seg.coeffs, q_centre))
-                ts.append(seg.t0 + seg.h)
-                chart.append((x, xd, xdd, q_centre))
+            _record_segments(solver.segments[n_done:], q_centre, n, ts, chart, pieces)
             n_done = len(solver.segments)
             if m.floating_base and np.max(np.abs(solver.y[3:6])) > MAX_CHART_ANGLE \
                     and solver.status == 'running':
@@ -747,11 +752,7 @@ class Predictor:
                 msg = solver.step()
                 if msg is not None:
                     return False, msg, False
-                for seg in solver.segments[n_seg:]:
-                    x, xd, xdd = _piece_state(seg.coeffs, seg.h, 1.0, n)
-                    pieces.append((seg.t0, seg.h, seg.coeffs, q_centre))
-                    ts.append(seg.t0 + seg.h)
-                    chart.append((x, xd, xdd, q_centre))
+                _record_segments(solver.segments[n_seg:], q_centre, n, ts, chart, pieces)
                 if m.floating_base and solver.status == 'running' \
                         and np.max(np.abs(solver.y[3:6])) > MAX_CHART_ANGLE:
                     return True, 'ok', True
@@ -771,11 +772,7 @@ class Predictor:
                 msg = solver.step()
                 if msg is not None:
                     return False, msg, False
-                for seg in solver.segments[n_seg:]:
-                    x, xd, xdd = _piece_state(seg.coeffs, seg.h, 1.0, n)
-                    pieces.append((seg.t0, seg.h, seg.coeffs, q_centre))
-                    ts.append(seg.t0 + seg.h)
-                    chart.append((x, xd, xdd, q_centre))
+                _record_segments(solver.segments[n_seg:], q_centre, n, ts, chart, pieces)
         if solver.status == 'failed':
             return False, solver.message, False
         recentre = (m.floating_base and solver.status == 'running'
@@ -815,11 +812,7 @@ class Predictor:
             msg = solver.step(split_only=True)
             if msg is not None:
                 return False, msg, False
-            for seg in solver.segments[n_seg:]:
-                x, xd, xdd = _piece_state(seg.coeffs, seg.h, 1.0, n)
-                pieces.append((seg.t0, seg.h, seg.coeffs, q_centre))
-                ts.append(seg.t0 + seg.h)
-                chart.append((x, xd, xdd, q_centre))
+            _record_segments(solver.segments[n_seg:], q_centre, n, ts, chart, pieces)
             recentre = (recentre_check and m.floating_base and solver.status == 'running'
                         and np.max(np.abs(solver.y[3:6])) > MAX_CHART_ANGLE)
             return True, 'ok', bool(recentre)
