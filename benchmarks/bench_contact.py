@@ -60,6 +60,8 @@ sys.path.insert(0, str(ROOT / 'test'))
 
 from predictor_cases import max_position_error  # noqa: E402
 
+from bench_predictor import pareto  # noqa: E402  (same Pareto front as the predictor benchmark)
+
 from dynamic_predictor.model import TaylorKernel  # noqa: E402
 from dynamic_predictor.predictor import Predictor, PredictorConfig  # noqa: E402
 from dynamic_predictor.reference.contact_cases import get_contact_case  # noqa: E402
@@ -289,18 +291,6 @@ class Runner:
 
 
 # ------------------------------------------------------------------------------ analysis
-def pareto(runs):
-    """Successful runs sorted by time, keeping those more accurate than every cheaper run."""
-    good = sorted((r for r in runs if r['ok'] and np.isfinite(r['err'])),
-                  key=lambda r: r['time'])
-    front, best = [], np.inf
-    for r in good:
-        if r['err'] < best:
-            front.append(r)
-            best = r['err']
-    return front
-
-
 def time_at_error(runs, target):
     """CPU time to reach ``target`` on the runs' Pareto front, log-log interpolated.
 

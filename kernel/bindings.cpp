@@ -17,27 +17,21 @@
 #include <string>
 #include <vector>
 
+#include "binding_utils.hpp"
 #include "bound_kernel.hpp"
 #include "residual_terms.hpp"
 #include "stepper_bindings.hpp"
 #include "taylor_rnea.hpp"
 
 namespace py = pybind11;
+using dp_kernel::Arr;
 using dp_kernel::Body;
+using dp_kernel::check_shape;
 using dp_kernel::TaylorRnea;
 
 namespace {
 
-using Arr = py::array_t<double, py::array::c_style | py::array::forcecast>;
 using IArr = py::array_t<int, py::array::c_style | py::array::forcecast>;
-
-void check_shape(const Arr& a, std::vector<py::ssize_t> shape, const char* name) {
-  if (a.ndim() != static_cast<py::ssize_t>(shape.size()))
-    throw std::invalid_argument(std::string(name) + ": wrong number of dimensions");
-  for (std::size_t i = 0; i < shape.size(); ++i)
-    if (shape[i] >= 0 && a.shape(i) != shape[i])
-      throw std::invalid_argument(std::string(name) + ": wrong shape");
-}
 
 std::unique_ptr<TaylorRnea> make_kernel(IArr parent, IArr type, Arr axis, Arr Rp, Arr pp,
                                         Arr mass, Arr com, Arr Ic, Arr armature, Arr gravity,

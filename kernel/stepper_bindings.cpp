@@ -15,6 +15,7 @@
 #include <string>
 #include <vector>
 
+#include "binding_utils.hpp"
 #include "bound_kernel.hpp"
 #include "hop_stepper.hpp"
 
@@ -24,15 +25,6 @@ namespace dp_kernel {
 
 namespace {
 
-using Arr = py::array_t<double, py::array::c_style | py::array::forcecast>;
-
-void check_shape(const Arr& a, std::vector<py::ssize_t> shape, const char* name) {
-  if (a.ndim() != static_cast<py::ssize_t>(shape.size()))
-    throw std::invalid_argument(std::string(name) + ": wrong number of dimensions");
-  for (std::size_t i = 0; i < shape.size(); ++i)
-    if (shape[i] >= 0 && a.shape(i) != shape[i])
-      throw std::invalid_argument(std::string(name) + ": wrong shape");
-}
 
 std::vector<double> to_vec(const Arr& a) { return {a.data(), a.data() + a.size()}; }
 
