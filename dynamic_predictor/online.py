@@ -18,6 +18,7 @@ For each measured state it
    :attr:`counters` say what happened. A failed or non-finite prediction is never returned.
 """
 
+import collections
 from dataclasses import dataclass, field
 import math
 import time
@@ -30,6 +31,18 @@ from dynamic_predictor.predictor import PredictionError, Predictor, PredictorCon
 TORQUE_SOURCES = ('auto', 'command', 'effort', 'zero')
 QUATERNION_NORM_TOL = 1e-3   # |q| of an odometry quaternion must be within this of 1
 SOLVE_TIME_WINDOW = 1000     # predictions kept for solve-time statistics
+
+
+def all_finite(*arrays):
+    """Return True when every entry of the float ndarrays is finite.
+
+    Fast path: one finite sum of all entries (a NaN or an infinity makes the sum NaN or
+    infinite); only a sum that overflows from large finite values needs the element-wise check.
+    """
+    total = 0.0
+    for x in arrays:
+        total += x.sum()
+    return math.isfinite(total) or all(bool(np.isfinite(x).all()) for x in arrays)
 
 
 @dataclass
@@ -105,6 +118,9 @@ class OnlinePredictor:
         self.iq = np.array([j.idx_q for j in model.joints], dtype=int)
         self.iv = np.array([j.idx_v for j in model.joints], dtype=int)
         self._cont = np.array([j.kind == 'continuous' for j in model.joints], dtype=bool)
+        self._any_cont = bool(self._cont.any())
+        self._iq_lin = self.iq[~self._cont]          # joints stored as one coordinate
+        self._iq_cont = self.iq[self._cont]          # continuous joints: (cos, sin) at c, c+1
         self.counters = dict.fromkeys((
             'joint_states', 'invalid_joint_states', 'stamp_backwards', 'stamp_future',
             'commands', 'invalid_commands', 'stale_commands', 'odometry', 'invalid_odometry',
@@ -114,7 +130,8 @@ class OnlinePredictor:
         self._last_stamp = -math.inf
         self._command = None        # (stamp, offsets, q_des, v_des, tau_ff, kp, kd), (P, n)
         self._odom = None           # (stamp, q_base, v_base)
-        self._solve_times = []
+        self._schedule = None       # (the _command tuple, its CommandSchedule)
+        self._solve_times = collections.deque(maxlen=SOLVE_TIME_WINDOW)
         self._newton = 0
         self._rejected = 0
 
@@ -183,11 +200,13 @@ class OnlinePredictor:
         m = self.model
         q = np.zeros(m.nq)
         v = np.zeros(m.nv)
-        lin = ~self._cont
-        q[self.iq[lin]] = q_joints[lin]
-        if self._cont.any():
-            c = self.iq[self._cont]
-            q[c], q[c + 1] = np.cos(q_joints[self._cont]), np.sin(q_joints[self._cont])
+        if self._any_cont:
+            cont = self._cont
+            q[self._iq_lin] = q_joints[~cont]
+            c = self._iq_cont
+            q[c], q[c + 1] = np.cos(q_joints[cont]), np.sin(q_joints[cont])
+        else:
+            q[self.iq] = q_joints
         v[self.iv] = v_joints
         if m.floating_base:
             if self._odom is None:
@@ -244,8 +263,9 @@ class OnlinePredictor:
         now = stamp if now is None else now
         q_joints = np.asarray(q_joints, dtype=float)
         v_joints = np.zeros_like(q_joints) if v_joints is None else np.asarray(v_joints, float)
-        if not (np.all(np.isfinite(q_joints)) and np.all(np.isfinite(v_joints))) or (
-                effort is not None and not np.all(np.isfinite(effort))):
+        if effort is not None:
+            effort = np.asarray(effort, dtype=float)
+        if not (all_finite(q_joints, v_joints) and (effort is None or all_finite(effort))):
             return self._fail('invalid_joint_states', 'joint state: non-finite values')
         if not math.isfinite(stamp):
             return self._fail('invalid_joint_states', 'joint state: non-finite stamp')
@@ -263,8 +283,12 @@ class OnlinePredictor:
         source, data = self._torque_source(stamp, effort)
         torque = command = None
         if source == 'command':
-            t_cmd, offsets, q_des, v_des, tau_ff, kp, kd = data
-            command = CommandSchedule(t_cmd + offsets, q_des, v_des, tau_ff, kp, kd)
+            if self._schedule is None or self._schedule[0] is not data:
+                # one schedule per stored command (it serves every state until the next one)
+                t_cmd, offsets, q_des, v_des, tau_ff, kp, kd = data
+                self._schedule = (data, CommandSchedule(t_cmd + offsets, q_des, v_des, tau_ff,
+                                                        kp, kd))
+            command = self._schedule[1]
         elif source == 'effort':
             full = np.zeros(self.model.nv)
             full[self.iv] = data
@@ -305,7 +329,7 @@ class OnlinePredictor:
             tau_out = np.array([traj.applied_torque(t, qq, vv)
                                 for t, qq, vv in zip(times, q_out, v_out)])
         elapsed = time.perf_counter() - start
-        if not all(np.all(np.isfinite(x)) for x in (q_out, v_out, a_out, tau_out)):
+        if not all_finite(q_out, v_out, a_out, tau_out):
             return 'non_finite_predictions', 'prediction produced non-finite values'
         return OnlineResult(
             t0=stamp, times=times, q=q_out, v=v_out, a=a_out, tau=tau_out,
@@ -319,7 +343,6 @@ class OnlinePredictor:
             return self._fail(*outcome)
         self.counters['predictions'] += 1
         self._solve_times.append(outcome.solve_time)
-        del self._solve_times[:-SOLVE_TIME_WINDOW]
         self._newton += outcome.info['newton_iterations']
         self._rejected += outcome.info['rejected_steps']
         return outcome
@@ -357,8 +380,8 @@ class OnlinePredictor:
     def joint_positions(self, q):
         """Joint positions of the rows of ``q`` (model joint order; continuous: angles)."""
         out = q[:, self.iq].copy()
-        if self._cont.any():
-            c = self.iq[self._cont]
+        if self._any_cont:
+            c = self._iq_cont
             out[:, self._cont] = np.arctan2(q[:, c + 1], q[:, c])
         return out
 
