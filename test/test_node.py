@@ -409,12 +409,13 @@ def test_invalid_parameter_change_is_refused(ur5_node, ros_context):
     assert os.path.exists(node.params_file)
 
 
+@pytest.mark.parametrize('thread', ['inline', 'worker'])
 def test_messages_faster_than_predictions_drop_the_oldest(tmp_path, ros_context,
-                                                          ros_domain_id):
+                                                          ros_domain_id, thread):
     # A 0.5 s horizon at 1 ms steps takes far longer than the 1 ms between messages.
     node = NodeProcess(tmp_path, ros_domain_id, {
         'robot': 'ur5', 'horizon': 0.5, 'output_step': 0.05, 'method.step': 0.001,
-        'diagnostics_period': 0.1})
+        'diagnostics_period': 0.1, 'prediction_thread': thread})
     node.wait_ready()
     peer = Peer(ros_context)
     try:
@@ -467,3 +468,57 @@ def test_spring_and_horizon_parameters_take_effect(tmp_path, ros_context, ros_do
     finally:
         peer.close()
         assert node.stop() == 0
+
+
+@pytest.mark.parametrize('executor_kind', ['single', 'events'])
+def test_inline_predicts_the_newest_queued_state_and_counts_the_others(ros_context,
+                                                                        executor_kind):
+    """States queued while the executor was busy: the newest is predicted, the rest counted."""
+    import rclpy
+    from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import JointState
+    from dynamic_predictor.ros.node import DynamicPredictorNode
+    node = DynamicPredictorNode(context=ros_context, parameter_overrides=[
+        rclpy.parameter.Parameter('robot', value='ur5'),
+        rclpy.parameter.Parameter('publish.predicted_trajectory', value=False)])
+    helper = rclpy.create_node('test_peer', context=ros_context)
+    if executor_kind == 'events':
+        from rclpy.experimental import EventsExecutor
+        executor = EventsExecutor(context=ros_context)
+    else:
+        executor = rclpy.executors.SingleThreadedExecutor(context=ros_context)
+    executor.add_node(node)
+    executor.add_node(helper)
+    try:
+        assert node.get_parameter('prediction_thread').value == 'inline'
+        got = []
+        helper.create_subscription(JointState, '/dynamic_predictor/predicted_joint_states',
+                                   got.append, 100)
+        pub = helper.create_publisher(JointState, 'joint_states', qos_profile_sensor_data)
+        out_pub = node._pub_state
+        deadline = time.monotonic() + DISCOVERY_TIMEOUT
+        while (pub.get_subscription_count() == 0 or out_pub.get_subscription_count() == 0) \
+                and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+        names = node.model.joint_names
+        n = 8
+        # published without spinning: all n wait in the node's reader (depth 100) at once
+        for k in range(n):
+            msg = joint_state(names, 3.0 + 0.001 * k, [0.1 * k] * 6, [0.0] * 6)
+            msg.header.frame_id = str(k)
+            pub.publish(msg)
+        time.sleep(0.5)
+        deadline = time.monotonic() + 10.0
+        while not got and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+        for _ in range(20):     # anything else would arrive now
+            executor.spin_once(timeout_sec=0.02)
+        c = node.online.counters
+        assert [m.header.frame_id for m in got] == [str(n - 1)], [m.header.frame_id for m in got]
+        assert c['predictions'] == 1 and c['joint_states'] == 1, c
+        node._publish_diagnostics()
+        assert c['dropped_joint_states'] == n - 1, c
+    finally:
+        executor.shutdown()
+        helper.destroy_node()
+        node.destroy_node()

@@ -2,10 +2,15 @@
 """The ``dynamic_predictor_node``: the predictor beside a controller.
 
 Every ``joint_states`` message triggers one prediction (event-driven; a 1 kHz rclpy timer does
-not hold its rate on a loaded machine). Messages are handed to a worker thread through a
-one-slot mailbox: if a new one arrives before the previous was predicted, the older is dropped
-and counted. The numerics live in :class:`dynamic_predictor.online.OnlinePredictor`; this
-node only converts messages (:mod:`dynamic_predictor.ros.conversions`), publishes and reports.
+not hold its rate on a loaded machine). By default (``prediction_thread: inline``) the
+prediction runs in the subscription callback; joint states that queued up in the reader while
+the previous prediction ran are taken at once, the newest is predicted and the older ones are
+dropped and counted (``dropped_joint_states``). With ``prediction_thread: worker`` messages are
+handed to a worker thread through a one-slot mailbox instead (the older one dropped and
+counted), which keeps the executor free for commands, odometry and the service during long
+predictions at the price of a thread hand-off per message. The numerics live in
+:class:`dynamic_predictor.online.OnlinePredictor`; this node only converts messages
+(:mod:`dynamic_predictor.ros.conversions`), publishes and reports.
 
 Topics (names are parameters; ``~/`` is the node's private namespace):
 
@@ -40,7 +45,8 @@ from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.qos import (HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data)
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
+                       qos_profile_sensor_data)
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
@@ -51,10 +57,17 @@ from dynamic_predictor.online import OnlineConfig, OnlinePredictor, TORQUE_SOURC
 from dynamic_predictor.predictor import Predictor, PredictorConfig
 from dynamic_predictor.ros.conversions import (
     InvalidInput, joint_command_to_arrays, joint_state_to_arrays, joint_trajectory_to_commands,
-    odometry_to_base_state, seconds_to_stamp_fields, stamp_to_seconds)
+    JointStateMatcher, odometry_to_base_state, seconds_to_stamp_fields, stamp_to_seconds)
 
 MIN_DIAGNOSTICS_PERIOD = 0.1   # s; /diagnostics at 1-10 Hz
 MAX_DIAGNOSTICS_PERIOD = 1.0
+# Reader history of joint_states (sensor-data QoS otherwise): the inline path takes every
+# queued message at once and counts all but the newest as dropped, so the depth bounds what
+# can be counted while a prediction (or the service) holds the executor, not the latency.
+JOINT_STATE_DEPTH = 100
+JOINT_STATE_QOS = QoSProfile(depth=JOINT_STATE_DEPTH, history=HistoryPolicy.KEEP_LAST,
+                             reliability=ReliabilityPolicy.BEST_EFFORT,
+                             durability=DurabilityPolicy.VOLATILE)
 
 # name: (default, description, read_only)
 PARAMETERS = {
@@ -101,6 +114,9 @@ PARAMETERS = {
     'service.max_points': (2000, 'most trajectory points ~/predict returns', False),
     'executor': ('single', "executor of the node's callbacks: 'single' (SingleThreadedExecutor) "
                  "or 'events' (rclpy.experimental.EventsExecutor)", True),
+    'prediction_thread': ('inline', "where predictions run: 'inline' (in the joint_states "
+                          "callback; lowest latency) or 'worker' (a thread of its own; the "
+                          "executor stays free for commands, odometry and the service)", True),
     'diagnostics_period': (1.0, f'seconds between /diagnostics messages '
                            f'[{MIN_DIAGNOSTICS_PERIOD}, {MAX_DIAGNOSTICS_PERIOD}]', False),
 }
@@ -203,8 +219,17 @@ class DynamicPredictorNode(Node):
                                                out_qos)
         self._pub_ff = self.create_publisher(Float64MultiArray, '~/feedforward', out_qos)
         self._pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self._match_joints = JointStateMatcher(self.model.joint_names)
+        self._state_msg = JointState()            # reused: publish() serializes it at once
+        self._state_msg.name = list(self.model.joint_names)
+        self._dropped = 0                          # inline path: queued states not predicted
+        self._mailbox = self._worker = None
+        if values['prediction_thread'] == 'worker':
+            self._mailbox = _Mailbox()
+            self._worker = threading.Thread(target=self._work, name='dynamic_predictor_worker',
+                                            daemon=True)
         self._sub_js = self.create_subscription(JointState, values['topics.joint_states'],
-                                                self._on_joint_state, qos_profile_sensor_data)
+                                                self._on_joint_state, JOINT_STATE_QOS)
         self._sub_cmd = self.create_subscription(JointTrajectory, values['topics.command'],
                                                  self._on_trajectory_command, 10)
         self._sub_jcmd = self.create_subscription(JointCommand, values['topics.joint_command'],
@@ -215,15 +240,14 @@ class DynamicPredictorNode(Node):
         self._srv = self.create_service(Predict, '~/predict', self._on_predict)
         self._diag_timer = self.create_timer(values['diagnostics_period'],
                                              self._publish_diagnostics)
-        self._mailbox = _Mailbox()
-        self._worker = threading.Thread(target=self._work, name='dynamic_predictor_worker',
-                                        daemon=True)
-        self._worker.start()
+        if self._worker is not None:
+            self._worker.start()
         self.get_logger().info(
             f'robot {self.model.name!r}: nq={self.model.nq} nv={self.model.nv}, '
             f'{len(self.model.joint_names)} joints, floating_base={self.model.floating_base}; '
             f'method p={values["method.p"]} q={values["method.q"]} '
             f'g={values["method.integrals"]} h={values["method.step"]}; '
+            f'predictions {values["prediction_thread"]}; '
             f'listening on {self._sub_js.topic_name}')
 
     # ------------------------------------------------------------------ parameters
@@ -246,6 +270,8 @@ class DynamicPredictorNode(Node):
                     f'[{MIN_DIAGNOSTICS_PERIOD}, {MAX_DIAGNOSTICS_PERIOD}]')
         if v['executor'] not in ('single', 'events'):
             return "executor must be 'single' or 'events'"
+        if v['prediction_thread'] not in ('inline', 'worker'):
+            return "prediction_thread must be 'inline' or 'worker'"
         if not _positive(v['service.max_horizon']) or v['service.max_points'] < 1:
             return 'service limits must be positive'
         for key in ('gains.kp', 'gains.kd'):
@@ -303,11 +329,14 @@ class DynamicPredictorNode(Node):
                             feedforward=v['publish.feedforward'],
                             trajectory=v['publish.predicted_trajectory'])
         self._kp, self._kd = self._gains(v)
+        self._outputs = (v['publish.predicted_joint_states'], v['publish.predicted_trajectory'],
+                         v['publish.feedforward'])
         online = OnlinePredictor(self.model, pcfg, ocfg)
         old = getattr(self, 'online', None)
         if old is not None:   # keep counters and the latest inputs across a reconfiguration
             online.counters = old.counters
             online._command, online._odom = old._command, old._odom
+            online._schedule = old._schedule
             online._last_stamp = old._last_stamp
         return online
 
@@ -337,7 +366,27 @@ class DynamicPredictorNode(Node):
         self.get_logger().warn(self.online.last_error, throttle_duration_sec=1.0)
 
     def _on_joint_state(self, msg):
-        self._mailbox.put(msg)
+        if self._mailbox is not None:
+            self._mailbox.put(msg)
+            return
+        # Inline: states that queued up while the executor was busy are taken now; only the
+        # newest is predicted, the older ones (``msg`` among them) are dropped and counted.
+        newest, taken = self._take_queued()
+        if taken:
+            self._dropped += taken
+            msg = newest
+        self._predict_safely(msg)
+
+    def _take_queued(self):
+        """Take every joint state waiting in the reader: ``(newest or None, how many)``."""
+        sub = self._sub_js
+        newest, taken = None, 0
+        with sub.handle:
+            while True:
+                item = sub.handle.take_message(sub.msg_type, sub.raw)
+                if item is None:
+                    return newest, taken
+                newest, taken = item[0], taken + 1
 
     def _on_trajectory_command(self, msg):
         def convert():
@@ -385,60 +434,63 @@ class DynamicPredictorNode(Node):
         return t if t > 0.0 else self.get_clock().now().nanoseconds * 1e-9
 
     # ------------------------------------------------------------------ prediction
+    def _dropped_total(self):
+        return self._dropped + (self._mailbox.dropped if self._mailbox is not None else 0)
+
     def _work(self):
         while True:
             msg = self._mailbox.get()
             if msg is None:
                 return
-            try:
-                self._predict_and_publish(msg)
-            except Exception as exc:   # never let the worker die: count and report
-                with self._lock:
-                    self.online._fail('failed_predictions', f'internal error: {exc!r}')
-                self._log_error()
+            self._predict_safely(msg)
+
+    def _predict_safely(self, msg):
+        try:
+            self._predict_and_publish(msg)
+        except Exception as exc:   # never let a callback or the worker die: count and report
+            with self._lock:
+                self.online._fail('failed_predictions', f'internal error: {exc!r}')
+            self._log_error()
 
     def _predict_and_publish(self, msg):
         # Only validation and bookkeeping hold the lock: the prediction itself runs outside
         # it, so command/odometry callbacks and the service are never blocked by a solve.
         with self._lock:
-            self.online.counters['dropped_joint_states'] = self._mailbox.dropped
+            online = self.online
+            online.counters['dropped_joint_states'] = self._dropped_total()
             try:
-                qj, vj, eff = joint_state_to_arrays(msg.name, msg.position, msg.velocity,
-                                                    msg.effort, self.model.joint_names)
+                qj, vj, eff = self._match_joints(msg.name, msg.position, msg.velocity,
+                                                 msg.effort)
             except InvalidInput as exc:
-                self.online.invalid_joint_state(f'joint_states: {exc}')
+                online.invalid_joint_state(f'joint_states: {exc}')
                 self._log_error()
                 return
             now = self.get_clock().now().nanoseconds * 1e-9
-            online = self.online
             job = online.prepare(self._stamp(msg.header.stamp), qj, vj, eff, now=now)
             if job is None:
                 self._log_error()
                 return
-            publish = dict(self._values)
+            publish_state, publish_traj, publish_ff = self._outputs
         outcome = online.run(job)
         with self._lock:
             result = self.online.finish(job, outcome)
             if result is None:
                 self._log_error()
                 return
-        names = list(self.model.joint_names)
-        if publish['publish.predicted_joint_states']:
-            out = JointState()
+        if publish_state:
+            out = self._state_msg
             out.header.stamp.sec, out.header.stamp.nanosec = seconds_to_stamp_fields(
                 float(result.times[0]))
             out.header.frame_id = msg.header.frame_id
-            out.name = names
             out.position = result.joint_q[0].tolist()
             out.velocity = result.joint_v[0].tolist()
             out.effort = result.joint_tau[0].tolist()
             self._pub_state.publish(out)
-        if publish['publish.predicted_trajectory']:
+        if publish_traj:
             self._pub_traj.publish(trajectory_msg(
-                result.t0, result.times, names, result.joint_q, result.joint_v, result.joint_a,
-                result.joint_tau, msg.header.frame_id))
-        if job.source != 'command' or not (publish['publish.feedforward']
-                                           and online.config.feedforward):
+                result.t0, result.times, self.model.joint_names, result.joint_q,
+                result.joint_v, result.joint_a, result.joint_tau, msg.header.frame_id))
+        if job.source != 'command' or not (publish_ff and online.config.feedforward):
             return
         # the feed-forward solve comes after the predicted state is out (it is the slower
         # of the two and the predicted state is what a controller waits for)
@@ -449,9 +501,9 @@ class DynamicPredictorNode(Node):
                 self._log_error()
                 return
         ff = Float64MultiArray()
-        ff.layout.dim = [MultiArrayDimension(label='joints', size=len(names),
-                                             stride=len(names))]
-        ff.data = [float(x) for x in tau0]
+        n = len(self.model.joint_names)
+        ff.layout.dim = [MultiArrayDimension(label='joints', size=n, stride=n)]
+        ff.data = tau0.tolist()
         self._pub_ff.publish(ff)
 
     # ------------------------------------------------------------------ service
@@ -553,7 +605,7 @@ class DynamicPredictorNode(Node):
     # ------------------------------------------------------------------ diagnostics
     def _publish_diagnostics(self):
         with self._lock:
-            self.online.counters['dropped_joint_states'] = self._mailbox.dropped
+            self.online.counters['dropped_joint_states'] = self._dropped_total()
             stats = self.online.statistics()
             last_error = self.online.last_error
         status = DiagnosticStatus()
@@ -572,9 +624,10 @@ class DynamicPredictorNode(Node):
         self._pub_diag.publish(msg)
 
     def destroy_node(self):
-        """Stop the worker thread, then destroy the node."""
-        self._mailbox.close()
-        if self._worker.is_alive():
+        """Stop the worker thread (if any), then destroy the node."""
+        if self._mailbox is not None:
+            self._mailbox.close()
+        if self._worker is not None and self._worker.is_alive():
             self._worker.join(timeout=5.0)
         super().destroy_node()
 
