@@ -93,6 +93,7 @@ class OnlineResult:
     feedforward: np.ndarray | None
     solve_time: float
     info: dict = field(default_factory=dict)
+    complete: bool = True      # False: the first output point only, the horizon still to come
 
 
 @dataclass
@@ -119,6 +120,7 @@ class OnlinePredictor:
         self.iv = np.array([j.idx_v for j in model.joints], dtype=int)
         self._cont = np.array([j.kind == 'continuous' for j in model.joints], dtype=bool)
         self._any_cont = bool(self._cont.any())
+        self._n_out = int(round(self.config.horizon / self.config.output_step))
         self._iq_lin = self.iq[~self._cont]          # joints stored as one coordinate
         self._iq_cont = self.iq[self._cont]          # continuous joints: (cos, sin) at c, c+1
         self.counters = dict.fromkeys((
@@ -298,23 +300,103 @@ class OnlinePredictor:
     def run(self, job):
         """Predict for a prepared job; an :class:`OnlineResult` or a ``(counter, reason)`` pair.
 
+        All output points (the horizon, or the first output step without ``trajectory``).
         Touches no shared state but the predictor's own caches: a threaded front end runs
-        it outside its lock and hands the outcome to :meth:`finish`.
+        it outside its lock and hands the outcome to :meth:`finish`. Equivalent to
+        :meth:`run_first` followed, for an incomplete result, by :meth:`run_rest`.
+        """
+        first = self.run_first(job)
+        if isinstance(first, OnlineResult) and not first.complete:
+            return self.run_rest(job, first)
+        return first
+
+    def _continues(self, job):
+        """Return True if the horizon can continue from the first output step (same grid).
+
+        With fixed steps equal to the output step and no input breakpoint inside the first
+        step, the horizon's first step is the one-step prediction and the rest restarts from
+        its end on the same step grid: the first point can be published before the rest is
+        solved, and the points equal those of one solve over the horizon to rounding (unless
+        Newton fails in a step and the solver splits it: then the two solves may split
+        differently, and differ by the method's error). Contact models keep the single solve.
+        """
+        cfg = self.config
+        step = self.predictor.config.step
+        if not (cfg.trajectory and self._n_out > 1 and step is not None
+                and abs(cfg.output_step - step) <= 1e-9 * step and self.model.contact is None):
+            return False
+        t1 = job.stamp + cfg.output_step
+        return not any(len(s.breakpoints(job.stamp, t1)) for s in (job.torque, job.command)
+                       if s is not None)
+
+    def run_first(self, job):
+        """Predict what the first output point needs; an :class:`OnlineResult` or a failure.
+
+        Without ``trajectory``, or when the horizon can continue from the first output step
+        (:meth:`_continues`), one step (:meth:`Predictor.predict_step`, the compiled fast
+        path where it applies) and the result holds the first output point only, with
+        ``complete`` False if the horizon is still to be solved (:meth:`run_rest`);
+        otherwise the whole horizon in one solve.
         """
         cfg = self.config
         stamp = job.stamp
         start = time.perf_counter()
-        n_out = int(round(cfg.horizon / cfg.output_step)) if cfg.trajectory else 1
-        horizon = cfg.horizon if cfg.trajectory else cfg.output_step
+        partial = cfg.trajectory and self._continues(job)
+        one_step = partial or not cfg.trajectory
         try:
-            if cfg.trajectory:
-                traj = self.predictor.predict(job.q, job.v, horizon, t0=stamp,
-                                              torque=job.torque, command=job.command)
-            else:   # only the first output point: the one-step fast path where it applies
-                traj = self.predictor.predict_step(job.q, job.v, horizon, t0=stamp,
+            if one_step:
+                traj = self.predictor.predict_step(job.q, job.v, cfg.output_step, t0=stamp,
                                                    torque=job.torque, command=job.command)
+            else:
+                traj = self.predictor.predict(job.q, job.v, cfg.horizon, t0=stamp,
+                                              torque=job.torque, command=job.command)
         except (ValueError, np.linalg.LinAlgError, PredictionError) as exc:
             return 'failed_predictions', f'prediction: {exc}'
+        outcome = self._points(stamp, traj, 1 if one_step else self._n_out, start, job.source)
+        if partial and isinstance(outcome, OnlineResult):
+            outcome.complete = False
+        return outcome
+
+    def run_rest(self, job, first):
+        """Continue an incomplete :meth:`run_first` result over the horizon.
+
+        Returns the result with all output points (the first one as published), the work
+        and solve time of both solves, or a ``(counter, reason)`` pair.
+        """
+        cfg = self.config
+        start = time.perf_counter()
+        t1 = float(first.times[0])
+        try:
+            traj = self.predictor.predict(first.q[0], first.v[0], job.stamp + cfg.horizon - t1,
+                                          t0=t1, torque=job.torque, command=job.command)
+        except (ValueError, np.linalg.LinAlgError, PredictionError) as exc:
+            return 'failed_predictions', f'prediction: {exc}'
+        rest = self._points(job.stamp, traj, self._n_out, start, job.source, skip=1)
+        if not isinstance(rest, OnlineResult):
+            return rest
+        # the acceleration at the first point from the dynamics at its state (the start of
+        # the next step), as the single solve's dense output gives it; the one-step result's
+        # is the end of its step polynomial
+        a1 = traj.at(first.times, acceleration=True)[2]
+        if not all_finite(a1):
+            return 'non_finite_predictions', 'prediction produced non-finite values'
+        info = dict(rest.info)
+        for key, value in first.info.items():
+            if isinstance(value, (int, float)) and key in info:
+                info[key] = info[key] + value
+        return OnlineResult(
+            t0=job.stamp, times=np.concatenate([first.times, rest.times]),
+            q=np.vstack([first.q, rest.q]), v=np.vstack([first.v, rest.v]),
+            a=np.vstack([a1, rest.a]), tau=np.vstack([first.tau, rest.tau]),
+            joint_q=np.vstack([first.joint_q, rest.joint_q]),
+            joint_v=np.vstack([first.joint_v, rest.joint_v]),
+            joint_a=np.vstack([a1[:, self.iv], rest.joint_a]),
+            joint_tau=np.vstack([first.joint_tau, rest.joint_tau]), source=job.source,
+            feedforward=None, solve_time=first.solve_time + rest.solve_time, info=info)
+
+    def _points(self, stamp, traj, n_out, start, source, skip=0):
+        """Output points ``skip`` .. ``n_out - 1`` of a prediction; a result or a failure."""
+        cfg = self.config
         if isinstance(traj, tuple):
             t1, q1, v1, a1, tau1, info = traj
             times = np.array([t1])
@@ -325,6 +407,7 @@ class OnlinePredictor:
             info = traj.info
             times = stamp + cfg.output_step * np.arange(1, n_out + 1)
             times[-1] = min(times[-1], traj.t_end)
+            times = times[skip:]
             q_out, v_out, a_out = traj.at(times, acceleration=True)
             tau_out = np.array([traj.applied_torque(t, qq, vv)
                                 for t, qq, vv in zip(times, q_out, v_out)])
@@ -334,7 +417,7 @@ class OnlinePredictor:
         return OnlineResult(
             t0=stamp, times=times, q=q_out, v=v_out, a=a_out, tau=tau_out,
             joint_q=self.joint_positions(q_out), joint_v=v_out[:, self.iv],
-            joint_a=a_out[:, self.iv], joint_tau=tau_out[:, self.iv], source=job.source,
+            joint_a=a_out[:, self.iv], joint_tau=tau_out[:, self.iv], source=source,
             feedforward=None, solve_time=elapsed, info=info)
 
     def finish(self, job, outcome):
@@ -345,6 +428,20 @@ class OnlinePredictor:
         self._solve_times.append(outcome.solve_time)
         self._newton += outcome.info['newton_iterations']
         self._rejected += outcome.info['rejected_steps']
+        return outcome
+
+    def finish_rest(self, first, outcome):
+        """Record the outcome of :meth:`run_rest` after :meth:`finish` recorded ``first``.
+
+        The prediction was counted with its first point; a failure of the rest counts as a
+        failed prediction. Returns the complete result or None.
+        """
+        if not isinstance(outcome, OnlineResult):
+            return self._fail(*outcome)
+        if self._solve_times:
+            self._solve_times[-1] = outcome.solve_time     # both solves of this input
+        self._newton += outcome.info['newton_iterations'] - first.info['newton_iterations']
+        self._rejected += outcome.info['rejected_steps'] - first.info['rejected_steps']
         return outcome
 
     def feedforward(self, job):

@@ -341,16 +341,20 @@ def test_floating_base_needs_valid_odometry(tmp_path, ros_context, ros_domain_id
         assert node.stop() == 0
 
 
-def test_diverging_solve_is_reported_not_published(tmp_path, ros_context, ros_domain_id):
-    # k = 1e6 springs with the multi-derivative p = 3, q = 4 at 5 ms: Newton diverges
-    # (see test_predictor_api.test_failed_solve_is_reported_and_truncated).
+# k = 1e6 springs with the multi-derivative p = 3, q = 4 at 5 ms: the first step converges,
+# Newton diverges in the second (see test_predictor_api.test_failed_solve_is_reported_and_
+# truncated); at k = 1e8 the first step fails already (singular Newton matrix; both checked
+# with Predictor.predict_step on this state).
+@pytest.mark.parametrize('stiffness,first_step_converges', [(1.0e8, False), (1.0e6, True)])
+def test_diverging_solve_is_reported_not_published(tmp_path, ros_context, ros_domain_id,
+                                                   stiffness, first_step_converges):
     robot = tmp_path / 'stiff_rr.yaml'
     robot.write_text(textwrap.dedent(f'''\
         name: stiff_rr
         urdf: {ROOT / "config" / "robots" / "rr_manipulator.urdf"}
         springs:
-          joint1: {{stiffness: 1.0e6, damping: 0.0, rest_position: 0.0}}
-          joint2: {{stiffness: 1.0e6, damping: 0.0, rest_position: 0.0}}
+          joint1: {{stiffness: {stiffness}, damping: 0.0, rest_position: 0.0}}
+          joint2: {{stiffness: {stiffness}, damping: 0.0, rest_position: 0.0}}
         '''))
     node = NodeProcess(tmp_path, ros_domain_id, {
         'robot': str(robot), 'method.p': 3, 'method.q': 4, 'method.integrals': 0,
@@ -361,11 +365,30 @@ def test_diverging_solve_is_reported_not_published(tmp_path, ros_context, ros_do
     try:
         peer.wait_connected()
         from dynamic_predictor.model import RobotModel
-        names = RobotModel.from_config(str(robot)).joint_names
-        peer.js.publish(joint_state(names, 1.0, [0.3, -0.2], [5.0, -5.0]))
+        from dynamic_predictor.predictor import Predictor, PredictorConfig
+        model = RobotModel.from_config(str(robot))
+        names = model.joint_names
+        q0, v0 = np.array([0.3, -0.2]), np.array([5.0, -5.0])
+        peer.js.publish(joint_state(names, 1.0, q0, v0))
         peer.wait_counter('failed_predictions', 1)
         peer.spin(0.3)
-        assert peer.got['state'] == [] and peer.got['traj'] == []
+        # the diverging horizon is never published
+        assert peer.got['traj'] == []
+        if not first_step_converges:
+            assert peer.got['state'] == []
+            assert peer.counters()['predictions'] == '0'
+        else:
+            # the predicted state comes from the converged first step, published before the
+            # rest of the horizon is solved: the same state the node publishes without the
+            # trajectory (one step of the same method from the same state)
+            assert len(peer.got['state']) == 1 and peer.counters()['predictions'] == '1'
+            one = Predictor(model, PredictorConfig(p=3, q=4, integrals=0, step=0.005)).predict(
+                q0, v0, 0.005, t0=1.0)
+            assert one.success
+            q_ref, _ = one.at([1.005])
+            got = np.array(peer.got['state'][0].position)
+            # same computation in another process: round-off of a converged Newton solve
+            assert np.all(np.isfinite(got)) and np.abs(got - q_ref[0]).max() < 1e-9, got
     finally:
         peer.close()
         assert node.stop() == 0

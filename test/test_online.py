@@ -146,3 +146,60 @@ def test_contact_robot_config_through_the_online_predictor():
     # 1e-10, far above rounding and far below any contact-force error (the
     # references agree to ~1e-13, quaternion components compared directly)
     assert err < 1e-10, err
+
+
+def test_first_point_then_the_rest_equals_one_solve_over_the_horizon(ur5):
+    """run_first (one step, published at once) + run_rest == predict over the horizon."""
+    from dynamic_predictor.predictor import Predictor
+    rng = np.random.default_rng(8)
+    qj, vj = _state(ur5, rng)
+    effort = rng.uniform(-2.0, 2.0, len(qj))
+    op = OnlinePredictor(ur5, PCFG, OnlineConfig(horizon=0.05, output_step=0.005))
+    job = op.prepare(2.0, qj, vj, effort)
+    assert job.source == 'effort'
+    first = op.run_first(job)
+    assert not first.complete and first.times.shape == (1,) and first.info['steps'] == 1
+    assert op.finish(job, first) is first
+    full = op.finish_rest(first, op.run_rest(job, first))
+    assert full.complete and full.times.shape == (10,) and full.info['steps'] == 10
+    np.testing.assert_array_equal(full.q[0], first.q[0])      # the published state
+    ref = Predictor(ur5, PCFG).predict(job.q, job.v, 0.05, t0=2.0, torque=job.torque)
+    assert ref.info['split_steps'] == 0
+    q_ref, v_ref, a_ref = ref.at(full.times, acceleration=True)
+    # the same fixed 5 ms steps, restarted at the first step's end: equal to rounding and
+    # Newton tolerance (measured 2.5e-14 rad, 1.9e-12 rad/s, 5e-10 rad/s^2 with |a| up to
+    # 970 rad/s^2 for this state; bounds 40-100x those)
+    np.testing.assert_allclose(full.q, q_ref, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(full.v, v_ref, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(full.a, a_ref, rtol=0, atol=2e-8)
+    np.testing.assert_allclose(full.joint_tau, full.tau[:, op.iv], rtol=0, atol=0)
+    # the counters saw one prediction with the work of both solves
+    assert op.counters['predictions'] == 1
+    assert op.statistics()['newton_iterations'] == full.info['newton_iterations']
+    # run() does the same in one call
+    op2 = OnlinePredictor(ur5, PCFG, OnlineConfig(horizon=0.05, output_step=0.005))
+    both = op2.run(op2.prepare(2.0, qj, vj, effort))
+    assert both.complete
+    np.testing.assert_allclose(both.q, full.q, rtol=0, atol=1e-13)
+
+
+def test_horizon_is_one_solve_when_it_cannot_continue_the_first_step(ur5):
+    rng = np.random.default_rng(9)
+    qj, vj = _state(ur5, rng)
+    n = len(qj)
+    # output step shorter than the method step: the first step is not the horizon's first
+    op = OnlinePredictor(ur5, PCFG, OnlineConfig(horizon=0.02, output_step=0.0025))
+    res = op.run_first(op.prepare(1.0, qj, vj))
+    assert res.complete and res.times.shape == (8,)
+    # a command sample inside the first step: the horizon restarts there
+    op = OnlinePredictor(ur5, PCFG, OnlineConfig(horizon=0.02, command_timeout=0.05))
+    zeros = np.zeros((2, n))
+    assert op.set_command(1.0, np.vstack([qj, qj + 0.01]), zeros, zeros, np.full((2, n), 200.0),
+                          np.full((2, n), 5.0), offsets=np.array([0.0, 0.002]))
+    res = op.run_first(op.prepare(1.001, qj, vj))
+    assert res.source == 'command' and res.complete and res.times.shape == (4,)
+    # without the trajectory: always the one step
+    op = OnlinePredictor(ur5, PCFG, OnlineConfig(horizon=0.02, output_step=0.0025,
+                                                 trajectory=False))
+    res = op.run_first(op.prepare(1.0, qj, vj))
+    assert res.complete and res.times.shape == (1,)

@@ -471,7 +471,9 @@ class DynamicPredictorNode(Node):
                 self._log_error()
                 return
             publish_state, publish_traj, publish_ff = self._outputs
-        outcome = online.run(job)
+        # the first output point first: with the trajectory on, the rest of the horizon is
+        # solved after the predicted state is out (where it continues the same step grid)
+        outcome = online.run_first(job)
         with self._lock:
             result = self.online.finish(job, outcome)
             if result is None:
@@ -486,7 +488,13 @@ class DynamicPredictorNode(Node):
             out.velocity = result.joint_v[0].tolist()
             out.effort = result.joint_tau[0].tolist()
             self._pub_state.publish(out)
-        if publish_traj:
+        if not result.complete:
+            rest = online.run_rest(job, result)
+            with self._lock:
+                result = self.online.finish_rest(result, rest)
+            if result is None:        # counted; the feed-forward does not depend on it
+                self._log_error()
+        if publish_traj and result is not None:
             self._pub_traj.publish(trajectory_msg(
                 result.t0, result.times, self.model.joint_names, result.joint_q,
                 result.joint_v, result.joint_a, result.joint_tau, msg.header.frame_id))
