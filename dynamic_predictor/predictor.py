@@ -60,7 +60,7 @@ from dynamic_predictor.core.newton import EPS
 from dynamic_predictor.core.models import ResidualModel
 from dynamic_predictor.inputs import CommandSchedule, FunctionCommand, TorqueSchedule
 
-__all__ = ['Predictor', 'PredictorConfig', 'Trajectory', 'PredictionError']
+__all__ = ['Predictor', 'PredictorConfig', 'Trajectory', 'PredictionError', 'StepBatch']
 
 MAX_CHART_ANGLE = 1.0      # rad: re-centre the floating-base chart beyond this base rotation
 BREAKPOINT_MERGE = 1e-12   # s: breakpoints closer than this to a segment end are merged
@@ -382,6 +382,23 @@ class _StepInputs:
         return tau
 
 
+    def applied_torque_batch(self, T, Q, V):
+        """:meth:`applied_torque` at the rows ``T`` (N), ``Q`` (N, nq), ``V`` (N, nv)."""
+        cmd, trq = self.command, self.torque
+        if not (isinstance(cmd, CommandSchedule)
+                and isinstance(trq, (type(None), TorqueSchedule))):
+            return np.array([self.applied_torque(t, q, v) for t, q, v in zip(T, Q, V)])
+        act = self._act_idx
+        i = np.maximum(np.searchsorted(cmd.times, T, side='right') - 1, 0)
+        th = self.model.joint_angles_batch(Q)[:, act]
+        tau = np.zeros((len(T), self.model.nv))
+        tau[:, act] = (cmd.tau_ff[i] + cmd.kp[i] * (cmd.q_des[i] - th)
+                       + cmd.kd[i] * (cmd.v_des[i] - V[:, act]))
+        if trq is not None:
+            tau += trq.values[np.maximum(np.searchsorted(trq.times, T, side='right') - 1, 0)]
+        return tau
+
+
 class _RobotResidual(ResidualModel):
     """The kernel as a second-order residual model of the core (see its interface)."""
 
@@ -605,6 +622,136 @@ class Predictor:
         t1 = float(t0 + dt)
         return t1, q, v, a, inputs.applied_torque(t1, q, v), info
 
+    def predict_steps(self, q0, v0, dt, t0, torque=None, command=None):
+        """Many independent one-step predictions: from each row's state, ``dt`` ahead.
+
+        For a replay predicting one step from every recorded sample: the rows that can run
+        on the compiled stepper as one fixed step (the conditions of :meth:`predict_step`,
+        per row: no input breakpoint inside ``(t0[i], t0[i] + dt)``) run in one call into
+        C++ (``HopStepper.run_steps``, the GIL released), with the same start data, guess,
+        Newton plan and LU cache as :meth:`predict_step` -- the same numbers to rounding
+        (``test/test_predict_steps.py``); the others, and any row whose fast step fails in
+        Newton, go through :meth:`predict_step` (which retries in sub-steps).
+
+        Parameters
+        ----------
+        q0 : (N, nq), v0 : (N, nv)
+            Start states (Pinocchio convention).
+        dt : float
+            Step, at most ``config.step``.
+        t0 : (N,)
+            Start times (the inputs' time axis).
+
+        Returns
+        -------
+        StepBatch
+            End times, states, accelerations, applied torques (NaN in rows that failed),
+            ``success`` and ``message`` per row and per-row work counters.
+        """
+        cfg = self.config
+        m = self.model
+        q0 = np.array(q0, dtype=float, ndmin=2)
+        v0 = np.array(v0, dtype=float, ndmin=2)
+        t0 = np.asarray(t0, dtype=float).reshape(-1)
+        N = t0.size
+        if q0.shape != (N, m.nq) or v0.shape != (N, m.nv):
+            raise ValueError(f'q0 must be ({N}, {m.nq}) and v0 ({N}, {m.nv}), got '
+                             f'{q0.shape} and {v0.shape}')
+        if not (np.isfinite(dt) and dt > 0):
+            raise ValueError('dt must be positive')
+        if not (np.all(np.isfinite(q0)) and np.all(np.isfinite(v0)) and np.all(np.isfinite(t0))):
+            raise ValueError('q0/v0/t0 contain NaN or Inf')
+        if m.floating_base:
+            norm = np.linalg.norm(q0[:, 3:7], axis=1)
+            bad = np.flatnonzero(~(np.abs(norm - 1.0) < 1e-6))
+            if bad.size:
+                raise ValueError(f'base quaternion of row {bad[0]} has norm {norm[bad[0]]:.6g}, '
+                                 'not 1')
+        out = StepBatch.empty(N, m.nq, m.nv)
+        out.t[:] = t0 + dt
+        inputs = _StepInputs(m, torque, command)
+        fast = np.zeros(N, dtype=bool)
+        if (cfg.step is not None and dt <= cfg.step * (1.0 + FAST_STEP_RTOL)
+                and cfg.integrals == cfg.p and m.contact is None
+                and isinstance(command, (type(None), CommandSchedule))
+                and isinstance(torque, (type(None), TorqueSchedule))):
+            fast[:] = True
+            for s in (torque, command):
+                if s is not None:   # a sample time strictly inside (t0, t0 + dt)
+                    lo = np.searchsorted(s.times, t0, side='right')
+                    hi = np.searchsorted(s.times, t0 + dt, side='left')
+                    fast &= hi <= lo
+        stepper = self._compiled_stepper(inputs) if np.any(fast) else None
+        if stepper is None:
+            fast[:] = False
+        rows = np.flatnonzero(fast)
+        if rows.size:
+            self._steps_compiled(stepper, inputs, rows, q0, v0, dt, t0, out)
+        for i in np.flatnonzero(~out.success):
+            self._step_row(i, q0[i], v0[i], dt, t0[i], torque, command, out)
+        return out
+
+    def _steps_compiled(self, stepper, inputs, rows, q0, v0, dt, t0, out):
+        """Rows ``rows`` of :meth:`predict_steps` in one ``run_steps`` call."""
+        cfg = self.config
+        m = self.model
+        n = m.nv
+        nr = rows.size
+        B = np.empty((nr, n))
+        stiff = np.empty((nr, n))
+        damp = np.empty((nr, n))
+        saved_gains = (m.kp.copy(), m.kd.copy())
+        start = time.perf_counter()
+        try:
+            last_key, row = object(), None
+            for r, i in enumerate(rows):
+                tm = t0[i] + 0.5 * dt
+                key = inputs._piecewise_key(tm)
+                if key != last_key:   # B and the gains are constant per input piece
+                    inputs.apply_gains(tm)
+                    row = (inputs.coefficients(t0[i], dt, 0)[0], m.feedback_stiffness,
+                           m.feedback_damping)
+                    last_key = key
+                B[r], stiff[r], damp[r] = row
+        finally:
+            m.kp[:], m.kd[:] = saved_gains
+        rtol = max(cfg.rtol, 100 * EPS)
+        res = stepper._impl.run_steps(
+            _fresh_impl(self.kernel), q0[rows], v0[rows], stiff, damp, B, t0[rows], float(dt),
+            rtol, np.full(2 * n, float(cfg.atol)), newton_tolerance(rtol),
+            cfg.newton == 'full', 1 + STEP_LIMIT_MARGIN)
+        prep = (time.perf_counter() - start - float(np.sum(res['seconds']))) / nr
+        ok = res['status'] == 0
+        good = rows[ok]
+        q, v, a = m.chart_to_pin_batch(q0[good], res['x'][ok], res['x_dot'][ok],
+                                       res['x_ddot'][ok])
+        out.q[good], out.v[good], out.a[good] = q, v, a
+        out.tau[good] = inputs.applied_torque_batch(out.t[good], q, v)
+        out.success[good] = True
+        for key in StepBatch.COUNTERS:
+            out.info[key][rows] = res[key]
+        out.info['steps'][good] = 1
+        out.info['solve_time'][rows] = res['seconds'] + prep
+
+    def _step_row(self, i, q0, v0, dt, t0, torque, command, out):
+        """Row ``i`` of :meth:`predict_steps` through :meth:`predict_step` (work added)."""
+        res = self.predict_step(q0, v0, dt, t0=t0, torque=torque, command=command)
+        if isinstance(res, Trajectory):
+            info = res.info
+            if res.success:
+                out.q[i], out.v[i] = res.q[-1], res.v[-1]
+                out.a[i], out.tau[i] = res.a[-1], res.tau[-1]
+            else:
+                out.message[i] = res.message
+        else:
+            _, out.q[i], out.v[i], out.a[i], out.tau[i], info = res
+        out.success[i] = not isinstance(res, Trajectory) or res.success
+        for key in StepBatch.COUNTERS + ('steps',):
+            out.info[key][i] += int(info.get(key, 0))
+        out.info['solve_time'][i] += info.get('solve_time', 0.0)
+        if not out.success[i]:
+            out.q[i] = out.v[i] = out.a[i] = out.tau[i] = np.nan
+
     def _compiled_stepper(self, inputs):
         """Return the compiled stepper if this prediction runs on it (``engine``), else None."""
         cfg = self.config
@@ -822,6 +969,41 @@ class Predictor:
 FEEDFORWARD_MAXITER = 12     # Newton iterations of the joint feed-forward solve
 FEEDFORWARD_TOL = 1e-10      # converged when the scaled update is below this
 FEEDFORWARD_MAX_SUBSTEPS = 20  # sub-steps of the feed-forward horizon (config.step each)
+
+
+@dataclass
+class StepBatch:
+    """Result of :meth:`Predictor.predict_steps` (N rows).
+
+    ``t`` (N) end times; ``q`` (N, nq), ``v``, ``a``, ``tau`` (N, nv) end states,
+    accelerations and applied torques (NaN where ``success`` is False, ``message`` then says
+    why); ``info`` per-row arrays: the work counters of ``Trajectory.info``, ``steps`` and
+    ``solve_time`` (s; a row's share of the batch's Python set-up included).
+    """
+
+    COUNTERS = ('newton_iterations', 'residual_evaluations', 'jacobian_evaluations',
+                'lu_decompositions', 'failed_solves')
+
+    t: np.ndarray
+    q: np.ndarray
+    v: np.ndarray
+    a: np.ndarray
+    tau: np.ndarray
+    success: np.ndarray
+    message: list
+    info: dict
+
+    @classmethod
+    def empty(cls, N, nq, nv):
+        """Return a batch of N failed rows (NaN states, zero counters) to fill in."""
+        info = {key: np.zeros(N, dtype=int) for key in cls.COUNTERS + ('steps',)}
+        info['solve_time'] = np.zeros(N)
+        return cls(np.zeros(N), np.full((N, nq), np.nan), np.full((N, nv), np.nan),
+                   np.full((N, nv), np.nan), np.full((N, nv), np.nan),
+                   np.zeros(N, dtype=bool), [''] * N, info)
+
+    def __len__(self):
+        return self.t.size
 
 
 @dataclass

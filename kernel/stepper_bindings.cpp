@@ -8,6 +8,7 @@
 #include <pybind11/numpy.h>
 #include <pybind11/stl.h>
 
+#include <chrono>
 #include <memory>
 #include <mutex>
 #include <optional>
@@ -194,7 +195,114 @@ void register_stepper(py::module_& m) {
           py::arg("max_chart_angle"), py::arg("max_steps"),
           "Run fixed steps of one input segment; returns a dict (status 'finished', "
           "'recentre', 'failed' or 'step_limit', message, steps, t, t0, h, coeffs (steps, "
-          "D+1, 2 nv) = [Y | V], y, and the work counters of this run).");
+          "D+1, 2 nv) = [Y | V], y, and the work counters of this run).")
+      .def(
+          "run_steps",
+          [](BoundStepper& s, BoundKernel& k, Arr Q0, Arr V0, Arr stiff, Arr damp, Arr B,
+             Arr t0, double dt, double rtol, Arr atol, double newton_tol, bool full_newton,
+             int max_steps) {
+            // N independent single steps [t0_i, t0_i + dt], each from its own state (chart
+            // centred on Q0[i], x = 0, x_dot = V0[i]) with constant applied torque B[i] and
+            // feedback terms stiff[i], damp[i]; the start data of g = p (one row) and a zero
+            // guess, as Predictor.predict_step passes them to run().
+            const int nv = s.core->nv();
+            if (k.core->nv() != nv) throw std::invalid_argument("kernel nv mismatch");
+            if (s.core->n_start_rows() != 1)
+              throw std::invalid_argument("run_steps needs the multi-integral method (g = p)");
+            check_shape(Q0, {-1, k.nq}, "Q0");
+            const py::ssize_t N = Q0.shape(0);
+            check_shape(V0, {N, nv}, "V0");
+            check_shape(stiff, {N, nv}, "stiffness");
+            check_shape(damp, {N, nv}, "damping");
+            check_shape(B, {N, nv}, "B");
+            check_shape(t0, {N}, "t0");
+            check_shape(atol, {2 * nv}, "atol");
+            if (!(dt > 0.0)) throw std::invalid_argument("need dt > 0");
+            const int Dp1 = s.core->n_coeff_rows();
+            Arr X({N, static_cast<py::ssize_t>(nv)}), XD({N, static_cast<py::ssize_t>(nv)}),
+                XDD({N, static_cast<py::ssize_t>(nv)});
+            py::array_t<int> status(N), iters(N), nfev(N), njev(N), nlu(N), nfail(N);
+            Arr secs(std::vector<py::ssize_t>{N});
+            std::vector<std::string> messages(static_cast<std::size_t>(N));
+            {
+              py::gil_scoped_release rel;
+              std::lock_guard<std::mutex> g1(*s.lock);
+              std::lock_guard<std::mutex> g2(*k.lock);
+              std::vector<double> Yf(nv, 0.0), guess(s.core->n_unknowns(), 0.0), y(2 * nv);
+              for (py::ssize_t i = 0; i < N; ++i) {
+                const auto start = std::chrono::steady_clock::now();
+                const double* v0 = V0.data() + i * nv;
+                std::fill(y.begin(), y.begin() + nv, 0.0);
+                std::copy(v0, v0 + nv, y.begin() + nv);
+                HopRunInput in;
+                in.q_centre = Q0.data() + i * k.nq;
+                in.stiffness = stiff.data() + i * nv;
+                in.damping = damp.data() + i * nv;
+                in.B = B.data() + i * nv;
+                in.nb = 1;
+                in.t = t0.data()[i];
+                in.t_bound = in.t + dt;
+                in.h_fixed = dt;
+                in.h_first = dt;
+                in.Yf = Yf.data();
+                in.Vf = v0;
+                in.guess = guess.data();
+                in.y = y.data();
+                in.rtol = rtol;
+                in.atol = atol.data();
+                in.newton_tol = newton_tol;
+                in.full_newton = full_newton;
+                in.max_steps = max_steps;
+                const HopRunResult r = s.core->run(*k.core, in);
+                const bool ok = r.status == HopRunResult::kFinished && r.n_steps == 1;
+                status.mutable_data()[i] = ok ? 0 : 1;
+                if (!ok) messages[i] = r.message.empty() ? status_name(r.status) : r.message;
+                iters.mutable_data()[i] = static_cast<int>(r.work.nnewton);
+                nfev.mutable_data()[i] = static_cast<int>(r.work.nfev);
+                njev.mutable_data()[i] = static_cast<int>(r.work.njev);
+                nlu.mutable_data()[i] = static_cast<int>(r.work.nlu);
+                nfail.mutable_data()[i] = static_cast<int>(r.work.nfailed);
+                double* x = X.mutable_data() + i * nv;
+                double* xd = XD.mutable_data() + i * nv;
+                double* xdd = XDD.mutable_data() + i * nv;
+                for (int c = 0; c < nv; ++c) x[c] = xd[c] = xdd[c] = 0.0;
+                if (ok) {
+                  // end of the step polynomial: sum of the scaled coefficients, and the
+                  // velocity's derivative sum_k k V_k / dt
+                  const double* co = r.coeffs.data();
+                  for (int rr = 0; rr < Dp1; ++rr)
+                    for (int c = 0; c < nv; ++c) {
+                      const double yv = co[(rr * 2) * nv + c], vv = co[(rr * 2 + 1) * nv + c];
+                      x[c] += yv;
+                      xd[c] += vv;
+                      xdd[c] += rr * vv / dt;
+                    }
+                }
+                secs.mutable_data()[i] = std::chrono::duration<double>(
+                    std::chrono::steady_clock::now() - start).count();
+              }
+            }
+            py::dict out;
+            out["status"] = status;
+            out["messages"] = messages;
+            out["x"] = X;
+            out["x_dot"] = XD;
+            out["x_ddot"] = XDD;
+            out["newton_iterations"] = iters;
+            out["residual_evaluations"] = nfev;
+            out["jacobian_evaluations"] = njev;
+            out["lu_decompositions"] = nlu;
+            out["failed_solves"] = nfail;
+            out["seconds"] = secs;
+            return out;
+          },
+          py::arg("kernel"), py::arg("Q0"), py::arg("V0"), py::arg("stiffness"),
+          py::arg("damping"), py::arg("B"), py::arg("t0"), py::arg("dt"), py::arg("rtol"),
+          py::arg("atol"), py::arg("newton_tol"), py::arg("full_newton"), py::arg("max_steps"),
+          "N independent one-step runs (multi-integral method): each from its own state and "
+          "inputs, to t0[i] + dt. Returns a dict of arrays: status (0 ok, 1 failed; "
+          "messages[i] says why), the chart state at the end x, x_dot, x_ddot (N, nv; zero "
+          "when failed), the per-step work counters and seconds.");
 }
 
 }  // namespace dp_kernel

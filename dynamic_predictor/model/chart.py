@@ -31,6 +31,7 @@ __all__ = [
     "euler_xyz_from_matrix",
     "angular_jacobian",
     "angular_jacobian_dot",
+    "base_chart_to_pin_batch",
 ]
 
 
@@ -157,3 +158,101 @@ def base_pin_to_chart(q0_7, q7, v6=None, a6=None):
     xdd_lin = Rrel @ (a6[0:3] + _cross(v6[3:6], v6[0:3]))
     xdd_rot = np.linalg.solve(Jr, a6[3:6] - angular_jacobian_dot(ang, xd_rot) @ xd_rot)
     return x, xd, np.concatenate([xdd_lin, xdd_rot])
+
+
+# ------------------------------------------------------------------ batches (N rows at once)
+def _euler_xyz_batch(angles):
+    """:func:`euler_xyz` of each row of ``angles`` (N, 3) -> (N, 3, 3)."""
+    ca, cb, cc = np.cos(angles).T
+    sa, sb, sc = np.sin(angles).T
+    R = np.empty((angles.shape[0], 3, 3))
+    R[:, 0, 0], R[:, 0, 1], R[:, 0, 2] = cb * cc, -cb * sc, sb
+    R[:, 1, 0] = ca * sc + sa * sb * cc
+    R[:, 1, 1] = ca * cc - sa * sb * sc
+    R[:, 1, 2] = -sa * cb
+    R[:, 2, 0] = sa * sc - ca * sb * cc
+    R[:, 2, 1] = sa * cc + ca * sb * sc
+    R[:, 2, 2] = ca * cb
+    return R
+
+
+def _rotation_batch(q7):
+    """Rotation matrices (N, 3, 3) of the (normalised) quaternions ``q7[:, 3:7]``."""
+    quat = q7[:, 3:7] / np.linalg.norm(q7[:, 3:7], axis=1)[:, None]
+    x, y, z, w = quat.T
+    R = np.empty((q7.shape[0], 3, 3))
+    R[:, 0, 0] = 1.0 - 2.0 * (y * y + z * z)
+    R[:, 0, 1] = 2.0 * (x * y - z * w)
+    R[:, 0, 2] = 2.0 * (x * z + y * w)
+    R[:, 1, 0] = 2.0 * (x * y + z * w)
+    R[:, 1, 1] = 1.0 - 2.0 * (x * x + z * z)
+    R[:, 1, 2] = 2.0 * (y * z - x * w)
+    R[:, 2, 0] = 2.0 * (x * z - y * w)
+    R[:, 2, 1] = 2.0 * (y * z + x * w)
+    R[:, 2, 2] = 1.0 - 2.0 * (x * x + y * y)
+    return R
+
+
+def _quaternion_batch(R):
+    """Return the unit quaternions ``[x, y, z, w]`` (N, 4) of rotation matrices (N, 3, 3).
+
+    The branches of Eigen's ``Quaternion(Matrix3)`` (what :func:`freeflyer_from_se3` calls,
+    via ``pin.Quaternion``): trace > 0, else the largest diagonal element, so that the sign
+    of each quaternion is the one the single-row conversion gives.
+    """
+    N = R.shape[0]
+    out = np.empty((N, 4))
+    tr = R[:, 0, 0] + R[:, 1, 1] + R[:, 2, 2]
+    pos = tr > 0.0
+    if np.any(pos):
+        Rp = R[pos]
+        t = np.sqrt(tr[pos] + 1.0)
+        f = 0.5 / t
+        out[pos, 3] = 0.5 * t
+        out[pos, 0] = (Rp[:, 2, 1] - Rp[:, 1, 2]) * f
+        out[pos, 1] = (Rp[:, 0, 2] - Rp[:, 2, 0]) * f
+        out[pos, 2] = (Rp[:, 1, 0] - Rp[:, 0, 1]) * f
+    rest = np.flatnonzero(~pos)
+    if rest.size:
+        d = R[rest][:, [0, 1, 2], [0, 1, 2]]
+        i = np.where(d[:, 1] > d[:, 0], 1, 0)
+        i = np.where(d[:, 2] > d[np.arange(rest.size), i], 2, i)
+        j = (i + 1) % 3
+        k = (j + 1) % 3
+        Rr = R[rest]
+        r = np.arange(rest.size)
+        t = np.sqrt(Rr[r, i, i] - Rr[r, j, j] - Rr[r, k, k] + 1.0)
+        f = 0.5 / t
+        out[rest, i] = 0.5 * t
+        out[rest, 3] = (Rr[r, k, j] - Rr[r, j, k]) * f
+        out[rest, j] = (Rr[r, j, i] + Rr[r, i, j]) * f
+        out[rest, k] = (Rr[r, k, i] + Rr[r, i, k]) * f
+    return out / np.linalg.norm(out, axis=1)[:, None]
+
+
+def base_chart_to_pin_batch(q0_7, x6, xd6, xdd6):
+    """:func:`base_chart_to_pin` of N rows at once: ``(q (N, 7), v (N, 6), a (N, 6))``.
+
+    For the end states of a batch of one-step predictions (``Predictor.predict_steps``);
+    agrees with the single-row function to rounding (``test/test_chart.py``).
+    """
+    R0 = _rotation_batch(q0_7)
+    Rrel = _euler_xyz_batch(x6[:, 3:6])
+    q = np.empty((q0_7.shape[0], 7))
+    q[:, 0:3] = q0_7[:, 0:3] + np.einsum('nij,nj->ni', R0, x6[:, 0:3])
+    q[:, 3:7] = _quaternion_batch(R0 @ Rrel)
+    b, c = x6[:, 4], x6[:, 5]
+    cb, sb, cc, sc = np.cos(b), np.sin(b), np.cos(c), np.sin(c)
+    zero = np.zeros_like(b)
+    Jr = np.stack([np.stack([cb * cc, sc, zero], -1), np.stack([-cb * sc, cc, zero], -1),
+                   np.stack([sb, zero, zero + 1.0], -1)], 1)
+    vlin = np.einsum('nji,nj->ni', Rrel, xd6[:, 0:3])
+    omega = np.einsum('nij,nj->ni', Jr, xd6[:, 3:6])
+    bd, cd = xd6[:, 4], xd6[:, 5]
+    Jd = np.stack([np.stack([-sb * bd * cc - cb * sc * cd, cc * cd, zero], -1),
+                   np.stack([sb * bd * sc - cb * cc * cd, -sc * cd, zero], -1),
+                   np.stack([cb * bd, zero, zero], -1)], 1)
+    alin = np.einsum('nji,nj->ni', Rrel, xdd6[:, 0:3]) - np.cross(omega, vlin)
+    alpha = (np.einsum('nij,nj->ni', Jr, xdd6[:, 3:6])
+             + np.einsum('nij,nj->ni', Jd, xd6[:, 3:6]))
+    return q, np.concatenate([vlin, omega], 1), np.concatenate([alin, alpha], 1)

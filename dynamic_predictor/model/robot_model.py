@@ -350,6 +350,15 @@ class RobotModel:
                 th[j.idx_v] = q[j.idx_q]
         return th
 
+    def joint_angles_batch(self, Q):
+        """:meth:`_joint_angles` of each row of ``Q`` (N, nq) -> (N, nv)."""
+        Q = np.asarray(Q, dtype=float)
+        th = np.zeros((Q.shape[0], self.nv))
+        th[:, self._lin_v] = Q[:, self._lin_q]
+        if self._cont_q.size:
+            th[:, self._cont_v] = np.arctan2(Q[:, self._cont_q + 1], Q[:, self._cont_q])
+        return th
+
     def applied_torque_coefficients(self, order, tau_ff=None, q_des=None, v_des=None,
                                     tau_ext=None):
         """Series ``B[0..order]`` of the state-independent applied torque (shape (K+1, nv)).
@@ -438,6 +447,21 @@ class RobotModel:
             if a is not None:
                 a[:6] = ab
         return q, v, a
+
+    def chart_to_pin_batch(self, Q0, X, XD, XDD):
+        """:meth:`chart_to_pin` of N rows: ``Q0`` (N, nq), ``X``, ``XD``, ``XDD`` (N, nv)."""
+        Q = np.array(Q0, dtype=float)
+        V = np.array(XD, dtype=float)
+        A = np.array(XDD, dtype=float)
+        Q[:, self._lin_q] += X[:, self._lin_v]
+        if self._cont_q.size:
+            c = self._cont_q
+            th = np.arctan2(Q0[:, c + 1], Q0[:, c]) + X[:, self._cont_v]
+            Q[:, c], Q[:, c + 1] = np.cos(th), np.sin(th)
+        if self.floating_base:
+            Q[:, :7], V[:, :6], A[:, :6] = _chart.base_chart_to_pin_batch(
+                np.asarray(Q0, dtype=float)[:, :7], X[:, :6], XD[:, :6], XDD[:, :6])
+        return Q, V, A
 
     def chart_velocity_jacobian(self, x):
         """Return ``J(x)`` with Pinocchio ``v = J(x) x_dot`` (nv, nv); identity at x = 0.
