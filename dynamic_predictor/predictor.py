@@ -637,8 +637,8 @@ class Predictor:
         ----------
         q0 : (N, nq), v0 : (N, nv)
             Start states (Pinocchio convention).
-        dt : float
-            Step, at most ``config.step``.
+        dt : float or (N,)
+            Step of each row, at most ``config.step``.
         t0 : (N,)
             Start times (the inputs' time axis).
 
@@ -657,7 +657,8 @@ class Predictor:
         if q0.shape != (N, m.nq) or v0.shape != (N, m.nv):
             raise ValueError(f'q0 must be ({N}, {m.nq}) and v0 ({N}, {m.nv}), got '
                              f'{q0.shape} and {v0.shape}')
-        if not (np.isfinite(dt) and dt > 0):
+        dt = np.broadcast_to(np.asarray(dt, dtype=float), (N,))
+        if not np.all(np.isfinite(dt) & (dt > 0)):
             raise ValueError('dt must be positive')
         if not (np.all(np.isfinite(q0)) and np.all(np.isfinite(v0)) and np.all(np.isfinite(t0))):
             raise ValueError('q0/v0/t0 contain NaN or Inf')
@@ -671,11 +672,10 @@ class Predictor:
         out.t[:] = t0 + dt
         inputs = _StepInputs(m, torque, command)
         fast = np.zeros(N, dtype=bool)
-        if (cfg.step is not None and dt <= cfg.step * (1.0 + FAST_STEP_RTOL)
-                and cfg.integrals == cfg.p and m.contact is None
+        if (cfg.step is not None and cfg.integrals == cfg.p and m.contact is None
                 and isinstance(command, (type(None), CommandSchedule))
                 and isinstance(torque, (type(None), TorqueSchedule))):
-            fast[:] = True
+            fast[:] = dt <= cfg.step * (1.0 + FAST_STEP_RTOL)
             for s in (torque, command):
                 if s is not None:   # a sample time strictly inside (t0, t0 + dt)
                     lo = np.searchsorted(s.times, t0, side='right')
@@ -688,7 +688,7 @@ class Predictor:
         if rows.size:
             self._steps_compiled(stepper, inputs, rows, q0, v0, dt, t0, out)
         for i in np.flatnonzero(~out.success):
-            self._step_row(i, q0[i], v0[i], dt, t0[i], torque, command, out)
+            self._step_row(i, q0[i], v0[i], dt[i], t0[i], torque, command, out)
         return out
 
     def _steps_compiled(self, stepper, inputs, rows, q0, v0, dt, t0, out):
@@ -705,11 +705,11 @@ class Predictor:
         try:
             last_key, row = object(), None
             for r, i in enumerate(rows):
-                tm = t0[i] + 0.5 * dt
+                tm = t0[i] + 0.5 * dt[i]
                 key = inputs._piecewise_key(tm)
                 if key != last_key:   # B and the gains are constant per input piece
                     inputs.apply_gains(tm)
-                    row = (inputs.coefficients(t0[i], dt, 0)[0], m.feedback_stiffness,
+                    row = (inputs.coefficients(t0[i], dt[i], 0)[0], m.feedback_stiffness,
                            m.feedback_damping)
                     last_key = key
                 B[r], stiff[r], damp[r] = row
@@ -717,7 +717,7 @@ class Predictor:
             m.kp[:], m.kd[:] = saved_gains
         rtol = max(cfg.rtol, 100 * EPS)
         res = stepper._impl.run_steps(
-            _fresh_impl(self.kernel), q0[rows], v0[rows], stiff, damp, B, t0[rows], float(dt),
+            _fresh_impl(self.kernel), q0[rows], v0[rows], stiff, damp, B, t0[rows], dt[rows],
             rtol, np.full(2 * n, float(cfg.atol)), newton_tolerance(rtol),
             cfg.newton == 'full', 1 + STEP_LIMIT_MARGIN)
         prep = (time.perf_counter() - start - float(np.sum(res['seconds']))) / nr

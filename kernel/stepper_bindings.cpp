@@ -199,9 +199,9 @@ void register_stepper(py::module_& m) {
       .def(
           "run_steps",
           [](BoundStepper& s, BoundKernel& k, Arr Q0, Arr V0, Arr stiff, Arr damp, Arr B,
-             Arr t0, double dt, double rtol, Arr atol, double newton_tol, bool full_newton,
+             Arr t0, Arr dt, double rtol, Arr atol, double newton_tol, bool full_newton,
              int max_steps) {
-            // N independent single steps [t0_i, t0_i + dt], each from its own state (chart
+            // N independent single steps [t0_i, t0_i + dt_i], each from its own state (chart
             // centred on Q0[i], x = 0, x_dot = V0[i]) with constant applied torque B[i] and
             // feedback terms stiff[i], damp[i]; the start data of g = p (one row) and a zero
             // guess, as Predictor.predict_step passes them to run().
@@ -216,8 +216,10 @@ void register_stepper(py::module_& m) {
             check_shape(damp, {N, nv}, "damping");
             check_shape(B, {N, nv}, "B");
             check_shape(t0, {N}, "t0");
+            check_shape(dt, {N}, "dt");
             check_shape(atol, {2 * nv}, "atol");
-            if (!(dt > 0.0)) throw std::invalid_argument("need dt > 0");
+            for (py::ssize_t i = 0; i < N; ++i)
+              if (!(dt.data()[i] > 0.0)) throw std::invalid_argument("need dt > 0");
             const int Dp1 = s.core->n_coeff_rows();
             Arr X({N, static_cast<py::ssize_t>(nv)}), XD({N, static_cast<py::ssize_t>(nv)}),
                 XDD({N, static_cast<py::ssize_t>(nv)});
@@ -232,6 +234,7 @@ void register_stepper(py::module_& m) {
               for (py::ssize_t i = 0; i < N; ++i) {
                 const auto start = std::chrono::steady_clock::now();
                 const double* v0 = V0.data() + i * nv;
+                const double h = dt.data()[i];
                 std::fill(y.begin(), y.begin() + nv, 0.0);
                 std::copy(v0, v0 + nv, y.begin() + nv);
                 HopRunInput in;
@@ -241,9 +244,9 @@ void register_stepper(py::module_& m) {
                 in.B = B.data() + i * nv;
                 in.nb = 1;
                 in.t = t0.data()[i];
-                in.t_bound = in.t + dt;
-                in.h_fixed = dt;
-                in.h_first = dt;
+                in.t_bound = in.t + h;
+                in.h_fixed = h;
+                in.h_first = h;
                 in.Yf = Yf.data();
                 in.Vf = v0;
                 in.guess = guess.data();
@@ -275,7 +278,7 @@ void register_stepper(py::module_& m) {
                       const double yv = co[(rr * 2) * nv + c], vv = co[(rr * 2 + 1) * nv + c];
                       x[c] += yv;
                       xd[c] += vv;
-                      xdd[c] += rr * vv / dt;
+                      xdd[c] += rr * vv / h;
                     }
                 }
                 secs.mutable_data()[i] = std::chrono::duration<double>(
@@ -300,7 +303,7 @@ void register_stepper(py::module_& m) {
           py::arg("damping"), py::arg("B"), py::arg("t0"), py::arg("dt"), py::arg("rtol"),
           py::arg("atol"), py::arg("newton_tol"), py::arg("full_newton"), py::arg("max_steps"),
           "N independent one-step runs (multi-integral method): each from its own state and "
-          "inputs, to t0[i] + dt. Returns a dict of arrays: status (0 ok, 1 failed; "
+          "inputs, to t0[i] + dt[i]. Returns a dict of arrays: status (0 ok, 1 failed; "
           "messages[i] says why), the chart state at the end x, x_dot, x_ddot (N, nv; zero "
           "when failed), the per-step work counters and seconds.");
 }

@@ -46,10 +46,11 @@ def _commands(model, rng, every):
                            np.full((m, n), 50.0) + rng.random((m, n)), np.full((m, n), 1.0))
 
 
-def _assert_rows_equal(pred, batch, Q, V, T, **inputs):
+def _assert_rows_equal(pred, batch, Q, V, T, dt=STEP, **inputs):
     m = pred.model
+    dt = np.broadcast_to(dt, T.shape)
     for i in range(len(T)):
-        out = pred.predict_step(Q[i], V[i], STEP, t0=T[i], **inputs)
+        out = pred.predict_step(Q[i], V[i], dt[i], t0=T[i], **inputs)
         if isinstance(out, Trajectory):
             assert out.success
             q, v, a, tau = out.q[-1], out.v[-1], out.a[-1], out.tau[-1]
@@ -64,7 +65,7 @@ def _assert_rows_equal(pred, batch, Q, V, T, **inputs):
         np.testing.assert_allclose(batch.v[i], v, rtol=0, atol=1e-14 * scale(v))
         np.testing.assert_allclose(batch.a[i], a, rtol=0, atol=1e-13 * scale(a))
         np.testing.assert_allclose(batch.tau[i], tau, rtol=0, atol=1e-14 * scale(tau))
-        assert batch.t[i] == pytest.approx(T[i] + STEP, abs=1e-15)
+        assert batch.t[i] == pytest.approx(T[i] + dt[i], abs=1e-15)
 
 
 @pytest.mark.parametrize('robot', ['ur5', 'solo12', 'double_pendulum_continuous'])
@@ -83,6 +84,20 @@ def test_batch_equals_rows(robot):
     assert np.all(batch.info['newton_iterations'] >= 1)
     assert np.all(batch.info['solve_time'] > 0)
     _assert_rows_equal(Predictor(model, cfg), batch, Q, V, T, command=cmd)
+
+
+def test_batch_with_a_step_per_row():
+    # recorded samples are not evenly spaced: each row has its own step (<= config.step)
+    rng = np.random.default_rng(11)
+    model = _model('solo12')
+    Q, V, T = _rows(model, rng)
+    dt = STEP * (1.0 - 0.2 * rng.random(N_ROWS))
+    cmd = _commands(model, rng, every=3)
+    cfg = PredictorConfig(p=2, q=3, integrals=2, step=STEP)
+    batch = Predictor(model, cfg).predict_steps(Q, V, dt, T, command=cmd)
+    assert batch.success.all()
+    np.testing.assert_array_equal(batch.t, T + dt)
+    _assert_rows_equal(Predictor(model, cfg), batch, Q, V, T, dt=dt, command=cmd)
 
 
 def test_batch_with_torque_schedule_and_no_command():
