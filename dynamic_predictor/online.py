@@ -178,7 +178,7 @@ class OnlinePredictor:
         self.counters['odometry'] += 1
         q_base = np.asarray(q_base, dtype=float)
         v_base = np.asarray(v_base, dtype=float)
-        if not (np.all(np.isfinite(q_base)) and np.all(np.isfinite(v_base))):
+        if not all_finite(q_base, v_base):
             return self._fail('invalid_odometry', 'odometry: non-finite pose or twist')
         if not abs(raw_quaternion_norm - 1.0) <= QUATERNION_NORM_TOL:
             return self._fail('invalid_odometry',
@@ -476,7 +476,7 @@ class OnlinePredictor:
 
     def joint_positions(self, q):
         """Joint positions of the rows of ``q`` (model joint order; continuous: angles)."""
-        out = q[:, self.iq].copy()
+        out = q[:, self.iq]          # a copy (fancy indexing)
         if self._any_cont:
             c = self._iq_cont
             out[:, self._cont] = np.arctan2(q[:, c + 1], q[:, c])
