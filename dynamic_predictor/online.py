@@ -116,6 +116,7 @@ class OnlinePredictor:
         self.model = model
         self.config = config or OnlineConfig()
         self.predictor = Predictor(model, predictor_config or PredictorConfig())
+        self._rest_predictor = None      # the horizon after the first step (run_rest)
         self.iq = np.array([j.idx_q for j in model.joints], dtype=int)
         self.iv = np.array([j.idx_v for j in model.joints], dtype=int)
         self._cont = np.array([j.kind == 'continuous' for j in model.joints], dtype=bool)
@@ -366,9 +367,14 @@ class OnlinePredictor:
         cfg = self.config
         start = time.perf_counter()
         t1 = float(first.times[0])
+        if self._rest_predictor is None:
+            # a predictor of its own: the one-step predictor's Jacobian/LU caches stay those of
+            # the previous first step (sharing them costs the next first step a factorization)
+            self._rest_predictor = Predictor(self.model, self.predictor.config)
         try:
-            traj = self.predictor.predict(first.q[0], first.v[0], job.stamp + cfg.horizon - t1,
-                                          t0=t1, torque=job.torque, command=job.command)
+            traj = self._rest_predictor.predict(first.q[0], first.v[0],
+                                                job.stamp + cfg.horizon - t1, t0=t1,
+                                                torque=job.torque, command=job.command)
         except (ValueError, np.linalg.LinAlgError, PredictionError) as exc:
             return 'failed_predictions', f'prediction: {exc}'
         rest = self._points(job.stamp, traj, self._n_out, start, job.source, skip=1)
