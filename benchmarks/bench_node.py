@@ -2,12 +2,17 @@
 # SPDX-License-Identifier: Apache-2.0
 """Latency of the ROS node: joint_states published -> matching prediction received.
 
-For each robot, executor and input rate, runs ``dynamic_predictor_node`` (default method:
-p=2, q=3, g=2, h=5 ms, 50 ms horizon) in its own process and, in the same run, a plain
-republish node (subscribe JointState, publish it again) as the baseline; publishes joint states
-at the rate from this process and matches each prediction to its input by ``header.frame_id``.
-Reports p50/p99/max latency, the node's CPU share and dropped inputs. Both run over real Fast DDS
-on localhost and on a domain of their own.
+For each robot, executor and input rate, runs three processes at once on a domain of their
+own (real Fast DDS on localhost): a plain republish node (subscribe JointState, publish it
+again) as the baseline, ``dynamic_predictor_node`` with ``publish.predicted_trajectory:=false``
+(*state*: one 5 ms step per input) and one with the default 50 ms trajectory (*trajectory*).
+The default method: p=2, q=3, g=2, h=5 ms. This process publishes joint states at the rate
+(and, for a floating base, odometry before each) to one of the three at a time, in turns of
+``BLOCK`` seconds (after one unrecorded turn each), so that the baseline and the node see
+the same machine load; each prediction is matched to its input by ``header.frame_id``.
+Reports p50/p99/max latency, the CPU share of each process while it was fed and the inputs
+answered (dropped ones are counted by the node). A second table gives the node's own cost
+per message, in-process (no DDS): :func:`in_process_cost`.
 
 Usage: python benchmarks/bench_node.py [--quick] [--out benchmarks/results]
 """
@@ -27,6 +32,9 @@ import numpy as np
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 PYTHON = sys.executable
+BLOCK = 0.5        # s fed to one process before the next one's turn
+GAP = 0.05         # s between turns: late answers of the previous turn still arrive
+KINDS = (('republish', 'state'), ('node', 'state'), ('node', 'trajectory'))
 
 REPUBLISH = textwrap.dedent('''
     import sys
@@ -36,15 +44,15 @@ REPUBLISH = textwrap.dedent('''
     from sensor_msgs.msg import JointState
     rclpy.init()
     node = rclpy.create_node('republish')
-    pub = node.create_publisher(JointState, '/dynamic_predictor/predicted_joint_states', 10)
-    node.create_subscription(JointState, 'joint_states', pub.publish, qos_profile_sensor_data)
+    pub = node.create_publisher(JointState, '/republish/predicted_joint_states', 10)
+    node.create_subscription(JointState, sys.argv[2], pub.publish, qos_profile_sensor_data)
     if sys.argv[1] == 'events':
         from rclpy.experimental import EventsExecutor
         ex = EventsExecutor()
     else:
         ex = rclpy.executors.SingleThreadedExecutor()
     ex.add_node(node)
-    print('listening on joint_states', flush=True)
+    print('listening on', sys.argv[2], flush=True)
     try:
         while rclpy.ok():
             ex.spin_once(timeout_sec=0.1)
@@ -63,101 +71,229 @@ def cpu_seconds(pid):
     return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
 
 
-def start(kind, robot, executor, domain, tmp, mode='state'):
+def topics(kind, mode):
+    """(joint_states in, odom in, prediction out) of one of the three processes."""
+    if kind == 'republish':
+        return 'joint_states_republish', None, '/republish/predicted_joint_states'
+    name = f'dp_{mode}'
+    return f'joint_states_{mode}', f'odom_{mode}', f'/{name}/predicted_joint_states'
+
+
+def start(kind, robot, executor, domain, tmp, mode='state', params=()):
+    """Start one process; returns ``(Popen, log path)`` (not yet ready)."""
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
-    log = open(tmp / f'{kind}_{robot}_{executor}_{mode}.log', 'w')
+    log = tmp / f'{kind}_{mode}_{robot}_{executor}.log'
+    js, odom, _ = topics(kind, mode)
     if kind == 'node':
         traj = 'true' if mode == 'trajectory' else 'false'
-        cmd = [PYTHON, '-m', 'dynamic_predictor.ros.node', '--ros-args', '-p', f'robot:={robot}',
-               '-p', f'executor:={executor}', '-p', f'publish.predicted_trajectory:={traj}']
+        cmd = [PYTHON, '-m', 'dynamic_predictor.ros.node', '--ros-args', '-r',
+               f'__node:=dp_{mode}', '-p', f'robot:={robot}', '-p', f'executor:={executor}',
+               '-p', f'publish.predicted_trajectory:={traj}', '-p', f'topics.joint_states:={js}',
+               '-p', f'topics.odom:={odom}']
+        for p in params:
+            cmd += ['-p', p]
     else:
-        cmd = [PYTHON, '-c', REPUBLISH, executor]
-    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
-    deadline = time.monotonic() + 60
+        cmd = [PYTHON, '-c', REPUBLISH, executor, js]
+    with open(log, 'w') as fh:
+        proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=fh, stderr=subprocess.STDOUT)
+    return proc, log
+
+
+def wait_ready(proc, log, timeout=90.0):
+    deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
-        if 'listening on' in (tmp / log.name).read_text():
-            return proc, log
+        if 'listening on' in log.read_text():
+            return
         if proc.poll() is not None:
             break
         time.sleep(0.1)
-    raise RuntimeError(f'{kind} did not start: {(tmp / log.name).read_text()}')
+    raise RuntimeError(f'{log.name} did not start: {log.read_text()}')
 
 
-def run_one(kind, robot, executor, rate, duration, domain, tmp, mode='state'):
-    import rclpy
-    from rclpy.context import Context
-    from rclpy.qos import qos_profile_sensor_data
-    from sensor_msgs.msg import JointState
-
-    from dynamic_predictor.model import RobotModel
-    names = RobotModel.from_config(robot).joint_names
-    floating = RobotModel.from_config(robot).floating_base
-    proc, log = start(kind, robot, executor, domain, tmp, mode)
-    ctx = Context()
-    rclpy.init(context=ctx, domain_id=domain)
-    node = rclpy.create_node('bench_peer', context=ctx)
-    ex = rclpy.executors.SingleThreadedExecutor(context=ctx)
-    ex.add_node(node)
-    sent, received = {}, {}
-
-    def on_pred(msg):
-        received.setdefault(msg.header.frame_id, time.perf_counter())
-
-    pub = node.create_publisher(JointState, 'joint_states', qos_profile_sensor_data)
-    node.create_subscription(JointState, '/dynamic_predictor/predicted_joint_states', on_pred, 100)
-    odom_pub = None
-    if floating:
-        from nav_msgs.msg import Odometry
-        odom_pub = node.create_publisher(Odometry, 'odom', qos_profile_sensor_data)
-    deadline = time.monotonic() + 30
-    while pub.get_subscription_count() == 0 and time.monotonic() < deadline:
-        ex.spin_once(timeout_sec=0.05)
-    t_end = time.monotonic() + 1.0
-    while time.monotonic() < t_end:     # let discovery of the output topic settle
-        ex.spin_once(timeout_sec=0.05)
-    q = [0.1] * len(names)
-    period = 1.0 / rate
-    n = int(duration * rate)
-    cpu0, wall0 = cpu_seconds(proc.pid), time.perf_counter()
-    t_next = time.perf_counter()
-    base = time.time()
-    for k in range(n):
-        stamp_t = base + k * period
-        if odom_pub is not None:
-            from nav_msgs.msg import Odometry
-            od = Odometry()
-            od.header.stamp.sec, od.header.stamp.nanosec = int(stamp_t), int((stamp_t % 1) * 1e9)
-            od.pose.pose.position.z = 0.5
-            od.pose.pose.orientation.w = 1.0
-            odom_pub.publish(od)
-        msg = JointState(name=names, position=q, velocity=[0.0] * len(names))
-        msg.header.stamp.sec, msg.header.stamp.nanosec = int(stamp_t), int((stamp_t % 1) * 1e9)
-        msg.header.frame_id = str(k)
-        sent[str(k)] = time.perf_counter()
-        pub.publish(msg)
-        t_next += period
-        while True:
-            remaining = t_next - time.perf_counter()
-            if remaining <= 0:
-                break
-            ex.spin_once(timeout_sec=min(remaining, 0.0005))
-    t_end = time.monotonic() + 1.0
-    while time.monotonic() < t_end:
-        ex.spin_once(timeout_sec=0.01)
-    cpu = (cpu_seconds(proc.pid) - cpu0) / (time.perf_counter() - wall0)
-    node.destroy_node()
-    ctx.try_shutdown()
+def stop(proc):
     proc.send_signal(signal.SIGINT)
     try:
         proc.wait(timeout=20)
     except subprocess.TimeoutExpired:
         proc.kill()
-    log.close()
-    lat = np.array([received[k] - sent[k] for k in received if k in sent]) * 1e3
-    return dict(kind=kind, robot=robot, executor=executor, rate=rate, mode=mode, sent=n,
-                received=len(lat), p50=float(np.median(lat)) if lat.size else float('nan'),
-                p99=float(np.quantile(lat, 0.99)) if lat.size else float('nan'),
-                max=float(lat.max()) if lat.size else float('nan'), cpu=cpu)
+        proc.wait()
+
+
+def run_config(robot, executor, rate, duration, domain, tmp, params=()):
+    """Feed the three processes in turns; one result dict per process (``KINDS`` order)."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import JointState
+    from nav_msgs.msg import Odometry
+
+    from dynamic_predictor.model import RobotModel
+    model = RobotModel.from_config(robot)
+    names, floating = model.joint_names, model.floating_base
+    procs = [start(kind, robot, executor, domain, tmp, mode, params) for kind, mode in KINDS]
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=domain)
+    peer = rclpy.create_node('bench_peer', context=ctx)
+    ex = rclpy.executors.SingleThreadedExecutor(context=ctx)
+    ex.add_node(peer)
+    try:
+        for proc, log in procs:
+            wait_ready(proc, log)
+        sent = [{} for _ in KINDS]
+        received = [{} for _ in KINDS]
+        pubs, odom_pubs = [], []
+        for i, (kind, mode) in enumerate(KINDS):
+            js, odom, out = topics(kind, mode)
+            pubs.append(peer.create_publisher(JointState, js, qos_profile_sensor_data))
+            odom_pubs.append(peer.create_publisher(Odometry, odom, qos_profile_sensor_data)
+                             if floating and odom else None)
+            peer.create_subscription(
+                JointState, out,
+                lambda msg, rec=received[i]: rec.setdefault(msg.header.frame_id,
+                                                            time.perf_counter()), 100)
+        deadline = time.monotonic() + 30
+        while (any(p.get_subscription_count() == 0 for p in pubs)
+               and time.monotonic() < deadline):
+            ex.spin_once(timeout_sec=0.05)
+        t_end = time.monotonic() + 1.0
+        while time.monotonic() < t_end:     # let discovery of the output topics settle
+            ex.spin_once(timeout_sec=0.05)
+        q = [0.1] * len(names)
+        period = 1.0 / rate
+        per_block = max(1, int(round(BLOCK * rate)))
+        n_total = int(duration * rate)
+        cpu = [0.0] * len(KINDS)
+        fed = [0.0] * len(KINDS)
+        k = 0
+        base = time.time()
+        warm = [True] * len(KINDS)      # a first turn each, not recorded
+        while min(len(x) for x in sent) < n_total:
+            for i in range(len(KINDS)):
+                n = per_block if warm[i] else min(per_block, n_total - len(sent[i]))
+                if n <= 0:
+                    continue
+                pid = procs[i][0].pid
+                cpu0, wall0 = cpu_seconds(pid), time.perf_counter()
+                t_next = time.perf_counter()
+                for _ in range(n):
+                    stamp_t = base + k * period
+                    sec, nanosec = int(stamp_t), int((stamp_t % 1) * 1e9)
+                    if odom_pubs[i] is not None:
+                        od = Odometry()
+                        od.header.stamp.sec, od.header.stamp.nanosec = sec, nanosec
+                        od.pose.pose.position.z = 0.5
+                        od.pose.pose.orientation.w = 1.0
+                        odom_pubs[i].publish(od)
+                    msg = JointState(name=names, position=q, velocity=[0.0] * len(names))
+                    msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nanosec
+                    msg.header.frame_id = str(k)
+                    if not warm[i]:
+                        sent[i][str(k)] = time.perf_counter()
+                    pubs[i].publish(msg)
+                    k += 1
+                    t_next += period
+                    while True:
+                        remaining = t_next - time.perf_counter()
+                        if remaining <= 0:
+                            break
+                        ex.spin_once(timeout_sec=min(remaining, 0.0005))
+                t_gap = time.perf_counter() + GAP
+                while time.perf_counter() < t_gap:
+                    ex.spin_once(timeout_sec=0.005)
+                if not warm[i]:
+                    cpu[i] += cpu_seconds(pid) - cpu0
+                    fed[i] += time.perf_counter() - wall0
+                warm[i] = False
+        t_end = time.monotonic() + 1.0
+        while time.monotonic() < t_end:
+            ex.spin_once(timeout_sec=0.01)
+    finally:
+        peer.destroy_node()
+        ctx.try_shutdown()
+        for proc, _ in procs:
+            stop(proc)
+    rows = []
+    for i, (kind, mode) in enumerate(KINDS):
+        lat = np.array([received[i][key] - sent[i][key] for key in received[i]
+                        if key in sent[i]]) * 1e3
+        rows.append(dict(
+            kind=kind, robot=robot, executor=executor, rate=rate, mode=mode,
+            sent=len(sent[i]), received=len(lat),
+            p50=float(np.median(lat)) if lat.size else float('nan'),
+            p99=float(np.quantile(lat, 0.99)) if lat.size else float('nan'),
+            max=float(lat.max()) if lat.size else float('nan'), cpu=cpu[i] / max(fed[i], 1e-9)))
+    return rows
+
+
+def in_process_cost(robot, mode, n=1500, warmup=300):
+    """Wall time per joint-state message through the node's callback, in one process.
+
+    No DDS round trip: the node object is driven directly (``_on_joint_state``, the inline
+    path, with a real publisher), so this is the node's own cost per message, less noisy than
+    the latency. Returns medians in microseconds: to the predicted state published, the whole
+    callback, the solve of the predicted state (``solve_time`` of the first output point) and,
+    for a floating base, the odometry callback sent before each joint state.
+    """
+    import rclpy
+    from rclpy.context import Context
+    from nav_msgs.msg import Odometry
+    from sensor_msgs.msg import JointState
+
+    from dynamic_predictor.ros.node import DynamicPredictorNode
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=90 + os.getpid() % 10)
+    node = DynamicPredictorNode(context=ctx, parameter_overrides=[
+        rclpy.parameter.Parameter('robot', value=robot),
+        rclpy.parameter.Parameter('publish.predicted_trajectory', value=mode == 'trajectory')])
+    try:
+        names = list(node.model.joint_names)
+        publish, marks = node._pub_state.publish, []
+
+        def publish_marked(msg):
+            marks.append(time.perf_counter())
+            publish(msg)
+        node._pub_state.publish = publish_marked
+        online = node.online
+        solve = []
+        run_first = online.run_first
+
+        def timed_first(job):
+            out = run_first(job)
+            solve.append(getattr(out, 'solve_time', float('nan')))
+            return out
+        online.run_first = timed_first
+        to_state, whole, odom = [], [], []
+        for k in range(n):
+            t = time.time()
+            sec, nanosec = int(t), int((t % 1) * 1e9)
+            if node.model.floating_base:
+                od = Odometry()
+                od.header.stamp.sec, od.header.stamp.nanosec = sec, nanosec
+                od.pose.pose.position.z = 0.5
+                od.pose.pose.orientation.w = 1.0
+                t0 = time.perf_counter()
+                node._on_odometry(od)
+                odom.append(time.perf_counter() - t0)
+            msg = JointState(name=names, position=[0.1] * len(names),
+                             velocity=[0.0] * len(names))
+            msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nanosec
+            msg.header.frame_id = str(k)
+            marks.clear()
+            t0 = time.perf_counter()
+            node._on_joint_state(msg)
+            t1 = time.perf_counter()
+            if marks:
+                to_state.append(marks[0] - t0)
+                whole.append(t1 - t0)
+        predicted = online.counters['predictions']
+    finally:
+        node.destroy_node()
+        ctx.try_shutdown()
+
+    def med(x):
+        return float(np.median(np.array(x[warmup:]))) * 1e6 if len(x) > warmup else float('nan')
+    return dict(robot=robot, mode=mode, to_state=med(to_state), whole=med(whole),
+                solve=med(solve), odom=med(odom) if odom else 0.0, predicted=predicted, sent=n)
 
 
 def main():
@@ -175,12 +311,15 @@ def main():
         for robot in robots:
             for executor in executors:
                 for rate in rates:
-                    for kind, mode in (('republish', 'state'), ('node', 'state'),
-                                       ('node', 'trajectory')):
-                        r = run_one(kind, robot, executor, rate, duration, domain,
-                                    pathlib.Path(tmp), mode)
+                    for r in run_config(robot, executor, rate, duration, domain,
+                                        pathlib.Path(tmp)):
                         rows.append(r)
                         print(r, flush=True)
+    costs = [in_process_cost(robot, mode, n=600 if args.quick else 1500,
+                             warmup=100 if args.quick else 300)
+             for robot in robots for mode in ('state', 'trajectory')]
+    for c in costs:
+        print(c, flush=True)
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     commit = subprocess.run(['git', 'rev-parse', '--short', 'HEAD'], cwd=ROOT,
@@ -188,15 +327,18 @@ def main():
     lines = [
         '## ROS node latency (`python benchmarks/bench_node.py`)', '',
         f'Run {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC on commit '
-        f'`{commit}`, {os.cpu_count()} cores, {duration:.0f} s per configuration. Latency: '
-        'joint_states published -> prediction (or republished message) received, in the '
-        'publishing process, matched by frame_id. Node: default method (p=2, q=3, g=2, '
-        'h=5 ms). Outputs *state*: `~/predicted_joint_states` only '
+        f'`{commit}`, {os.cpu_count()} cores, {duration:.0f} s of input per process and '
+        'configuration. Latency: joint_states published -> prediction (or republished '
+        'message) received, in the publishing process, matched by frame_id. Node: default '
+        'method (p=2, q=3, g=2, h=5 ms), predictions inline in the joint_states callback '
+        '(`prediction_thread: inline`). Outputs *state*: `~/predicted_joint_states` only '
         '(`publish.predicted_trajectory:=false`: one 5 ms step per input); *trajectory*: '
         'also `~/predicted_trajectory` over the default 50 ms horizon (10 steps per input; '
-        'the latency is still to the predicted state, which is published first). Baseline: '
-        'a plain republish node with the same executor, measured in the same run. CPU: share '
-        'of one core used by the node process.', '',
+        'the latency is to the predicted state, published before the rest of the horizon is '
+        'solved). Baseline: a plain republish node with the same executor. The three '
+        f'processes run at once and are fed in turns of {BLOCK} s (after one unrecorded '
+        'turn each), so that they share the machine load of the run. CPU: share of one core '
+        'used by the process while fed.', '',
         '| robot | executor | rate (Hz) | outputs | node p50 / p99 / max (ms) | republish p50 / '
         'p99 / max (ms) | added at p50 (ms) | node CPU | node answered |',
         '|---|---|---|---|---|---|---|---|---|']
@@ -225,7 +367,23 @@ def main():
                      f'*{mode}*: met in {met} of {len(added)} configurations (added p50 from '
                      f'{min(added):.2f} to {max(added):.2f} ms).')
     lines += ['', 'Inputs the node could not predict before the next one arrived are dropped '
-              'and counted (the "answered" column).', '']
+              'and counted (the "answered" column; the republish node answered '
+              + ', '.join(f'{r["received"]}/{r["sent"]}' for r in rows
+                          if r['kind'] == 'republish') + ').', '',
+              '### Cost per message in-process', '',
+              'The node object driven directly, one process, no DDS round trip (real '
+              'publishers): median wall time of the joint_states callback per message, to '
+              'the predicted state published and in all, and of the solve behind the '
+              'predicted state (`predict_step`); for the floating base also the odometry '
+              'callback that precedes each joint state in the latency runs.', '',
+              '| robot | outputs | to state published (us) | whole callback (us) | '
+              'predict_step (us) | node Python to the state (us) | odometry callback (us) |',
+              '|---|---|---|---|---|---|---|']
+    for c in costs:
+        lines.append(f'| {c["robot"]} | {c["mode"]} | {c["to_state"]:.0f} | {c["whole"]:.0f} | '
+                     f'{c["solve"]:.0f} | {c["to_state"] - c["solve"]:.0f} | '
+                     f'{c["odom"]:.0f} |')
+    lines.append('')
     (out / 'node.md').write_text('\n'.join(lines))
     print('\n'.join(lines))
 
