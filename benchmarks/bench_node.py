@@ -236,6 +236,7 @@ def in_process_cost(robot, mode, n=1500, warmup=300):
     """
     import rclpy
     from rclpy.context import Context
+    from rclpy.serialization import serialize_message
     from nav_msgs.msg import Odometry
     from sensor_msgs.msg import JointState
 
@@ -271,8 +272,9 @@ def in_process_cost(robot, mode, n=1500, warmup=300):
                 od.header.stamp.sec, od.header.stamp.nanosec = sec, nanosec
                 od.pose.pose.position.z = 0.5
                 od.pose.pose.orientation.w = 1.0
+                data = serialize_message(od)      # the node subscribes odometry raw
                 t0 = time.perf_counter()
-                node._on_odometry(od)
+                node._on_odometry(data)
                 odom.append(time.perf_counter() - t0)
             msg = JointState(name=names, position=[0.1] * len(names),
                              velocity=[0.0] * len(names))

@@ -5,6 +5,7 @@ One implementation, shared by the node and the offline replay harness.
 """
 
 import math
+import struct
 
 import numpy as np
 
@@ -224,6 +225,37 @@ def odometry_to_base_state(position, orientation, linear, angular):
         raise InvalidInput('Odometry: zero quaternion')
     q[3:7] /= norm
     return q, v
+
+
+def odometry_fields_from_cdr(data):
+    """Read the fields a base state needs from a serialized nav_msgs/Odometry (no rclpy).
+
+    ``data``: the message as serialized by the RMW (a raw subscription's bytes: 4-byte
+    encapsulation header, then CDR). Returns ``(sec, nanosec, pose, twist)`` -- the header
+    stamp, ``pose.pose`` as ``(px, py, pz, qx, qy, qz, qw)`` and ``twist.twist`` as
+    ``(vx, vy, vz, wx, wy, wz)`` -- or None for an encoding it does not read (only
+    little-endian plain CDR; the caller then deserializes the message in full). Building the
+    nested rclpy message costs ~55 us; this ~3 us.
+
+    Raises
+    ------
+    InvalidInput
+        On data too short for its string lengths.
+    """
+    if len(data) < 16 or data[0] != 0 or data[1] != 1:
+        return None
+    try:
+        sec, nanosec, n = struct.unpack_from('<iII', data, 4)
+        pos = 16 + n                                   # header.frame_id (length counts NUL)
+        pos = 4 + ((pos - 4 + 3) & ~3)
+        (n,) = struct.unpack_from('<I', data, pos)     # child_frame_id
+        pos += 4 + n
+        pos = 4 + ((pos - 4 + 7) & ~7)                 # pose.pose: 8-aligned doubles
+        pose = struct.unpack_from('<7d', data, pos)
+        twist = struct.unpack_from('<6d', data, pos + 8 * (7 + 36))   # after pose.covariance
+    except struct.error as exc:
+        raise InvalidInput(f'Odometry: truncated message ({len(data)} bytes)') from exc
+    return sec, nanosec, pose, twist
 
 
 # ------------------------------------------------------------------------------------------

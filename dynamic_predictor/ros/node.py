@@ -30,6 +30,7 @@ Run: ``dynamic_predictor_node --ros-args --params-file config/dynamic_predictor.
 (or ``python -m dynamic_predictor.ros.node``).
 """
 
+import collections
 import dataclasses
 import math
 import sys
@@ -47,6 +48,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
                        qos_profile_sensor_data)
+from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
@@ -57,7 +59,8 @@ from dynamic_predictor.online import OnlineConfig, OnlinePredictor, TORQUE_SOURC
 from dynamic_predictor.predictor import Predictor, PredictorConfig
 from dynamic_predictor.ros.conversions import (
     InvalidInput, joint_command_to_arrays, joint_state_to_arrays, joint_trajectory_to_commands,
-    JointStateMatcher, odometry_to_base_state, seconds_to_stamp_fields, stamp_to_seconds)
+    JointStateMatcher, odometry_fields_from_cdr, odometry_to_base_state, seconds_to_stamp_fields,
+    stamp_to_seconds)
 
 MIN_DIAGNOSTICS_PERIOD = 0.1   # s; /diagnostics at 1-10 Hz
 MAX_DIAGNOSTICS_PERIOD = 1.0
@@ -120,6 +123,9 @@ PARAMETERS = {
     'diagnostics_period': (1.0, f'seconds between /diagnostics messages '
                            f'[{MIN_DIAGNOSTICS_PERIOD}, {MAX_DIAGNOSTICS_PERIOD}]', False),
 }
+
+
+_Xyzw = collections.namedtuple('_Xyzw', 'x y z w')   # a geometry_msgs Point/Quaternion stand-in
 
 
 def load_robot(robot, robot_description, floating_base):
@@ -236,7 +242,8 @@ class DynamicPredictorNode(Node):
                                                   self._on_joint_command, 10)
         if self.model.floating_base:
             self._sub_odom = self.create_subscription(Odometry, values['topics.odom'],
-                                                      self._on_odometry, qos_profile_sensor_data)
+                                                      self._on_odometry, qos_profile_sensor_data,
+                                                      raw=True)
         self._srv = self.create_service(Predict, '~/predict', self._on_predict)
         self._diag_timer = self.create_timer(values['diagnostics_period'],
                                              self._publish_diagnostics)
@@ -412,20 +419,33 @@ class DynamicPredictorNode(Node):
             if not self.online.set_command(self._stamp(stamp), *arrays, offsets=offsets):
                 self._log_error()
 
-    def _on_odometry(self, msg):
-        o = msg.pose.pose.orientation
-        raw_norm = math.sqrt(o.x * o.x + o.y * o.y + o.z * o.z + o.w * o.w)
+    def _on_odometry(self, data):
+        # a raw subscription: the few fields needed are read from the serialized message
+        # (building the nested rclpy message costs more than the rest of this callback)
         with self._lock:
             try:
-                q_base, v_base = odometry_to_base_state(msg.pose.pose.position, o,
-                                                        msg.twist.twist.linear,
-                                                        msg.twist.twist.angular)
+                fields = odometry_fields_from_cdr(data)
+                if fields is None:       # an encoding the reader does not handle
+                    try:
+                        msg = deserialize_message(data, Odometry)
+                    except Exception as exc:     # rclpy raises its RMWError
+                        raise InvalidInput(f'Odometry: cannot deserialize: {exc}') from exc
+                    p, o = msg.pose.pose.position, msg.pose.pose.orientation
+                    lin, ang = msg.twist.twist.linear, msg.twist.twist.angular
+                    fields = (msg.header.stamp.sec, msg.header.stamp.nanosec,
+                              (p.x, p.y, p.z, o.x, o.y, o.z, o.w),
+                              (lin.x, lin.y, lin.z, ang.x, ang.y, ang.z))
+                sec, nanosec, pose, twist = fields
+                raw_norm = math.sqrt(sum(x * x for x in pose[3:]))
+                q_base, v_base = odometry_to_base_state(
+                    _Xyzw(*pose[:3], 0.0), _Xyzw(*pose[3:]), _Xyzw(*twist[:3], 0.0),
+                    _Xyzw(*twist[3:], 0.0))
             except InvalidInput as exc:
                 self.online.invalid_odometry(str(exc))
                 self._log_error()
                 return
-            if not self.online.set_odometry(stamp_to_seconds(msg.header.stamp), q_base,
-                                            v_base, raw_quaternion_norm=raw_norm):
+            if not self.online.set_odometry(sec + 1e-9 * nanosec, q_base, v_base,
+                                            raw_quaternion_norm=raw_norm):
                 self._log_error()
 
     def _stamp(self, stamp):

@@ -1,0 +1,86 @@
+# SPDX-License-Identifier: Apache-2.0
+"""Message conversions of the node's hot path against rclpy's own (de)serialization."""
+
+import numpy as np
+import pytest
+
+from dynamic_predictor.ros.conversions import InvalidInput, odometry_fields_from_cdr
+
+
+def _odometry(rng, frame_id, child_frame_id):
+    from nav_msgs.msg import Odometry
+    msg = Odometry()
+    msg.header.stamp.sec = int(rng.integers(0, 2**31 - 1))
+    msg.header.stamp.nanosec = int(rng.integers(0, 10**9))
+    msg.header.frame_id, msg.child_frame_id = frame_id, child_frame_id
+    p, o = msg.pose.pose.position, msg.pose.pose.orientation
+    p.x, p.y, p.z, o.x, o.y, o.z, o.w = (float(x) for x in rng.normal(size=7))
+    lin, ang = msg.twist.twist.linear, msg.twist.twist.angular
+    lin.x, lin.y, lin.z, ang.x, ang.y, ang.z = (float(x) for x in rng.normal(size=6))
+    msg.pose.covariance = rng.normal(size=36).tolist()     # must be skipped, not read
+    msg.twist.covariance = rng.normal(size=36).tolist()
+    return msg
+
+
+def test_odometry_fields_from_cdr_equal_the_deserialized_message():
+    from rclpy.serialization import deserialize_message, serialize_message
+    from nav_msgs.msg import Odometry
+    rng = np.random.default_rng(11)
+    # every string length 0..9 on both strings: all alignments of the pose after them
+    for a in range(10):
+        for b in range(10):
+            msg = _odometry(rng, 'f' * a, 'c' * b)
+            data = serialize_message(msg)
+            back = deserialize_message(data, Odometry)
+            sec, nanosec, pose, twist = odometry_fields_from_cdr(data)
+            p, o = back.pose.pose.position, back.pose.pose.orientation
+            lin, ang = back.twist.twist.linear, back.twist.twist.angular
+            assert (sec, nanosec) == (back.header.stamp.sec, back.header.stamp.nanosec)
+            # the same bytes read as doubles: bit-equal
+            assert pose == (p.x, p.y, p.z, o.x, o.y, o.z, o.w), (a, b)
+            assert twist == (lin.x, lin.y, lin.z, ang.x, ang.y, ang.z), (a, b)
+
+
+def test_odometry_fields_from_cdr_refuses_what_it_does_not_read():
+    from rclpy.serialization import serialize_message
+    data = serialize_message(_odometry(np.random.default_rng(12), 'odom', 'base_link'))
+    big_endian = bytes([0, 0]) + bytes(data[2:])
+    assert odometry_fields_from_cdr(big_endian) is None
+    assert odometry_fields_from_cdr(b'') is None
+    with pytest.raises(InvalidInput, match='truncated'):
+        odometry_fields_from_cdr(bytes(data[:100]))
+
+
+def test_node_odometry_callback_reads_raw_messages_like_deserialized_ones(ros_context,
+                                                                         monkeypatch):
+    """The node's raw odometry callback: CDR fast path and full deserialization agree."""
+    import rclpy
+    from rclpy.serialization import serialize_message
+    import dynamic_predictor.ros.node as node_module
+    node = node_module.DynamicPredictorNode(context=ros_context, parameter_overrides=[
+        rclpy.parameter.Parameter('robot', value='solo12')])
+    try:
+        rng = np.random.default_rng(13)
+        msg = _odometry(rng, 'odom', 'base_link')
+        o = msg.pose.pose.orientation
+        norm = np.sqrt(o.x ** 2 + o.y ** 2 + o.z ** 2 + o.w ** 2)
+        o.x, o.y, o.z, o.w = o.x / norm, o.y / norm, o.z / norm, o.w / norm
+        data = serialize_message(msg)
+        node._on_odometry(data)
+        fast = node.online._odom
+        assert node.online.counters['odometry'] == 1 and fast is not None, node.online.last_error
+        node._on_odometry(bytes(data[:60]))          # truncated: counted, not raised
+        assert node.online.counters['invalid_odometry'] == 1 and node.online._odom is fast
+        monkeypatch.setattr(node_module, 'odometry_fields_from_cdr', lambda data: None)
+        node._on_odometry(data)
+        slow = node.online._odom
+        assert slow is not fast and node.online.counters['invalid_odometry'] == 1
+        assert slow[0] == fast[0] == msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+        np.testing.assert_array_equal(slow[1], fast[1])
+        np.testing.assert_array_equal(slow[2], fast[2])
+        lin = msg.twist.twist.linear
+        np.testing.assert_array_equal(fast[2][:3], [lin.x, lin.y, lin.z])
+        node._on_odometry(bytes(data[:60]))          # the full deserializer refuses it too
+        assert node.online.counters['invalid_odometry'] == 2
+    finally:
+        node.destroy_node()
