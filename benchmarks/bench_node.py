@@ -134,7 +134,14 @@ def run_config(robot, executor, rate, duration, domain, tmp, params=()):
     ctx = Context()
     rclpy.init(context=ctx, domain_id=domain)
     peer = rclpy.create_node('bench_peer', context=ctx)
-    ex = rclpy.executors.SingleThreadedExecutor(context=ctx)
+    if os.environ.get('BENCH_PEER_EXECUTOR', 'events') == 'events':
+        # the measuring process's own executor: the events executor takes about half the
+        # CPU of the single-threaded one (ros2-wheels.md), which leaves more of the two
+        # cores to the process under test
+        from rclpy.experimental import EventsExecutor
+        ex = EventsExecutor(context=ctx)
+    else:
+        ex = rclpy.executors.SingleThreadedExecutor(context=ctx)
     ex.add_node(peer)
     try:
         for proc, log in procs:
