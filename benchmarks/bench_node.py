@@ -10,9 +10,11 @@ The default method: p=2, q=3, g=2, h=5 ms. This process publishes joint states a
 (and, for a floating base, odometry before each) to one of the three at a time, in turns of
 ``BLOCK`` seconds (after one unrecorded turn each), so that the baseline and the node see
 the same machine load; each prediction is matched to its input by ``header.frame_id``.
-Reports p50/p99/max latency, the CPU share of each process while it was fed and the inputs
-answered (dropped ones are counted by the node). A second table gives the node's own cost
-per message, in-process (no DDS): :func:`in_process_cost`.
+The measuring process spins an EventsExecutor (``BENCH_PEER_EXECUTOR=single`` for the
+single-threaded one): about 18 % of a core instead of 30-70 %, which leaves the two cores to
+the processes under test. Reports p50/p99/max latency, the CPU share of each process while it
+was fed and the inputs answered (dropped ones are counted by the node). A second table
+gives the node's own cost per message, in-process (no DDS): :func:`in_process_cost`.
 
 Usage: python benchmarks/bench_node.py [--quick] [--out benchmarks/results]
 """
@@ -346,8 +348,8 @@ def main():
         'the latency is to the predicted state, published before the rest of the horizon is '
         'solved). Baseline: a plain republish node with the same executor. The three '
         f'processes run at once and are fed in turns of {BLOCK} s (after one unrecorded '
-        'turn each), so that they share the machine load of the run. CPU: share of one core '
-        'used by the process while fed.', '',
+        'turn each), so that they share the machine load of the run; the measuring process '
+        'spins an EventsExecutor. CPU: share of one core used by the process while fed.', '',
         '| robot | executor | rate (Hz) | outputs | node p50 / p99 / max (ms) | republish p50 / '
         'p99 / max (ms) | added at p50 (ms) | node CPU | node answered |',
         '|---|---|---|---|---|---|---|---|---|']
