@@ -44,6 +44,7 @@ from nav_msgs.msg import Odometry
 import numpy as np
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 import rclpy
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
@@ -220,11 +221,18 @@ class DynamicPredictorNode(Node):
             depth=depth, history=HistoryPolicy.KEEP_LAST,
             reliability=ReliabilityPolicy.RELIABLE if values['qos.reliable_outputs']
             else ReliabilityPolicy.BEST_EFFORT)
-        self._pub_state = self.create_publisher(JointState, '~/predicted_joint_states', out_qos)
+        # No QoS event handlers on the outputs: a subscriber with incompatible QoS or type is
+        # reported on its side too, and each handler is a waitable the single-threaded
+        # executor polls on every wake-up (8 of them: ~15 us per wake-up here).
+        events = PublisherEventCallbacks(use_default_callbacks=False)
+        self._pub_state = self.create_publisher(JointState, '~/predicted_joint_states', out_qos,
+                                                event_callbacks=events)
         self._pub_traj = self.create_publisher(JointTrajectory, '~/predicted_trajectory',
-                                               out_qos)
-        self._pub_ff = self.create_publisher(Float64MultiArray, '~/feedforward', out_qos)
-        self._pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+                                               out_qos, event_callbacks=events)
+        self._pub_ff = self.create_publisher(Float64MultiArray, '~/feedforward', out_qos,
+                                             event_callbacks=events)
+        self._pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10,
+                                               event_callbacks=events)
         self._match_joints = JointStateMatcher(self.model.joint_names)
         self._state_msg = JointState()            # reused: publish() serializes it at once
         self._state_msg.name = list(self.model.joint_names)
@@ -234,8 +242,12 @@ class DynamicPredictorNode(Node):
             self._mailbox = _Mailbox()
             self._worker = threading.Thread(target=self._work, name='dynamic_predictor_worker',
                                             daemon=True)
+        # best-effort volatile sensor inputs accept any publisher's QoS: no QoS event handlers
+        # (waitables polled on every wake-up, see above); the reliable command inputs keep them
+        sensor_events = SubscriptionEventCallbacks(use_default_callbacks=False)
         self._sub_js = self.create_subscription(JointState, values['topics.joint_states'],
-                                                self._on_joint_state, JOINT_STATE_QOS)
+                                                self._on_joint_state, JOINT_STATE_QOS,
+                                                event_callbacks=sensor_events)
         self._sub_cmd = self.create_subscription(JointTrajectory, values['topics.command'],
                                                  self._on_trajectory_command, 10)
         self._sub_jcmd = self.create_subscription(JointCommand, values['topics.joint_command'],
@@ -243,7 +255,7 @@ class DynamicPredictorNode(Node):
         if self.model.floating_base:
             self._sub_odom = self.create_subscription(Odometry, values['topics.odom'],
                                                       self._on_odometry, qos_profile_sensor_data,
-                                                      raw=True)
+                                                      raw=True, event_callbacks=sensor_events)
         self._srv = self.create_service(Predict, '~/predict', self._on_predict)
         self._diag_timer = self.create_timer(values['diagnostics_period'],
                                              self._publish_diagnostics)
