@@ -53,3 +53,47 @@ def test_scalar_stats():
     assert s['count'] == 1001 and s['max'] == x.max()
     assert abs(s['mean'] - x.mean()) < 1e-15  # plain float sum of 1001 values
     assert abs(s['median'] / np.median(x) - 1) <= 1.001 * QUANTILE_RESOLUTION
+
+
+def test_blocks_and_queued_rows_equal_row_by_row():
+    rng = np.random.default_rng(3)
+    n = 3 * 256 + 17  # several full queue blocks and a partial one
+    err = rng.standard_normal((n, 4)) * 10.0 ** rng.uniform(-12, 0, (n, 4))
+    groups = rng.integers(0, 3, n)
+    ref, block, queued = ErrorStats(4, nrows=3), ErrorStats(4, nrows=3), ErrorStats(4, nrows=3)
+    for g, row in zip(groups, err):
+        ref.add_rows(np.array([g]), row[None])
+        queued.push(row, g)
+    block.add_block(groups[:100], err[:100])  # repeated groups in one block
+    block.add_block(groups[100:], err[100:])
+    for st in (block, queued):
+        assert st.counts.tolist() == ref.counts.tolist() == np.bincount(groups).tolist()
+        np.testing.assert_array_equal(st.hist.counts, ref.hist.counts)  # same bins exactly
+        for g in range(3):
+            s, r = st.summary(g), ref.summary(g)
+            assert s['max_abs'] == r['max_abs']
+            assert s['median_abs'] == r['median_abs'] and s['p95_abs'] == r['p95_abs']
+            # only the summation order differs (block sums, then added)
+            for key in ('rmse', 'mean_abs'):
+                np.testing.assert_allclose(s[key], r[key], rtol=1e-12)
+            scale = np.abs(err[groups == g]).sum(axis=0) / (groups == g).sum()
+            np.testing.assert_allclose(s['bias'], r['bias'], rtol=0, atol=1e-14 * scale.max())
+
+
+def test_non_finite_errors_go_into_the_overflow_bin():
+    st = ErrorStats(2)
+    st.push(np.array([np.nan, np.inf]))
+    st.push(np.array([1e-3, 1e-3]))
+    s = st.summary()
+    assert s['count'] == 2
+    assert s['p95_abs'] == [np.inf, np.inf]  # overflow bin, not a wrapped-around index
+    assert st.hist.counts[:, -1].tolist() == [1, 1] and st.hist.counts.sum() == 4
+
+
+def test_scalar_stats_queue_equals_add():
+    x = np.random.default_rng(4).uniform(1e-5, 1e-3, 600)
+    a, b = ScalarStats(), ScalarStats()
+    for v in x:
+        a.add(v)
+        b.push(v)
+    assert a.summary() == b.summary()  # same order of the float sum, same bins

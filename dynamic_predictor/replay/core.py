@@ -290,6 +290,7 @@ class _Replayer:
         self.kp = np.asarray(m.kp, dtype=float)[self.act_v]
         self.kd = np.asarray(m.kd, dtype=float)[self.act_v]
         self.data = m.pin_model.createData()
+        self._predict_step = getattr(predictor, 'predict_step', None)
 
     # ------------------------------------------------------------------ message intake
     def _time(self, msg, log_ns):
@@ -465,16 +466,65 @@ class _Replayer:
         if not traj.success:
             self._fail(kind, t0, str(traj.message))
             return None
-        (self.time_one if kind == 'one_step' else self.time_h).add(elapsed)
-        for key, val in (traj.info or {}).items():
-            if isinstance(val, (int, float, np.integer, np.floating)) and not isinstance(
-                    val, bool) and key != 'solve_time':
-                acc = self.work.setdefault(kind, {}).setdefault(
-                    key, {'total': 0.0, 'max': -math.inf, 'count': 0})
-                acc['total'] += float(val)
-                acc['max'] = max(acc['max'], float(val))
-                acc['count'] += 1
+        self._account(kind, elapsed, traj.info)
         return traj
+
+    def _one_step(self, q0, v0, dt, t0, torque, command):
+        """Predict one step: ``(q1, v1, tau1)`` at ``t0 + dt``, or None (failed).
+
+        With a predictor that has ``predict_step`` (the compiled single fixed step, same
+        numbers as ``predict``) no :class:`Trajectory` is built when the step is one fixed
+        step. ``tau1``: the applied joint torque at ``t0 + dt`` (actuated joints) or None.
+        """
+        step = self._predict_step
+        if step is None:
+            traj = self._call('one_step', q0, v0, dt, t0, torque, command)
+            return None if traj is None else self._end_state(traj, t0 + dt)
+        start = time.perf_counter()
+        try:
+            out = step(q0, v0, dt, t0=t0, torque=torque, command=command)
+        except Exception as err:  # a predictor crash is a failed solve, counted and reported
+            self._fail('one_step', t0, f'{type(err).__name__}: {err}')
+            return None
+        elapsed = time.perf_counter() - start
+        if not isinstance(out, tuple):  # not a single fixed step: predict()'s Trajectory
+            if not out.success:
+                self._fail('one_step', t0, str(out.message))
+                return None
+            self._account('one_step', elapsed, out.info)
+            return self._end_state(out, t0 + dt)
+        _, q1, v1, _, tau, info = out
+        self._account('one_step', elapsed, info)
+        return q1, v1, (None if tau is None else tau[self.act_v])
+
+    def _end_state(self, traj, t1):
+        q1, v1 = traj.at([t1])
+        tau1 = None
+        tau = getattr(traj, 'tau', None)
+        if tau is not None and len(tau):
+            tau1 = np.asarray(tau[-1])[self.act_v]
+        return q1[0], v1[0], tau1
+
+    def _account(self, kind, elapsed, info):
+        """Solve time and the predictor's numeric work counters (``info``) of one prediction."""
+        (self.time_one if kind == 'one_step' else self.time_h).push(elapsed)
+        if not info:
+            return
+        acc = self.work.get(kind)
+        if acc is None:
+            acc = self.work[kind] = {}
+        for key, val in info.items():
+            if key == 'solve_time' or val.__class__ is bool or not isinstance(
+                    val, (int, float, np.integer, np.floating)):
+                continue
+            a = acc.get(key)
+            if a is None:
+                a = acc[key] = [0.0, -math.inf, 0]
+            val = float(val)
+            a[0] += val
+            if val > a[1]:
+                a[1] = val
+            a[2] += 1
 
     def _fail(self, kind, t0, message):
         self.counts['failed_' + kind] += 1
@@ -492,22 +542,18 @@ class _Replayer:
         nxt = w[1]
         H = self.cfg.horizon
         t0 = head.t
+        dt = nxt.t - t0
         t_end = t0 + H if full_horizon else nxt.t
         torque, command = self._inputs(t0, max(t_end, nxt.t))
-        one = self._call('one_step', head.q, head.v, nxt.t - t0, t0, torque, command)
+        one = self._one_step(head.q, head.v, dt, t0, torque, command)
         one_rec = None
         if one is not None:
+            q1, v1, tau1 = one
             self.counts['predictions_one_step'] += 1
-            q1, v1 = one.at([min(nxt.t, t0 + (nxt.t - t0))])  # never past the end by an ulp
-            q1, v1 = q1[0], v1[0]
-            dq, dv = self._errors(nxt.q, nxt.v, q1, v1)
-            self.one_lead += nxt.t - t0
-            self.one_pos.add(dq)
-            self.one_vel.add(dv)
-            tau1 = None
-            tau = getattr(one, 'tau', None)
-            if tau is not None and len(tau):
-                tau1 = np.asarray(tau[-1])[self.act_v]
+            dq1, dv1 = self._errors(nxt.q, nxt.v, q1, v1)
+            self.one_lead += dt
+            self.one_pos.push(dq1)
+            self.one_vel.push(dv1)
             one_rec = (nxt.t, q1, v1, tau1)
             k = self.n_trace
             if k < self.trace['t'].shape[0]:
@@ -522,33 +568,39 @@ class _Replayer:
         if not full_horizon:
             self.counts['horizon_skipped_at_end'] += 1
         else:
-            targets = [s for s in list(w)[1:] if s.t <= t0 + H + _EPS_T]
+            t_h = t0 + H + _EPS_T
+            if len(w) > 2 and w[2].t <= t_h:
+                targets = [s for s in list(w)[1:] if s.t <= t_h]
+            else:
+                targets = [nxt] if nxt.t <= t_h else []
+            # (a horizon shorter than the sample period has nothing to compare)
+            same = bool(targets) and one is not None and abs(H - dt) <= _EPS_T
             hz = None
-            if targets and one is not None and abs(H - (nxt.t - t0)) <= _EPS_T:
-                hz = one   # the horizon is the one step: the same prediction, not solved twice
-            elif targets:  # (a horizon shorter than the sample period has nothing to compare)
+            if targets and not same:  # same: the horizon is the one step, not solved twice
                 hz = self._call('horizon', head.q, head.v, H, t0, torque, command)
-            if hz is not None:
+            if same or hz is not None:
                 self.counts['predictions_horizon'] += 1
                 times = np.array([s.t for s in targets])
-                qh, vh = hz.at(np.minimum(times, t0 + H))  # within 1 ns of t0 + H
+                if same:  # (any target past t1 lies within 1 ns of t1 = t0 + H)
+                    qh = np.repeat(q1[None], len(targets), 0)
+                    vh = np.repeat(v1[None], len(targets), 0)
+                else:
+                    qh, vh = hz.at(np.minimum(times, t0 + H))  # within 1 ns of t0 + H
                 h_rec = (times, qh, vh)
                 leads = times - t0
-                rows, dqs, dvs = [], [], []
                 j = 0
                 for ci, c in enumerate(self.cps):
                     while j < len(targets) and leads[j] < c - _EPS_T:
                         j += 1
                     if j == len(targets):
                         break
-                    dq, dv = self._errors(targets[j].q, targets[j].v, qh[j], vh[j])
-                    rows.append(ci)
-                    dqs.append(dq)
-                    dvs.append(dv)
+                    if same and j == 0:  # the one step's errors
+                        dq, dv = dq1, dv1
+                    else:
+                        dq, dv = self._errors(targets[j].q, targets[j].v, qh[j], vh[j])
+                    self.h_pos.push(dq, ci)
+                    self.h_vel.push(dv, ci)
                     self.h_lead[ci] += leads[j]
-                if rows:
-                    self.h_pos.add_rows(np.asarray(rows), np.asarray(dqs))
-                    self.h_vel.add_rows(np.asarray(rows), np.asarray(dvs))
                 k = self.n_trace_h
                 if k < self.trace['t_h'].shape[0]:
                     self.trace['t_h'][k] = times[-1]
@@ -631,8 +683,8 @@ class _Replayer:
                             'velocity': self.h_vel.summary(ci)})
         work = {}
         for kind, keys in self.work.items():
-            work[kind] = {k: {'mean': a['total'] / a['count'], 'max': a['max'],
-                              'total': a['total']} for k, a in keys.items()}
+            work[kind] = {k: {'mean': total / count, 'max': mx, 'total': total}
+                          for k, (total, mx, count) in keys.items()}
         tr = {k: v[:(self.n_trace_h if k in ('t_h', 'qh_rec', 'qh_pred') else self.n_trace)]
               for k, v in self.trace.items()}
         tr['joints'] = self.joints

@@ -28,12 +28,14 @@ QUANTILE_RESOLUTION = 10 ** (0.5 / BINS_PER_DECADE) - 1.0
 
 
 def _bin_index(a):
-    """Histogram bin of non-negative values: 0 underflow, 1.._NBINS, _NBINS+1 overflow."""
+    """Histogram bin of non-negative values: 0 underflow, 1.._NBINS, _NBINS+1 overflow.
+
+    NaN and inf go into the overflow bin (fmin: NaN gives the other operand).
+    """
     lg = np.log10(np.maximum(a, 1e-300))
-    idx = ((lg - _LOG_MIN) * BINS_PER_DECADE).astype(np.int64)
+    idx = np.fmin((lg - _LOG_MIN) * BINS_PER_DECADE, float(_NBINS)).astype(np.int64)
     idx += 1
     idx[lg < _LOG_MIN] = 0  # astype truncates towards 0: below HIST_MIN is underflow
-    np.minimum(idx, _NBINS + 1, out=idx)
     return idx
 
 
@@ -77,28 +79,81 @@ class LogHistogram:
         return out
 
 
+#: rows (values) queued by ``push`` before they are added as one block
+BLOCK = 256
+
+
 class ErrorStats:
     """Streaming error statistics for ``ncols`` columns (e.g. joints) in ``nrows`` groups.
 
     A group is e.g. one horizon checkpoint. :meth:`add` takes one signed error row of a
-    group, :meth:`add_rows` one row for each of several groups at once; :meth:`summary`
-    returns per column ``count``, ``rmse``, ``mean_abs``, ``bias`` (signed mean),
-    ``median_abs`` and ``p95_abs`` (histogram, see the module docstring) and ``max_abs``.
+    group, :meth:`add_rows` one row for each of several groups at once, :meth:`add_block`
+    rows of any groups; :meth:`push` queues one row in a fixed block of ``BLOCK`` rows that is
+    added (vectorised) when full or when the statistics are read (``counts``, ``count``,
+    :meth:`summary`, :meth:`flush`) -- memory stays fixed. :meth:`summary` returns per column
+    ``count``, ``rmse``, ``mean_abs``, ``bias`` (signed mean), ``median_abs`` and ``p95_abs``
+    (histogram, see the module docstring) and ``max_abs``.
     """
 
     def __init__(self, ncols, nrows=1):
         self.ncols, self.nrows = ncols, nrows
-        self.counts = np.zeros(nrows, dtype=np.int64)
+        self._counts = np.zeros(nrows, dtype=np.int64)
         self.sum = np.zeros((nrows, ncols))
         self.sum_abs = np.zeros((nrows, ncols))
         self.sum_sq = np.zeros((nrows, ncols))
         self.max_abs = np.zeros((nrows, ncols))
         self.hist = LogHistogram(nrows * ncols)
+        self._queue = np.empty((BLOCK, ncols))
+        self._queue_rows = np.zeros(BLOCK, dtype=np.intp)
+        self._queued = 0
+
+    @property
+    def counts(self):
+        """Rows accumulated per group (queued rows included)."""
+        self.flush()
+        return self._counts
 
     @property
     def count(self):
         """Rows accumulated in group 0."""
         return int(self.counts[0])
+
+    def push(self, err, row=0):
+        """Queue one row of signed errors (ncols) for group ``row``."""
+        n = self._queued
+        self._queue[n] = err
+        self._queue_rows[n] = row
+        self._queued = n + 1
+        if n + 1 == BLOCK:
+            self.flush()
+
+    def flush(self):
+        """Add the queued rows."""
+        n = self._queued
+        if n:
+            self._queued = 0
+            self.add_block(self._queue_rows[:n], self._queue[:n])
+
+    def add_block(self, rows, err):
+        """Accumulate ``err[i]`` (signed, ncols) into group ``rows[i]`` (groups may repeat)."""
+        rows = np.asarray(rows, dtype=np.intp)
+        err = np.asarray(err, dtype=float).reshape(rows.size, self.ncols)
+        a = np.abs(err)
+        groups = np.unique(rows)
+        for g in groups:
+            if groups.size == 1:
+                e, ag = err, a
+            else:
+                sel = rows == g
+                e, ag = err[sel], a[sel]
+            self._counts[g] += e.shape[0]
+            self.sum[g] += e.sum(axis=0)
+            self.sum_abs[g] += ag.sum(axis=0)
+            self.sum_sq[g] += (e * e).sum(axis=0)
+            np.maximum(self.max_abs[g], ag.max(axis=0), out=self.max_abs[g])
+        h = self.hist
+        idx = (rows[:, None] * self.ncols + np.arange(self.ncols)) * h.NBINS + _bin_index(a)
+        h._flat += np.bincount(idx.reshape(-1), minlength=h._flat.size)
 
     def add(self, err, row=0):
         """Accumulate one row of signed errors into group ``row``."""
@@ -108,7 +163,7 @@ class ErrorStats:
         """Accumulate ``err[i]`` (signed, ncols) into group ``rows[i]`` (distinct groups)."""
         err = np.asarray(err, dtype=float)
         a = np.abs(err)
-        self.counts[rows] += 1
+        self._counts[rows] += 1
         self.sum[rows] += err
         self.sum_abs[rows] += a
         self.sum_sq[rows] += err * err
@@ -118,7 +173,8 @@ class ErrorStats:
 
     def summary(self, row=0):
         """Return a dict of per-column lists (JSON-ready) plus ``count`` for group ``row``."""
-        n = int(self.counts[row])
+        self.flush()
+        n = int(self._counts[row])
         if n == 0:
             nan = [math.nan] * self.ncols
             return {'count': 0, 'rmse': nan, 'mean_abs': nan, 'bias': nan, 'median_abs': nan,
@@ -141,21 +197,48 @@ class ScalarStats:
     """Streaming statistics of one positive scalar (e.g. solve time): mean, quantiles, max."""
 
     def __init__(self):
-        self.count = 0
+        self._count = 0
         self.total = 0.0
         self.max = 0.0
         self.hist = LogHistogram(1)
+        self._queue = []
+
+    @property
+    def count(self):
+        """Values accumulated (queued ones included)."""
+        self.flush()
+        return self._count
 
     def add(self, x):
         """Accumulate one value."""
         x = float(x)
-        self.count += 1
+        self._count += 1
         self.total += x
         self.max = max(self.max, x)
         self.hist.add(np.array([abs(x)]))
 
+    def push(self, x):
+        """Queue one value; queued values are added as one block of ``BLOCK`` values."""
+        q = self._queue
+        q.append(x)
+        if len(q) == BLOCK:
+            self.flush()
+
+    def flush(self):
+        """Add the queued values (summed in queue order, as :meth:`add` would)."""
+        q = self._queue
+        if q:
+            self._queue = []
+            x = np.array(q, dtype=float)
+            self._count += x.size
+            for v in q:
+                self.total += v
+            self.max = max(self.max, float(x.max()))
+            self.hist.add_many(np.abs(x)[:, None])
+
     def summary(self):
         """Return ``count, mean, median, p90, p99, max, total`` (JSON-ready)."""
+        self.flush()
         if self.count == 0:
             return {'count': 0}
         return {'count': self.count, 'mean': self.total / self.count,
