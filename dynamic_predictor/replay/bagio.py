@@ -161,6 +161,197 @@ class JointStateDecoder:
         return msg
 
 
+class _Xyz:
+    __slots__ = ('x', 'y', 'z')
+
+    def __init__(self, x, y, z):
+        self.x, self.y, self.z = x, y, z
+
+
+class _Xyzw:
+    __slots__ = ('x', 'y', 'z', 'w')
+
+    def __init__(self, x, y, z, w):
+        self.x, self.y, self.z, self.w = x, y, z, w
+
+
+class _Pose:
+    __slots__ = ('position', 'orientation')
+
+    def __init__(self, position, orientation):
+        self.position, self.orientation = position, orientation
+
+
+class _Twist:
+    __slots__ = ('linear', 'angular')
+
+    def __init__(self, linear, angular):
+        self.linear, self.angular = linear, angular
+
+
+class _PoseWithCovariance:
+    __slots__ = ('pose', 'covariance')
+
+    def __init__(self, pose, covariance):
+        self.pose, self.covariance = pose, covariance
+
+
+class _TwistWithCovariance:
+    __slots__ = ('twist', 'covariance')
+
+    def __init__(self, twist, covariance):
+        self.twist, self.covariance = twist, covariance
+
+
+class FastOdometry:
+    """A decoded nav_msgs/Odometry (same field names; covariances are read-only arrays)."""
+
+    __slots__ = ('header', 'child_frame_id', 'pose', 'twist')
+
+
+class FastJointTrajectory:
+    """A decoded trajectory_msgs/JointTrajectory (same field names; read-only arrays)."""
+
+    __slots__ = ('header', 'joint_names', 'points')
+
+
+class FastJointTrajectoryPoint:
+    """A decoded trajectory_msgs/JointTrajectoryPoint."""
+
+    __slots__ = ('positions', 'velocities', 'accelerations', 'effort', 'time_from_start')
+
+
+def _cdr_string(data, pos):
+    """Return ``(text, end)`` of a CDR string at ``pos`` (4-aligned relative to byte 4)."""
+    pos = 4 + ((pos - 4 + 3) & ~3)
+    (n,) = struct.unpack_from('<I', data, pos)
+    pos += 4
+    if n == 0:
+        return '', pos
+    if pos + n > len(data) or data[pos + n - 1] != 0:
+        raise ValueError('CDR string without its terminating NUL')
+    return bytes(data[pos:pos + n - 1]).decode(), pos + n
+
+
+def _cdr_doubles(data, pos):
+    """Return ``(array, end)`` of a CDR ``float64[]`` at ``pos`` (a read-only view)."""
+    pos = 4 + ((pos - 4 + 3) & ~3)
+    (k,) = struct.unpack_from('<I', data, pos)
+    pos += 4
+    if k:
+        pos = 4 + ((pos - 4 + 7) & ~7)
+        if pos + 8 * k > len(data):
+            raise ValueError('CDR sequence runs past the message')
+    return np.frombuffer(data, dtype='<f8', count=k, offset=pos), pos + 8 * k
+
+
+def _check_end(data, pos):
+    """Raise unless the decoded fields fill the message (else: not the definition assumed)."""
+    if not 0 <= len(data) - pos < 8:
+        raise ValueError(f'{len(data) - pos} bytes after the decoded fields')
+
+
+_ODOM = struct.Struct('<85d')
+
+
+class OdometryDecoder:
+    """Decode little-endian CDR ``nav_msgs/msg/Odometry`` without building rosbags objects.
+
+    Returns a :class:`FastOdometry` or None for data it does not handle (big-endian, a
+    message that is not exactly the ROS 2 definition), so that the caller falls back to the
+    typestore. Equality with the typestore's result is tested in test_replay_io.py.
+    """
+
+    def __call__(self, data):
+        """Return a :class:`FastOdometry` or None."""
+        if len(data) < 4 or data[1] != 1:
+            return None
+        sec, nanosec = struct.unpack_from('<iI', data, 4)
+        frame_id, pos = _cdr_string(data, 12)
+        child, pos = _cdr_string(data, pos)
+        pos = 4 + ((pos - 4 + 7) & ~7)
+        end = pos + _ODOM.size
+        _check_end(data, end)
+        v = _ODOM.unpack_from(data, pos)
+        msg = FastOdometry()
+        msg.header = _Header(_Stamp(sec, nanosec), frame_id)
+        msg.child_frame_id = child
+        msg.pose = _PoseWithCovariance(
+            _Pose(_Xyz(v[0], v[1], v[2]), _Xyzw(v[3], v[4], v[5], v[6])),
+            np.frombuffer(data, dtype='<f8', count=36, offset=pos + 56))
+        msg.twist = _TwistWithCovariance(
+            _Twist(_Xyz(v[43], v[44], v[45]), _Xyz(v[46], v[47], v[48])),
+            np.frombuffer(data, dtype='<f8', count=36, offset=pos + 392))
+        return msg
+
+
+class JointTrajectoryDecoder:
+    """Decode little-endian CDR ``trajectory_msgs/msg/JointTrajectory`` (rosbags-free).
+
+    As :class:`JointStateDecoder`: the joint names are decoded once and reused while the bytes
+    of the name list repeat; None for data it does not handle (big-endian, a message that is
+    not exactly the ROS 2 definition). Equality with the typestore's result is tested in
+    test_replay_io.py.
+    """
+
+    def __init__(self):
+        self._name_bytes = None
+        self._names = None
+
+    def __call__(self, data):
+        """Return a :class:`FastJointTrajectory` or None."""
+        if len(data) < 4 or data[1] != 1:
+            return None
+        unpack = struct.unpack_from
+        sec, nanosec = unpack('<iI', data, 4)
+        frame_id, pos = _cdr_string(data, 12)
+        start = pos = 4 + ((pos - 4 + 3) & ~3)
+        cached = self._name_bytes
+        if cached is not None and data[start:start + len(cached)] == cached:
+            names = self._names
+            pos = start + len(cached)
+        else:
+            (count,) = unpack('<I', data, pos)
+            pos += 4
+            if count > len(data):
+                raise ValueError('implausible joint_names length')
+            names = []
+            for _ in range(count):
+                name, pos = _cdr_string(data, pos)
+                names.append(name)
+            self._name_bytes = bytes(data[start:pos])
+            self._names = names
+        pos = 4 + ((pos - 4 + 3) & ~3)
+        (count,) = unpack('<I', data, pos)
+        pos += 4
+        if count > len(data):
+            raise ValueError('implausible points length')
+        points = []
+        for _ in range(count):
+            pt = FastJointTrajectoryPoint()
+            pt.positions, pos = _cdr_doubles(data, pos)
+            pt.velocities, pos = _cdr_doubles(data, pos)
+            pt.accelerations, pos = _cdr_doubles(data, pos)
+            pt.effort, pos = _cdr_doubles(data, pos)
+            pos = 4 + ((pos - 4 + 3) & ~3)
+            pt.time_from_start = _Stamp(*unpack('<iI', data, pos))
+            pos += 8
+            points.append(pt)
+        _check_end(data, pos)
+        msg = FastJointTrajectory()
+        msg.header = _Header(_Stamp(sec, nanosec), frame_id)
+        msg.joint_names = list(names)
+        msg.points = points
+        return msg
+
+
+def fast_decoders():
+    """Return the rosbags-free decoders by message type (each returns None to decline)."""
+    return {'sensor_msgs/msg/JointState': JointStateDecoder(),
+            'nav_msgs/msg/Odometry': OdometryDecoder(),
+            'trajectory_msgs/msg/JointTrajectory': JointTrajectoryDecoder()}
+
+
 MCAP_MAGIC = b'\x89MCAP0\r\n'
 _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 0x03, 0x04, 0x05, 0x06
 _OP_FOOTER, _OP_DATA_END = 0x02, 0x0F
@@ -378,7 +569,7 @@ class BagSource:
         if self.storage != 'mcap':
             yield from self._messages_anyreader(topics)
             return
-        fast = JointStateDecoder()
+        fast = fast_decoders()
         for f in self.files:
             schemas, channels, registered = {}, {}, set()
             try:
@@ -391,9 +582,10 @@ class BagSource:
                             if topic not in topics:
                                 continue
                             msg = None
-                            if name == 'sensor_msgs/msg/JointState':
+                            decode = fast.get(name)
+                            if decode is not None:
                                 try:
-                                    msg = fast(data)
+                                    msg = decode(data)
                                 except (struct.error, ValueError, UnicodeDecodeError):
                                     msg = None
                             if msg is None:

@@ -272,6 +272,8 @@ class _Replayer:
         self.window = deque()
         self.pending = deque()
         self.commands = deque()
+        self.command_serial = 0
+        self.schedule_cache = (None, None)
         self.last_command_t = -math.inf
         self.odom = _Odometry(config.odom_max_gap) if m.floating_base else None
         self.last_t = -math.inf
@@ -376,10 +378,15 @@ class _Replayer:
         while self.commands and self.commands[-1][0] >= t:
             self.commands.pop()
         if offsets is None:
-            self.commands.append((t, cmd))
+            self._add_command(t, cmd)
         else:
             for i, off in enumerate(offsets):
-                self.commands.append((t + off, tuple(a[i] for a in arrays)))
+                self._add_command(t + off, tuple(a[i] for a in arrays))
+
+    def _add_command(self, t, cmd):
+        # entries carry a serial number: the schedule cache of _inputs is keyed by them
+        self.command_serial += 1
+        self.commands.append((t, cmd, self.command_serial))
 
     def _resolve(self, final=False):
         """Turn pending joint states into samples (with the base state for a floating base)."""
@@ -438,10 +445,28 @@ class _Replayer:
             cmds.popleft()
         if not cmds:
             return None, None
-        rows, times = [], []
-        for t, cmd in cmds:
+        # the commands in effect over [t0, t_end): the last one at or before t0, then those
+        # inside; they are consecutive entries of the deque, named by their serial numbers
+        first = last = None
+        for t, _, serial in cmds:
             if t >= t_end - _EPS_T:
                 break
+            if first is None or t <= t0 + _EPS_T:
+                first = serial
+            last = serial
+        if first is None:
+            return None, None
+        key = (first, last)
+        if self.schedule_cache[0] == key:
+            # the same commands as at the previous prediction: its schedule, whose first time
+            # is that prediction's start (earlier) -- the same inputs at every t >= t0
+            return None, self.schedule_cache[1]
+        rows, times = [], []
+        for t, cmd, serial in cmds:
+            if serial > last:
+                break
+            if serial < first:
+                continue
             if t <= t0 + _EPS_T:
                 rows, times = [cmd], [t0]
             else:
@@ -450,10 +475,10 @@ class _Replayer:
                     times.append(t0)
                 rows.append(cmd)
                 times.append(t)
-        if not rows:
-            return None, None
         cols = list(zip(*rows))
-        return None, CommandSchedule(times, *[np.array(c) for c in cols])
+        schedule = CommandSchedule(times, *[np.array(c) for c in cols])
+        self.schedule_cache = (key, schedule)
+        return None, schedule
 
     def _call(self, kind, q0, v0, horizon, t0, torque, command):
         start = time.perf_counter()

@@ -100,7 +100,7 @@ def _field(values, n, name, what):
     if len(values) not in (0, n):
         raise InvalidInput(f'{what}: {len(values)} {name} values for {n} names')
     out = np.asarray(values, dtype=float)
-    if out.size and not np.all(np.isfinite(out)):
+    if out.size and not _all_finite(out):
         raise InvalidInput(f'{what}: non-finite {name}')
     return out
 
@@ -148,6 +148,9 @@ def joint_trajectory_to_command(names, points, model_joints, kp, kd):
     return tuple(a[0] for a in arrays)
 
 
+_last_trajectory_order = None  # (names, model_joints) -> _model_order of the last call
+
+
 def joint_trajectory_to_commands(names, points, model_joints, kp, kd):
     """Convert every point of a JointTrajectory to actuator set-points, in model order.
 
@@ -171,7 +174,14 @@ def joint_trajectory_to_commands(names, points, model_joints, kp, kd):
     if len(points) == 0:
         raise InvalidInput(f'{what}: no points')
     n = len(names)
-    rows, cols = _model_order(names, model_joints, what)
+    global _last_trajectory_order
+    key = (tuple(names), tuple(model_joints))
+    last = _last_trajectory_order  # one name list at a time (a stream repeats its names)
+    if last is not None and last[0] == key:
+        rows, cols = last[1]
+    else:
+        rows, cols = _model_order(names, model_joints, what)
+        _last_trajectory_order = (key, (rows, cols))
     m = len(model_joints)
     P = len(points)
     offsets = np.zeros(P)
@@ -214,12 +224,13 @@ def odometry_to_base_state(position, orientation, linear, angular):
     InvalidInput
         On non-finite values or a zero quaternion.
     """
-    q = np.array([position.x, position.y, position.z,
-                  orientation.x, orientation.y, orientation.z, orientation.w], dtype=float)
-    v = np.array([linear.x, linear.y, linear.z, angular.x, angular.y, angular.z], dtype=float)
-    if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
+    q = np.array((position.x, position.y, position.z,
+                  orientation.x, orientation.y, orientation.z, orientation.w), dtype=float)
+    v = np.array((linear.x, linear.y, linear.z, angular.x, angular.y, angular.z), dtype=float)
+    if not (_all_finite(q) and _all_finite(v)):
         raise InvalidInput('Odometry: non-finite pose or twist')
-    norm = np.linalg.norm(q[3:7])
+    quat = q[3:7]
+    norm = math.sqrt(quat.dot(quat))  # what np.linalg.norm computes for a vector
     if norm < 1e-9:
         raise InvalidInput('Odometry: zero quaternion')
     q[3:7] /= norm
