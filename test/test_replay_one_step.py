@@ -1,10 +1,14 @@
 # SPDX-License-Identifier: Apache-2.0
-"""The replay's one-step fast path (``Predictor.predict_step``) gives what ``predict`` gives.
+"""The replay's one-step fast paths give what ``predict`` gives.
 
 The bundled Solo-12 bag (floating base, odometry, 500 Hz JointTrajectory commands) is replayed
-twice with the same HOP configuration: once with the predictor itself (one-step predictions
-through ``predict_step``, no Trajectory) and once through a wrapper that exposes only
-``predict`` (the generic path: ``predict`` + ``Trajectory.at``).
+with the same HOP configuration through each path the harness has for one-step predictions:
+
+* ``batch`` -- the Predictor itself: the one steps of up to ``STEP_BATCH`` samples in one
+  ``predict_steps`` call (one compiled call), the rows' inputs concatenated into one schedule;
+* ``step`` -- a wrapper exposing ``predict_step`` (one compiled step per sample) and
+  ``predict``;
+* ``generic`` -- a wrapper exposing only ``predict`` (``predict`` + ``Trajectory.at``).
 """
 
 from pathlib import Path
@@ -13,68 +17,106 @@ import numpy as np
 import pytest
 
 from dynamic_predictor.replay import load_config, load_robot, make_predictor, replay
+from dynamic_predictor.replay.core import STEP_BATCH
 
 ROOT = Path(__file__).resolve().parents[1]
 BAG = ROOT / 'bags' / 'solo12_float_pd'
 CONFIG = ROOT / 'config' / 'replay_solo12_float_pd.yaml'
+# the counters predict_steps reports per row (predict / predict_step report more, all 0 here)
+BATCH_WORK = ('newton_iterations', 'residual_evaluations', 'jacobian_evaluations',
+              'lu_decompositions', 'failed_solves', 'steps')
 
 
 class PredictOnly:
-    """The same predictor without ``predict_step``."""
+    """The same predictor without ``predict_step`` / ``predict_steps``."""
 
     def __init__(self, pred):
         self.model = pred.model
         self.predict = pred.predict
 
 
-@pytest.mark.parametrize('horizon, checkpoints', [(0.001, [0.001]), (0.005, [0.002, 0.005])])
-def test_predict_step_path_equals_predict_path(horizon, checkpoints):
-    cfg = load_config(CONFIG, every=1, horizon=horizon, checkpoints=checkpoints,
-                      max_samples=120, trace_samples=50)
-    model = load_robot(cfg)
-    records = {'fast': [], 'generic': []}
-    fast_pred = make_predictor(model, cfg.method)
-    step, kinds = fast_pred.predict_step, []
+class StepOnly(PredictOnly):
+    """The same predictor without ``predict_steps``; counts what ``predict_step`` returned."""
 
-    def spy(*args, **kw):
-        out = step(*args, **kw)
-        kinds.append(type(out).__name__)
+    def __init__(self, pred):
+        super().__init__(pred)
+        self.kinds = []
+        self._step = pred.predict_step
+
+    def predict_step(self, *args, **kw):
+        out = self._step(*args, **kw)
+        self.kinds.append(type(out).__name__)
         return out
 
-    fast_pred.predict_step = spy
-    fast = replay(BAG, cfg, predictor=fast_pred, sink=records['fast'].append)
-    generic = replay(BAG, cfg, predictor=PredictOnly(make_predictor(model, cfg.method)),
-                     sink=records['generic'].append)
-    assert kinds == ['tuple'] * 119  # every one step took the fast path
-    assert fast.counts == generic.counts
-    assert fast.counts['predictions_one_step'] == 119 and not fast.warnings
-    # the Newton work counters are the same solves
-    assert fast.work == generic.work
-    assert fast.solve_time['one_step']['count'] == generic.solve_time['one_step']['count']
-    # predict_step and predict + Trajectory.at sum the final conversions in another order
+
+def _work(res, keys=BATCH_WORK):
+    return {k: res.work['one_step'][k] for k in keys}
+
+
+def _assert_same_results(a, b, records_a=None, records_b=None):
+    assert a.counts == b.counts
+    # predict_step(s) and predict + Trajectory.at sum the final conversions in another order
     # (test_predict_step: 1e-13 rad, 1e-11 relative in v); errors are ~1e-5 here
     for key, atol in (('position', 1e-13), ('velocity', 1e-10)):
         for stat in ('max_abs', 'rmse', 'mean_abs', 'bias'):
-            np.testing.assert_allclose(fast.one_step[key][stat], generic.one_step[key][stat],
+            np.testing.assert_allclose(a.one_step[key][stat], b.one_step[key][stat],
                                        rtol=0, atol=atol)
-            for hf, hg in zip(fast.horizon, generic.horizon):
-                np.testing.assert_allclose(hf[key][stat], hg[key][stat], rtol=0, atol=atol)
+            for ha, hb in zip(a.horizon, b.horizon):
+                np.testing.assert_allclose(ha[key][stat], hb[key][stat], rtol=0, atol=atol)
     for k in ('t', 'q_rec', 'q_pred', 'v_pred', 't_h', 'qh_pred'):
-        np.testing.assert_allclose(fast.traces[k], generic.traces[k], rtol=0, atol=1e-10)
-    assert len(records['fast']) == len(records['generic']) == 119  # none at the last
-    for a, b in zip(records['fast'], records['generic']):
-        assert a.t0 == b.t0 and a.log_ns == b.log_ns
-        if b.one_step is None:
-            assert a.one_step is None
-            continue
-        assert a.one_step[0] == b.one_step[0]
-        for x, y, tol in zip(a.one_step[1:], b.one_step[1:], (1e-13, 1e-10, 1e-9)):
-            np.testing.assert_allclose(x, y, rtol=0, atol=tol)
-        assert (a.horizon is None) == (b.horizon is None)
-        if a.horizon is not None:
-            np.testing.assert_array_equal(a.horizon[0], b.horizon[0])
-            np.testing.assert_allclose(a.horizon[1], b.horizon[1], rtol=0, atol=1e-13)
-            np.testing.assert_allclose(a.horizon[2], b.horizon[2], rtol=0, atol=1e-10)
+        np.testing.assert_allclose(a.traces[k], b.traces[k], rtol=0, atol=1e-10)
+    if records_a is None:
+        return
+    assert len(records_a) == len(records_b)
+    for x, y in zip(records_a, records_b):
+        assert x.t0 == y.t0 and x.log_ns == y.log_ns
+        assert (x.one_step is None) == (y.one_step is None)
+        if y.one_step is not None:
+            assert x.one_step[0] == y.one_step[0]
+            for u, w, tol in zip(x.one_step[1:], y.one_step[1:], (1e-13, 1e-10, 1e-9)):
+                np.testing.assert_allclose(u, w, rtol=0, atol=tol)
+        assert (x.horizon is None) == (y.horizon is None)
+        if x.horizon is not None:
+            np.testing.assert_array_equal(x.horizon[0], y.horizon[0])
+            np.testing.assert_allclose(x.horizon[1], y.horizon[1], rtol=0, atol=1e-13)
+            np.testing.assert_allclose(x.horizon[2], y.horizon[2], rtol=0, atol=1e-10)
+
+
+@pytest.mark.parametrize('horizon, checkpoints', [(0.001, [0.001]), (0.005, [0.002, 0.005])])
+def test_batch_and_step_paths_equal_the_predict_path(horizon, checkpoints):
+    # 300 samples: two full batches and a partial one
+    cfg = load_config(CONFIG, every=1, horizon=horizon, checkpoints=checkpoints,
+                      max_samples=300, trace_samples=50)
+    model = load_robot(cfg)
+    rec = {'batch': [], 'step': [], 'generic': []}
+    batch = replay(BAG, cfg, predictor=make_predictor(model, cfg.method),
+                   sink=rec['batch'].append)
+    stepper = StepOnly(make_predictor(model, cfg.method))
+    step = replay(BAG, cfg, predictor=stepper, sink=rec['step'].append)
+    generic = replay(BAG, cfg, predictor=PredictOnly(make_predictor(model, cfg.method)),
+                     sink=rec['generic'].append)
+    assert 300 > 2 * STEP_BATCH
+    assert stepper.kinds == ['tuple'] * 299  # every one step took predict_step's fast path
+    assert batch.counts['predictions_one_step'] == 299 and not batch.warnings
+    assert len(rec['generic']) == 299  # none at the last sample
+    _assert_same_results(batch, generic, rec['batch'], rec['generic'])
+    _assert_same_results(step, generic, rec['step'], rec['generic'])
+    # the same solves: the same Newton work (all counters for predict_step)
+    assert step.work == generic.work
+    if horizon == 0.001:
+        assert _work(batch) == _work(generic)
+    else:
+        # the batch's one steps run after the horizons of their samples, not alternating
+        # with them: the predictor's factorisation cache sees another order, so Jacobian
+        # reuse and the Newton iterations differ (measured 4.5 vs 4.0 per step); the steps
+        # and failures do not
+        wb, wg = _work(batch), _work(generic)
+        for key in ('steps', 'failed_solves'):
+            assert wb[key] == wg[key]
+        assert abs(wb['newton_iterations']['mean'] / wg['newton_iterations']['mean'] - 1) < 0.3
+        assert batch.work['horizon']['steps'] == generic.work['horizon']['steps']
+    for r in (batch, step):
+        assert r.solve_time['one_step']['count'] == generic.solve_time['one_step']['count']
 
 
 def test_trajectory_returned_by_predict_step_is_used_like_predict():
@@ -83,13 +125,61 @@ def test_trajectory_returned_by_predict_step_is_used_like_predict():
     cfg = load_config(CONFIG, every=1, horizon=0.001, checkpoints=[], max_samples=40)
     model = load_robot(cfg)
     pred = make_predictor(model, cfg.method)
-    pred.predict_step = (lambda q0, v0, dt, t0=0.0, torque=None, command=None:
-                         pred.predict(q0, v0, dt, t0=t0, torque=torque, command=command))
-    via_traj = replay(BAG, cfg, predictor=pred)
-    fast = replay(BAG, cfg, predictor=make_predictor(model, cfg.method))
-    assert via_traj.counts == fast.counts and via_traj.work == fast.work
-    for key, atol in (('position', 1e-13), ('velocity', 1e-10)):
-        np.testing.assert_allclose(via_traj.one_step[key]['max_abs'],
-                                   fast.one_step[key]['max_abs'], rtol=0, atol=atol)
-        np.testing.assert_allclose(via_traj.horizon[0][key]['rmse'],
-                                   fast.horizon[0][key]['rmse'], rtol=0, atol=atol)
+    via_traj = StepOnly(pred)
+    via_traj.predict_step = (lambda q0, v0, dt, t0=0.0, torque=None, command=None:
+                             pred.predict(q0, v0, dt, t0=t0, torque=torque, command=command))
+    a = replay(BAG, cfg, predictor=via_traj)
+    b = replay(BAG, cfg, predictor=StepOnly(make_predictor(model, cfg.method)))
+    assert a.work == b.work
+    _assert_same_results(a, b)
+
+
+class FailingRows:
+    """predict_steps of a Predictor with chosen rows reported failed, or raising."""
+
+    def __init__(self, pred, fail_every=None, raise_error=False):
+        self.model, self.predict, self.predict_step = pred.model, pred.predict, pred.predict_step
+        self._steps = pred.predict_steps
+        self.fail_every, self.raise_error = fail_every, raise_error
+        self.failed = 0
+
+    def predict_steps(self, q0, v0, dt, t0, torque=None, command=None):
+        if self.raise_error:
+            raise ValueError('a bad row')
+        out = self._steps(q0, v0, dt, t0, torque=torque, command=command)
+        for i in range(0, len(out), self.fail_every):
+            out.success[i] = False
+            out.message[i] = 'forced failure'
+            out.q[i] = out.v[i] = out.tau[i] = np.nan
+            self.failed += 1
+        return out
+
+
+def test_failed_batch_rows_are_counted_and_the_horizon_is_predicted_alone():
+    cfg = load_config(CONFIG, every=1, horizon=0.001, checkpoints=[], max_samples=200)
+    model = load_robot(cfg)
+    ref = replay(BAG, cfg, predictor=make_predictor(model, cfg.method))
+    pred = FailingRows(make_predictor(model, cfg.method), fail_every=7)
+    res = replay(BAG, cfg, predictor=pred)
+    assert pred.failed > 20
+    c, r = res.counts, ref.counts
+    assert c['failed_one_step'] == pred.failed and c['failed_horizon'] == 0
+    assert c['predictions_one_step'] == r['predictions_one_step'] - pred.failed
+    # a failed one step that was the horizon: the horizon is predicted on its own (predict)
+    assert c['predictions_horizon'] == r['predictions_horizon']
+    assert res.failures[0]['message'] == 'forced failure'
+    assert res.solve_time['horizon']['count'] == pred.failed - 1  # (not at the last sample)
+    np.testing.assert_allclose(res.horizon[0]['position']['max_abs'],
+                               ref.horizon[0]['position']['max_abs'], rtol=0, atol=1e-13)
+
+
+def test_a_raising_batch_falls_back_to_one_step_at_a_time():
+    # (H = one sample: no horizon predictions, so the predictor sees the same sequence of
+    # solves as one step at a time)
+    cfg = load_config(CONFIG, every=1, horizon=0.001, checkpoints=[], max_samples=150)
+    model = load_robot(cfg)
+    res = replay(BAG, cfg, predictor=FailingRows(make_predictor(model, cfg.method),
+                                                 raise_error=True))
+    ref = replay(BAG, cfg, predictor=StepOnly(make_predictor(model, cfg.method)))
+    assert res.work == ref.work  # every row through predict_step
+    _assert_same_results(res, ref)

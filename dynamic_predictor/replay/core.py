@@ -61,6 +61,8 @@ JOINT_STATE = 'sensor_msgs/msg/JointState'
 JOINT_TRAJECTORY = 'trajectory_msgs/msg/JointTrajectory'
 ODOMETRY = 'nav_msgs/msg/Odometry'
 _EPS_T = 1e-9  # s; stamps are integer nanoseconds, so 1 ns decides "same time"
+#: one-step predictions per predict_steps call (rows wait at most this many samples)
+STEP_BATCH = 128
 
 
 class ReplayInputError(ValueError):
@@ -74,6 +76,18 @@ class _Sample:
     v: np.ndarray
     effort: np.ndarray | None
     index: int
+
+
+class _Pending:
+    """A sample's predictions in progress (the one step may wait for its batch)."""
+
+    __slots__ = ('head', 'nxt', 'dt', 'full_horizon', 'targets', 'same', 'horizon', 'inputs')
+
+    def __init__(self, head, nxt, dt, full_horizon, targets, same):
+        self.head, self.nxt, self.dt = head, nxt, dt
+        self.full_horizon, self.targets, self.same = full_horizon, targets, same
+        self.horizon = None
+        self.inputs = None
 
 
 @dataclass
@@ -273,7 +287,7 @@ class _Replayer:
         self.pending = deque()
         self.commands = deque()
         self.command_serial = 0
-        self.schedule_cache = (None, None)
+        self.schedule_cache = {}  # (first, last) command serials -> CommandSchedule
         self.last_command_t = -math.inf
         self.odom = _Odometry(config.odom_max_gap) if m.floating_base else None
         self.last_t = -math.inf
@@ -293,6 +307,11 @@ class _Replayer:
         self.kd = np.asarray(m.kd, dtype=float)[self.act_v]
         self.data = m.pin_model.createData()
         self._predict_step = getattr(predictor, 'predict_step', None)
+        # one steps in batches (a Predictor's predict_steps); rows wait in step_queue
+        self._predict_steps = getattr(predictor, 'predict_steps', None)
+        self.step_queue = []
+        self.step_queue_kind = None
+        self.zero_command = tuple(np.zeros(self.nj) for _ in range(5))
 
     # ------------------------------------------------------------------ message intake
     def _time(self, msg, log_ns):
@@ -426,25 +445,29 @@ class _Replayer:
         if final and w:
             w.popleft()
 
-    def _inputs(self, t0, t_end):
-        src = self.cfg.torque_source
-        if src == 'zero':
-            return None, None
-        if src == 'effort':
-            times, vals = [], []
+    def _input_rows(self, t0, t_end):
+        """Return the inputs in effect over ``[t0, t_end)``: ``(key, times, rows)`` or None.
+
+        ``times[0] = t0``; torque source ``effort``: ``rows`` are joint torques (nv) held from
+        each sample; ``command``: actuator commands ``(q_des, v_des, tau_ff, kp, kd)``, the
+        last one at or before ``t0`` (zeros -- actuator off -- when the first one comes
+        later), then those inside; ``key`` names the commands (None for efforts).
+        """
+        if self.cfg.torque_source == 'effort':
+            times, rows = [], []
             for s in self.window:
                 if s.t >= t_end - _EPS_T:
                     break
                 full = np.zeros(self.nv)
                 full[self.act_v] = s.effort
                 times.append(s.t)
-                vals.append(full)
-            return TorqueSchedule(times, vals), None
+                rows.append(full)
+            return None, times, rows
         cmds = self.commands
         while len(cmds) >= 2 and cmds[1][0] <= t0 + _EPS_T:
             cmds.popleft()
         if not cmds:
-            return None, None
+            return None
         # the commands in effect over [t0, t_end): the last one at or before t0, then those
         # inside; they are consecutive entries of the deque, named by their serial numbers
         first = last = None
@@ -455,12 +478,7 @@ class _Replayer:
                 first = serial
             last = serial
         if first is None:
-            return None, None
-        key = (first, last)
-        if self.schedule_cache[0] == key:
-            # the same commands as at the previous prediction: its schedule, whose first time
-            # is that prediction's start (earlier) -- the same inputs at every t >= t0
-            return None, self.schedule_cache[1]
+            return None
         rows, times = [], []
         for t, cmd, serial in cmds:
             if serial > last:
@@ -471,14 +489,37 @@ class _Replayer:
                 rows, times = [cmd], [t0]
             else:
                 if not rows:  # first command inside the interval: actuator off before it
-                    rows.append(tuple(np.zeros(self.nj) for _ in range(5)))
+                    rows.append(self.zero_command)
                     times.append(t0)
                 rows.append(cmd)
                 times.append(t)
+        return (first, last), times, rows
+
+    def _schedule(self, times, rows):
+        """Return ``(torque, command)`` schedules of input rows (see :meth:`_input_rows`)."""
+        if self.cfg.torque_source == 'effort':
+            return TorqueSchedule(times, rows), None
         cols = list(zip(*rows))
-        schedule = CommandSchedule(times, *[np.array(c) for c in cols])
-        self.schedule_cache = (key, schedule)
-        return None, schedule
+        return None, CommandSchedule(times, *[np.array(c) for c in cols])
+
+    def _inputs(self, t0, t_end):
+        if self.cfg.torque_source == 'zero':
+            return None, None
+        sel = self._input_rows(t0, t_end)
+        if sel is None:
+            return None, None
+        key, times, rows = sel
+        cache = self.schedule_cache
+        if key is not None and key in cache:
+            # the same commands as at an earlier prediction: its schedule, whose first time
+            # is that prediction's start (earlier) -- the same inputs at every t >= t0
+            return None, cache[key]
+        torque, command = self._schedule(times, rows)
+        if key is not None:
+            if len(cache) >= 4:  # (one step and horizon alternate: a few are enough)
+                del cache[next(iter(cache))]
+            cache[key] = command
+        return torque, command
 
     def _call(self, kind, q0, v0, horizon, t0, torque, command):
         start = time.perf_counter()
@@ -568,9 +609,148 @@ class _Replayer:
         H = self.cfg.horizon
         t0 = head.t
         dt = nxt.t - t0
-        t_end = t0 + H if full_horizon else nxt.t
-        torque, command = self._inputs(t0, max(t_end, nxt.t))
+        targets = []
+        if full_horizon:
+            t_h = t0 + H + _EPS_T
+            if len(w) > 2 and w[2].t <= t_h:
+                targets = [s for s in list(w)[1:] if s.t <= t_h]
+            elif nxt.t <= t_h:
+                targets = [nxt]
+            # (a horizon shorter than the sample period has nothing to compare)
+        same = bool(targets) and abs(H - dt) <= _EPS_T  # the horizon is the one step
+        row = _Pending(head, nxt, dt, full_horizon, targets, same)
+        if self._predict_steps is not None:  # the one step joins the batch
+            if not same and targets:
+                t_end = t0 + H if full_horizon else nxt.t
+                torque, command = self._inputs(t0, max(t_end, nxt.t))
+                row.horizon = self._call('horizon', head.q, head.v, H, t0, torque, command)
+            self._queue_step(row)
+            return
+        # the one step's inputs, up to and including one that starts at its end (the input
+        # in effect there: the applied torque reported at t1)
+        torque, command = self._inputs(t0, nxt.t + 2 * _EPS_T)
         one = self._one_step(head.q, head.v, dt, t0, torque, command)
+        if targets and (one is None or not same):
+            # (one step failed: the horizon of one step is predicted on its own)
+            row.same = False
+            t_end = t0 + H if full_horizon else nxt.t
+            torque, command = self._inputs(t0, max(t_end, nxt.t))
+            row.horizon = self._call('horizon', head.q, head.v, H, t0, torque, command)
+        self._finish(row, one)
+
+    # -- one-step predictions in batches (Predictor.predict_steps)
+    def _queue_step(self, row):
+        """Queue ``row``'s one step; a batch runs when full or when the inputs' kind changes."""
+        t0 = row.head.t
+        if self.cfg.torque_source == 'zero':
+            sel = None
+        else:
+            sel = self._input_rows(t0, t0 + row.dt + 2 * _EPS_T)  # (as in _predict_at)
+        kind = sel is not None
+        if self.step_queue and kind != self.step_queue_kind:
+            self._flush_steps()
+        self.step_queue_kind = kind
+        row.inputs = sel
+        self.step_queue.append(row)
+        if len(self.step_queue) >= STEP_BATCH:
+            self._flush_steps()
+
+    def _flush_steps(self):
+        """Predict the queued one steps in one ``predict_steps`` call and finish their rows.
+
+        The rows' inputs are concatenated into one schedule, each row's own input rows on its
+        own stretch of the time axis: row ``k`` runs from ``t0_k + k * gap`` (``gap`` the
+        longest step), its inputs shifted with it; an input starting at the row's end (within
+        1 ns) is placed exactly at its shifted end. (The dynamics depend on time only through
+        the inputs. Without the shift, a row starting where the previous one ends would put
+        its input at that row's end, in place of the row's own.) The rows run in sample
+        order, as one step at a time would.
+        """
+        rows = self.step_queue
+        if not rows:
+            return
+        self.step_queue = []
+        n = len(rows)
+        T0 = np.array([r.head.t for r in rows])
+        DT = np.array([r.dt for r in rows])
+        shift = np.arange(n) * float(DT.max())
+        T0s = T0 + shift
+        torque = command = None
+        if rows[0].inputs is not None:
+            times, vals = [], []
+            for k, r in enumerate(rows):
+                t_end = T0[k] + DT[k] - _EPS_T
+                end = T0s[k] + DT[k]
+                times.append(T0s[k])  # (the row's first input time is t0: the same float)
+                times.extend(end if t >= t_end else t + shift[k] for t in r.inputs[1][1:])
+                vals.extend(r.inputs[2])
+            torque, command = self._schedule(times, vals)
+        Q = np.empty((n, self.model.nq))
+        V = np.empty((n, self.nv))
+        for k, r in enumerate(rows):
+            Q[k] = r.head.q
+            V[k] = r.head.v
+        try:
+            batch = self._predict_steps(Q, V, DT, T0s, torque=torque, command=command)
+        except Exception:  # e.g. one bad row: every row on its own (failures counted there)
+            batch = None
+        if batch is not None:
+            ok = np.asarray(batch.success, dtype=bool)
+            self._account_batch(ok, batch.info)
+            seconds = batch.info.get('solve_time')
+        act = self.act_v
+        for k, r in enumerate(rows):
+            if batch is None:
+                tq, cm = (None, None) if r.inputs is None else self._schedule(*r.inputs[1:])
+                one = self._one_step(r.head.q, r.head.v, r.dt, r.head.t, tq, cm)
+                self._horizon_of_failed_step(r, one, tq, cm)
+            elif ok[k]:
+                if seconds is not None:
+                    self.time_one.push(float(seconds[k]))
+                one = (batch.q[k], batch.v[k], batch.tau[k][act])
+            else:
+                self._fail('one_step', r.head.t, str(batch.message[k]))
+                one = None
+                if r.same:
+                    tq, cm = ((None, None) if r.inputs is None
+                              else self._schedule(*r.inputs[1:]))
+                    self._horizon_of_failed_step(r, one, tq, cm)
+            self._finish(r, one)
+
+    def _account_batch(self, ok, info):
+        """Work counters (per-row arrays ``info``) of the successful rows of a batch."""
+        good = np.flatnonzero(ok)
+        if not good.size:
+            return
+        acc = self.work.get('one_step')
+        if acc is None:
+            acc = self.work['one_step'] = {}
+        for key, arr in info.items():
+            if key == 'solve_time':
+                continue
+            vals = np.asarray(arr)[good].astype(float)
+            a = acc.get(key)
+            if a is None:
+                a = acc[key] = [0.0, -math.inf, 0]
+            a[0] += float(vals.sum())
+            a[1] = max(a[1], float(vals.max()))
+            a[2] += int(vals.size)
+
+    def _horizon_of_failed_step(self, row, one, torque, command):
+        """Predict the horizon on its own when it was the one step and that failed."""
+        if row.same and one is None:
+            row.same = False  # (the inputs of the one step: those of the horizon, H = dt)
+            row.horizon = self._call('horizon', row.head.q, row.head.v, self.cfg.horizon,
+                                     row.head.t, torque, command)
+
+    def _finish(self, row, one):
+        """Errors, traces and the sink record of one sample's predictions.
+
+        ``one``: ``(q1, v1, tau1)`` of the one step, or None (failed); ``row.horizon``: the
+        horizon's Trajectory (None: failed or none) unless ``row.same`` (the one step).
+        """
+        head, nxt, dt = row.head, row.nxt, row.dt
+        t0 = head.t
         one_rec = None
         if one is not None:
             q1, v1, tau1 = one
@@ -590,48 +770,40 @@ class _Replayer:
                 tr['v_pred'][k] = v1[self.act_v]
                 self.n_trace += 1
         h_rec = None
-        if not full_horizon:
+        targets = row.targets
+        same = row.same and one is not None
+        H = self.cfg.horizon
+        if not row.full_horizon:
             self.counts['horizon_skipped_at_end'] += 1
-        else:
-            t_h = t0 + H + _EPS_T
-            if len(w) > 2 and w[2].t <= t_h:
-                targets = [s for s in list(w)[1:] if s.t <= t_h]
+        elif same or row.horizon is not None:
+            self.counts['predictions_horizon'] += 1
+            times = np.array([s.t for s in targets])
+            if same:  # (any target past t1 lies within 1 ns of t1 = t0 + H)
+                qh = np.repeat(q1[None], len(targets), 0)
+                vh = np.repeat(v1[None], len(targets), 0)
             else:
-                targets = [nxt] if nxt.t <= t_h else []
-            # (a horizon shorter than the sample period has nothing to compare)
-            same = bool(targets) and one is not None and abs(H - dt) <= _EPS_T
-            hz = None
-            if targets and not same:  # same: the horizon is the one step, not solved twice
-                hz = self._call('horizon', head.q, head.v, H, t0, torque, command)
-            if same or hz is not None:
-                self.counts['predictions_horizon'] += 1
-                times = np.array([s.t for s in targets])
-                if same:  # (any target past t1 lies within 1 ns of t1 = t0 + H)
-                    qh = np.repeat(q1[None], len(targets), 0)
-                    vh = np.repeat(v1[None], len(targets), 0)
+                qh, vh = row.horizon.at(np.minimum(times, t0 + H))  # within 1 ns of t0 + H
+            h_rec = (times, qh, vh)
+            leads = times - t0
+            j = 0
+            for ci, c in enumerate(self.cps):
+                while j < len(targets) and leads[j] < c - _EPS_T:
+                    j += 1
+                if j == len(targets):
+                    break
+                if same and j == 0:  # the one step's errors
+                    dq, dv = dq1, dv1
                 else:
-                    qh, vh = hz.at(np.minimum(times, t0 + H))  # within 1 ns of t0 + H
-                h_rec = (times, qh, vh)
-                leads = times - t0
-                j = 0
-                for ci, c in enumerate(self.cps):
-                    while j < len(targets) and leads[j] < c - _EPS_T:
-                        j += 1
-                    if j == len(targets):
-                        break
-                    if same and j == 0:  # the one step's errors
-                        dq, dv = dq1, dv1
-                    else:
-                        dq, dv = self._errors(targets[j].q, targets[j].v, qh[j], vh[j])
-                    self.h_pos.push(dq, ci)
-                    self.h_vel.push(dv, ci)
-                    self.h_lead[ci] += leads[j]
-                k = self.n_trace_h
-                if k < self.trace['t_h'].shape[0]:
-                    self.trace['t_h'][k] = times[-1]
-                    self.trace['qh_rec'][k] = self._joint_pos(targets[-1].q)
-                    self.trace['qh_pred'][k] = self._joint_pos(qh[-1])
-                    self.n_trace_h += 1
+                    dq, dv = self._errors(targets[j].q, targets[j].v, qh[j], vh[j])
+                self.h_pos.push(dq, ci)
+                self.h_vel.push(dv, ci)
+                self.h_lead[ci] += leads[j]
+            k = self.n_trace_h
+            if k < self.trace['t_h'].shape[0]:
+                self.trace['t_h'][k] = times[-1]
+                self.trace['qh_rec'][k] = self._joint_pos(targets[-1].q)
+                self.trace['qh_pred'][k] = self._joint_pos(qh[-1])
+                self.n_trace_h += 1
         if self.sink is not None and (one_rec is not None or h_rec is not None):
             self.sink(PredictionRecord(t0, getattr(head, 'log_ns', 0), one_rec, h_rec,
                                        self.origin_ns))
@@ -683,6 +855,7 @@ class _Replayer:
             self._check_topics(src.topics_seen, wanted, partial=not src.complete)
         self._resolve(final=True)
         self._process(final=True)
+        self._flush_steps()
         if self.progress is not None:
             self.progress(1.0, self.counts['samples'])
 
