@@ -183,3 +183,53 @@ def test_a_raising_batch_falls_back_to_one_step_at_a_time():
     ref = replay(BAG, cfg, predictor=StepOnly(make_predictor(model, cfg.method)))
     assert res.work == ref.work  # every row through predict_step
     _assert_same_results(res, ref)
+
+
+def _late_command_bag(path, n=60, late=(20, 41)):
+    """UR5 joint states at 1 kHz and 6-point JointTrajectory commands every 4 samples (each
+    replacing the last 2 points of the previous one); the commands stamped ``late[0]`` and
+    ``late[1]`` ms are logged 4 samples late, after rows that used the points they replace
+    were predicted. Smooth made-up motion: the two paths are compared, not the errors."""
+    from dynamic_predictor.replay.bagio import (BagWriter, joint_state_msg,
+                                                joint_trajectory_msg)
+
+    names = load_robot(load_config(ROOT / 'config' / 'replay_ur5_stiff_pd.yaml')).joint_names
+    ph = np.arange(6)
+    t0_ns = 1_767_225_600 * 10 ** 9
+    delayed = {}
+    with BagWriter(path, {'/joint_states': 'sensor_msgs/msg/JointState',
+                          '/dynamic_predictor/command': 'trajectory_msgs/msg/JointTrajectory'}
+                   ) as w:
+        for k in range(n):
+            ns = t0_ns + k * 1_000_000
+            t = k * 1e-3
+            w.write('/joint_states', ns, joint_state_msg(
+                w.store, ns, names, 0.3 * np.sin(2 * t + ph), 0.6 * np.cos(2 * t + ph)))
+            for msg in delayed.pop(k, []):
+                w.write('/dynamic_predictor/command', ns, msg)
+            if k % 4 == 0:
+                pts = [(j * 1e-3, 0.3 * np.sin(2 * (t + j * 1e-3) + ph) + 0.01 * (k % 8),
+                        (), (), np.full(6, 0.1 * j)) for j in range(6)]
+                msg = joint_trajectory_msg(w.store, ns, names, pts)
+                if k in late:
+                    delayed[k + 4] = delayed.get(k + 4, []) + [msg]
+                else:
+                    w.write('/dynamic_predictor/command', ns, msg)
+    return path
+
+
+def test_batch_rows_whose_inputs_were_replaced_see_their_own_inputs(tmp_path):
+    bag = _late_command_bag(tmp_path / 'late')
+    cfg = load_config(ROOT / 'config' / 'replay_ur5_stiff_pd.yaml', every=1, horizon=0.001,
+                      checkpoints=[])
+    model = load_robot(cfg)
+    rec = {'batch': [], 'step': []}
+    batch = replay(bag, cfg, predictor=make_predictor(model, cfg.method),
+                   sink=rec['batch'].append)
+    step = replay(bag, cfg, predictor=StepOnly(make_predictor(model, cfg.method)),
+                  sink=rec['step'].append)
+    assert batch.counts['commands'] == 15 and not batch.warnings
+    assert _work(batch) == _work(step)
+    # (rows 22 -> 23 and 42 -> 43 meet at an input replaced in between: without the second
+    # stretch of the time axis, rows 22 and 42 would see the replacing command at their end)
+    _assert_same_results(batch, step, rec['batch'], rec['step'])

@@ -76,6 +76,7 @@ class _Sample:
     v: np.ndarray
     effort: np.ndarray | None
     index: int
+    effort_full: np.ndarray | None = None  # the effort as an nv vector, when needed
 
 
 class _Pending:
@@ -287,7 +288,7 @@ class _Replayer:
         self.pending = deque()
         self.commands = deque()
         self.command_serial = 0
-        self.schedule_cache = {}  # (first, last) command serials -> CommandSchedule
+        self.schedule_cache = {}  # (first, last serial, snap time) -> CommandSchedule
         self.last_command_t = -math.inf
         self.odom = _Odometry(config.odom_max_gap) if m.floating_base else None
         self.last_t = -math.inf
@@ -445,21 +446,25 @@ class _Replayer:
         if final and w:
             w.popleft()
 
-    def _input_rows(self, t0, t_end):
+    def _input_rows(self, t0, t_end, t_at=None):
         """Return the inputs in effect over ``[t0, t_end)``: ``(key, times, rows)`` or None.
 
         ``times[0] = t0``; torque source ``effort``: ``rows`` are joint torques (nv) held from
         each sample; ``command``: actuator commands ``(q_des, v_des, tau_ff, kp, kd)``, the
         last one at or before ``t0`` (zeros -- actuator off -- when the first one comes
-        later), then those inside; ``key`` names the commands (None for efforts).
+        later), then those inside; ``key`` names the commands (None for efforts). ``t_at``:
+        inputs within 1 ns of it are put at ``t_at`` (a one step's end: the input starting
+        there is in effect at the end, whatever the rounding of its time).
         """
         if self.cfg.torque_source == 'effort':
             times, rows = [], []
             for s in self.window:
                 if s.t >= t_end - _EPS_T:
                     break
-                full = np.zeros(self.nv)
-                full[self.act_v] = s.effort
+                full = s.effort_full
+                if full is None:  # (one array per sample: batches recognise it)
+                    full = s.effort_full = np.zeros(self.nv)
+                    full[self.act_v] = s.effort
                 times.append(s.t)
                 rows.append(full)
             return None, times, rows
@@ -480,6 +485,7 @@ class _Replayer:
         if first is None:
             return None
         rows, times = [], []
+        snapped = None
         for t, cmd, serial in cmds:
             if serial > last:
                 break
@@ -491,9 +497,11 @@ class _Replayer:
                 if not rows:  # first command inside the interval: actuator off before it
                     rows.append(self.zero_command)
                     times.append(t0)
+                if t_at is not None and abs(t - t_at) <= _EPS_T:
+                    t = snapped = t_at
                 rows.append(cmd)
                 times.append(t)
-        return (first, last), times, rows
+        return (first, last, snapped), times, rows
 
     def _schedule(self, times, rows):
         """Return ``(torque, command)`` schedules of input rows (see :meth:`_input_rows`)."""
@@ -502,10 +510,10 @@ class _Replayer:
         cols = list(zip(*rows))
         return None, CommandSchedule(times, *[np.array(c) for c in cols])
 
-    def _inputs(self, t0, t_end):
+    def _inputs(self, t0, t_end, t_at=None):
         if self.cfg.torque_source == 'zero':
             return None, None
-        sel = self._input_rows(t0, t_end)
+        sel = self._input_rows(t0, t_end, t_at)
         if sel is None:
             return None, None
         key, times, rows = sel
@@ -628,7 +636,7 @@ class _Replayer:
             return
         # the one step's inputs, up to and including one that starts at its end (the input
         # in effect there: the applied torque reported at t1)
-        torque, command = self._inputs(t0, nxt.t + 2 * _EPS_T)
+        torque, command = self._inputs(t0, nxt.t + 2 * _EPS_T, t_at=nxt.t)
         one = self._one_step(head.q, head.v, dt, t0, torque, command)
         if targets and (one is None or not same):
             # (one step failed: the horizon of one step is predicted on its own)
@@ -645,7 +653,7 @@ class _Replayer:
         if self.cfg.torque_source == 'zero':
             sel = None
         else:
-            sel = self._input_rows(t0, t0 + row.dt + 2 * _EPS_T)  # (as in _predict_at)
+            sel = self._input_rows(t0, row.nxt.t + 2 * _EPS_T, t_at=row.nxt.t)  # as above
         kind = sel is not None
         if self.step_queue and kind != self.step_queue_kind:
             self._flush_steps()
@@ -658,13 +666,13 @@ class _Replayer:
     def _flush_steps(self):
         """Predict the queued one steps in one ``predict_steps`` call and finish their rows.
 
-        The rows' inputs are concatenated into one schedule, each row's own input rows on its
-        own stretch of the time axis: row ``k`` runs from ``t0_k + k * gap`` (``gap`` the
-        longest step), its inputs shifted with it; an input starting at the row's end (within
-        1 ns) is placed exactly at its shifted end. (The dynamics depend on time only through
-        the inputs. Without the shift, a row starting where the previous one ends would put
-        its input at that row's end, in place of the row's own.) The rows run in sample
-        order, as one step at a time would.
+        The rows' inputs are concatenated into one schedule. Consecutive rows (one ends where
+        the next starts) whose input at the junction is the same command (or effort) share it;
+        where the next row starts with another input than the one the previous row has at its
+        end (a command replaced after the previous row was queued), the next row and its
+        inputs move to a stretch of the time axis of their own, one longest step later (the
+        dynamics depend on time only through the inputs): no row sees another row's input.
+        The rows run in sample order, as one step at a time would.
         """
         rows = self.step_queue
         if not rows:
@@ -673,17 +681,34 @@ class _Replayer:
         n = len(rows)
         T0 = np.array([r.head.t for r in rows])
         DT = np.array([r.dt for r in rows])
-        shift = np.arange(n) * float(DT.max())
-        T0s = T0 + shift
+        gap = float(DT.max())
+        T0s = np.empty(n)  # the rows' start on the schedule's time axis
+        times, vals = [], []
+        with_inputs = rows[0].inputs is not None
+        for k, r in enumerate(rows):
+            share = False
+            if k == 0:
+                T0s[0] = T0[0]
+            elif abs(T0[k] - (T0[k - 1] + DT[k - 1])) <= _EPS_T:  # starts at the previous end
+                end = T0s[k - 1] + DT[k - 1]
+                share = not with_inputs or r.inputs[2][0] is vals[-1]
+                T0s[k] = end if share else end + gap
+            else:
+                T0s[k] = T0[k] + (T0s[k - 1] - T0[k - 1])  # the previous row's shift
+            if not with_inputs:
+                continue
+            t_in, v_in = r.inputs[1], r.inputs[2]
+            if not share:
+                times.append(T0s[k])
+                vals.append(v_in[0])
+            shift = T0s[k] - T0[k]
+            t_end = T0[k] + DT[k] - _EPS_T
+            end = T0s[k] + DT[k]
+            for t, v in zip(t_in[1:], v_in[1:]):
+                times.append(end if t >= t_end else t + shift)  # (at the end: exactly there)
+                vals.append(v)
         torque = command = None
-        if rows[0].inputs is not None:
-            times, vals = [], []
-            for k, r in enumerate(rows):
-                t_end = T0[k] + DT[k] - _EPS_T
-                end = T0s[k] + DT[k]
-                times.append(T0s[k])  # (the row's first input time is t0: the same float)
-                times.extend(end if t >= t_end else t + shift[k] for t in r.inputs[1][1:])
-                vals.extend(r.inputs[2])
+        if with_inputs:
             torque, command = self._schedule(times, vals)
         Q = np.empty((n, self.model.nq))
         V = np.empty((n, self.nv))
