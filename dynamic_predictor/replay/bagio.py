@@ -382,6 +382,7 @@ def iter_mcap(fh):
     if fh.read(8) != MCAP_MAGIC:
         raise McapStreamError('bad MCAP magic')
     unpack = struct.unpack_from
+    unpack_message = struct.Struct('<HIQ').unpack_from
     while True:
         head = fh.read(9)
         if not head:
@@ -447,7 +448,12 @@ def iter_mcap(fh):
             pos = start + length
             if pos > end:
                 raise McapStreamError('chunk: record runs past the chunk')
-            if op in (_OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE):
+            if op == _OP_MESSAGE:  # (the common record, parsed here as _records does)
+                if length < 22:
+                    raise McapStreamError('message record too short')
+                channel_id, _, log_time = unpack_message(data, start)
+                yield ('message', channel_id, log_time, data[start + 22:pos])
+            elif op in (_OP_SCHEMA, _OP_CHANNEL):
                 yield from _records(view, op, start, pos)
 
 

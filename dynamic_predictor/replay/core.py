@@ -328,7 +328,7 @@ class _Replayer:
     def on_joint_state(self, msg, log_ns):
         c = self.counts
         c['joint_states'] += 1
-        if self.names_checked != list(msg.name):
+        if self.names_checked != msg.name:  # (a list, as names_checked; else checked anew)
             missing = [j for j in self.joints if j not in set(msg.name)]
             if missing and c['samples']:
                 # after good samples: a damaged message (bags without CRCs) or a foreign
@@ -802,14 +802,21 @@ class _Replayer:
             self.counts['horizon_skipped_at_end'] += 1
         elif same or row.horizon is not None:
             self.counts['predictions_horizon'] += 1
-            times = np.array([s.t for s in targets])
-            if same:  # (any target past t1 lies within 1 ns of t1 = t0 + H)
-                qh = np.repeat(q1[None], len(targets), 0)
-                vh = np.repeat(v1[None], len(targets), 0)
+            if same and len(targets) == 1:  # the common case, without arrays
+                leads = (dt,)
+                qh = vh = times = None
+                if self.sink is not None or self.trace['t_h'].shape[0] > self.n_trace_h:
+                    times, qh, vh = np.array([nxt.t]), q1[None], v1[None]
             else:
-                qh, vh = row.horizon.at(np.minimum(times, t0 + H))  # within 1 ns of t0 + H
-            h_rec = (times, qh, vh)
-            leads = times - t0
+                times = np.array([s.t for s in targets])
+                if same:  # (any target past t1 lies within 1 ns of t1 = t0 + H)
+                    qh = np.repeat(q1[None], len(targets), 0)
+                    vh = np.repeat(v1[None], len(targets), 0)
+                else:  # within 1 ns of t0 + H
+                    qh, vh = row.horizon.at(np.minimum(times, t0 + H))
+                leads = times - t0
+            if times is not None:  # (None: no sink and no trace room -- not needed)
+                h_rec = (times, qh, vh)
             j = 0
             for ci, c in enumerate(self.cps):
                 while j < len(targets) and leads[j] < c - _EPS_T:
