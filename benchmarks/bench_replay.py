@@ -176,7 +176,10 @@ def write_md(args, rows):
         '(no dynamics) -- the harness\'s own cost, not a prediction result. *samples/s* counts '
         'every streamed sample; *x real time* = bag time / wall time (both without *startup*: '
         'opening the bag, building the typestore); solve times are medians per prediction '
-        '(histogram, 2.3 % resolution). *read only* always streams the whole bag.',
+        '(histogram, 2.3 % resolution; HOP one steps run in batches of up to 128 through '
+        '`Predictor.predict_steps`, one call into C++: a one step\'s time is its row\'s C++ '
+        'time plus its share of the batch\'s Python set-up). *read only* always streams the '
+        'whole bag.',
         '',
         '| bag | predictor | every | H [ms] | samples/s | predictions/s | x real time | one '
         'step [ms] | horizon [ms] | max one-step pos. error [rad] | RMS pos. error at H [rad] | '

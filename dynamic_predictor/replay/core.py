@@ -31,11 +31,24 @@ v_rec``. Samples within ``H`` of the end of the bag get a one-step prediction on
 equals the sample interval the one-step prediction is also the horizon prediction (it is not
 solved twice; its solve time is counted once, as a one-step time).
 
+The applied torque reported at ``t_{i+1}`` (``PredictionRecord.one_step``, the output bag's
+effort) is that of the input in effect at ``t_{i+1}`` (a command stamped there counts).
+
+One-step predictions
+--------------------
+With a predictor that has ``predict_steps`` (:class:`~dynamic_predictor.predictor.
+Predictor`) the one steps of up to ``STEP_BATCH`` samples are predicted in one call (one call
+into C++), in sample order; their errors are taken when the batch returns. Otherwise
+``predict_step`` (one compiled step, no Trajectory) or ``predict`` + ``Trajectory.at``. The
+numbers are the same (``test/test_replay_one_step.py``); the work counters are those the
+predictor reports per row; a one step's solve time is then its row's share of the batch.
+
 Memory
 ------
 Only a window of samples covering ``H`` (plus one sample) and the commands in effect inside
-it are kept; statistics are streaming accumulators (:mod:`.stats`); the plot traces are a
-fixed-size buffer (``trace_samples``).
+it are kept, plus the rows of at most one batch of one steps; statistics are streaming
+accumulators (:mod:`.stats`, added in fixed blocks); the plot traces are a fixed-size buffer
+(``trace_samples``).
 """
 
 from collections import deque
