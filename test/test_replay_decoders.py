@@ -19,6 +19,7 @@ from dynamic_predictor.replay.bagio import (BagSource, BagWriter, FastJointTraje
                                             FastOdometry, JointTrajectoryDecoder,
                                             OdometryDecoder, joint_trajectory_msg,
                                             make_typestore, odometry_msg)
+from dynamic_predictor.ros.conversions import base_state_from_arrays, odometry_to_base_state
 
 ODOM = 'nav_msgs/msg/Odometry'
 TRAJ = 'trajectory_msgs/msg/JointTrajectory'
@@ -62,7 +63,17 @@ def test_odometry_decoder_equals_the_typestore():
         raw = bytes(store.serialize_cdr(msg, ODOM))  # (the stream hands over bytes)
         got = dec(raw)
         assert isinstance(got, FastOdometry)
-        same(store.deserialize_cdr(raw, ODOM), got)
+        ref = store.deserialize_cdr(raw, ODOM)
+        pose, twist = got.pose_twist()  # (before the fields are built: from the bytes)
+        p, o = ref.pose.pose.position, ref.pose.pose.orientation
+        lin, ang = ref.twist.twist.linear, ref.twist.twist.angular
+        assert pose.tolist() == [p.x, p.y, p.z, o.x, o.y, o.z, o.w]
+        assert twist.tolist() == [lin.x, lin.y, lin.z, ang.x, ang.y, ang.z]
+        # the replay's conversion of these arrays is the node's conversion of the fields
+        for a, b in zip(base_state_from_arrays(pose, twist),
+                        odometry_to_base_state(p, o, lin, ang)):
+            assert a.tobytes() == b.tobytes()
+        same(ref, got)
 
 
 def random_trajectory(store, rng, names, n_points):

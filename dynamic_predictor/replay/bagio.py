@@ -204,9 +204,40 @@ class _TwistWithCovariance:
 
 
 class FastOdometry:
-    """A decoded nav_msgs/Odometry (same field names; covariances are read-only arrays)."""
+    """A decoded nav_msgs/Odometry (same field names; covariances are read-only arrays).
 
-    __slots__ = ('header', 'child_frame_id', 'pose', 'twist')
+    ``pose`` and ``twist`` are built from the message bytes when first read;
+    :meth:`pose_twist` gives the pose ``[x, y, z, qx, qy, qz, qw]`` and the twist
+    ``[vx, vy, vz, wx, wy, wz]`` as read-only arrays without building them.
+    """
+
+    __slots__ = ('header', 'child_frame_id', '_data', '_pos', '_pose', '_twist')
+
+    def pose_twist(self):
+        """Return ``(pose (7), twist (6))``: read-only float64 views of the message bytes."""
+        data, pos = self._data, self._pos
+        return (np.frombuffer(data, dtype='<f8', count=7, offset=pos),
+                np.frombuffer(data, dtype='<f8', count=6, offset=pos + 344))
+
+    @property
+    def pose(self):
+        """geometry_msgs/PoseWithCovariance."""
+        if self._pose is None:
+            v = _ODOM.unpack_from(self._data, self._pos)
+            self._pose = _PoseWithCovariance(
+                _Pose(_Xyz(v[0], v[1], v[2]), _Xyzw(v[3], v[4], v[5], v[6])),
+                np.frombuffer(self._data, dtype='<f8', count=36, offset=self._pos + 56))
+        return self._pose
+
+    @property
+    def twist(self):
+        """geometry_msgs/TwistWithCovariance."""
+        if self._twist is None:
+            v = _ODOM.unpack_from(self._data, self._pos)
+            self._twist = _TwistWithCovariance(
+                _Twist(_Xyz(v[43], v[44], v[45]), _Xyz(v[46], v[47], v[48])),
+                np.frombuffer(self._data, dtype='<f8', count=36, offset=self._pos + 392))
+        return self._twist
 
 
 class FastJointTrajectory:
@@ -259,7 +290,7 @@ class OdometryDecoder:
 
     Returns a :class:`FastOdometry` or None for data it does not handle (big-endian, a
     message that is not exactly the ROS 2 definition), so that the caller falls back to the
-    typestore. Equality with the typestore's result is tested in test_replay_io.py.
+    typestore. Equality with the typestore's result is tested in test_replay_decoders.py.
     """
 
     def __call__(self, data):
@@ -272,16 +303,11 @@ class OdometryDecoder:
         pos = 4 + ((pos - 4 + 7) & ~7)
         end = pos + _ODOM.size
         _check_end(data, end)
-        v = _ODOM.unpack_from(data, pos)
         msg = FastOdometry()
         msg.header = _Header(_Stamp(sec, nanosec), frame_id)
         msg.child_frame_id = child
-        msg.pose = _PoseWithCovariance(
-            _Pose(_Xyz(v[0], v[1], v[2]), _Xyzw(v[3], v[4], v[5], v[6])),
-            np.frombuffer(data, dtype='<f8', count=36, offset=pos + 56))
-        msg.twist = _TwistWithCovariance(
-            _Twist(_Xyz(v[43], v[44], v[45]), _Xyz(v[46], v[47], v[48])),
-            np.frombuffer(data, dtype='<f8', count=36, offset=pos + 392))
+        msg._data, msg._pos = data, pos
+        msg._pose = msg._twist = None
         return msg
 
 
@@ -291,7 +317,7 @@ class JointTrajectoryDecoder:
     As :class:`JointStateDecoder`: the joint names are decoded once and reused while the bytes
     of the name list repeat; None for data it does not handle (big-endian, a message that is
     not exactly the ROS 2 definition). Equality with the typestore's result is tested in
-    test_replay_io.py.
+    test_replay_decoders.py.
     """
 
     def __init__(self):

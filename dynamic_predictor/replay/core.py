@@ -61,10 +61,10 @@ import pinocchio as pin
 
 from dynamic_predictor.inputs import CommandSchedule, TorqueSchedule
 from dynamic_predictor.ros.conversions import (
-    ConfigurationMap, InvalidInput, joint_command_to_arrays, JointStateMatcher,
-    joint_trajectory_to_commands, odometry_to_base_state)
+    base_state_from_arrays, ConfigurationMap, InvalidInput, joint_command_to_arrays,
+    JointStateMatcher, joint_trajectory_to_commands, odometry_to_base_state)
 
-from .bagio import JOINT_COMMAND, BagSource
+from .bagio import JOINT_COMMAND, BagSource, FastOdometry
 from .config import ReplayConfig, load_robot, make_predictor
 from .stats import QUANTILE_RESOLUTION, ErrorStats, ScalarStats
 
@@ -376,8 +376,12 @@ class _Replayer:
     def on_odometry(self, msg, log_ns):
         self.counts['odometry'] += 1
         try:
-            qb, vb = odometry_to_base_state(msg.pose.pose.position, msg.pose.pose.orientation,
-                                            msg.twist.twist.linear, msg.twist.twist.angular)
+            if isinstance(msg, FastOdometry):  # the fields straight from the message bytes
+                qb, vb = base_state_from_arrays(*msg.pose_twist())
+            else:
+                qb, vb = odometry_to_base_state(msg.pose.pose.position,
+                                                msg.pose.pose.orientation,
+                                                msg.twist.twist.linear, msg.twist.twist.angular)
         except InvalidInput:
             return
         self.odom.add(self._time(msg, log_ns), qb, vb)

@@ -224,9 +224,20 @@ def odometry_to_base_state(position, orientation, linear, angular):
     InvalidInput
         On non-finite values or a zero quaternion.
     """
-    q = np.array((position.x, position.y, position.z,
-                  orientation.x, orientation.y, orientation.z, orientation.w), dtype=float)
-    v = np.array((linear.x, linear.y, linear.z, angular.x, angular.y, angular.z), dtype=float)
+    return base_state_from_arrays(
+        (position.x, position.y, position.z, orientation.x, orientation.y, orientation.z,
+         orientation.w), (linear.x, linear.y, linear.z, angular.x, angular.y, angular.z))
+
+
+def base_state_from_arrays(pose, twist):
+    """Return the free-flyer state of an Odometry pose and twist given as sequences.
+
+    ``pose = [x, y, z, qx, qy, qz, qw]``, ``twist = [vx, vy, vz, wx, wy, wz]`` (the message's
+    fields in order, e.g. from a decoder of the raw bytes); the rules and errors of
+    :func:`odometry_to_base_state`, which calls it.
+    """
+    q = np.array(pose, dtype=float)
+    v = np.array(twist, dtype=float)
     if not (_all_finite(q) and _all_finite(v)):
         raise InvalidInput('Odometry: non-finite pose or twist')
     quat = q[3:7]
