@@ -382,6 +382,34 @@ class _StepInputs:
         return tau
 
 
+    def constant_rows(self, T):
+        """``(B, stiffness, damping)`` (N, nv) of piecewise-constant inputs at the times ``T``.
+
+        Row ``i``: the constant applied torque ``B`` and the feedback terms ``k + kp``,
+        ``d + kd`` of the input pieces in effect at ``T[i]`` -- what :meth:`apply_gains` and
+        :meth:`coefficients` give there (order 0), for all rows at once
+        (:meth:`RobotModel.applied_torque_rows`).
+        """
+        m = self.model
+        N, n = len(T), m.nv
+        act = self._act_idx
+        kp = np.repeat(m.kp[None], N, 0)
+        kd = np.repeat(m.kd[None], N, 0)
+        rows = {}
+        cmd = self.command
+        if cmd is not None:
+            i = np.maximum(np.searchsorted(cmd.times, T, side='right') - 1, 0)
+            kp[:, act] = cmd.kp[i]
+            kd[:, act] = cmd.kd[i]
+            for key, vals in (('tau_ff', cmd.tau_ff), ('q_des', cmd.q_des),
+                              ('v_des', cmd.v_des)):
+                rows[key] = np.zeros((N, n))
+                rows[key][:, act] = vals[i]
+        if self.torque is not None:
+            i = np.maximum(np.searchsorted(self.torque.times, T, side='right') - 1, 0)
+            rows['tau_ext'] = np.asarray(self.torque.values, dtype=float)[i]
+        return (m.applied_torque_rows(kp, kd, **rows), m.stiffness + kp, m.damping + kd)
+
     def applied_torque_batch(self, T, Q, V):
         """:meth:`applied_torque` at the rows ``T`` (N), ``Q`` (N, nq), ``V`` (N, nv)."""
         cmd, trq = self.command, self.torque
@@ -697,24 +725,8 @@ class Predictor:
         m = self.model
         n = m.nv
         nr = rows.size
-        B = np.empty((nr, n))
-        stiff = np.empty((nr, n))
-        damp = np.empty((nr, n))
-        saved_gains = (m.kp.copy(), m.kd.copy())
         start = time.perf_counter()
-        try:
-            last_key, row = object(), None
-            for r, i in enumerate(rows):
-                tm = t0[i] + 0.5 * dt[i]
-                key = inputs._piecewise_key(tm)
-                if key != last_key:   # B and the gains are constant per input piece
-                    inputs.apply_gains(tm)
-                    row = (inputs.coefficients(t0[i], dt[i], 0)[0], m.feedback_stiffness,
-                           m.feedback_damping)
-                    last_key = key
-                B[r], stiff[r], damp[r] = row
-        finally:
-            m.kp[:], m.kd[:] = saved_gains
+        B, stiff, damp = inputs.constant_rows(t0[rows] + 0.5 * dt[rows])
         rtol = max(cfg.rtol, 100 * EPS)
         res = stepper._impl.run_steps(
             _fresh_impl(self.kernel), q0[rows], v0[rows], stiff, damp, B, t0[rows], dt[rows],

@@ -178,3 +178,24 @@ def test_chart_batch_equals_single_rows():
         np.testing.assert_allclose(q[i], q1, rtol=0, atol=2e-15)   # same formulas and signs
         np.testing.assert_allclose(v[i], v1, rtol=0, atol=1e-14)
         np.testing.assert_allclose(a[i], a1, rtol=0, atol=1e-14)
+
+
+def test_constant_rows_equal_the_per_piece_coefficients():
+    # the batch's B and feedback terms against apply_gains + coefficients, row by row
+    from dynamic_predictor.predictor import _StepInputs
+    rng = np.random.default_rng(12)
+    model = _model('solo12')
+    cmd = _commands(model, rng, every=3)
+    ts = 1.0 + 2 * STEP * np.arange(N_ROWS)
+    torque = TorqueSchedule(ts, rng.standard_normal((ts.size, model.nv)))
+    T = 1.0 + STEP * (np.arange(N_ROWS) + rng.random(N_ROWS))
+    for tq, cm in ((None, cmd), (torque, None), (torque, cmd), (None, None)):
+        inputs = _StepInputs(model, tq, cm)
+        B, stiff, damp = inputs.constant_rows(T)
+        saved = (model.kp.copy(), model.kd.copy())
+        for i, t in enumerate(T):
+            inputs.apply_gains(t)
+            np.testing.assert_array_equal(B[i], inputs._coefficients(t - 1e-4, 2e-4, 0)[0])
+            np.testing.assert_array_equal(stiff[i], model.feedback_stiffness)
+            np.testing.assert_array_equal(damp[i], model.feedback_damping)
+            model.kp[:], model.kd[:] = saved
