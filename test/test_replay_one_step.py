@@ -233,3 +233,44 @@ def test_batch_rows_whose_inputs_were_replaced_see_their_own_inputs(tmp_path):
     # (rows 22 -> 23 and 42 -> 43 meet at an input replaced in between: without the second
     # stretch of the time axis, rows 22 and 42 would see the replacing command at their end)
     _assert_same_results(batch, step, rec['batch'], rec['step'])
+
+
+@pytest.mark.parametrize('horizon, checkpoints, fail_every',
+                         [(0.001, [0.001], None), (0.005, [0.002, 0.005], None),
+                          (0.001, [], 9)])
+def test_overlap_gives_the_same_results(horizon, checkpoints, fail_every):
+    # the batches computed in a worker thread while the next samples are read (overlap):
+    # the predictor is called in the same order as without the thread (horizon predictions
+    # and the re-predictions of failed rows wait for the batch in flight), so every number
+    # is the same -- bit for bit
+    base = load_config(CONFIG, every=1, horizon=horizon, checkpoints=checkpoints,
+                       max_samples=400, trace_samples=50)
+    model = load_robot(base)
+    out = {}
+    for overlap in (False, True):
+        cfg = base.replace(overlap=overlap)
+        pred = make_predictor(model, cfg.method)
+        if fail_every:
+            pred = FailingRows(pred, fail_every=fail_every)
+        records = []
+        res = replay(BAG, cfg, predictor=pred, sink=records.append)
+        out[overlap] = (res, records)
+    (a, ra), (b, rb) = out[False], out[True]
+    assert a.counts == b.counts and a.work == b.work and a.failures == b.failures
+    assert a.one_step == b.one_step and a.horizon == b.horizon
+    for k in a.traces:
+        np.testing.assert_array_equal(a.traces[k], b.traces[k])
+    assert len(ra) == len(rb) == a.counts['samples'] - 1
+    for x, y in zip(ra, rb):
+        assert x.t0 == y.t0
+        for u, w in ((x.one_step, y.one_step), (x.horizon, y.horizon)):
+            assert (u is None) == (w is None)
+            for p, r in zip(u or (), w or ()):
+                np.testing.assert_array_equal(p, r)
+    if fail_every:
+        assert a.counts['failed_one_step'] > 30
+
+
+def test_overlap_must_be_a_boolean():
+    with pytest.raises(ValueError, match='overlap'):
+        load_config(CONFIG, overlap='no')

@@ -20,6 +20,8 @@ Schema (all keys optional; defaults in :class:`ReplayConfig`)::
     odom_max_gap: 0.02                # s, longest odometry gap interpolated over
     trace_samples: 2000               # one-step traces kept for the plots
     max_samples: null                 # stop after this many joint-state samples
+    overlap: true                     # one-step batches computed in a worker thread while
+                                      # the next samples are read (same results either way)
 """
 
 from dataclasses import asdict, dataclass, field, fields, replace
@@ -59,6 +61,7 @@ class ReplayConfig:
     odom_max_gap: float = 0.02
     trace_samples: int = 2000
     max_samples: int | None = None
+    overlap: bool = True
 
     def __post_init__(self):
         topics = _default_topics()
@@ -77,6 +80,8 @@ class ReplayConfig:
             raise ValueError('every must be >= 1')
         cps = sorted({float(c) for c in self.checkpoints if 0 < float(c) < self.horizon})
         self.checkpoints = cps + [self.horizon]
+        if not isinstance(self.overlap, bool):
+            raise ValueError(f'overlap must be true or false, got {self.overlap!r}')
         if not isinstance(self.method, dict) or 'name' not in self.method:
             raise ValueError("method must be a mapping with a 'name'")
 

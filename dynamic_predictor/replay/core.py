@@ -42,6 +42,10 @@ into C++), in sample order; their errors are taken when the batch returns. Other
 ``predict_step`` (one compiled step, no Trajectory) or ``predict`` + ``Trajectory.at``. The
 numbers are the same (``test/test_replay_one_step.py``); the work counters are those the
 predictor reports per row; a one step's solve time is then its row's share of the batch.
+With ``overlap`` (the default) a batch is computed in a worker thread while the next samples
+are read and decoded (the compiled stepper releases the GIL); every other prediction waits
+for it, so the predictor sees the same calls in the same order and the results are the same
+bit for bit.
 
 Memory
 ------
@@ -52,6 +56,7 @@ accumulators (:mod:`.stats`, added in fixed blocks); the plot traces are a fixed
 """
 
 from collections import deque
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 import math
 import time
@@ -102,6 +107,39 @@ class _Pending:
         self.full_horizon, self.targets, self.same = full_horizon, targets, same
         self.horizon = None
         self.inputs = None
+
+
+class _StepBatchJob:
+    """One ``predict_steps`` call: run on ``worker`` (a one-thread executor) or at once.
+
+    The predictor is called from one thread at a time: the replay waits for the job
+    (:meth:`wait`) before any other prediction, so the calls happen in the same order with or
+    without the worker thread, and the results are the same.
+    """
+
+    def __init__(self, rows, predict_steps, args, kwargs, worker):
+        self.rows = rows
+        if worker is None:
+            self._future = None
+            self._value = self._run(predict_steps, args, kwargs)
+        else:
+            self._future = worker.submit(self._run, predict_steps, args, kwargs)
+
+    @staticmethod
+    def _run(predict_steps, args, kwargs):
+        try:
+            return predict_steps(*args, **kwargs)
+        except Exception:  # e.g. one bad row: every row on its own (failures counted there)
+            return None
+
+    def wait(self):
+        if self._future is not None:
+            self._value = self._future.result()
+            self._future = None
+
+    def result(self):
+        self.wait()
+        return self._value
 
 
 @dataclass
@@ -325,6 +363,10 @@ class _Replayer:
         self._predict_steps = getattr(predictor, 'predict_steps', None)
         self.step_queue = []
         self.step_queue_kind = None
+        # a computed-or-computing batch whose rows are finished when the next one is submitted
+        # (or at the end); with a worker thread it runs while the next samples are read
+        self.in_flight = None
+        self.worker = None
         self.zero_command = tuple(np.zeros(self.nj) for _ in range(5))
 
     # ------------------------------------------------------------------ message intake
@@ -547,6 +589,7 @@ class _Replayer:
         return torque, command
 
     def _call(self, kind, q0, v0, horizon, t0, torque, command):
+        self._quiesce()
         start = time.perf_counter()
         try:
             traj = self.pred.predict(q0, v0, horizon, t0=t0, torque=torque, command=command)
@@ -567,6 +610,7 @@ class _Replayer:
         numbers as ``predict``) no :class:`Trajectory` is built when the step is one fixed
         step. ``tau1``: the applied joint torque at ``t0 + dt`` (actuated joints) or None.
         """
+        self._quiesce()
         step = self._predict_step
         if step is None:
             traj = self._call('one_step', q0, v0, dt, t0, torque, command)
@@ -732,10 +776,27 @@ class _Replayer:
         for k, r in enumerate(rows):
             Q[k] = r.head.q
             V[k] = r.head.v
-        try:
-            batch = self._predict_steps(Q, V, DT, T0s, torque=torque, command=command)
-        except Exception:  # e.g. one bad row: every row on its own (failures counted there)
-            batch = None
+        job = _StepBatchJob(rows, self._predict_steps, (Q, V, DT, T0s),
+                            {'torque': torque, 'command': command}, self.worker)
+        previous, self.in_flight = self.in_flight, job
+        if previous is not None:
+            self._finish_batch(previous)
+
+    def _quiesce(self):
+        """Wait until the batch in flight (if any) is computed: the predictor is then free."""
+        if self.in_flight is not None:
+            self.in_flight.wait()
+
+    def _drain(self):
+        """Finish the batch in flight."""
+        job, self.in_flight = self.in_flight, None
+        if job is not None:
+            self._finish_batch(job)
+
+    def _finish_batch(self, job):
+        """Errors, statistics and records of a computed batch's rows, in sample order."""
+        batch = job.result()   # None: predict_steps raised -- every row on its own below
+        rows = job.rows
         if batch is not None:
             ok = np.asarray(batch.success, dtype=bool)
             self._account_batch(ok, batch.info)
@@ -743,6 +804,7 @@ class _Replayer:
         act = self.act_v
         for k, r in enumerate(rows):
             if batch is None:
+                self._quiesce()   # (the next batch may be running: the predictor is shared)
                 tq, cm = (None, None) if r.inputs is None else self._schedule(*r.inputs[1:])
                 one = self._one_step(r.head.q, r.head.v, r.dt, r.head.t, tq, cm)
                 self._horizon_of_failed_step(r, one, tq, cm)
@@ -862,6 +924,16 @@ class _Replayer:
 
     # ------------------------------------------------------------------ run
     def run(self):
+        if self.cfg.overlap and self._predict_steps is not None:
+            self.worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix='replay-steps')
+        try:
+            self._run()
+        finally:
+            if self.worker is not None:
+                self.worker.shutdown(wait=True)
+                self.worker = None
+
+    def _run(self):
         cfg = self.cfg
         topics = cfg.topics
         src = self.source
@@ -905,6 +977,7 @@ class _Replayer:
         self._resolve(final=True)
         self._process(final=True)
         self._flush_steps()
+        self._drain()
         if self.progress is not None:
             self.progress(1.0, self.counts['samples'])
 
