@@ -13,3 +13,4 @@ every: 1                         # predict at every k-th sample
 time_source: header              # header stamps (0 -> bag log time) | log
 odom_max_gap: 0.02               # s, longest odometry gap interpolated over
 trace_samples: 2000              # one-step predictions kept for the --plot traces
+overlap: true                    # one-step batches in a worker thread while the bag is read
