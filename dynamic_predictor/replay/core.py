@@ -31,14 +31,32 @@ v_rec``. Samples within ``H`` of the end of the bag get a one-step prediction on
 equals the sample interval the one-step prediction is also the horizon prediction (it is not
 solved twice; its solve time is counted once, as a one-step time).
 
+The applied torque reported at ``t_{i+1}`` (``PredictionRecord.one_step``, the output bag's
+effort) is that of the input in effect at ``t_{i+1}`` (a command stamped there counts).
+
+One-step predictions
+--------------------
+With a predictor that has ``predict_steps`` (:class:`~dynamic_predictor.predictor.
+Predictor`) the one steps of up to ``STEP_BATCH`` samples are predicted in one call (one call
+into C++), in sample order; their errors are taken when the batch returns. Otherwise
+``predict_step`` (one compiled step, no Trajectory) or ``predict`` + ``Trajectory.at``. The
+numbers are the same (``test/test_replay_one_step.py``); the work counters are those the
+predictor reports per row; a one step's solve time is then its row's share of the batch.
+With ``overlap`` (the default) a batch is computed in a worker thread while the next samples
+are read and decoded (the compiled stepper releases the GIL); every other prediction waits
+for it, so the predictor sees the same calls in the same order and the results are the same
+bit for bit.
+
 Memory
 ------
 Only a window of samples covering ``H`` (plus one sample) and the commands in effect inside
-it are kept; statistics are streaming accumulators (:mod:`.stats`); the plot traces are a
-fixed-size buffer (``trace_samples``).
+it are kept, plus the rows of at most one batch of one steps; statistics are streaming
+accumulators (:mod:`.stats`, added in fixed blocks); the plot traces are a fixed-size buffer
+(``trace_samples``).
 """
 
 from collections import deque
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 import math
 import time
@@ -48,10 +66,10 @@ import pinocchio as pin
 
 from dynamic_predictor.inputs import CommandSchedule, TorqueSchedule
 from dynamic_predictor.ros.conversions import (
-    ConfigurationMap, InvalidInput, joint_command_to_arrays, JointStateMatcher,
-    joint_trajectory_to_commands, odometry_to_base_state)
+    base_state_from_arrays, ConfigurationMap, InvalidInput, joint_command_to_arrays,
+    JointStateMatcher, joint_trajectory_to_commands, odometry_to_base_state)
 
-from .bagio import JOINT_COMMAND, BagSource
+from .bagio import JOINT_COMMAND, BagSource, FastOdometry
 from .config import ReplayConfig, load_robot, make_predictor
 from .stats import QUANTILE_RESOLUTION, ErrorStats, ScalarStats
 
@@ -61,6 +79,8 @@ JOINT_STATE = 'sensor_msgs/msg/JointState'
 JOINT_TRAJECTORY = 'trajectory_msgs/msg/JointTrajectory'
 ODOMETRY = 'nav_msgs/msg/Odometry'
 _EPS_T = 1e-9  # s; stamps are integer nanoseconds, so 1 ns decides "same time"
+#: one-step predictions per predict_steps call (rows wait at most this many samples)
+STEP_BATCH = 128
 
 
 class ReplayInputError(ValueError):
@@ -74,6 +94,52 @@ class _Sample:
     v: np.ndarray
     effort: np.ndarray | None
     index: int
+    effort_full: np.ndarray | None = None  # the effort as an nv vector, when needed
+
+
+class _Pending:
+    """A sample's predictions in progress (the one step may wait for its batch)."""
+
+    __slots__ = ('head', 'nxt', 'dt', 'full_horizon', 'targets', 'same', 'horizon', 'inputs')
+
+    def __init__(self, head, nxt, dt, full_horizon, targets, same):
+        self.head, self.nxt, self.dt = head, nxt, dt
+        self.full_horizon, self.targets, self.same = full_horizon, targets, same
+        self.horizon = None
+        self.inputs = None
+
+
+class _StepBatchJob:
+    """One ``predict_steps`` call: run on ``worker`` (a one-thread executor) or at once.
+
+    The predictor is called from one thread at a time: the replay waits for the job
+    (:meth:`wait`) before any other prediction, so the calls happen in the same order with or
+    without the worker thread, and the results are the same.
+    """
+
+    def __init__(self, rows, predict_steps, args, kwargs, worker):
+        self.rows = rows
+        if worker is None:
+            self._future = None
+            self._value = self._run(predict_steps, args, kwargs)
+        else:
+            self._future = worker.submit(self._run, predict_steps, args, kwargs)
+
+    @staticmethod
+    def _run(predict_steps, args, kwargs):
+        try:
+            return predict_steps(*args, **kwargs)
+        except Exception:  # e.g. one bad row: every row on its own (failures counted there)
+            return None
+
+    def wait(self):
+        if self._future is not None:
+            self._value = self._future.result()
+            self._future = None
+
+    def result(self):
+        self.wait()
+        return self._value
 
 
 @dataclass
@@ -272,6 +338,8 @@ class _Replayer:
         self.window = deque()
         self.pending = deque()
         self.commands = deque()
+        self.command_serial = 0
+        self.schedule_cache = {}  # (first, last serial, snap time) -> CommandSchedule
         self.last_command_t = -math.inf
         self.odom = _Odometry(config.odom_max_gap) if m.floating_base else None
         self.last_t = -math.inf
@@ -290,6 +358,16 @@ class _Replayer:
         self.kp = np.asarray(m.kp, dtype=float)[self.act_v]
         self.kd = np.asarray(m.kd, dtype=float)[self.act_v]
         self.data = m.pin_model.createData()
+        self._predict_step = getattr(predictor, 'predict_step', None)
+        # one steps in batches (a Predictor's predict_steps); rows wait in step_queue
+        self._predict_steps = getattr(predictor, 'predict_steps', None)
+        self.step_queue = []
+        self.step_queue_kind = None
+        # a computed-or-computing batch whose rows are finished when the next one is submitted
+        # (or at the end); with a worker thread it runs while the next samples are read
+        self.in_flight = None
+        self.worker = None
+        self.zero_command = tuple(np.zeros(self.nj) for _ in range(5))
 
     # ------------------------------------------------------------------ message intake
     def _time(self, msg, log_ns):
@@ -305,7 +383,7 @@ class _Replayer:
     def on_joint_state(self, msg, log_ns):
         c = self.counts
         c['joint_states'] += 1
-        if self.names_checked != list(msg.name):
+        if self.names_checked != msg.name:  # (a list, as names_checked; else checked anew)
             missing = [j for j in self.joints if j not in set(msg.name)]
             if missing and c['samples']:
                 # after good samples: a damaged message (bags without CRCs) or a foreign
@@ -340,8 +418,12 @@ class _Replayer:
     def on_odometry(self, msg, log_ns):
         self.counts['odometry'] += 1
         try:
-            qb, vb = odometry_to_base_state(msg.pose.pose.position, msg.pose.pose.orientation,
-                                            msg.twist.twist.linear, msg.twist.twist.angular)
+            if isinstance(msg, FastOdometry):  # the fields straight from the message bytes
+                qb, vb = base_state_from_arrays(*msg.pose_twist())
+            else:
+                qb, vb = odometry_to_base_state(msg.pose.pose.position,
+                                                msg.pose.pose.orientation,
+                                                msg.twist.twist.linear, msg.twist.twist.angular)
         except InvalidInput:
             return
         self.odom.add(self._time(msg, log_ns), qb, vb)
@@ -375,10 +457,15 @@ class _Replayer:
         while self.commands and self.commands[-1][0] >= t:
             self.commands.pop()
         if offsets is None:
-            self.commands.append((t, cmd))
+            self._add_command(t, cmd)
         else:
             for i, off in enumerate(offsets):
-                self.commands.append((t + off, tuple(a[i] for a in arrays)))
+                self._add_command(t + off, tuple(a[i] for a in arrays))
+
+    def _add_command(self, t, cmd):
+        # entries carry a serial number: the schedule cache of _inputs is keyed by them
+        self.command_serial += 1
+        self.commands.append((t, cmd, self.command_serial))
 
     def _resolve(self, final=False):
         """Turn pending joint states into samples (with the base state for a floating base)."""
@@ -418,43 +505,91 @@ class _Replayer:
         if final and w:
             w.popleft()
 
-    def _inputs(self, t0, t_end):
-        src = self.cfg.torque_source
-        if src == 'zero':
-            return None, None
-        if src == 'effort':
-            times, vals = [], []
+    def _input_rows(self, t0, t_end, t_at=None):
+        """Return the inputs in effect over ``[t0, t_end)``: ``(key, times, rows)`` or None.
+
+        ``times[0] = t0``; torque source ``effort``: ``rows`` are joint torques (nv) held from
+        each sample; ``command``: actuator commands ``(q_des, v_des, tau_ff, kp, kd)``, the
+        last one at or before ``t0`` (zeros -- actuator off -- when the first one comes
+        later), then those inside; ``key`` names the commands (None for efforts). ``t_at``:
+        inputs within 1 ns of it are put at ``t_at`` (a one step's end: the input starting
+        there is in effect at the end, whatever the rounding of its time).
+        """
+        if self.cfg.torque_source == 'effort':
+            times, rows = [], []
             for s in self.window:
                 if s.t >= t_end - _EPS_T:
                     break
-                full = np.zeros(self.nv)
-                full[self.act_v] = s.effort
+                full = s.effort_full
+                if full is None:  # (one array per sample: batches recognise it)
+                    full = s.effort_full = np.zeros(self.nv)
+                    full[self.act_v] = s.effort
                 times.append(s.t)
-                vals.append(full)
-            return TorqueSchedule(times, vals), None
+                rows.append(full)
+            return None, times, rows
         cmds = self.commands
         while len(cmds) >= 2 and cmds[1][0] <= t0 + _EPS_T:
             cmds.popleft()
         if not cmds:
-            return None, None
-        rows, times = [], []
-        for t, cmd in cmds:
+            return None
+        # the commands in effect over [t0, t_end): the last one at or before t0, then those
+        # inside; they are consecutive entries of the deque, named by their serial numbers
+        first = last = None
+        for t, _, serial in cmds:
             if t >= t_end - _EPS_T:
                 break
+            if first is None or t <= t0 + _EPS_T:
+                first = serial
+            last = serial
+        if first is None:
+            return None
+        rows, times = [], []
+        snapped = None
+        for t, cmd, serial in cmds:
+            if serial > last:
+                break
+            if serial < first:
+                continue
             if t <= t0 + _EPS_T:
                 rows, times = [cmd], [t0]
             else:
                 if not rows:  # first command inside the interval: actuator off before it
-                    rows.append(tuple(np.zeros(self.nj) for _ in range(5)))
+                    rows.append(self.zero_command)
                     times.append(t0)
+                if t_at is not None and abs(t - t_at) <= _EPS_T:
+                    t = snapped = t_at
                 rows.append(cmd)
                 times.append(t)
-        if not rows:
-            return None, None
+        return (first, last, snapped), times, rows
+
+    def _schedule(self, times, rows):
+        """Return ``(torque, command)`` schedules of input rows (see :meth:`_input_rows`)."""
+        if self.cfg.torque_source == 'effort':
+            return TorqueSchedule(times, rows), None
         cols = list(zip(*rows))
         return None, CommandSchedule(times, *[np.array(c) for c in cols])
 
+    def _inputs(self, t0, t_end, t_at=None):
+        if self.cfg.torque_source == 'zero':
+            return None, None
+        sel = self._input_rows(t0, t_end, t_at)
+        if sel is None:
+            return None, None
+        key, times, rows = sel
+        cache = self.schedule_cache
+        if key is not None and key in cache:
+            # the same commands as at an earlier prediction: its schedule, whose first time
+            # is that prediction's start (earlier) -- the same inputs at every t >= t0
+            return None, cache[key]
+        torque, command = self._schedule(times, rows)
+        if key is not None:
+            if len(cache) >= 4:  # (one step and horizon alternate: a few are enough)
+                del cache[next(iter(cache))]
+            cache[key] = command
+        return torque, command
+
     def _call(self, kind, q0, v0, horizon, t0, torque, command):
+        self._quiesce()
         start = time.perf_counter()
         try:
             traj = self.pred.predict(q0, v0, horizon, t0=t0, torque=torque, command=command)
@@ -465,16 +600,66 @@ class _Replayer:
         if not traj.success:
             self._fail(kind, t0, str(traj.message))
             return None
-        (self.time_one if kind == 'one_step' else self.time_h).add(elapsed)
-        for key, val in (traj.info or {}).items():
-            if isinstance(val, (int, float, np.integer, np.floating)) and not isinstance(
-                    val, bool) and key != 'solve_time':
-                acc = self.work.setdefault(kind, {}).setdefault(
-                    key, {'total': 0.0, 'max': -math.inf, 'count': 0})
-                acc['total'] += float(val)
-                acc['max'] = max(acc['max'], float(val))
-                acc['count'] += 1
+        self._account(kind, elapsed, traj.info)
         return traj
+
+    def _one_step(self, q0, v0, dt, t0, torque, command):
+        """Predict one step: ``(q1, v1, tau1)`` at ``t0 + dt``, or None (failed).
+
+        With a predictor that has ``predict_step`` (the compiled single fixed step, same
+        numbers as ``predict``) no :class:`Trajectory` is built when the step is one fixed
+        step. ``tau1``: the applied joint torque at ``t0 + dt`` (actuated joints) or None.
+        """
+        self._quiesce()
+        step = self._predict_step
+        if step is None:
+            traj = self._call('one_step', q0, v0, dt, t0, torque, command)
+            return None if traj is None else self._end_state(traj, t0 + dt)
+        start = time.perf_counter()
+        try:
+            out = step(q0, v0, dt, t0=t0, torque=torque, command=command)
+        except Exception as err:  # a predictor crash is a failed solve, counted and reported
+            self._fail('one_step', t0, f'{type(err).__name__}: {err}')
+            return None
+        elapsed = time.perf_counter() - start
+        if not isinstance(out, tuple):  # not a single fixed step: predict()'s Trajectory
+            if not out.success:
+                self._fail('one_step', t0, str(out.message))
+                return None
+            self._account('one_step', elapsed, out.info)
+            return self._end_state(out, t0 + dt)
+        _, q1, v1, _, tau, info = out
+        self._account('one_step', elapsed, info)
+        return q1, v1, (None if tau is None else tau[self.act_v])
+
+    def _end_state(self, traj, t1):
+        q1, v1 = traj.at([t1])
+        tau1 = None
+        tau = getattr(traj, 'tau', None)
+        if tau is not None and len(tau):
+            tau1 = np.asarray(tau[-1])[self.act_v]
+        return q1[0], v1[0], tau1
+
+    def _account(self, kind, elapsed, info):
+        """Solve time and the predictor's numeric work counters (``info``) of one prediction."""
+        (self.time_one if kind == 'one_step' else self.time_h).push(elapsed)
+        if not info:
+            return
+        acc = self.work.get(kind)
+        if acc is None:
+            acc = self.work[kind] = {}
+        for key, val in info.items():
+            if key == 'solve_time' or val.__class__ is bool or not isinstance(
+                    val, (int, float, np.integer, np.floating)):
+                continue
+            a = acc.get(key)
+            if a is None:
+                a = acc[key] = [0.0, -math.inf, 0]
+            val = float(val)
+            a[0] += val
+            if val > a[1]:
+                a[1] = val
+            a[2] += 1
 
     def _fail(self, kind, t0, message):
         self.counts['failed_' + kind] += 1
@@ -492,22 +677,192 @@ class _Replayer:
         nxt = w[1]
         H = self.cfg.horizon
         t0 = head.t
-        t_end = t0 + H if full_horizon else nxt.t
-        torque, command = self._inputs(t0, max(t_end, nxt.t))
-        one = self._call('one_step', head.q, head.v, nxt.t - t0, t0, torque, command)
+        dt = nxt.t - t0
+        targets = []
+        if full_horizon:
+            t_h = t0 + H + _EPS_T
+            if len(w) > 2 and w[2].t <= t_h:
+                targets = [s for s in list(w)[1:] if s.t <= t_h]
+            elif nxt.t <= t_h:
+                targets = [nxt]
+            # (a horizon shorter than the sample period has nothing to compare)
+        same = bool(targets) and abs(H - dt) <= _EPS_T  # the horizon is the one step
+        row = _Pending(head, nxt, dt, full_horizon, targets, same)
+        if self._predict_steps is not None:  # the one step joins the batch
+            if not same and targets:
+                t_end = t0 + H if full_horizon else nxt.t
+                torque, command = self._inputs(t0, max(t_end, nxt.t))
+                row.horizon = self._call('horizon', head.q, head.v, H, t0, torque, command)
+            self._queue_step(row)
+            return
+        # the one step's inputs, up to and including one that starts at its end (the input
+        # in effect there: the applied torque reported at t1)
+        torque, command = self._inputs(t0, nxt.t + 2 * _EPS_T, t_at=nxt.t)
+        one = self._one_step(head.q, head.v, dt, t0, torque, command)
+        if targets and (one is None or not same):
+            # (one step failed: the horizon of one step is predicted on its own)
+            row.same = False
+            t_end = t0 + H if full_horizon else nxt.t
+            torque, command = self._inputs(t0, max(t_end, nxt.t))
+            row.horizon = self._call('horizon', head.q, head.v, H, t0, torque, command)
+        self._finish(row, one)
+
+    # -- one-step predictions in batches (Predictor.predict_steps)
+    def _queue_step(self, row):
+        """Queue ``row``'s one step; a batch runs when full or when the inputs' kind changes."""
+        t0 = row.head.t
+        if self.cfg.torque_source == 'zero':
+            sel = None
+        else:
+            sel = self._input_rows(t0, row.nxt.t + 2 * _EPS_T, t_at=row.nxt.t)  # as above
+        kind = sel is not None
+        if self.step_queue and kind != self.step_queue_kind:
+            self._flush_steps()
+        self.step_queue_kind = kind
+        row.inputs = sel
+        self.step_queue.append(row)
+        if len(self.step_queue) >= STEP_BATCH:
+            self._flush_steps()
+
+    def _flush_steps(self):
+        """Predict the queued one steps in one ``predict_steps`` call and finish their rows.
+
+        The rows' inputs are concatenated into one schedule. Consecutive rows (one ends where
+        the next starts) whose input at the junction is the same command (or effort) share it;
+        where the next row starts with another input than the one the previous row has at its
+        end (a command replaced after the previous row was queued), the next row and its
+        inputs move to a stretch of the time axis of their own, one longest step later (the
+        dynamics depend on time only through the inputs): no row sees another row's input.
+        The rows run in sample order, as one step at a time would.
+        """
+        rows = self.step_queue
+        if not rows:
+            return
+        self.step_queue = []
+        n = len(rows)
+        T0 = np.array([r.head.t for r in rows])
+        DT = np.array([r.dt for r in rows])
+        gap = float(DT.max())
+        T0s = np.empty(n)  # the rows' start on the schedule's time axis
+        times, vals = [], []
+        with_inputs = rows[0].inputs is not None
+        for k, r in enumerate(rows):
+            share = False
+            if k == 0:
+                T0s[0] = T0[0]
+            elif abs(T0[k] - (T0[k - 1] + DT[k - 1])) <= _EPS_T:  # starts at the previous end
+                end = T0s[k - 1] + DT[k - 1]
+                share = not with_inputs or r.inputs[2][0] is vals[-1]
+                T0s[k] = end if share else end + gap
+            else:
+                T0s[k] = T0[k] + (T0s[k - 1] - T0[k - 1])  # the previous row's shift
+            if not with_inputs:
+                continue
+            t_in, v_in = r.inputs[1], r.inputs[2]
+            if not share:
+                times.append(T0s[k])
+                vals.append(v_in[0])
+            shift = T0s[k] - T0[k]
+            t_end = T0[k] + DT[k] - _EPS_T
+            end = T0s[k] + DT[k]
+            for t, v in zip(t_in[1:], v_in[1:]):
+                times.append(end if t >= t_end else t + shift)  # (at the end: exactly there)
+                vals.append(v)
+        torque = command = None
+        if with_inputs:
+            torque, command = self._schedule(times, vals)
+        Q = np.empty((n, self.model.nq))
+        V = np.empty((n, self.nv))
+        for k, r in enumerate(rows):
+            Q[k] = r.head.q
+            V[k] = r.head.v
+        job = _StepBatchJob(rows, self._predict_steps, (Q, V, DT, T0s),
+                            {'torque': torque, 'command': command}, self.worker)
+        previous, self.in_flight = self.in_flight, job
+        if previous is not None:
+            self._finish_batch(previous)
+
+    def _quiesce(self):
+        """Wait until the batch in flight (if any) is computed: the predictor is then free."""
+        if self.in_flight is not None:
+            self.in_flight.wait()
+
+    def _drain(self):
+        """Finish the batch in flight."""
+        job, self.in_flight = self.in_flight, None
+        if job is not None:
+            self._finish_batch(job)
+
+    def _finish_batch(self, job):
+        """Errors, statistics and records of a computed batch's rows, in sample order."""
+        batch = job.result()   # None: predict_steps raised -- every row on its own below
+        rows = job.rows
+        if batch is not None:
+            ok = np.asarray(batch.success, dtype=bool)
+            self._account_batch(ok, batch.info)
+            seconds = batch.info.get('solve_time')
+        act = self.act_v
+        for k, r in enumerate(rows):
+            if batch is None:
+                self._quiesce()   # (the next batch may be running: the predictor is shared)
+                tq, cm = (None, None) if r.inputs is None else self._schedule(*r.inputs[1:])
+                one = self._one_step(r.head.q, r.head.v, r.dt, r.head.t, tq, cm)
+                self._horizon_of_failed_step(r, one, tq, cm)
+            elif ok[k]:
+                if seconds is not None:
+                    self.time_one.push(float(seconds[k]))
+                one = (batch.q[k], batch.v[k], batch.tau[k][act])
+            else:
+                self._fail('one_step', r.head.t, str(batch.message[k]))
+                one = None
+                if r.same:
+                    tq, cm = ((None, None) if r.inputs is None
+                              else self._schedule(*r.inputs[1:]))
+                    self._horizon_of_failed_step(r, one, tq, cm)
+            self._finish(r, one)
+
+    def _account_batch(self, ok, info):
+        """Work counters (per-row arrays ``info``) of the successful rows of a batch."""
+        good = np.flatnonzero(ok)
+        if not good.size:
+            return
+        acc = self.work.get('one_step')
+        if acc is None:
+            acc = self.work['one_step'] = {}
+        for key, arr in info.items():
+            if key == 'solve_time':
+                continue
+            vals = np.asarray(arr)[good].astype(float)
+            a = acc.get(key)
+            if a is None:
+                a = acc[key] = [0.0, -math.inf, 0]
+            a[0] += float(vals.sum())
+            a[1] = max(a[1], float(vals.max()))
+            a[2] += int(vals.size)
+
+    def _horizon_of_failed_step(self, row, one, torque, command):
+        """Predict the horizon on its own when it was the one step and that failed."""
+        if row.same and one is None:
+            row.same = False  # (the inputs of the one step: those of the horizon, H = dt)
+            row.horizon = self._call('horizon', row.head.q, row.head.v, self.cfg.horizon,
+                                     row.head.t, torque, command)
+
+    def _finish(self, row, one):
+        """Errors, traces and the sink record of one sample's predictions.
+
+        ``one``: ``(q1, v1, tau1)`` of the one step, or None (failed); ``row.horizon``: the
+        horizon's Trajectory (None: failed or none) unless ``row.same`` (the one step).
+        """
+        head, nxt, dt = row.head, row.nxt, row.dt
+        t0 = head.t
         one_rec = None
         if one is not None:
+            q1, v1, tau1 = one
             self.counts['predictions_one_step'] += 1
-            q1, v1 = one.at([min(nxt.t, t0 + (nxt.t - t0))])  # never past the end by an ulp
-            q1, v1 = q1[0], v1[0]
-            dq, dv = self._errors(nxt.q, nxt.v, q1, v1)
-            self.one_lead += nxt.t - t0
-            self.one_pos.add(dq)
-            self.one_vel.add(dv)
-            tau1 = None
-            tau = getattr(one, 'tau', None)
-            if tau is not None and len(tau):
-                tau1 = np.asarray(tau[-1])[self.act_v]
+            dq1, dv1 = self._errors(nxt.q, nxt.v, q1, v1)
+            self.one_lead += dt
+            self.one_pos.push(dq1)
+            self.one_vel.push(dv1)
             one_rec = (nxt.t, q1, v1, tau1)
             k = self.n_trace
             if k < self.trace['t'].shape[0]:
@@ -519,42 +874,47 @@ class _Replayer:
                 tr['v_pred'][k] = v1[self.act_v]
                 self.n_trace += 1
         h_rec = None
-        if not full_horizon:
+        targets = row.targets
+        same = row.same and one is not None
+        H = self.cfg.horizon
+        if not row.full_horizon:
             self.counts['horizon_skipped_at_end'] += 1
-        else:
-            targets = [s for s in list(w)[1:] if s.t <= t0 + H + _EPS_T]
-            hz = None
-            if targets and one is not None and abs(H - (nxt.t - t0)) <= _EPS_T:
-                hz = one   # the horizon is the one step: the same prediction, not solved twice
-            elif targets:  # (a horizon shorter than the sample period has nothing to compare)
-                hz = self._call('horizon', head.q, head.v, H, t0, torque, command)
-            if hz is not None:
-                self.counts['predictions_horizon'] += 1
+        elif same or row.horizon is not None:
+            self.counts['predictions_horizon'] += 1
+            if same and len(targets) == 1:  # the common case, without arrays
+                leads = (dt,)
+                qh = vh = times = None
+                if self.sink is not None or self.trace['t_h'].shape[0] > self.n_trace_h:
+                    times, qh, vh = np.array([nxt.t]), q1[None], v1[None]
+            else:
                 times = np.array([s.t for s in targets])
-                qh, vh = hz.at(np.minimum(times, t0 + H))  # within 1 ns of t0 + H
-                h_rec = (times, qh, vh)
+                if same:  # (any target past t1 lies within 1 ns of t1 = t0 + H)
+                    qh = np.repeat(q1[None], len(targets), 0)
+                    vh = np.repeat(v1[None], len(targets), 0)
+                else:  # within 1 ns of t0 + H
+                    qh, vh = row.horizon.at(np.minimum(times, t0 + H))
                 leads = times - t0
-                rows, dqs, dvs = [], [], []
-                j = 0
-                for ci, c in enumerate(self.cps):
-                    while j < len(targets) and leads[j] < c - _EPS_T:
-                        j += 1
-                    if j == len(targets):
-                        break
+            if times is not None:  # (None: no sink and no trace room -- not needed)
+                h_rec = (times, qh, vh)
+            j = 0
+            for ci, c in enumerate(self.cps):
+                while j < len(targets) and leads[j] < c - _EPS_T:
+                    j += 1
+                if j == len(targets):
+                    break
+                if same and j == 0:  # the one step's errors
+                    dq, dv = dq1, dv1
+                else:
                     dq, dv = self._errors(targets[j].q, targets[j].v, qh[j], vh[j])
-                    rows.append(ci)
-                    dqs.append(dq)
-                    dvs.append(dv)
-                    self.h_lead[ci] += leads[j]
-                if rows:
-                    self.h_pos.add_rows(np.asarray(rows), np.asarray(dqs))
-                    self.h_vel.add_rows(np.asarray(rows), np.asarray(dvs))
-                k = self.n_trace_h
-                if k < self.trace['t_h'].shape[0]:
-                    self.trace['t_h'][k] = times[-1]
-                    self.trace['qh_rec'][k] = self._joint_pos(targets[-1].q)
-                    self.trace['qh_pred'][k] = self._joint_pos(qh[-1])
-                    self.n_trace_h += 1
+                self.h_pos.push(dq, ci)
+                self.h_vel.push(dv, ci)
+                self.h_lead[ci] += leads[j]
+            k = self.n_trace_h
+            if k < self.trace['t_h'].shape[0]:
+                self.trace['t_h'][k] = times[-1]
+                self.trace['qh_rec'][k] = self._joint_pos(targets[-1].q)
+                self.trace['qh_pred'][k] = self._joint_pos(qh[-1])
+                self.n_trace_h += 1
         if self.sink is not None and (one_rec is not None or h_rec is not None):
             self.sink(PredictionRecord(t0, getattr(head, 'log_ns', 0), one_rec, h_rec,
                                        self.origin_ns))
@@ -564,6 +924,16 @@ class _Replayer:
 
     # ------------------------------------------------------------------ run
     def run(self):
+        if self.cfg.overlap and self._predict_steps is not None:
+            self.worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix='replay-steps')
+        try:
+            self._run()
+        finally:
+            if self.worker is not None:
+                self.worker.shutdown(wait=True)
+                self.worker = None
+
+    def _run(self):
         cfg = self.cfg
         topics = cfg.topics
         src = self.source
@@ -606,6 +976,8 @@ class _Replayer:
             self._check_topics(src.topics_seen, wanted, partial=not src.complete)
         self._resolve(final=True)
         self._process(final=True)
+        self._flush_steps()
+        self._drain()
         if self.progress is not None:
             self.progress(1.0, self.counts['samples'])
 
@@ -631,8 +1003,8 @@ class _Replayer:
                             'velocity': self.h_vel.summary(ci)})
         work = {}
         for kind, keys in self.work.items():
-            work[kind] = {k: {'mean': a['total'] / a['count'], 'max': a['max'],
-                              'total': a['total']} for k, a in keys.items()}
+            work[kind] = {k: {'mean': total / count, 'max': mx, 'total': total}
+                          for k, (total, mx, count) in keys.items()}
         tr = {k: v[:(self.n_trace_h if k in ('t_h', 'qh_rec', 'qh_pred') else self.n_trace)]
               for k, v in self.trace.items()}
         tr['joints'] = self.joints
