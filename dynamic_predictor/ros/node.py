@@ -30,7 +30,6 @@ Run: ``dynamic_predictor_node --ros-args --params-file config/dynamic_predictor.
 (or ``python -m dynamic_predictor.ros.node``).
 """
 
-import collections
 import dataclasses
 import math
 import sys
@@ -59,9 +58,9 @@ from dynamic_predictor.model import RobotModel
 from dynamic_predictor.online import OnlineConfig, OnlinePredictor, TORQUE_SOURCES
 from dynamic_predictor.predictor import Predictor, PredictorConfig
 from dynamic_predictor.ros.conversions import (
-    InvalidInput, joint_command_to_arrays, joint_state_to_arrays, joint_trajectory_to_commands,
-    JointStateMatcher, odometry_fields_from_cdr, odometry_to_base_state, seconds_to_stamp_fields,
-    stamp_to_seconds)
+    base_state_from_arrays, InvalidInput, joint_command_to_arrays, joint_state_to_arrays,
+    joint_trajectory_to_commands, JointStateMatcher, odometry_fields_from_cdr,
+    odometry_to_base_state, seconds_to_stamp_fields, stamp_to_seconds)
 
 MIN_DIAGNOSTICS_PERIOD = 0.1   # s; /diagnostics at 1-10 Hz
 MAX_DIAGNOSTICS_PERIOD = 1.0
@@ -124,9 +123,6 @@ PARAMETERS = {
     'diagnostics_period': (1.0, f'seconds between /diagnostics messages '
                            f'[{MIN_DIAGNOSTICS_PERIOD}, {MAX_DIAGNOSTICS_PERIOD}]', False),
 }
-
-
-_Xyzw = collections.namedtuple('_Xyzw', 'x y z w')   # a geometry_msgs Point/Quaternion stand-in
 
 
 def load_robot(robot, robot_description, floating_base):
@@ -449,9 +445,7 @@ class DynamicPredictorNode(Node):
                               (lin.x, lin.y, lin.z, ang.x, ang.y, ang.z))
                 sec, nanosec, pose, twist = fields
                 raw_norm = math.sqrt(sum(x * x for x in pose[3:]))
-                q_base, v_base = odometry_to_base_state(
-                    _Xyzw(*pose[:3], 0.0), _Xyzw(*pose[3:]), _Xyzw(*twist[:3], 0.0),
-                    _Xyzw(*twist[3:], 0.0))
+                q_base, v_base = base_state_from_arrays(pose, twist)
             except InvalidInput as exc:
                 self.online.invalid_odometry(str(exc))
                 self._log_error()
