@@ -496,6 +496,7 @@ class Predictor:
         self._act_idx = np.array([j.idx_v for j in model.joints], dtype=int)
         self._stepper = None          # compiled stepper, built at the first prediction using it
         self._limiter = None          # contact step limiter, built at the first one needing it
+        self._tol_cache = None        # (rtol, Newton tolerance) of the fast steps
         if self.config.engine == 'compiled':
             reason = ineligibility(self.config)
             if reason is not None:
@@ -617,22 +618,16 @@ class Predictor:
             raise ValueError('dt must be positive')
         n = m.nv
         meth = stepper.method
-        _, xdot0, _ = m.pin_to_chart(q0, q0, v0)
-        y0 = np.concatenate([np.zeros(n), xdot0])
-        rtol = max(cfg.rtol, 100 * EPS)
-        atol = np.full(2 * n, float(cfg.atol))
-        saved_gains = (m.kp.copy(), m.kd.copy())
+        # x = 0 at the chart's centre, where the chart velocity is v0 (chart.py)
+        y0 = np.concatenate([np.zeros(n), v0])
+        rtol, tol = self._newton_tolerances()
         start = time.perf_counter()
-        try:
-            inputs.apply_gains(t0 + 0.5 * dt)
-            B = inputs.coefficients(t0, dt, meth.K - 1)
-            out = stepper._impl.run(
-                _fresh_impl(self.kernel), q0, m.feedback_stiffness, m.feedback_damping, B,
-                float(t0), float(t0 + dt), float(dt), float(dt), np.zeros((1, n)),
-                xdot0[None, :], np.zeros(meth.q * n), y0, rtol, atol, newton_tolerance(rtol),
-                cfg.newton == 'full', None, 1 + STEP_LIMIT_MARGIN)
-        finally:
-            m.kp[:], m.kd[:] = saved_gains
+        B, stiff, damp = inputs.constant_rows((t0 + 0.5 * dt,))
+        out = stepper._impl.run(
+            _fresh_impl(self.kernel), q0, stiff[0], damp[0], B, float(t0), float(t0 + dt),
+            float(dt), float(dt), np.zeros((1, n)), v0[None, :], np.zeros(meth.q * n), y0,
+            rtol, np.full(2 * n, float(cfg.atol)), tol, cfg.newton == 'full', None,
+            1 + STEP_LIMIT_MARGIN)
         info = {key: int(out[key]) for key in ('newton_iterations', 'residual_evaluations',
                                                'jacobian_evaluations', 'lu_decompositions',
                                                'failed_solves')}
@@ -727,10 +722,10 @@ class Predictor:
         nr = rows.size
         start = time.perf_counter()
         B, stiff, damp = inputs.constant_rows(t0[rows] + 0.5 * dt[rows])
-        rtol = max(cfg.rtol, 100 * EPS)
+        rtol, tol = self._newton_tolerances()
         res = stepper._impl.run_steps(
             _fresh_impl(self.kernel), q0[rows], v0[rows], stiff, damp, B, t0[rows], dt[rows],
-            rtol, np.full(2 * n, float(cfg.atol)), newton_tolerance(rtol),
+            rtol, np.full(2 * n, float(cfg.atol)), tol,
             cfg.newton == 'full', 1 + STEP_LIMIT_MARGIN)
         prep = (time.perf_counter() - start - float(np.sum(res['seconds']))) / nr
         ok = res['status'] == 0
@@ -763,6 +758,14 @@ class Predictor:
         out.info['solve_time'][i] += info.get('solve_time', 0.0)
         if not out.success[i]:
             out.q[i] = out.v[i] = out.a[i] = out.tau[i] = np.nan
+
+    def _newton_tolerances(self):
+        """``(rtol, Newton tolerance)`` of the fast steps (cached per ``config.rtol``)."""
+        rtol = max(self.config.rtol, 100 * EPS)
+        cached = self._tol_cache
+        if cached is None or cached[0] != rtol:
+            cached = self._tol_cache = (rtol, newton_tolerance(rtol))
+        return cached
 
     def _compiled_stepper(self, inputs):
         """Return the compiled stepper if this prediction runs on it (``engine``), else None."""
@@ -805,7 +808,7 @@ class Predictor:
         m = self.model
         n = m.nv
         q_centre = q_start.copy()
-        _, xdot0, _ = m.pin_to_chart(q_centre, q_start, v_start)
+        xdot0 = np.array(v_start, dtype=float)   # chart velocity at the centre (chart.py)
         residual = _RobotResidual(self.kernel, q_centre, inputs, cfg.jacobian == 'frozen')
         y0 = np.concatenate([np.zeros(n), xdot0])
         tb = edges[i + 1]
@@ -1079,7 +1082,7 @@ def _feedforward_solve(pred, q0, v0, q_target, v_target, dt, t0, torque, command
     nz = n_sub * nf + 2 * na
     ic = n_sub * nf                 # first torque unknown
     theta0 = m._joint_angles(q0)[act]
-    _, xdot0, _ = m.pin_to_chart(q0, q0, v0)
+    xdot0 = np.array(v0, dtype=float)   # chart velocity at the centre (chart.py)
     contract = _contract_free
     dYend_dV0 = h * M[:, 0].sum()
     dYend_dx = h * M[:, 1:].sum(axis=0)          # (q,)
