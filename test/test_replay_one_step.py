@@ -84,9 +84,10 @@ def _assert_same_results(a, b, records_a=None, records_b=None):
 
 @pytest.mark.parametrize('horizon, checkpoints', [(0.001, [0.001]), (0.005, [0.002, 0.005])])
 def test_batch_and_step_paths_equal_the_predict_path(horizon, checkpoints):
-    # 300 samples: two full batches and a partial one
+    # two full batches and a partial one
+    n = 2 * STEP_BATCH + 44
     cfg = load_config(CONFIG, every=1, horizon=horizon, checkpoints=checkpoints,
-                      max_samples=300, trace_samples=50)
+                      max_samples=n, trace_samples=50)
     model = load_robot(cfg)
     rec = {'batch': [], 'step': [], 'generic': []}
     batch = replay(BAG, cfg, predictor=make_predictor(model, cfg.method),
@@ -95,10 +96,9 @@ def test_batch_and_step_paths_equal_the_predict_path(horizon, checkpoints):
     step = replay(BAG, cfg, predictor=stepper, sink=rec['step'].append)
     generic = replay(BAG, cfg, predictor=PredictOnly(make_predictor(model, cfg.method)),
                      sink=rec['generic'].append)
-    assert 300 > 2 * STEP_BATCH
-    assert stepper.kinds == ['tuple'] * 299  # every one step took predict_step's fast path
-    assert batch.counts['predictions_one_step'] == 299 and not batch.warnings
-    assert len(rec['generic']) == 299  # none at the last sample
+    assert stepper.kinds == ['tuple'] * (n - 1)  # every one step: predict_step's fast path
+    assert batch.counts['predictions_one_step'] == n - 1 and not batch.warnings
+    assert len(rec['generic']) == n - 1  # none at the last sample
     _assert_same_results(batch, generic, rec['batch'], rec['generic'])
     _assert_same_results(step, generic, rec['step'], rec['generic'])
     # the same solves: the same Newton work (all counters for predict_step)
@@ -108,11 +108,12 @@ def test_batch_and_step_paths_equal_the_predict_path(horizon, checkpoints):
     else:
         # the batch's one steps run after the horizons of their samples, not alternating
         # with them: the predictor's factorisation cache sees another order, so Jacobian
-        # reuse and the Newton iterations differ (measured 4.5 vs 4.0 per step); the steps
-        # and failures do not
+        # reuse and the Newton iterations differ (measured 4.5 vs 4.0 per step), and so may
+        # the simplified-Newton attempts that fail and are retried with a fresh LU
+        # (failed_solves: 1 vs 0 over 556 samples); the steps and the failed predictions
+        # (counts, compared above) do not
         wb, wg = _work(batch), _work(generic)
-        for key in ('steps', 'failed_solves'):
-            assert wb[key] == wg[key]
+        assert wb['steps'] == wg['steps']
         assert abs(wb['newton_iterations']['mean'] / wg['newton_iterations']['mean'] - 1) < 0.3
         assert batch.work['horizon']['steps'] == generic.work['horizon']['steps']
     for r in (batch, step):
@@ -142,12 +143,15 @@ class FailingRows:
         self._steps = pred.predict_steps
         self.fail_every, self.raise_error = fail_every, raise_error
         self.failed = 0
+        self.failed_t0, self.last_t0 = set(), -np.inf
 
     def predict_steps(self, q0, v0, dt, t0, torque=None, command=None):
         if self.raise_error:
             raise ValueError('a bad row')
         out = self._steps(q0, v0, dt, t0, torque=torque, command=command)
+        self.last_t0 = max(self.last_t0, float(np.max(t0)))
         for i in range(0, len(out), self.fail_every):
+            self.failed_t0.add(float(t0[i]))
             out.success[i] = False
             out.message[i] = 'forced failure'
             out.q[i] = out.v[i] = out.tau[i] = np.nan
@@ -168,7 +172,9 @@ def test_failed_batch_rows_are_counted_and_the_horizon_is_predicted_alone():
     # a failed one step that was the horizon: the horizon is predicted on its own (predict)
     assert c['predictions_horizon'] == r['predictions_horizon']
     assert res.failures[0]['message'] == 'forced failure'
-    assert res.solve_time['horizon']['count'] == pred.failed - 1  # (not at the last sample)
+    # (none for the last row: its horizon reaches past the end of the bag)
+    at_end = int(pred.last_t0 in pred.failed_t0)
+    assert res.solve_time['horizon']['count'] == pred.failed - at_end
     np.testing.assert_allclose(res.horizon[0]['position']['max_abs'],
                                ref.horizon[0]['position']['max_abs'], rtol=0, atol=1e-13)
 

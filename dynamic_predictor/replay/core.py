@@ -50,7 +50,8 @@ bit for bit.
 Memory
 ------
 Only a window of samples covering ``H`` (plus one sample) and the commands in effect inside
-it are kept, plus the rows of at most one batch of one steps; statistics are streaming
+it are kept, plus the rows of at most two batches of one steps (one queued, one in flight);
+statistics are streaming
 accumulators (:mod:`.stats`, added in fixed blocks); the plot traces are a fixed-size buffer
 (``trace_samples``).
 """
@@ -79,8 +80,12 @@ JOINT_STATE = 'sensor_msgs/msg/JointState'
 JOINT_TRAJECTORY = 'trajectory_msgs/msg/JointTrajectory'
 ODOMETRY = 'nav_msgs/msg/Odometry'
 _EPS_T = 1e-9  # s; stamps are integer nanoseconds, so 1 ns decides "same time"
-#: one-step predictions per predict_steps call (rows wait at most this many samples)
-STEP_BATCH = 128
+#: one-step predictions per predict_steps call (rows wait at most this many samples). With
+#: ``overlap`` a batch is computed while the next one is read: a longer batch spreads the two
+#: hand-overs of the GIL per batch (up to the 5 ms switch interval each) over more rows;
+#: solo12 bag, every sample: 4.8x real time with 128, 6.0x with 256, 5.8x with 512 (2 s bag:
+#: 1024 leaves two batches, 4.2x).
+STEP_BATCH = 256
 
 
 class ReplayInputError(ValueError):
