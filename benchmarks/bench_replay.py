@@ -37,6 +37,7 @@ sys.path.insert(0, str(ROOT))
 
 from dynamic_predictor.replay import (load_config, load_robot, make_predictor,  # noqa: E402
                                       replay)
+from dynamic_predictor.replay.core import STEP_BATCH  # noqa: E402
 
 BAGS = {'ur5_stiff_pd': 'config/replay_ur5_stiff_pd.yaml',
         'solo12_float_pd': 'config/replay_solo12_float_pd.yaml'}
@@ -176,10 +177,11 @@ def write_md(args, rows):
         '(no dynamics) -- the harness\'s own cost, not a prediction result. *samples/s* counts '
         'every streamed sample; *x real time* = bag time / wall time (both without *startup*: '
         'opening the bag, building the typestore); solve times are medians per prediction '
-        '(histogram, 2.3 % resolution; HOP one steps run in batches of up to 128 through '
-        '`Predictor.predict_steps`, one call into C++: a one step\'s time is its row\'s C++ '
-        'time plus its share of the batch\'s Python set-up). *read only* always streams the '
-        'whole bag.',
+        f'(histogram, 2.3 % resolution; HOP one steps run in batches of up to {STEP_BATCH} '
+        'through `Predictor.predict_steps`, one call into C++: a one step\'s time is its '
+        'row\'s C++ time plus its share of the batch\'s Python set-up; with the replay\'s '
+        'default `overlap` a batch is computed in a worker thread while the next samples are '
+        'read, using the second core). *read only* always streams the whole bag.',
         '',
         '| bag | predictor | every | H [ms] | samples/s | predictions/s | x real time | one '
         'step [ms] | horizon [ms] | max one-step pos. error [rad] | RMS pos. error at H [rad] | '
