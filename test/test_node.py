@@ -545,3 +545,24 @@ def test_inline_predicts_the_newest_queued_state_and_counts_the_others(ros_conte
         executor.shutdown()
         helper.destroy_node()
         node.destroy_node()
+
+
+def test_service_predicts_on_a_model_of_its_own(ros_context):
+    # a prediction sets its model's gains to those of its command while it runs; with
+    # prediction_thread:=worker a service call runs beside a joint-state prediction, so the
+    # two must not share the model (equal parameters, distinct objects)
+    import rclpy
+    from dynamic_predictor.ros.node import DynamicPredictorNode
+    node = DynamicPredictorNode(context=ros_context, parameter_overrides=[
+        rclpy.parameter.Parameter('robot', value='ur5'),
+        rclpy.parameter.Parameter('prediction_thread', value='worker')])
+    try:
+        service_model = node._service_predictor.model
+        assert service_model is not node.model and node.online.predictor.model is node.model
+        assert service_model.pin_model is not node.model.pin_model
+        for attr in ('kp', 'kd', 'stiffness', 'damping', 'rest_position'):
+            got, want = getattr(service_model, attr), getattr(node.model, attr)
+            assert got is not want
+            np.testing.assert_array_equal(got, want)
+    finally:
+        node.destroy_node()

@@ -30,6 +30,7 @@ Run: ``dynamic_predictor_node --ros-args --params-file config/dynamic_predictor.
 (or ``python -m dynamic_predictor.ros.node``).
 """
 
+import copy
 import dataclasses
 import math
 import sys
@@ -209,7 +210,11 @@ class DynamicPredictorNode(Node):
         self._lock = threading.Lock()
         self._values = values
         self.online = self._make_online(values)
-        self._service_predictor = Predictor(self.model, self.online.predictor.config)
+        # the service predicts on a model of its own: a prediction sets the model's gains to
+        # its command's (apply_gains), and with prediction_thread:=worker a service call and a
+        # joint-state prediction run at the same time
+        self._service_model = copy.deepcopy(self.model)
+        self._service_predictor = Predictor(self._service_model, self.online.predictor.config)
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         depth = values['qos.depth']
@@ -370,7 +375,8 @@ class DynamicPredictorNode(Node):
         with self._lock:
             self._values = values
             self.online = self._make_online(values)
-            self._service_predictor = Predictor(self.model, self.online.predictor.config)
+            self._service_predictor = Predictor(self._service_model,
+                                                self.online.predictor.config)
         if any(p.name == 'diagnostics_period' for p in params):
             self._diag_timer.timer_period_ns = int(values['diagnostics_period'] * 1e9)
             self._diag_timer.reset()
@@ -573,9 +579,10 @@ class DynamicPredictorNode(Node):
                                           self.model.joint_names)
         vj = np.zeros_like(qj) if vj is None else vj
         t0 = stamp_to_seconds(js.header.stamp)
-        online = OnlinePredictor(self.model, predictor.config, OnlineConfig(
+        model = predictor.model   # the service's own (see __init__)
+        online = OnlinePredictor(model, predictor.config, OnlineConfig(
             horizon=horizon, output_step=step))
-        if self.model.floating_base:
+        if model.floating_base:
             b = request.initial_base_state
             q_base, v_base = odometry_to_base_state(b.pose.pose.position, b.pose.pose.orientation,
                                                     b.twist.twist.linear, b.twist.twist.angular)
@@ -591,7 +598,7 @@ class DynamicPredictorNode(Node):
             command = CommandSchedule(t0 + offsets, *arrays)
         # Prediction at the configured step and at half of it: the half-step one is returned,
         # their difference is the per-point error estimate (conservative for the result).
-        half = Predictor(self.model, dataclasses.replace(
+        half = Predictor(model, dataclasses.replace(
             predictor.config, step=None if predictor.config.step is None
             else 0.5 * predictor.config.step))
         trajs = [pr.predict(q, v, horizon, t0=t0, command=command) for pr in (predictor, half)]
