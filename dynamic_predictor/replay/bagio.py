@@ -30,6 +30,9 @@ import numpy as np
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 import yaml
 
+from dynamic_predictor.ros.conversions import (ODOM_TWIST_OFFSET, cdr_string as _cdr_string,
+                                               odometry_cdr_layout)
+
 __all__ = ['BagError', 'BagSource', 'BagWriter', 'JOINT_COMMAND', 'make_typestore']
 
 JOINT_COMMAND = 'dynamic_predictor_interfaces/msg/JointCommand'
@@ -217,7 +220,7 @@ class FastOdometry:
         """Return ``(pose (7), twist (6))``: read-only float64 views of the message bytes."""
         data, pos = self._data, self._pos
         return (np.frombuffer(data, dtype='<f8', count=7, offset=pos),
-                np.frombuffer(data, dtype='<f8', count=6, offset=pos + 344))
+                np.frombuffer(data, dtype='<f8', count=6, offset=pos + ODOM_TWIST_OFFSET))
 
     @property
     def pose(self):
@@ -252,18 +255,6 @@ class FastJointTrajectoryPoint:
     __slots__ = ('positions', 'velocities', 'accelerations', 'effort', 'time_from_start')
 
 
-def _cdr_string(data, pos):
-    """Return ``(text, end)`` of a CDR string at ``pos`` (4-aligned relative to byte 4)."""
-    pos = 4 + ((pos - 4 + 3) & ~3)
-    (n,) = struct.unpack_from('<I', data, pos)
-    pos += 4
-    if n == 0:
-        return '', pos
-    if pos + n > len(data) or data[pos + n - 1] != 0:
-        raise ValueError('CDR string without its terminating NUL')
-    return bytes(data[pos:pos + n - 1]).decode(), pos + n
-
-
 def _cdr_doubles(data, pos):
     """Return ``(array, end)`` of a CDR ``float64[]`` at ``pos`` (a read-only view)."""
     pos = 4 + ((pos - 4 + 3) & ~3)
@@ -295,12 +286,10 @@ class OdometryDecoder:
 
     def __call__(self, data):
         """Return a :class:`FastOdometry` or None."""
-        if len(data) < 4 or data[1] != 1:
+        layout = odometry_cdr_layout(data)
+        if layout is None:
             return None
-        sec, nanosec = struct.unpack_from('<iI', data, 4)
-        frame_id, pos = _cdr_string(data, 12)
-        child, pos = _cdr_string(data, pos)
-        pos = 4 + ((pos - 4 + 7) & ~7)
+        sec, nanosec, frame_id, child, pos = layout
         end = pos + _ODOM.size
         _check_end(data, end)
         msg = FastOdometry()

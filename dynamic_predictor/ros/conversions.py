@@ -249,32 +249,73 @@ def base_state_from_arrays(pose, twist):
     return q, v
 
 
-def odometry_fields_from_cdr(data):
-    """Read the fields a base state needs from a serialized nav_msgs/Odometry (no rclpy).
+def cdr_string(data, pos):
+    """Return ``(text, end)`` of a CDR string at ``pos`` (4-aligned relative to byte 4).
 
-    ``data``: the message as serialized by the RMW (a raw subscription's bytes: 4-byte
-    encapsulation header, then CDR). Returns ``(sec, nanosec, pose, twist)`` -- the header
-    stamp, ``pose.pose`` as ``(px, py, pz, qx, qy, qz, qw)`` and ``twist.twist`` as
-    ``(vx, vy, vz, wx, wy, wz)`` -- or None for an encoding it does not read (only
-    little-endian plain CDR; the caller then deserializes the message in full). Building the
-    nested rclpy message costs ~55 us; this ~3 us.
+    Raises ``struct.error`` past the end of ``data`` and :class:`InvalidInput` for a string
+    without its terminating NUL.
+    """
+    pos = 4 + ((pos - 4 + 3) & ~3)
+    (n,) = struct.unpack_from('<I', data, pos)
+    pos += 4
+    if n == 0:
+        return '', pos
+    if pos + n > len(data) or data[pos + n - 1] != 0:
+        raise InvalidInput('CDR string without its terminating NUL')
+    return bytes(data[pos:pos + n - 1]).decode(), pos + n
+
+
+#: bytes from ``pose.pose`` to ``twist.twist`` in a serialized nav_msgs/Odometry (the pose's
+#: 7 doubles and its 36 covariance doubles)
+ODOM_TWIST_OFFSET = 8 * (7 + 36)
+
+
+def odometry_cdr_layout(data):
+    """Header and field offset of a serialized nav_msgs/Odometry (little-endian plain CDR).
+
+    ``data``: the message as serialized by the RMW or stored in a bag (4-byte encapsulation
+    header, then CDR). Returns ``(sec, nanosec, frame_id, child_frame_id, pos)`` with ``pos``
+    the offset of ``pose.pose`` (``twist.twist`` is ``ODOM_TWIST_OFFSET`` further), or None
+    for an encoding it does not read (the caller then deserializes the message in full). The
+    one reader of these bytes for the node (:func:`odometry_fields_from_cdr`) and the replay
+    (``replay.bagio.OdometryDecoder``).
 
     Raises
     ------
     InvalidInput
-        On data too short for its string lengths.
+        On data too short for its string lengths, or a string without its NUL.
     """
-    if len(data) < 16 or data[0] != 0 or data[1] != 1:
+    if len(data) < 4 or data[0] != 0 or data[1] != 1:   # the encapsulation header
         return None
     try:
-        sec, nanosec, n = struct.unpack_from('<iII', data, 4)
-        pos = 16 + n                                   # header.frame_id (length counts NUL)
-        pos = 4 + ((pos - 4 + 3) & ~3)
-        (n,) = struct.unpack_from('<I', data, pos)     # child_frame_id
-        pos += 4 + n
-        pos = 4 + ((pos - 4 + 7) & ~7)                 # pose.pose: 8-aligned doubles
+        sec, nanosec = struct.unpack_from('<iI', data, 4)
+        frame_id, pos = cdr_string(data, 12)
+        child, pos = cdr_string(data, pos)
+    except struct.error as exc:
+        raise InvalidInput(f'Odometry: truncated message ({len(data)} bytes)') from exc
+    return sec, nanosec, frame_id, child, 4 + ((pos - 4 + 7) & ~7)   # 8-aligned doubles
+
+
+def odometry_fields_from_cdr(data):
+    """Read the fields a base state needs from a serialized nav_msgs/Odometry (no rclpy).
+
+    Returns ``(sec, nanosec, pose, twist)`` -- the header stamp, ``pose.pose`` as
+    ``(px, py, pz, qx, qy, qz, qw)`` and ``twist.twist`` as ``(vx, vy, vz, wx, wy, wz)`` -- or
+    None for an encoding :func:`odometry_cdr_layout` does not read. Building the nested rclpy
+    message costs ~55 us; this a few.
+
+    Raises
+    ------
+    InvalidInput
+        On data too short for its fields.
+    """
+    layout = odometry_cdr_layout(data)
+    if layout is None:
+        return None
+    sec, nanosec, _, _, pos = layout
+    try:
         pose = struct.unpack_from('<7d', data, pos)
-        twist = struct.unpack_from('<6d', data, pos + 8 * (7 + 36))   # after pose.covariance
+        twist = struct.unpack_from('<6d', data, pos + ODOM_TWIST_OFFSET)
     except struct.error as exc:
         raise InvalidInput(f'Odometry: truncated message ({len(data)} bytes)') from exc
     return sec, nanosec, pose, twist
