@@ -711,7 +711,10 @@ class Predictor:
         if rows.size:
             self._steps_compiled(stepper, inputs, rows, q0, v0, dt, t0, out)
         for i in np.flatnonzero(~out.success):
-            self._step_row(i, q0[i], v0[i], dt[i], t0[i], torque, command, out)
+            # a fast row that failed in Newton goes straight to predict() (its sub-steps):
+            # predict_step would first repeat the failed fast step
+            self._step_row(i, q0[i], v0[i], dt[i], t0[i], torque, command, out,
+                           retry=bool(fast[i]))
         return out
 
     def _steps_compiled(self, stepper, inputs, rows, q0, v0, dt, t0, out):
@@ -740,9 +743,13 @@ class Predictor:
         out.info['steps'][good] = 1
         out.info['solve_time'][rows] = res['seconds'] + prep
 
-    def _step_row(self, i, q0, v0, dt, t0, torque, command, out):
-        """Row ``i`` of :meth:`predict_steps` through :meth:`predict_step` (work added)."""
-        res = self.predict_step(q0, v0, dt, t0=t0, torque=torque, command=command)
+    def _step_row(self, i, q0, v0, dt, t0, torque, command, out, retry=False):
+        """Row ``i`` of :meth:`predict_steps` through :meth:`predict_step` (work added).
+
+        ``retry``: the row's fast step already failed -- through :meth:`predict` instead.
+        """
+        step = self.predict if retry else self.predict_step
+        res = step(q0, v0, dt, t0=t0, torque=torque, command=command)
         if isinstance(res, Trajectory):
             info = res.info
             if res.success:
