@@ -237,11 +237,14 @@ def run_config(robot, executor, rate, duration, domain, tmp, params=()):
 def in_process_cost(robot, mode, n=1500, warmup=300):
     """Wall time per joint-state message through the node's callback, in one process.
 
-    No DDS round trip: the node object is driven directly (``_on_joint_state``, the inline
-    path, with a real publisher), so this is the node's own cost per message, less noisy than
-    the latency. Returns medians in microseconds: to the predicted state published, the whole
-    callback, the solve of the predicted state (``solve_time`` of the first output point) and,
-    for a floating base, the odometry callback sent before each joint state.
+    No DDS round trip: the node object is driven directly (``_on_joint_state`` with the
+    serialized message, the inline path -- the receiver thread runs the same code after its
+    wait -- with a real publisher), so this is the node's own cost per message, less noisy
+    than the latency; with the trajectory, the whole callback includes the rest of the
+    horizon (the receiver mode runs it in its second thread). Returns medians in
+    microseconds: to the predicted state published, the whole callback, the solve of the
+    predicted state (``solve_time`` of the first output point) and, for a floating base, the
+    odometry callback sent before each joint state.
     """
     import rclpy
     from rclpy.context import Context
@@ -254,6 +257,7 @@ def in_process_cost(robot, mode, n=1500, warmup=300):
     rclpy.init(context=ctx, domain_id=90 + os.getpid() % 10)
     node = DynamicPredictorNode(context=ctx, parameter_overrides=[
         rclpy.parameter.Parameter('robot', value=robot),
+        rclpy.parameter.Parameter('prediction_thread', value='inline'),
         rclpy.parameter.Parameter('publish.predicted_trajectory', value=mode == 'trajectory')])
     try:
         names = list(node.model.joint_names)
@@ -289,9 +293,10 @@ def in_process_cost(robot, mode, n=1500, warmup=300):
                              velocity=[0.0] * len(names))
             msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nanosec
             msg.header.frame_id = str(k)
+            data = serialize_message(msg)          # the node subscribes joint states raw
             marks.clear()
             t0 = time.perf_counter()
-            node._on_joint_state(msg)
+            node._on_joint_state(data)
             t1 = time.perf_counter()
             if marks:
                 to_state.append(marks[0] - t0)
@@ -341,12 +346,17 @@ def main():
         f'`{commit}`, {os.cpu_count()} cores, {duration:.0f} s of input per process and '
         'configuration. Latency: joint_states published -> prediction (or republished '
         'message) received, in the publishing process, matched by frame_id. Node: default '
-        'method (p=2, q=3, g=2, h=5 ms), predictions inline in the joint_states callback '
-        '(`prediction_thread: inline`). Outputs *state*: `~/predicted_joint_states` only '
+        'method (p=2, q=3, g=2, h=5 ms), predictions in the node\'s receiver thread '
+        '(`prediction_thread: receiver`, the default: it waits on the joint_states and odometry '
+        'readers itself, outside the executor, and hands the rest of the horizon to a second '
+        'thread). Outputs *state*: `~/predicted_joint_states` only '
         '(`publish.predicted_trajectory:=false`: one 5 ms step per input); *trajectory*: '
         'also `~/predicted_trajectory` over the default 50 ms horizon (10 steps per input; '
         'the latency is to the predicted state, published before the rest of the horizon is '
-        'solved). Baseline: a plain republish node with the same executor. The three '
+        'solved in the second thread; trajectories overwritten by a newer input before they '
+        'started are skipped and counted). Executor: the node\'s (it serves commands, odometry '
+        'for the other modes, the service and parameters). Baseline: a plain republish node '
+        'with the same executor. The three '
         f'processes run at once and are fed in turns of {BLOCK} s (after one unrecorded '
         'turn each), so that they share the machine load of the run; the measuring process '
         'spins an EventsExecutor. CPU: share of one core used by the process while fed.', '',

@@ -42,5 +42,5 @@
       max_horizon: 2.0          # s: longer ~/predict requests are refused
       max_points: 2000
     executor: single            # single | events
-    prediction_thread: inline   # inline (in the joint_states callback) | worker
+    prediction_thread: receiver   # receiver (own thread, outside the executor) | inline | worker
     diagnostics_period: 1.0     # s, in [0.1, 1.0]

@@ -112,11 +112,17 @@ class PredictionJob:
 class OnlinePredictor:
     """Turn measured states and commands into predictions (see the module docstring)."""
 
-    def __init__(self, model, predictor_config=None, config=None):
+    def __init__(self, model, predictor_config=None, config=None, side_model=None):
         self.model = model
         self.config = config or OnlineConfig()
         self.predictor = Predictor(model, predictor_config or PredictorConfig())
-        self._rest_predictor = None      # the horizon after the first step (run_rest)
+        # The horizon after the first step (run_rest) and the feed-forward run on predictors of
+        # their own, on ``side_model`` (default: ``model``). A copy of the model lets a front
+        # end run them in another thread than run_first: a prediction sets its model's PD
+        # gains to its command's while it runs.
+        self.side_model = model if side_model is None else side_model
+        self._rest_predictor = None
+        self._ff_predictor = None
         self.iq = np.array([j.idx_q for j in model.joints], dtype=int)
         self.iv = np.array([j.idx_v for j in model.joints], dtype=int)
         self._cont = np.array([j.kind == 'continuous' for j in model.joints], dtype=bool)
@@ -370,7 +376,7 @@ class OnlinePredictor:
         if self._rest_predictor is None:
             # a predictor of its own: the one-step predictor's Jacobian/LU caches stay those of
             # the previous first step (sharing them costs the next first step a factorization)
-            self._rest_predictor = Predictor(self.model, self.predictor.config)
+            self._rest_predictor = Predictor(self.side_model, self.predictor.config)
         try:
             traj = self._rest_predictor.predict(first.q[0], first.v[0],
                                                 job.stamp + cfg.horizon - t1, t0=t1,
@@ -465,8 +471,10 @@ class OnlinePredictor:
         q_des, v_des, _, _, _ = cmd(job.stamp + dt)
         pd_only = CommandSchedule(cmd.times, cmd.q_des, cmd.v_des, np.zeros_like(cmd.tau_ff),
                                   cmd.kp, cmd.kd)
-        ff = self.predictor.feedforward(job.q, job.v, q_des, v_des, dt, t0=job.stamp,
-                                        command=pd_only)
+        if self._ff_predictor is None:     # of its own, as run_rest's
+            self._ff_predictor = Predictor(self.side_model, self.predictor.config)
+        ff = self._ff_predictor.feedforward(job.q, job.v, q_des, v_des, dt, t0=job.stamp,
+                                            command=pd_only)
         if not ff.success:
             return 'feedforward_failures', f'feed-forward: {ff.message}'
         tau0 = np.asarray(ff.tau0, dtype=float)

@@ -432,7 +432,7 @@ def test_invalid_parameter_change_is_refused(ur5_node, ros_context):
     assert os.path.exists(node.params_file)
 
 
-@pytest.mark.parametrize('thread', ['inline', 'worker'])
+@pytest.mark.parametrize('thread', ['receiver', 'inline', 'worker'])
 def test_messages_faster_than_predictions_drop_the_oldest(tmp_path, ros_context,
                                                           ros_domain_id, thread):
     # A 0.5 s horizon at 1 ms steps takes far longer than the 1 ms between messages.
@@ -503,6 +503,7 @@ def test_inline_predicts_the_newest_queued_state_and_counts_the_others(ros_conte
     from dynamic_predictor.ros.node import DynamicPredictorNode
     node = DynamicPredictorNode(context=ros_context, parameter_overrides=[
         rclpy.parameter.Parameter('robot', value='ur5'),
+        rclpy.parameter.Parameter('prediction_thread', value='inline'),
         rclpy.parameter.Parameter('publish.predicted_trajectory', value=False)])
     helper = rclpy.create_node('test_peer', context=ros_context)
     if executor_kind == 'events':
@@ -564,5 +565,159 @@ def test_service_predicts_on_a_model_of_its_own(ros_context):
             got, want = getattr(service_model, attr), getattr(node.model, attr)
             assert got is not want
             np.testing.assert_array_equal(got, want)
+    finally:
+        node.destroy_node()
+
+
+def _executor(kind, context):
+    import rclpy
+    if kind == 'events':
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor(context=context)
+    return rclpy.executors.SingleThreadedExecutor(context=context)
+
+
+def _wait_matched(executor, pairs):
+    """Spin until every (publisher, or subscription count source) is matched."""
+    deadline = time.monotonic() + DISCOVERY_TIMEOUT
+    while (any(p.get_subscription_count() == 0 for p in pairs)
+           and time.monotonic() < deadline):
+        executor.spin_once(timeout_sec=0.05)
+
+
+@pytest.mark.parametrize('executor_kind', ['single', 'events'])
+def test_receiver_predicts_the_newest_queued_state_and_counts_the_others(ros_context,
+                                                                          executor_kind):
+    """The receiver thread: states that queue while it is busy -- newest predicted, rest counted.
+
+    The thread is held busy by the node's lock (taken here), the way a long prediction holds
+    it; no executor serves its reader (the executor here spins only to deliver the output).
+    """
+    import rclpy
+    from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import JointState
+    from dynamic_predictor.ros.node import DynamicPredictorNode
+    node = DynamicPredictorNode(context=ros_context, parameter_overrides=[
+        rclpy.parameter.Parameter('robot', value='ur5'),
+        rclpy.parameter.Parameter('publish.predicted_trajectory', value=False)])
+    helper = rclpy.create_node('test_peer', context=ros_context)
+    executor = _executor(executor_kind, ros_context)
+    executor.add_node(node)
+    executor.add_node(helper)
+    try:
+        assert node.get_parameter('prediction_thread').value == 'receiver'
+        assert node._sub_js not in list(node.subscriptions)      # hidden from executors
+        got = []
+        helper.create_subscription(JointState, '/dynamic_predictor/predicted_joint_states',
+                                   got.append, 100)
+        pub = helper.create_publisher(JointState, 'joint_states', qos_profile_sensor_data)
+        _wait_matched(executor, [pub, node._pub_state])
+        names = node.model.joint_names
+        n = 8
+        with node._lock:      # the receiver takes what arrived, then waits for the lock
+            for k in range(n):
+                msg = joint_state(names, 3.0 + 0.001 * k, [0.1 * k] * 6, [0.0] * 6)
+                msg.header.frame_id = str(k)
+                pub.publish(msg)
+            time.sleep(0.5)
+        c = node.online.counters
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline and not (got and got[-1].header.frame_id == str(n - 1)):
+            executor.spin_once(timeout_sec=0.05)
+        for _ in range(20):     # anything else would arrive now
+            executor.spin_once(timeout_sec=0.02)
+        ids = [m.header.frame_id for m in got]
+        node._publish_diagnostics()
+        # what it had taken when it blocked, newest first predicted; then the rest at once
+        assert ids[-1] == str(n - 1) and 1 <= len(ids) <= 2, ids
+        assert c['predictions'] == len(ids) == c['joint_states'], c
+        assert c['predictions'] + c['dropped_joint_states'] == n, c
+        np.testing.assert_allclose(got[-1].position, 0.1 * (n - 1), atol=0.05)
+    finally:
+        executor.shutdown()
+        helper.destroy_node()
+        node.destroy_node()
+
+
+def test_receiver_publishes_every_state_while_the_horizon_lags(ros_context):
+    """Slower outputs in the second thread: a state per input, the trajectory when it can.
+
+    A 0.5 s horizon at 1 ms steps (~500 steps) takes far longer than the 2 ms between inputs:
+    every input still gets its predicted state; trajectories are computed for the newest
+    input the second thread finds, and the ones overwritten before they started are counted
+    (``skipped_outputs``).
+    """
+    import rclpy
+    from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import JointState
+    from trajectory_msgs.msg import JointTrajectory
+    from dynamic_predictor.ros.node import DynamicPredictorNode
+    node = DynamicPredictorNode(context=ros_context, parameter_overrides=[
+        rclpy.parameter.Parameter('robot', value='ur5'),
+        rclpy.parameter.Parameter('horizon', value=0.5),
+        rclpy.parameter.Parameter('output_step', value=0.001),
+        rclpy.parameter.Parameter('method.step', value=0.001)])
+    helper = rclpy.create_node('test_peer', context=ros_context)
+    executor = _executor('single', ros_context)
+    executor.add_node(node)
+    executor.add_node(helper)
+    try:
+        states, trajs = [], []
+        helper.create_subscription(JointState, '/dynamic_predictor/predicted_joint_states',
+                                   states.append, 100)
+        helper.create_subscription(JointTrajectory, '/dynamic_predictor/predicted_trajectory',
+                                   trajs.append, 100)
+        pub = helper.create_publisher(JointState, 'joint_states', qos_profile_sensor_data)
+        _wait_matched(executor, [pub, node._pub_state, node._pub_traj])
+        names = node.model.joint_names
+        n = 30
+        for k in range(n):
+            msg = joint_state(names, 3.0 + 0.002 * k, [0.1] * 6, [0.0] * 6)
+            msg.header.frame_id = str(k)
+            pub.publish(msg)
+            t_next = time.monotonic() + 0.002
+            while time.monotonic() < t_next:
+                executor.spin_once(timeout_sec=0.0005)
+        c = node.online.counters
+        box = node._outputs_box
+        deadline = time.monotonic() + 30.0
+        while time.monotonic() < deadline and not (
+                c['predictions'] == len(states) and len(trajs) + box.dropped == len(states)):
+            executor.spin_once(timeout_sec=0.05)
+        node._publish_diagnostics()
+        assert c['failed_predictions'] == 0, node.online.last_error
+        # DDS best effort may lose an input before the node sees it: predicted + dropped <= n
+        assert c['predictions'] + c['dropped_joint_states'] <= n
+        assert len(states) == c['predictions'] >= n - 5, (len(states), c)
+        assert box.dropped > 0 and len(trajs) + box.dropped == len(states), \
+            (len(trajs), box.dropped)
+        assert len(trajs[-1].points) == 500
+        # each trajectory starts with the state published for its input
+        by_id = {m.header.frame_id: m for m in states}
+        for tr in trajs:
+            np.testing.assert_array_equal(tr.points[0].positions,
+                                          by_id[tr.header.frame_id].position)
+    finally:
+        executor.shutdown()
+        helper.destroy_node()
+        node.destroy_node()
+
+
+def test_unreadable_joint_state_bytes_are_counted(ros_context):
+    """Serialized joint states that do not decode: counted invalid, nothing published."""
+    import rclpy
+    from dynamic_predictor.ros.node import DynamicPredictorNode
+    node = DynamicPredictorNode(context=ros_context, parameter_overrides=[
+        rclpy.parameter.Parameter('robot', value='ur5'),
+        rclpy.parameter.Parameter('prediction_thread', value='inline')])
+    try:
+        published = []
+        node._pub_state.publish = published.append
+        for data in (b'', b'\x00\x01\x00\x00\x01', b'\x00\x01\x00\x00' + bytes(7)):
+            node._predict_and_publish(data)
+        c = node.online.counters
+        assert c['invalid_joint_states'] == 3 and c['predictions'] == 0, c
+        assert 'joint_states' in node.online.last_error
+        assert not published
     finally:
         node.destroy_node()

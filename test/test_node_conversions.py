@@ -84,3 +84,35 @@ def test_node_odometry_callback_reads_raw_messages_like_deserialized_ones(ros_co
         assert node.online.counters['invalid_odometry'] == 2
     finally:
         node.destroy_node()
+
+
+@pytest.mark.parametrize('names', [[], ['a'], ['j1', 'joint_two', 'x' * 7],
+                                   [f'leg_{i}_joint' for i in range(12)]])
+def test_joint_state_encoder_round_trips_through_rclpy(names):
+    """The node's serialized predicted state reads back as the message it stands for.
+
+    Compared after rclpy's deserialization, not byte by byte: rclpy's own serializer leaves
+    its padding bytes uninitialised. Every frame_id length 0..8 shifts the doubles through
+    every 8-byte alignment; empty velocity/effort arrays skip their padding.
+    """
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import JointState
+    from dynamic_predictor.ros.conversions import JointStateDecoder, JointStateEncoder
+    rng = np.random.default_rng(len(names))
+    n = len(names)
+    encode, decode = JointStateEncoder(names), JointStateDecoder()
+    for fid_len in range(9):
+        frame_id = 'f' * fid_len
+        for sizes in ((n, n, n), (n, n, 0), (n, 0, 0)):
+            arrays = [rng.normal(size=k) for k in sizes]
+            sec, nanosec = int(rng.integers(0, 2**31 - 1)), int(rng.integers(0, 10**9))
+            data = encode(sec, nanosec, frame_id, *arrays)
+            msg = deserialize_message(data, JointState)
+            assert (msg.header.stamp.sec, msg.header.stamp.nanosec) == (sec, nanosec)
+            assert msg.header.frame_id == frame_id and list(msg.name) == names
+            for got, want in zip((msg.position, msg.velocity, msg.effort), arrays):
+                np.testing.assert_array_equal(np.asarray(got), want)   # bit-exact doubles
+            fast = decode(data)            # the node's reader of the same bytes
+            assert fast.name == names and fast.header.frame_id == frame_id
+            for got, want in zip((fast.position, fast.velocity, fast.effort), arrays):
+                np.testing.assert_array_equal(got, want)

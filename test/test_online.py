@@ -203,3 +203,36 @@ def test_horizon_is_one_solve_when_it_cannot_continue_the_first_step(ur5):
                                                  trajectory=False))
     res = op.run_first(op.prepare(1.0, qj, vj))
     assert res.complete and res.times.shape == (1,)
+
+
+def test_side_model_runs_the_rest_and_the_feedforward(ur5):
+    """With a side model the horizon after the first step and the feed-forward run on it.
+
+    The node's receiver mode runs those in a second thread; a prediction sets its model's
+    gains to its command's while it runs, so they must not share the first step's model.
+    The numbers are those of a single-model predictor: the copy has equal parameters.
+    """
+    import copy
+    rng = np.random.default_rng(7)
+    qj, vj = _state(ur5, rng)
+    n = len(qj)
+    cmd = (qj + 0.01, np.zeros(n), np.zeros(n), np.full(n, 300.0), np.full(n, 6.0))
+    side = copy.deepcopy(ur5)
+    cfg = OnlineConfig(horizon=0.02)
+    a = OnlinePredictor(ur5, PCFG, cfg)
+    b = OnlinePredictor(ur5, PCFG, cfg, side_model=side)
+    results = []
+    for op in (a, b):
+        assert op.set_command(0.0, *cmd)
+        job = op.prepare(0.001, qj, vj)
+        first = op.finish(job, op.run_first(job))
+        assert not first.complete
+        full = op.finish_rest(first, op.run_rest(job, first))
+        results.append((full, op.finish_feedforward(op.feedforward(job))))
+    assert b._rest_predictor.model is side and b._ff_predictor.model is side
+    assert a._rest_predictor.model is ur5 and b.predictor.model is ur5
+    # same computation on equal models with fresh caches: bit-identical
+    np.testing.assert_array_equal(results[1][0].q, results[0][0].q)
+    np.testing.assert_array_equal(results[1][1], results[0][1])
+    kp = side.kp.copy()
+    assert np.array_equal(kp, ur5.kp)      # gains restored after the commanded solves

@@ -30,7 +30,9 @@ import numpy as np
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 import yaml
 
-from dynamic_predictor.ros.conversions import (ODOM_TWIST_OFFSET, cdr_string as _cdr_string,
+from dynamic_predictor.ros.conversions import (ODOM_TWIST_OFFSET, CdrHeader as _Header,
+                                               CdrStamp as _Stamp, cdr_string as _cdr_string,
+                                               JointStateDecoder,
                                                odometry_cdr_layout)
 
 __all__ = ['BagError', 'BagSource', 'BagWriter', 'JOINT_COMMAND', 'make_typestore']
@@ -86,82 +88,6 @@ def _register_schema(store, name, encoding, text):
             if sub not in store.types:
                 types.update(get_types_from_msg(body, sub))
     store.register(types)
-
-
-class _Stamp:
-    __slots__ = ('sec', 'nanosec')
-
-    def __init__(self, sec, nanosec):
-        self.sec, self.nanosec = sec, nanosec
-
-
-class _Header:
-    __slots__ = ('stamp', 'frame_id')
-
-    def __init__(self, stamp, frame_id):
-        self.stamp, self.frame_id = stamp, frame_id
-
-
-class FastJointState:
-    """A decoded sensor_msgs/JointState (same field names; arrays are read-only views)."""
-
-    __slots__ = ('header', 'name', 'position', 'velocity', 'effort')
-
-
-class JointStateDecoder:
-    """Decode little-endian CDR ``sensor_msgs/msg/JointState`` without building rosbags objects.
-
-    About 4x faster than the generic deserializer on 1 kHz streams: the joint names are
-    decoded once and reused while the bytes of the name list repeat. Returns None for data
-    it does not handle (big-endian), so that the caller falls back to the typestore.
-    Equality with the typestore's result is tested in test_replay_io.py.
-    """
-
-    def __init__(self):
-        self._name_bytes = None
-        self._names = None
-
-    def __call__(self, data):
-        """Return a :class:`FastJointState` or None."""
-        if len(data) < 4 or data[1] != 1:
-            return None
-        unpack = struct.unpack_from
-        sec, nanosec, n = unpack('<iII', data, 4)
-        pos = 16
-        frame_id = bytes(data[pos:pos + n - 1]).decode() if n else ''
-        pos += n
-        pos = 4 + ((pos - 4 + 3) & ~3)
-        start = pos
-        cached = self._name_bytes
-        if cached is not None and data[start:start + len(cached)] == cached:
-            names = self._names
-            pos = start + len(cached)
-        else:
-            (count,) = unpack('<I', data, pos)
-            pos += 4
-            names = []
-            for _ in range(count):
-                pos = 4 + ((pos - 4 + 3) & ~3)
-                (ln,) = unpack('<I', data, pos)
-                pos += 4
-                names.append(bytes(data[pos:pos + ln - 1]).decode())
-                pos += ln
-            self._name_bytes = bytes(data[start:pos])
-            self._names = names
-        arrays = []
-        for _ in range(3):
-            pos = 4 + ((pos - 4 + 3) & ~3)
-            (k,) = unpack('<I', data, pos)
-            pos += 4
-            if k:
-                pos = 4 + ((pos - 4 + 7) & ~7)
-            arrays.append(np.frombuffer(data, dtype='<f8', count=k, offset=pos))
-            pos += 8 * k
-        msg = FastJointState()
-        msg.header = _Header(_Stamp(sec, nanosec), frame_id)
-        msg.name = list(names)
-        msg.position, msg.velocity, msg.effort = arrays
-        return msg
 
 
 class _Xyz:

@@ -2,15 +2,25 @@
 """The ``dynamic_predictor_node``: the predictor beside a controller.
 
 Every ``joint_states`` message triggers one prediction (event-driven; a 1 kHz rclpy timer does
-not hold its rate on a loaded machine). By default (``prediction_thread: inline``) the
-prediction runs in the subscription callback; joint states that queued up in the reader while
-the previous prediction ran are taken at once, the newest is predicted and the older ones are
-dropped and counted (``dropped_joint_states``). With ``prediction_thread: worker`` messages are
-handed to a worker thread through a one-slot mailbox instead (the older one dropped and
-counted), which keeps the executor free for commands, odometry and the service during long
-predictions at the price of a thread hand-off per message. The numerics live in
-:class:`dynamic_predictor.online.OnlinePredictor`; this node only converts messages
-(:mod:`dynamic_predictor.ros.conversions`), publishes and reports.
+not hold its rate on a loaded machine). Where it runs is ``prediction_thread``:
+
+* ``receiver`` (default): a thread of its own waits on the joint_states reader (and, for a
+  floating base, the odometry reader) directly, outside the executor, and predicts. Joint
+  states that queued up while it predicted are taken at once: the newest is predicted, the
+  older ones are dropped and counted (``dropped_joint_states``). The executor keeps commands,
+  the service, parameters and diagnostics; no executor wake-up stands between a joint state
+  and its prediction. The slower outputs -- the rest of the trajectory horizon and the
+  feed-forward -- are handed to a second thread (one slot: an input whose slower outputs were
+  overwritten by a newer one before they started is counted in ``skipped_outputs``), so the
+  predicted state is published for every input even when the horizon takes longer than the
+  input period. They run on a copy of the robot model.
+* ``inline``: the prediction runs in the executor's joint_states callback (queued states as
+  above), the slower outputs after it in the same callback.
+* ``worker``: the callback hands each message to a worker thread through a one-slot mailbox
+  (the older one dropped and counted), which predicts and publishes all outputs.
+
+The numerics live in :class:`dynamic_predictor.online.OnlinePredictor`; this node only
+converts messages (:mod:`dynamic_predictor.ros.conversions`), publishes and reports.
 
 Topics (names are parameters; ``~/`` is the node's private namespace):
 
@@ -30,6 +40,7 @@ Run: ``dynamic_predictor_node --ros-args --params-file config/dynamic_predictor.
 (or ``python -m dynamic_predictor.ros.node``).
 """
 
+import contextlib
 import copy
 import dataclasses
 import math
@@ -60,9 +71,16 @@ from dynamic_predictor.online import OnlineConfig, OnlinePredictor, TORQUE_SOURC
 from dynamic_predictor.predictor import Predictor, PredictorConfig
 from dynamic_predictor.ros.conversions import (
     base_state_from_arrays, InvalidInput, joint_command_to_arrays, joint_state_to_arrays,
-    joint_trajectory_to_commands, JointStateMatcher, odometry_fields_from_cdr,
-    odometry_to_base_state, seconds_to_stamp_fields, stamp_to_seconds)
+    joint_trajectory_to_commands, JointStateDecoder, JointStateEncoder, JointStateMatcher,
+    odometry_fields_from_cdr, odometry_to_base_state, seconds_to_stamp_fields,
+    stamp_to_seconds)
 
+PREDICTION_THREADS = ('receiver', 'inline', 'worker')
+RECEIVE_TIMEOUT_NS = 100_000_000   # the receiver thread checks for shutdown every 0.1 s
+# GIL switch interval of the node process (console script): a thread that wants the GIL waits
+# at most about this long for one that computes in Python (default 5 ms). The receiver thread
+# then preempts the slower outputs' Python within ~0.2 ms instead of up to 5 ms.
+SWITCH_INTERVAL = 2e-4             # s
 MIN_DIAGNOSTICS_PERIOD = 0.1   # s; /diagnostics at 1-10 Hz
 MAX_DIAGNOSTICS_PERIOD = 1.0
 # Reader history of joint_states (sensor-data QoS otherwise): the inline path takes every
@@ -118,9 +136,12 @@ PARAMETERS = {
     'service.max_points': (2000, 'most trajectory points ~/predict returns', False),
     'executor': ('single', "executor of the node's callbacks: 'single' (SingleThreadedExecutor) "
                  "or 'events' (rclpy.experimental.EventsExecutor)", True),
-    'prediction_thread': ('inline', "where predictions run: 'inline' (in the joint_states "
-                          "callback; lowest latency) or 'worker' (a thread of its own; the "
-                          "executor stays free for commands, odometry and the service)", True),
+    'prediction_thread': ('receiver', "where predictions run: 'receiver' (a thread of its own "
+                          "waits on joint_states and odometry outside the executor; the rest "
+                          "of the horizon and the feed-forward in a second thread; lowest "
+                          "latency), 'inline' (in the executor's joint_states callback) or "
+                          "'worker' (the callback hands each message to a worker thread)",
+                          True),
     'diagnostics_period': (1.0, f'seconds between /diagnostics messages '
                            f'[{MIN_DIAGNOSTICS_PERIOD}, {MAX_DIAGNOSTICS_PERIOD}]', False),
 }
@@ -195,6 +216,8 @@ class _Mailbox:
 class DynamicPredictorNode(Node):
     """Predicts joint states and feed-forward torques for every joint-state message."""
 
+    _readers = ()     # the receiver thread's subscriptions (no executor serves them)
+
     def __init__(self, **kwargs):
         super().__init__('dynamic_predictor', **kwargs)
         for name, (default, description, read_only) in PARAMETERS.items():
@@ -207,12 +230,15 @@ class DynamicPredictorNode(Node):
         self.model = load_robot(values['robot'], values['robot_description'],
                                 values['floating_base'])
         self._apply_springs(values)
+        thread = values['prediction_thread']
+        # the slower outputs of the receiver mode run in a thread of their own, on a copy of the
+        # model: a prediction sets its model's gains to its command's while it runs
+        self._side_model = copy.deepcopy(self.model) if thread == 'receiver' else None
         self._lock = threading.Lock()
         self._values = values
         self.online = self._make_online(values)
         # the service predicts on a model of its own: a prediction sets the model's gains to
-        # its command's (apply_gains), and with prediction_thread:=worker a service call and a
-        # joint-state prediction run at the same time
+        # its command's (apply_gains), and a service call runs beside the prediction threads
         self._service_model = copy.deepcopy(self.model)
         self._service_predictor = Predictor(self._service_model, self.online.predictor.config)
         self.add_on_set_parameters_callback(self._on_set_parameters)
@@ -235,40 +261,60 @@ class DynamicPredictorNode(Node):
         self._pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10,
                                                event_callbacks=events)
         self._match_joints = JointStateMatcher(self.model.joint_names)
-        self._state_msg = JointState()            # reused: publish() serializes it at once
-        self._state_msg.name = list(self.model.joint_names)
-        self._dropped = 0                          # inline path: queued states not predicted
-        self._mailbox = self._worker = None
-        if values['prediction_thread'] == 'worker':
+        # joint states in and predicted states out as serialized bytes (raw subscription,
+        # Publisher.publish(bytes)): decoding only the newest of the queued messages, and no
+        # Python message built and converted to C for either
+        self._decode_js = JointStateDecoder()
+        self._encode_state = JointStateEncoder(self.model.joint_names)
+        self._dropped = 0                          # inline/receiver: queued states not predicted
+        self._mailbox = self._worker = self._outputs_box = None
+        self._threads = []
+        self._stop = threading.Event()
+        if thread == 'worker':
             self._mailbox = _Mailbox()
-            self._worker = threading.Thread(target=self._work, name='dynamic_predictor_worker',
-                                            daemon=True)
+            self._threads.append(threading.Thread(target=self._work, daemon=True,
+                                                  name='dynamic_predictor_worker'))
         # best-effort volatile sensor inputs accept any publisher's QoS: no QoS event handlers
         # (waitables polled on every wake-up, see above); the reliable command inputs keep them
         sensor_events = SubscriptionEventCallbacks(use_default_callbacks=False)
         self._sub_js = self.create_subscription(JointState, values['topics.joint_states'],
                                                 self._on_joint_state, JOINT_STATE_QOS,
-                                                event_callbacks=sensor_events)
+                                                raw=True, event_callbacks=sensor_events)
         self._sub_cmd = self.create_subscription(JointTrajectory, values['topics.command'],
                                                  self._on_trajectory_command, 10)
         self._sub_jcmd = self.create_subscription(JointCommand, values['topics.joint_command'],
                                                   self._on_joint_command, 10)
+        self._sub_odom = None
         if self.model.floating_base:
             self._sub_odom = self.create_subscription(Odometry, values['topics.odom'],
                                                       self._on_odometry, qos_profile_sensor_data,
                                                       raw=True, event_callbacks=sensor_events)
+        if thread == 'receiver':
+            # the receiver thread reads these two itself: hidden from executors (subscriptions)
+            self._readers = tuple(s for s in (self._sub_odom, self._sub_js) if s is not None)
+            self._outputs_box = _Mailbox()
+            self._threads += [
+                threading.Thread(target=self._receive, daemon=True,
+                                 name='dynamic_predictor_receiver'),
+                threading.Thread(target=self._outputs_worker, daemon=True,
+                                 name='dynamic_predictor_outputs')]
         self._srv = self.create_service(Predict, '~/predict', self._on_predict)
         self._diag_timer = self.create_timer(values['diagnostics_period'],
                                              self._publish_diagnostics)
-        if self._worker is not None:
-            self._worker.start()
+        for t in self._threads:
+            t.start()
         self.get_logger().info(
             f'robot {self.model.name!r}: nq={self.model.nq} nv={self.model.nv}, '
             f'{len(self.model.joint_names)} joints, floating_base={self.model.floating_base}; '
             f'method p={values["method.p"]} q={values["method.q"]} '
             f'g={values["method.integrals"]} h={values["method.step"]}; '
-            f'predictions {values["prediction_thread"]}; '
+            f'predictions {thread}; '
             f'listening on {self._sub_js.topic_name}')
+
+    @property
+    def subscriptions(self):
+        """The subscriptions an executor serves: all but the receiver thread's readers."""
+        return (s for s in super().subscriptions if s not in self._readers)
 
     # ------------------------------------------------------------------ parameters
     @staticmethod
@@ -290,8 +336,8 @@ class DynamicPredictorNode(Node):
                     f'[{MIN_DIAGNOSTICS_PERIOD}, {MAX_DIAGNOSTICS_PERIOD}]')
         if v['executor'] not in ('single', 'events'):
             return "executor must be 'single' or 'events'"
-        if v['prediction_thread'] not in ('inline', 'worker'):
-            return "prediction_thread must be 'inline' or 'worker'"
+        if v['prediction_thread'] not in PREDICTION_THREADS:
+            return f"prediction_thread must be one of {PREDICTION_THREADS}"
         if not _positive(v['service.max_horizon']) or v['service.max_points'] < 1:
             return 'service limits must be positive'
         for key in ('gains.kp', 'gains.kd'):
@@ -351,7 +397,7 @@ class DynamicPredictorNode(Node):
         self._kp, self._kd = self._gains(v)
         self._outputs = (v['publish.predicted_joint_states'], v['publish.predicted_trajectory'],
                          v['publish.feedforward'])
-        online = OnlinePredictor(self.model, pcfg, ocfg)
+        online = OnlinePredictor(self.model, pcfg, ocfg, side_model=self._side_model)
         old = getattr(self, 'online', None)
         if old is not None:   # keep counters and the latest inputs across a reconfiguration
             online.counters = old.counters
@@ -476,6 +522,61 @@ class DynamicPredictorNode(Node):
                 return
             self._predict_safely(msg)
 
+    def _receive(self):
+        """Run the receiver thread: wait on its readers (GIL released), then take and predict.
+
+        Odometry first, every message in order (each is validated and counted), then the
+        joint states: the newest is predicted, the others are dropped and counted.
+        """
+        from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+        readers = self._readers
+        with self.context.handle:
+            wait_set = _rclpy.WaitSet(len(readers), 0, 0, 0, 0, 0, self.context.handle)
+        odom = self._sub_odom
+        while not self._stop.is_set():
+            try:
+                with contextlib.ExitStack() as stack:
+                    stack.enter_context(self.context.handle)
+                    wait_set.clear_entities()
+                    for sub in readers:
+                        stack.enter_context(sub.handle)
+                        wait_set.add_subscription(sub.handle)
+                    wait_set.wait(RECEIVE_TIMEOUT_NS)
+                if self._stop.is_set():
+                    return
+                if odom is not None:
+                    while True:
+                        with odom.handle:
+                            item = odom.handle.take_message(odom.msg_type, odom.raw)
+                        if item is None:
+                            break
+                        self._on_odometry(item[0])
+                msg, taken = self._take_queued()
+                if msg is None:
+                    continue
+                self._dropped += taken - 1
+                self._predict_safely(msg)
+            except Exception as exc:    # a shut-down context ends the thread; else report
+                if self._stop.is_set() or not self.context.ok():
+                    return
+                with self._lock:
+                    self.online._fail('failed_predictions', f'receiver: {exc!r}')
+                self._log_error()
+                self._stop.wait(0.01)
+
+    def _outputs_worker(self):
+        """Run the receiver mode's second thread: the slower outputs of the newest input."""
+        while True:
+            item = self._outputs_box.get()
+            if item is None:
+                return
+            try:
+                self._publish_slower(*item)
+            except Exception as exc:    # never let the thread die: count and report
+                with self._lock:
+                    self.online._fail('failed_predictions', f'internal error: {exc!r}')
+                self._log_error()
+
     def _predict_safely(self, msg):
         try:
             self._predict_and_publish(msg)
@@ -484,13 +585,26 @@ class DynamicPredictorNode(Node):
                 self.online._fail('failed_predictions', f'internal error: {exc!r}')
             self._log_error()
 
-    def _predict_and_publish(self, msg):
+    def _decode_joint_state(self, data):
+        """Return the JointState of serialized ``data``; InvalidInput if unreadable."""
+        try:
+            msg = self._decode_js(data)
+            if msg is None:              # an encoding the decoder does not read
+                msg = deserialize_message(data, JointState)
+        except InvalidInput:
+            raise
+        except Exception as exc:         # struct.error, ValueError, rclpy's RMWError
+            raise InvalidInput(f'cannot deserialize: {exc}') from exc
+        return msg
+
+    def _predict_and_publish(self, data):
         # Only validation and bookkeeping hold the lock: the prediction itself runs outside
         # it, so command/odometry callbacks and the service are never blocked by a solve.
         with self._lock:
             online = self.online
             online.counters['dropped_joint_states'] = self._dropped_total()
             try:
+                msg = self._decode_joint_state(data)
                 qj, vj, eff = self._match_joints(msg.name, msg.position, msg.velocity,
                                                  msg.effort)
             except InvalidInput as exc:
@@ -512,14 +626,21 @@ class DynamicPredictorNode(Node):
                 self._log_error()
                 return
         if publish_state:
-            out = self._state_msg
-            out.header.stamp.sec, out.header.stamp.nanosec = seconds_to_stamp_fields(
-                float(result.times[0]))
-            out.header.frame_id = msg.header.frame_id
-            out.position = result.joint_q[0].tolist()
-            out.velocity = result.joint_v[0].tolist()
-            out.effort = result.joint_tau[0].tolist()
-            self._pub_state.publish(out)
+            sec, nanosec = seconds_to_stamp_fields(float(result.times[0]))
+            self._pub_state.publish(self._encode_state(
+                sec, nanosec, msg.header.frame_id, result.joint_q[0], result.joint_v[0],
+                result.joint_tau[0]))
+        feedforward = (job.source == 'command' and publish_ff and online.config.feedforward)
+        if not (publish_traj or feedforward or not result.complete):
+            return
+        item = (online, job, result, msg.header.frame_id, publish_traj, feedforward)
+        if self._outputs_box is not None:
+            self._outputs_box.put(item)       # the receiver mode's second thread
+        else:
+            self._publish_slower(*item)
+
+    def _publish_slower(self, online, job, result, frame_id, publish_traj, feedforward):
+        """Publish the rest of the horizon, the trajectory and the feed-forward of one input."""
         if not result.complete:
             rest = online.run_rest(job, result)
             with self._lock:
@@ -529,8 +650,8 @@ class DynamicPredictorNode(Node):
         if publish_traj and result is not None:
             self._pub_traj.publish(trajectory_msg(
                 result.t0, result.times, self.model.joint_names, result.joint_q,
-                result.joint_v, result.joint_a, result.joint_tau, msg.header.frame_id))
-        if job.source != 'command' or not (publish_ff and online.config.feedforward):
+                result.joint_v, result.joint_a, result.joint_tau, frame_id))
+        if not feedforward:
             return
         # the feed-forward solve comes after the predicted state is out (it is the slower
         # of the two and the predicted state is what a controller waits for)
@@ -648,6 +769,8 @@ class DynamicPredictorNode(Node):
         with self._lock:
             self.online.counters['dropped_joint_states'] = self._dropped_total()
             stats = self.online.statistics()
+            if self._outputs_box is not None:
+                stats['skipped_outputs'] = self._outputs_box.dropped
             last_error = self.online.last_error
         status = DiagnosticStatus()
         status.name = f'{self.get_name()}: prediction'
@@ -665,11 +788,14 @@ class DynamicPredictorNode(Node):
         self._pub_diag.publish(msg)
 
     def destroy_node(self):
-        """Stop the worker thread (if any), then destroy the node."""
-        if self._mailbox is not None:
-            self._mailbox.close()
-        if self._worker is not None and self._worker.is_alive():
-            self._worker.join(timeout=5.0)
+        """Stop the node's threads (if any), then destroy the node."""
+        self._stop.set()
+        for box in (self._mailbox, self._outputs_box):
+            if box is not None:
+                box.close()
+        for t in self._threads:
+            if t.is_alive():
+                t.join(timeout=5.0)
         super().destroy_node()
 
 
@@ -678,6 +804,7 @@ def main(args=None):
     rclpy.init(args=args)
     node = None
     status = 0
+    sys.setswitchinterval(SWITCH_INTERVAL)     # this process runs the node alone
     try:
         node = DynamicPredictorNode()
         if node.get_parameter('executor').value == 'events':
