@@ -24,6 +24,7 @@ import math
 import time
 
 import numpy as np
+import pinocchio as pin
 
 from dynamic_predictor.inputs import CommandSchedule, TorqueSchedule
 from dynamic_predictor.predictor import PredictionError, Predictor, PredictorConfig
@@ -116,12 +117,14 @@ class OnlinePredictor:
         self.model = model
         self.config = config or OnlineConfig()
         self.predictor = Predictor(model, predictor_config or PredictorConfig())
-        # The horizon after the first step (run_rest) and the feed-forward run on predictors of
-        # their own, on ``side_model`` (default: ``model``). A copy of the model lets a front
-        # end run them in another thread than run_first: a prediction sets its model's PD
-        # gains to its command's while it runs.
+        # The horizon after the first step (run_rest, RestOfHorizon) and the feed-forward run
+        # on predictors of their own (the one-step predictor's Jacobian/LU caches stay those
+        # of the previous first step). The feed-forward's is on ``side_model`` (default:
+        # ``model``): a copy lets a front end run it in another thread than the predictions
+        # (a prediction sets its model's PD gains to its command's while it runs).
         self.side_model = model if side_model is None else side_model
         self._rest_predictor = None
+        self._rest_pin_data = None
         self._ff_predictor = None
         self.iq = np.array([j.idx_q for j in model.joints], dtype=int)
         self.iv = np.array([j.idx_v for j in model.joints], dtype=int)
@@ -368,43 +371,25 @@ class OnlinePredictor:
         """Continue an incomplete :meth:`run_first` result over the horizon.
 
         Returns the result with all output points (the first one as published), the work
-        and solve time of both solves, or a ``(counter, reason)`` pair.
+        and solve time of both solves, or a ``(counter, reason)`` pair. The steps of
+        :class:`RestOfHorizon`, all at once.
         """
-        cfg = self.config
-        start = time.perf_counter()
-        t1 = float(first.times[0])
+        rest = self.rest_of_horizon(job, first)
+        while not rest.done:
+            rest.step()
+        return rest.result()
+
+    def rest_of_horizon(self, job, first):
+        """Return the rest of the horizon after ``first`` (:meth:`run_first`), step by step."""
         if self._rest_predictor is None:
-            # a predictor of its own: the one-step predictor's Jacobian/LU caches stay those of
-            # the previous first step (sharing them costs the next first step a factorization)
-            self._rest_predictor = Predictor(self.side_model, self.predictor.config)
-        try:
-            traj = self._rest_predictor.predict(first.q[0], first.v[0],
-                                                job.stamp + cfg.horizon - t1, t0=t1,
-                                                torque=job.torque, command=job.command)
-        except (ValueError, np.linalg.LinAlgError, PredictionError) as exc:
-            return 'failed_predictions', f'prediction: {exc}'
-        rest = self._points(job.stamp, traj, self._n_out, start, job.source, skip=1)
-        if not isinstance(rest, OnlineResult):
-            return rest
-        # the acceleration at the first point from the dynamics at its state (the start of
-        # the next step), as the single solve's dense output gives it; the one-step result's
-        # is the end of its step polynomial
-        a1 = traj.at(first.times, acceleration=True)[2]
-        if not all_finite(a1):
-            return 'non_finite_predictions', 'prediction produced non-finite values'
-        info = dict(rest.info)
-        for key, value in first.info.items():
-            if isinstance(value, (int, float)) and key in info:
-                info[key] = info[key] + value
-        return OnlineResult(
-            t0=job.stamp, times=np.concatenate([first.times, rest.times]),
-            q=np.vstack([first.q, rest.q]), v=np.vstack([first.v, rest.v]),
-            a=np.vstack([a1, rest.a]), tau=np.vstack([first.tau, rest.tau]),
-            joint_q=np.vstack([first.joint_q, rest.joint_q]),
-            joint_v=np.vstack([first.joint_v, rest.joint_v]),
-            joint_a=np.vstack([a1[:, self.iv], rest.joint_a]),
-            joint_tau=np.vstack([first.joint_tau, rest.joint_tau]), source=job.source,
-            feedforward=None, solve_time=first.solve_time + rest.solve_time, info=info)
+            self._rest_predictor = Predictor(self.model, self.predictor.config)
+        return RestOfHorizon(self, self._rest_predictor, job, first)
+
+    def _rest_data(self):
+        """Pinocchio data of the rest of the horizon's dynamics (RestOfHorizon)."""
+        if self._rest_pin_data is None:
+            self._rest_pin_data = self.model.pin_model.createData()
+        return self._rest_pin_data
 
     def _points(self, stamp, traj, n_out, start, source, skip=0):
         """Output points ``skip`` .. ``n_out - 1`` of a prediction; a result or a failure."""
@@ -507,3 +492,91 @@ class OnlinePredictor:
                        solve_time_max=float(st.max()))
         out.update(newton_iterations=self._newton, rejected_steps=self._rejected)
         return out
+
+
+class RestOfHorizon:
+    """The horizon after the first output point, one output step per :meth:`step`.
+
+    Each step is a one-step prediction (:meth:`Predictor.predict_step`, the compiled fast
+    path) from the previous point, on the grid ``stamp + k output_step`` -- the step grid of
+    the first point, whose result starts it (:meth:`OnlinePredictor._continues`). Positions
+    and velocities equal those of one solve over the horizon to the Newton tolerance (each
+    step starts its Newton iteration afresh). The acceleration at a point is the dynamics
+    at its predicted state: Pinocchio's ABA under the applied torque and the joint springs
+    and dampers (the horizon has no contact model, see ``_continues``). Against a DOP853
+    reference (test_online.py) that is as accurate as the end of the step polynomial and
+    ~30x more than the start of the next one, which ``Trajectory.at`` gives at a step
+    boundary. A front end can interleave the steps with other work: the node's
+    receiver thread predicts newer joint states between them. Touches no shared state but
+    the rest predictor's caches (hold the front end's lock for
+    :meth:`OnlinePredictor.finish_rest`).
+    """
+
+    def __init__(self, online, predictor, job, first):
+        self.online, self.predictor, self.job, self.first = online, predictor, job, first
+        cfg = online.config
+        self.times = job.stamp + cfg.output_step * np.arange(1, online._n_out + 1)
+        self.times[0] = first.times[0]
+        self._rows = []
+        self._append(first.q[0], first.v[0], first.tau[0])
+        self._info = {k: v for k, v in first.info.items() if isinstance(v, (int, float))}
+        self._elapsed = 0.0
+        self.failure = None
+
+    @property
+    def done(self):
+        """True when every point is computed or a step failed."""
+        return self.failure is not None or len(self._rows) == len(self.times)
+
+    def step(self):
+        """Predict the next output point (or record the failure in :attr:`failure`)."""
+        start = time.perf_counter()
+        k = len(self._rows)
+        t0, t1 = float(self.times[k - 1]), float(self.times[k])
+        q0, v0 = self._rows[-1][0], self._rows[-1][1]
+        job = self.job
+        try:
+            out = self.predictor.predict_step(q0, v0, t1 - t0, t0=t0, torque=job.torque,
+                                              command=job.command)
+        except (ValueError, np.linalg.LinAlgError, PredictionError) as exc:
+            self.failure = ('failed_predictions', f'prediction: {exc}')
+            return
+        if isinstance(out, tuple):
+            _, q1, v1, a1, tau1, info = out
+        else:              # the step ran through predict() (input breakpoint, split step)
+            if not out.success:
+                self.failure = ('failed_predictions', f'prediction failed: {out.message}')
+                return
+            info = out.info
+            q1, v1, a1 = (x[0] for x in out.at([out.t_end], acceleration=True))
+            tau1 = out.applied_torque(out.t_end, q1, v1)
+        if not all_finite(q1, v1, a1, tau1):
+            self.failure = ('non_finite_predictions', 'prediction produced non-finite values')
+            return
+        self._append(q1, v1, tau1)
+        for key, value in info.items():
+            if key in self._info and isinstance(value, (int, float)):
+                self._info[key] += value
+        self._elapsed += time.perf_counter() - start
+
+    def _append(self, q, v, tau):
+        m = self.predictor.model
+        a = pin.aba(m.pin_model, self.online._rest_data(), q, v,
+                    tau + m.passive_torque(q, v)).copy()
+        self._rows.append((q, v, a, tau))
+
+    def result(self):
+        """Return the complete :class:`OnlineResult` or the ``(counter, reason)`` pair."""
+        if self.failure is not None:
+            return self.failure
+        if not self.done:
+            raise RuntimeError('the rest of the horizon is not computed yet')
+        online, first = self.online, self.first
+        q, v, a, tau = (np.array(x) for x in zip(*self._rows))
+        info = dict(first.info)
+        info.update(self._info)
+        return OnlineResult(
+            t0=self.job.stamp, times=self.times.copy(), q=q, v=v, a=a, tau=tau,
+            joint_q=online.joint_positions(q), joint_v=v[:, online.iv],
+            joint_a=a[:, online.iv], joint_tau=tau[:, online.iv], source=self.job.source,
+            feedforward=None, solve_time=first.solve_time + self._elapsed, info=info)

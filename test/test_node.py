@@ -569,6 +569,17 @@ def test_service_predicts_on_a_model_of_its_own(ros_context):
         node.destroy_node()
 
 
+def peer_counters(node):
+    """The counters of the node's next /diagnostics message (built, not published)."""
+    sent = []
+    publish, node._pub_diag.publish = node._pub_diag.publish, sent.append
+    try:
+        node._publish_diagnostics()
+    finally:
+        node._pub_diag.publish = publish
+    return {kv.key: kv.value for kv in sent[0].status[0].values}
+
+
 def _executor(kind, context):
     import rclpy
     if kind == 'events':
@@ -640,12 +651,12 @@ def test_receiver_predicts_the_newest_queued_state_and_counts_the_others(ros_con
 
 
 def test_receiver_publishes_every_state_while_the_horizon_lags(ros_context):
-    """Slower outputs in the second thread: a state per input, the trajectory when it can.
+    """The horizon step by step between inputs: a state per input, the trajectory when it can.
 
-    A 0.5 s horizon at 1 ms steps (~500 steps) takes far longer than the 2 ms between inputs:
-    every input still gets its predicted state; trajectories are computed for the newest
-    input the second thread finds, and the ones overwritten before they started are counted
-    (``skipped_outputs``).
+    A 0.5 s horizon at 1 ms steps (500 steps) takes far longer than the 2 ms between inputs:
+    every input still gets its predicted state (the receiver looks for inputs between the
+    steps); the trajectory in progress is finished, the newest input's is next, and the
+    ones overwritten before they started are counted (``skipped_trajectories``).
     """
     import rclpy
     from rclpy.qos import qos_profile_sensor_data
@@ -679,18 +690,19 @@ def test_receiver_publishes_every_state_while_the_horizon_lags(ros_context):
             while time.monotonic() < t_next:
                 executor.spin_once(timeout_sec=0.0005)
         c = node.online.counters
-        box = node._outputs_box
-        deadline = time.monotonic() + 30.0
+        deadline = time.monotonic() + 60.0
         while time.monotonic() < deadline and not (
-                c['predictions'] == len(states) and len(trajs) + box.dropped == len(states)):
+                c['predictions'] == len(states)
+                and len(trajs) + node._skipped_trajectories == len(states)):
             executor.spin_once(timeout_sec=0.05)
+        skipped = node._skipped_trajectories
         node._publish_diagnostics()
         assert c['failed_predictions'] == 0, node.online.last_error
         # DDS best effort may lose an input before the node sees it: predicted + dropped <= n
         assert c['predictions'] + c['dropped_joint_states'] <= n
         assert len(states) == c['predictions'] >= n - 5, (len(states), c)
-        assert box.dropped > 0 and len(trajs) + box.dropped == len(states), \
-            (len(trajs), box.dropped)
+        assert skipped > 0 and len(trajs) + skipped == len(states), (len(trajs), skipped)
+        assert int(peer_counters(node)['skipped_trajectories']) == skipped
         assert len(trajs[-1].points) == 500
         # each trajectory starts with the state published for its input
         by_id = {m.header.frame_id: m for m in states}

@@ -165,13 +165,33 @@ def test_first_point_then_the_rest_equals_one_solve_over_the_horizon(ur5):
     np.testing.assert_array_equal(full.q[0], first.q[0])      # the published state
     ref = Predictor(ur5, PCFG).predict(job.q, job.v, 0.05, t0=2.0, torque=job.torque)
     assert ref.info['split_steps'] == 0
-    q_ref, v_ref, a_ref = ref.at(full.times, acceleration=True)
-    # the same fixed 5 ms steps, restarted at the first step's end: equal to rounding and
-    # Newton tolerance (measured 2.5e-14 rad, 1.9e-12 rad/s, 5e-10 rad/s^2 with |a| up to
-    # 970 rad/s^2 for this state; bounds 40-100x those)
+    q_ref, v_ref = ref.at(full.times)
+    # the same fixed 5 ms steps, each restarted at the previous step's end (a one-step
+    # prediction): equal to Newton's tolerance (measured 4.5e-14 rad, 2.7e-12 rad/s;
+    # bounds ~20-40x those)
     np.testing.assert_allclose(full.q, q_ref, rtol=0, atol=1e-12)
     np.testing.assert_allclose(full.v, v_ref, rtol=0, atol=1e-10)
-    np.testing.assert_allclose(full.a, a_ref, rtol=0, atol=2e-8)
+    # accelerations: the dynamics at each predicted state, against a DOP853 solution at
+    # rtol 1e-13 on pin.aba (independent of the HOP code): measured <= 0.61 rad/s^2 with
+    # |a| up to 970 rad/s^2 (the state error ~1e-5 rad through the PD gains), as accurate as
+    # the end of the step polynomial (0.60) where the start of the next step, which
+    # Trajectory.at gives at a step boundary, is 18 rad/s^2 off
+    import pinocchio as pin
+    from scipy.integrate import solve_ivp
+    n = len(qj)
+    data = ur5.pin_model.createData()
+    tau_ext = np.asarray(job.torque(2.0), dtype=float)
+
+    def f(t, y):
+        q, v = y[:n], y[n:]
+        tau = ur5.actuator_torque(q, v) + tau_ext + ur5.passive_torque(q, v)
+        return np.concatenate([v, pin.aba(ur5.pin_model, data, q, v, tau)])
+    sol = solve_ivp(f, (2.0, 2.05), np.concatenate([job.q, job.v]), method='DOP853',
+                    rtol=1e-13, atol=1e-13, dense_output=True)
+    a_ref = np.array([f(t, sol.sol(t))[n:] for t in full.times])
+    np.testing.assert_allclose(full.a, a_ref, rtol=0, atol=1.0)
+    q_end, v_end, a_end = ref.at(full.times - 1e-12, acceleration=True)
+    assert np.abs(full.a - a_end).max() < 0.05      # measured 0.02
     np.testing.assert_allclose(full.joint_tau, full.tau[:, op.iv], rtol=0, atol=0)
     # the counters saw one prediction with the work of both solves
     assert op.counters['predictions'] == 1
@@ -205,12 +225,12 @@ def test_horizon_is_one_solve_when_it_cannot_continue_the_first_step(ur5):
     assert res.complete and res.times.shape == (1,)
 
 
-def test_side_model_runs_the_rest_and_the_feedforward(ur5):
-    """With a side model the horizon after the first step and the feed-forward run on it.
+def test_side_model_runs_the_feedforward(ur5):
+    """With a side model the feed-forward runs on it, the predictions on the model.
 
-    The node's receiver mode runs those in a second thread; a prediction sets its model's
-    gains to its command's while it runs, so they must not share the first step's model.
-    The numbers are those of a single-model predictor: the copy has equal parameters.
+    The node's receiver mode runs the feed-forward in a second thread; a prediction sets its
+    model's gains to its command's while it runs, so the two must not share a model. The
+    numbers are those of a single-model predictor: the copy has equal parameters.
     """
     import copy
     rng = np.random.default_rng(7)
@@ -229,8 +249,8 @@ def test_side_model_runs_the_rest_and_the_feedforward(ur5):
         assert not first.complete
         full = op.finish_rest(first, op.run_rest(job, first))
         results.append((full, op.finish_feedforward(op.feedforward(job))))
-    assert b._rest_predictor.model is side and b._ff_predictor.model is side
-    assert a._rest_predictor.model is ur5 and b.predictor.model is ur5
+    assert b._ff_predictor.model is side and a._ff_predictor.model is ur5
+    assert b._rest_predictor.model is ur5 and b.predictor.model is ur5
     # same computation on equal models with fresh caches: bit-identical
     np.testing.assert_array_equal(results[1][0].q, results[0][0].q)
     np.testing.assert_array_equal(results[1][1], results[0][1])

@@ -9,11 +9,15 @@ not hold its rate on a loaded machine). Where it runs is ``prediction_thread``:
   states that queued up while it predicted are taken at once: the newest is predicted, the
   older ones are dropped and counted (``dropped_joint_states``). The executor keeps commands,
   the service, parameters and diagnostics; no executor wake-up stands between a joint state
-  and its prediction. The slower outputs -- the rest of the trajectory horizon and the
-  feed-forward -- are handed to a second thread (one slot: an input whose slower outputs were
-  overwritten by a newer one before they started is counted in ``skipped_outputs``), so the
-  predicted state is published for every input even when the horizon takes longer than the
-  input period. They run on a copy of the robot model.
+  and its prediction. The rest of the trajectory's horizon is computed by the same thread
+  one step at a time (:class:`~dynamic_predictor.online.RestOfHorizon`), looking for new
+  inputs between the steps: a joint state waits at most one step of another input's
+  horizon, and the predicted state is published for every input even when the horizon takes
+  longer than the input period. The trajectory in progress is finished; of the inputs that
+  arrive meanwhile the newest is next, the others' trajectories are skipped and counted
+  (``skipped_trajectories``). The feed-forward (commands only) runs in a second thread, at
+  a lower CPU priority and on a copy of the robot model (the newest command's job; ones
+  overwritten before they started: ``skipped_feedforwards``).
 * ``inline``: the prediction runs in the executor's joint_states callback (queued states as
   above), the slower outputs after it in the same callback.
 * ``worker``: the callback hands each message to a worker thread through a one-slot mailbox
@@ -44,6 +48,7 @@ import contextlib
 import copy
 import dataclasses
 import math
+import os
 import sys
 import threading
 
@@ -78,9 +83,16 @@ from dynamic_predictor.ros.conversions import (
 PREDICTION_THREADS = ('receiver', 'inline', 'worker')
 RECEIVE_TIMEOUT_NS = 100_000_000   # the receiver thread checks for shutdown every 0.1 s
 # GIL switch interval of the node process (console script): a thread that wants the GIL waits
-# at most about this long for one that computes in Python (default 5 ms). The receiver thread
-# then preempts the slower outputs' Python within ~0.2 ms instead of up to 5 ms.
-SWITCH_INTERVAL = 2e-4             # s
+# at most about this long for one computing in Python (default 5 ms). The receiver thread
+# re-takes the GIL after every call that releases it (the wait, the compiled step, publish);
+# with a second Python thread computing beside it each such hand-over costs up to the
+# interval (measured with the whole horizon in a second thread, solo12 at 1 kHz: 2e-4 s gave
+# 1.9 ms at p50 from joint state to predicted state, 2e-5 s 0.8-1.8 ms). Now only the
+# feed-forward (with commands) runs beside the receiver.
+SWITCH_INTERVAL = 2e-5             # s
+# nice value of the feed-forward's thread: the receiver thread and the processes beside the
+# node go first for the CPU
+OUTPUTS_NICE = 10
 MIN_DIAGNOSTICS_PERIOD = 0.1   # s; /diagnostics at 1-10 Hz
 MAX_DIAGNOSTICS_PERIOD = 1.0
 # Reader history of joint_states (sensor-data QoS otherwise): the inline path takes every
@@ -268,6 +280,8 @@ class DynamicPredictorNode(Node):
         self._encode_state = JointStateEncoder(self.model.joint_names)
         self._dropped = 0                          # inline/receiver: queued states not predicted
         self._mailbox = self._worker = self._outputs_box = None
+        self._rest_current = self._rest_next = None   # receiver: trajectory in progress, next
+        self._skipped_trajectories = 0
         self._threads = []
         self._stop = threading.Event()
         if thread == 'worker':
@@ -523,55 +537,91 @@ class DynamicPredictorNode(Node):
             self._predict_safely(msg)
 
     def _receive(self):
-        """Run the receiver thread: wait on its readers (GIL released), then take and predict.
+        """Run the receiver thread: wait on its readers (GIL released), take and predict.
 
         Odometry first, every message in order (each is validated and counted), then the
-        joint states: the newest is predicted, the others are dropped and counted.
+        joint states: the newest is predicted, the others are dropped and counted. While a
+        trajectory is being computed the thread does not wait: it looks for new inputs
+        between the steps of the horizon (:meth:`_trajectory_slice`), so a joint state waits
+        at most one step for its prediction.
         """
         from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
         readers = self._readers
         with self.context.handle:
             wait_set = _rclpy.WaitSet(len(readers), 0, 0, 0, 0, 0, self.context.handle)
-        odom = self._sub_odom
         while not self._stop.is_set():
             try:
-                with contextlib.ExitStack() as stack:
-                    stack.enter_context(self.context.handle)
-                    wait_set.clear_entities()
-                    for sub in readers:
-                        stack.enter_context(sub.handle)
-                        wait_set.add_subscription(sub.handle)
-                    wait_set.wait(RECEIVE_TIMEOUT_NS)
-                if self._stop.is_set():
-                    return
-                if odom is not None:
-                    while True:
-                        with odom.handle:
-                            item = odom.handle.take_message(odom.msg_type, odom.raw)
-                        if item is None:
-                            break
-                        self._on_odometry(item[0])
-                msg, taken = self._take_queued()
-                if msg is None:
-                    continue
-                self._dropped += taken - 1
-                self._predict_safely(msg)
+                busy = self._rest_current is not None or self._rest_next is not None
+                if not busy:
+                    with contextlib.ExitStack() as stack:
+                        stack.enter_context(self.context.handle)
+                        wait_set.clear_entities()
+                        for sub in readers:
+                            stack.enter_context(sub.handle)
+                            wait_set.add_subscription(sub.handle)
+                        wait_set.wait(RECEIVE_TIMEOUT_NS)
+                    if self._stop.is_set():
+                        return
+                if not self._take_inputs() and busy:
+                    self._trajectory_slice()
             except Exception as exc:    # a shut-down context ends the thread; else report
                 if self._stop.is_set() or not self.context.ok():
                     return
+                self._rest_current = None
                 with self._lock:
                     self.online._fail('failed_predictions', f'receiver: {exc!r}')
                 self._log_error()
                 self._stop.wait(0.01)
 
+    def _take_inputs(self):
+        """Take the odometry and joint states waiting; True if a joint state was taken."""
+        odom = self._sub_odom
+        if odom is not None:
+            while True:
+                with odom.handle:
+                    item = odom.handle.take_message(odom.msg_type, odom.raw)
+                if item is None:
+                    break
+                self._on_odometry(item[0])
+        msg, taken = self._take_queued()
+        if msg is None:
+            return False
+        self._dropped += taken - 1
+        self._predict_safely(msg)
+        return True
+
+    def _trajectory_slice(self):
+        """One step of the trajectory in progress (receiver mode), or its start or its end."""
+        if self._rest_current is None:
+            item, self._rest_next = self._rest_next, None
+            online, job, first = item[:3]
+            self._rest_current = (item, online.rest_of_horizon(job, first))
+            return
+        item, rest = self._rest_current
+        if not rest.done:
+            rest.step()
+            return
+        self._rest_current = None
+        online, job, first, frame_id, publish_traj = item
+        with self._lock:
+            result = self.online.finish_rest(first, rest.result())
+        if result is None:
+            self._log_error()
+        elif publish_traj:
+            self._publish_trajectory(result, frame_id)
+
     def _outputs_worker(self):
-        """Run the receiver mode's second thread: the slower outputs of the newest input."""
+        """Run the receiver mode's second thread: the feed-forward of the newest command."""
+        try:      # below the receiver (and the controller beside the node) for the CPU
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), OUTPUTS_NICE)
+        except OSError:
+            pass
         while True:
             item = self._outputs_box.get()
             if item is None:
                 return
             try:
-                self._publish_slower(*item)
+                self._publish_feedforward(*item)
             except Exception as exc:    # never let the thread die: count and report
                 with self._lock:
                     self.online._fail('failed_predictions', f'internal error: {exc!r}')
@@ -625,36 +675,48 @@ class DynamicPredictorNode(Node):
             if result is None:
                 self._log_error()
                 return
+        frame_id = msg.header.frame_id
         if publish_state:
             sec, nanosec = seconds_to_stamp_fields(float(result.times[0]))
             self._pub_state.publish(self._encode_state(
-                sec, nanosec, msg.header.frame_id, result.joint_q[0], result.joint_v[0],
+                sec, nanosec, frame_id, result.joint_q[0], result.joint_v[0],
                 result.joint_tau[0]))
         feedforward = (job.source == 'command' and publish_ff and online.config.feedforward)
-        if not (publish_traj or feedforward or not result.complete):
+        if self._outputs_box is None:        # inline and worker: the rest here, in order
+            if not result.complete:
+                result = self._finish_horizon(online, job, result)
+            if publish_traj and result is not None:
+                self._publish_trajectory(result, frame_id)
+            if feedforward:
+                self._publish_feedforward(online, job)
             return
-        item = (online, job, result, msg.header.frame_id, publish_traj, feedforward)
-        if self._outputs_box is not None:
-            self._outputs_box.put(item)       # the receiver mode's second thread
-        else:
-            self._publish_slower(*item)
-
-    def _publish_slower(self, online, job, result, frame_id, publish_traj, feedforward):
-        """Publish the rest of the horizon, the trajectory and the feed-forward of one input."""
+        # receiver: the rest of the horizon between the next inputs (_trajectory_slice),
+        # the feed-forward in the second thread
         if not result.complete:
-            rest = online.run_rest(job, result)
-            with self._lock:
-                result = self.online.finish_rest(result, rest)
-            if result is None:        # counted; the feed-forward does not depend on it
-                self._log_error()
-        if publish_traj and result is not None:
-            self._pub_traj.publish(trajectory_msg(
-                result.t0, result.times, self.model.joint_names, result.joint_q,
-                result.joint_v, result.joint_a, result.joint_tau, frame_id))
-        if not feedforward:
-            return
-        # the feed-forward solve comes after the predicted state is out (it is the slower
-        # of the two and the predicted state is what a controller waits for)
+            if self._rest_next is not None:
+                self._skipped_trajectories += 1
+            self._rest_next = (online, job, result, frame_id, publish_traj)
+        elif publish_traj:
+            self._publish_trajectory(result, frame_id)
+        if feedforward:
+            self._outputs_box.put((online, job))
+
+    def _finish_horizon(self, online, job, first):
+        """Return the complete result of an incomplete first one, recorded; None on failure."""
+        rest = online.run_rest(job, first)
+        with self._lock:
+            result = self.online.finish_rest(first, rest)
+        if result is None:        # counted; the feed-forward does not depend on it
+            self._log_error()
+        return result
+
+    def _publish_trajectory(self, result, frame_id):
+        self._pub_traj.publish(trajectory_msg(
+            result.t0, result.times, self.model.joint_names, result.joint_q, result.joint_v,
+            result.joint_a, result.joint_tau, frame_id))
+
+    def _publish_feedforward(self, online, job):
+        """Solve and publish the feed-forward of a commanded job (after its predicted state)."""
         ff_outcome = online.feedforward(job)
         with self._lock:
             tau0 = self.online.finish_feedforward(ff_outcome)
@@ -770,7 +832,8 @@ class DynamicPredictorNode(Node):
             self.online.counters['dropped_joint_states'] = self._dropped_total()
             stats = self.online.statistics()
             if self._outputs_box is not None:
-                stats['skipped_outputs'] = self._outputs_box.dropped
+                stats['skipped_trajectories'] = self._skipped_trajectories
+                stats['skipped_feedforwards'] = self._outputs_box.dropped
             last_error = self.online.last_error
         status = DiagnosticStatus()
         status.name = f'{self.get_name()}: prediction'
