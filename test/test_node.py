@@ -733,3 +733,37 @@ def test_unreadable_joint_state_bytes_are_counted(ros_context):
         assert not published
     finally:
         node.destroy_node()
+
+
+@pytest.mark.parametrize('robot', ['ur5', 'solo12'])
+def test_sigint_right_after_start_up_exits_cleanly(ros_domain_id, robot):
+    """SIGINT as soon as the node says it listens: exit status 0, no abort.
+
+    The receiver thread sits in rcl_wait then; before its threads ended with the context,
+    a SIGINT that arrived before the constructor returned to main() left them running and
+    the interpreter's exit aborted the process ("terminate called without an active
+    exception", status -6) in about half of the runs.
+    """
+    import signal
+    for _ in range(3):
+        proc = subprocess.Popen(
+            [PYTHON, '-m', 'dynamic_predictor.ros.node', '--ros-args', '-p', f'robot:={robot}'],
+            cwd=ROOT, env=child_env(ros_domain_id), stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT, text=True)
+        lines = []
+        try:
+            deadline = time.monotonic() + STARTUP_TIMEOUT
+            while time.monotonic() < deadline:
+                line = proc.stdout.readline()
+                if not line:
+                    break
+                lines.append(line)
+                if 'listening on' in line:
+                    break
+            proc.send_signal(signal.SIGINT)
+            out, _ = proc.communicate(timeout=20)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+        assert proc.returncode == 0, ''.join(lines) + out

@@ -212,10 +212,13 @@ class _Mailbox:
             self._item = item
             self._cond.notify()
 
-    def get(self):
+    def get(self, alive=lambda: True):
+        """Return the item (waiting for one), or None once closed or ``alive()`` is False."""
         with self._cond:
             while self._item is None and not self.closed:
-                self._cond.wait()
+                if not alive():
+                    return None
+                self._cond.wait(timeout=RECEIVE_TIMEOUT_NS * 1e-9)
             item, self._item = self._item, None
             return item
 
@@ -286,7 +289,7 @@ class DynamicPredictorNode(Node):
         self._stop = threading.Event()
         if thread == 'worker':
             self._mailbox = _Mailbox()
-            self._threads.append(threading.Thread(target=self._work, daemon=True,
+            self._threads.append(threading.Thread(target=self._work, daemon=False,
                                                   name='dynamic_predictor_worker'))
         # best-effort volatile sensor inputs accept any publisher's QoS: no QoS event handlers
         # (waitables polled on every wake-up, see above); the reliable command inputs keep them
@@ -308,13 +311,18 @@ class DynamicPredictorNode(Node):
             self._readers = tuple(s for s in (self._sub_odom, self._sub_js) if s is not None)
             self._outputs_box = _Mailbox()
             self._threads += [
-                threading.Thread(target=self._receive, daemon=True,
+                threading.Thread(target=self._receive, daemon=False,
                                  name='dynamic_predictor_receiver'),
-                threading.Thread(target=self._outputs_worker, daemon=True,
+                threading.Thread(target=self._outputs_worker, daemon=False,
                                  name='dynamic_predictor_outputs')]
         self._srv = self.create_service(Predict, '~/predict', self._on_predict)
         self._diag_timer = self.create_timer(values['diagnostics_period'],
                                              self._publish_diagnostics)
+        if self._threads:
+            # Not daemons (a daemon thread inside rcl_wait when the interpreter exits aborts
+            # the process): they end on destroy_node() or when the context shuts down (the
+            # SIGINT handler's shutdown, e.g. before the constructor returned to main()).
+            self.context.on_shutdown(self._stop_threads)
         for t in self._threads:
             t.start()
         self.get_logger().info(
@@ -529,9 +537,13 @@ class DynamicPredictorNode(Node):
     def _dropped_total(self):
         return self._dropped + (self._mailbox.dropped if self._mailbox is not None else 0)
 
+    def _alive(self):
+        """Return True while the node's threads should run (not stopped, context up)."""
+        return not self._stop.is_set() and self.context.ok()
+
     def _work(self):
         while True:
-            msg = self._mailbox.get()
+            msg = self._mailbox.get(self._alive)
             if msg is None:
                 return
             self._predict_safely(msg)
@@ -549,7 +561,7 @@ class DynamicPredictorNode(Node):
         readers = self._readers
         with self.context.handle:
             wait_set = _rclpy.WaitSet(len(readers), 0, 0, 0, 0, 0, self.context.handle)
-        while not self._stop.is_set():
+        while self._alive():
             try:
                 busy = self._rest_current is not None or self._rest_next is not None
                 if not busy:
@@ -617,7 +629,7 @@ class DynamicPredictorNode(Node):
         except OSError:
             pass
         while True:
-            item = self._outputs_box.get()
+            item = self._outputs_box.get(self._alive)
             if item is None:
                 return
             try:
@@ -850,12 +862,16 @@ class DynamicPredictorNode(Node):
         msg.status = [status]
         self._pub_diag.publish(msg)
 
-    def destroy_node(self):
-        """Stop the node's threads (if any), then destroy the node."""
+    def _stop_threads(self):
+        """Ask the node's threads to end (the receiver within RECEIVE_TIMEOUT_NS)."""
         self._stop.set()
         for box in (self._mailbox, self._outputs_box):
             if box is not None:
                 box.close()
+
+    def destroy_node(self):
+        """Stop the node's threads (if any), then destroy the node."""
+        self._stop_threads()
         for t in self._threads:
             if t.is_alive():
                 t.join(timeout=5.0)
