@@ -18,7 +18,8 @@ set(CMAKE_CXX_FLAGS_RELEASE "-O3 -DNDEBUG")
 find_package(Python3 REQUIRED COMPONENTS Interpreter Development.Module)
 find_package(pybind11 CONFIG REQUIRED)
 
-pybind11_add_module(_kernel MODULE bindings.cpp taylor_rnea.cpp hop_stepper.cpp stepper_bindings.cpp)
+pybind11_add_module(_kernel MODULE bindings.cpp taylor_rnea.cpp hop_stepper.cpp stepper_bindings.cpp
+                   chart_map.cpp)
 target_compile_options(_kernel PRIVATE -Wall -Wextra)
 
 if(DEFINED KERNEL_INSTALL_DIR)

@@ -9,6 +9,8 @@
 #include <pybind11/stl.h>
 
 #include <chrono>
+#include <cmath>
+#include <cstdint>
 #include <memory>
 #include <mutex>
 #include <optional>
@@ -18,6 +20,7 @@
 
 #include "binding_utils.hpp"
 #include "bound_kernel.hpp"
+#include "chart_map.hpp"
 #include "hop_stepper.hpp"
 
 namespace py = pybind11;
@@ -29,11 +32,24 @@ namespace {
 
 std::vector<double> to_vec(const Arr& a) { return {a.data(), a.data() + a.size()}; }
 
-// The bound stepper: the core plus the lock serialising runs (the GIL is released in run).
+// An integer index array argument (RobotModel._lin_q, ...).
+using IdxArr = py::array_t<std::int64_t, py::array::c_style | py::array::forcecast>;
+
+// The bound stepper: the core plus the lock serialising runs (the GIL is released in run),
+// and the model's chart layout for run_step (set_chart_layout).
 struct BoundStepper {
   std::unique_ptr<HopStepper> core;
   std::unique_ptr<std::mutex> lock = std::make_unique<std::mutex>();
+  ChartLayout layout;
 };
+
+std::vector<int> to_index(const IdxArr& a, int bound, const char* name) {
+  if (a.ndim() != 1) throw std::invalid_argument(std::string(name) + ": must be 1-D");
+  std::vector<int> out(a.data(), a.data() + a.size());
+  for (int i : out)
+    if (i < 0 || i >= bound) throw std::invalid_argument(std::string(name) + ": out of range");
+  return out;
+}
 
 const char* status_name(int s) {
   switch (s) {
@@ -59,6 +75,21 @@ py::dict counters_dict(const HopCounters& c) {
 }  // namespace
 
 void register_stepper(py::module_& m) {
+  m.def(
+      "base_chart_to_pin",
+      [](Arr q0, Arr x, Arr xd, Arr xdd) {
+        check_shape(q0, {7}, "q0");
+        check_shape(x, {6}, "x");
+        check_shape(xd, {6}, "x_dot");
+        check_shape(xdd, {6}, "x_ddot");
+        Arr q(std::vector<py::ssize_t>{7}), v(std::vector<py::ssize_t>{6}),
+            a(std::vector<py::ssize_t>{6});
+        base_chart_to_pin(q0.data(), x.data(), xd.data(), xdd.data(), q.mutable_data(),
+                          v.mutable_data(), a.mutable_data());
+        return py::make_tuple(q, v, a);
+      },
+      py::arg("q0"), py::arg("x"), py::arg("x_dot"), py::arg("x_ddot"),
+      "chart.base_chart_to_pin in C++ (kernel/chart_map.cpp): (q (7), v (6), a (6)).");
   py::class_<BoundStepper>(m, "HopStepper",
                            "Compiled fixed-step HOP stepper (kernel/hop_stepper.hpp).")
       .def(py::init([](int nv, int p, int q, int g, int pp, int D, Arr L, Arr M, Arr Cy, Arr Csel, Arr Ca,
@@ -196,6 +227,164 @@ void register_stepper(py::module_& m) {
           "Run fixed steps of one input segment; returns a dict (status 'finished', "
           "'recentre', 'failed' or 'step_limit', message, steps, t, t0, h, coeffs (steps, "
           "D+1, 2 nv) = [Y | V], y, and the work counters of this run).")
+      .def(
+          "set_chart_layout",
+          [](BoundStepper& s, int nq, bool floating, IdxArr lin_q, IdxArr lin_v, IdxArr cont_q,
+             IdxArr cont_v) {
+            const int nv = s.core->nv();
+            ChartLayout L;
+            L.nq = nq;
+            L.nv = nv;
+            L.floating = floating;
+            L.lin_q = to_index(lin_q, nq, "lin_q");
+            L.lin_v = to_index(lin_v, nv, "lin_v");
+            L.cont_q = to_index(cont_q, nq - 1, "cont_q");
+            L.cont_v = to_index(cont_v, nv, "cont_v");
+            if (L.lin_q.size() != L.lin_v.size() || L.cont_q.size() != L.cont_v.size())
+              throw std::invalid_argument("chart layout: index arrays of unequal length");
+            if (floating && (nq < 7 || nv < 6))
+              throw std::invalid_argument("chart layout: a free-flyer needs nq >= 7, nv >= 6");
+            L.set = true;
+            std::lock_guard<std::mutex> guard(*s.lock);
+            s.layout = std::move(L);
+          },
+          py::arg("nq"), py::arg("floating_base"), py::arg("lin_q"), py::arg("lin_v"),
+          py::arg("cont_q"), py::arg("cont_v"),
+          "The model's chart layout (RobotModel._lin_q, _lin_v, _cont_q, _cont_v and "
+          "floating_base) for run_step and chart_to_pin.")
+      .def(
+          "chart_to_pin",
+          [](BoundStepper& s, Arr q0, Arr x, Arr xd, Arr xdd) {
+            const ChartLayout& L = s.layout;
+            if (!L.set) throw std::invalid_argument("chart_to_pin: no chart layout set");
+            check_shape(q0, {L.nq}, "q0");
+            check_shape(x, {L.nv}, "x");
+            check_shape(xd, {L.nv}, "x_dot");
+            check_shape(xdd, {L.nv}, "x_ddot");
+            Arr q(std::vector<py::ssize_t>{L.nq}), v(std::vector<py::ssize_t>{L.nv}),
+                a(std::vector<py::ssize_t>{L.nv});
+            chart_to_pin(L, q0.data(), x.data(), xd.data(), xdd.data(), q.mutable_data(),
+                         v.mutable_data(), a.mutable_data());
+            return py::make_tuple(q, v, a);
+          },
+          py::arg("q0"), py::arg("x"), py::arg("x_dot"), py::arg("x_ddot"),
+          "RobotModel.chart_to_pin (with x_dot and x_ddot) in C++, on the chart layout: the "
+          "map run_step applies to its end state. Returns (q, v, a).")
+      .def(
+          "run_step",
+          [](BoundStepper& s, BoundKernel& k, Arr q0, Arr v0, Arr stiff, Arr damp, Arr B,
+             double t, double t_bound, double h, double rtol, Arr atol, double newton_tol,
+             bool full_newton, int max_steps, std::optional<double> state_check) {
+            // run() of one fixed step from the chart centre q0 (x = 0, chart velocity v0)
+            // with the start data of g = p (one row) and a zero guess, as
+            // Predictor.predict_step passed them to run(); then the end of the step
+            // polynomial (x = sum of the Y rows, x_dot = sum of the V rows, x_ddot =
+            // sum_r r V_r / h) mapped to Pinocchio's (q, v, a) on the chart layout.
+            const int nv = s.core->nv();
+            if (k.core->nv() != nv) throw std::invalid_argument("kernel nv mismatch");
+            if (s.core->n_start_rows() != 1)
+              throw std::invalid_argument("run_step needs the multi-integral method (g = p)");
+            const ChartLayout& L = s.layout;
+            if (!L.set || L.nq != k.nq || L.nv != nv)
+              throw std::invalid_argument("run_step: no chart layout of this model set");
+            check_shape(q0, {k.nq}, "q0");
+            check_shape(v0, {nv}, "v0");
+            check_shape(stiff, {nv}, "stiffness");
+            check_shape(damp, {nv}, "damping");
+            check_shape(B, {nv}, "B");
+            check_shape(atol, {2 * nv}, "atol");
+            if (!(h > 0.0 && t_bound > t))
+              throw std::invalid_argument("need h > 0 and t_bound > t");
+            if (state_check) {
+              // the cheap test of a valid state (Predictor._check_step_state): all entries
+              // finite and, for a free-flyer, |norm^2 - 1| of the quaternion below the band
+              bool valid = true;
+              for (int i = 0; i < k.nq; ++i) valid = valid && std::isfinite(q0.data()[i]);
+              for (int i = 0; i < nv; ++i) valid = valid && std::isfinite(v0.data()[i]);
+              if (valid && L.floating) {
+                const double* u = q0.data() + 3;
+                const double n2 = u[0] * u[0] + u[1] * u[1] + u[2] * u[2] + u[3] * u[3];
+                valid = std::fabs(n2 - 1.0) < *state_check;
+              }
+              if (!valid)
+                return py::tuple(py::make_tuple("invalid", std::string(), py::none(),
+                                                py::none(), py::none(), 0, 0, 0, 0, 0, 0));
+            }
+            const int Dp1 = s.core->n_coeff_rows();
+            Arr q(std::vector<py::ssize_t>{k.nq}), v(std::vector<py::ssize_t>{nv}),
+                a(std::vector<py::ssize_t>{nv});
+            HopRunResult r;
+            bool ok = false;
+            {
+              py::gil_scoped_release rel;
+              std::lock_guard<std::mutex> g1(*s.lock);
+              std::lock_guard<std::mutex> g2(*k.lock);
+              std::vector<double> Yf(nv, 0.0), guess(s.core->n_unknowns(), 0.0), y(2 * nv, 0.0);
+              std::copy(v0.data(), v0.data() + nv, y.begin() + nv);
+              HopRunInput in;
+              in.q_centre = q0.data();
+              in.stiffness = stiff.data();
+              in.damping = damp.data();
+              in.B = B.data();
+              in.nb = 1;
+              in.t = t;
+              in.t_bound = t_bound;
+              in.h_fixed = h;
+              in.h_first = h;
+              in.Yf = Yf.data();
+              in.Vf = v0.data();
+              in.guess = guess.data();
+              in.y = y.data();
+              in.rtol = rtol;
+              in.atol = atol.data();
+              in.newton_tol = newton_tol;
+              in.full_newton = full_newton;
+              in.max_steps = max_steps;
+              r = s.core->run(*k.core, in);
+              ok = r.status == HopRunResult::kFinished && r.n_steps == 1;
+              if (ok) {
+                // the sums of Predictor.predict_step: coeffs.sum(axis=0) row by row, and
+                // (k @ coeffs) / h
+                std::vector<double> x(nv), xd(nv), xdd(nv, 0.0);
+                const double* co = r.coeffs.data();
+                for (int c = 0; c < nv; ++c) {
+                  x[c] = co[c];
+                  xd[c] = co[nv + c];
+                }
+                for (int rr = 1; rr < Dp1; ++rr)
+                  for (int c = 0; c < nv; ++c) {
+                    x[c] += co[(rr * 2) * nv + c];
+                    xd[c] += co[(rr * 2 + 1) * nv + c];
+                  }
+                for (int rr = 0; rr < Dp1; ++rr)
+                  for (int c = 0; c < nv; ++c)
+                    xdd[c] += static_cast<double>(rr) * co[(rr * 2 + 1) * nv + c];
+                for (int c = 0; c < nv; ++c) xdd[c] /= h;
+                chart_to_pin(L, q0.data(), x.data(), xd.data(), xdd.data(), q.mutable_data(),
+                             v.mutable_data(), a.mutable_data());
+              }
+            }
+            py::object qo = py::none(), vo = py::none(), ao = py::none();
+            if (ok) {
+              qo = q;
+              vo = v;
+              ao = a;
+            }
+            return py::tuple(py::make_tuple(status_name(r.status), r.message, qo, vo, ao,
+                                            r.work.nnewton, r.work.nfev, r.work.njev,
+                                            r.work.nlu, r.work.nfailed, r.n_steps));
+          },
+          py::arg("kernel"), py::arg("q0"), py::arg("v0"), py::arg("stiffness"),
+          py::arg("damping"), py::arg("B"), py::arg("t"), py::arg("t_bound"), py::arg("h"),
+          py::arg("rtol"), py::arg("atol"), py::arg("newton_tol"), py::arg("full_newton"),
+          py::arg("max_steps"), py::arg("state_check") = py::none(),
+          "One fixed step from (q0, v0) to t_bound (multi-integral method, needs "
+          "set_chart_layout), the GIL released. Returns (status, message, q, v, a, "
+          "newton_iterations, residual_evaluations, jacobian_evaluations, "
+          "lu_decompositions, failed_solves, steps); q, v, a are None unless the step "
+          "finished in one step. state_check (a band b): first test that q0, v0 are finite "
+          "and, on a free-flyer, |norm(q0[3:7])^2 - 1| < b; status 'invalid' (nothing run) "
+          "when they are not.")
       .def(
           "run_steps",
           [](BoundStepper& s, BoundKernel& k, Arr Q0, Arr V0, Arr stiff, Arr damp, Arr B,
