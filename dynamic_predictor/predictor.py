@@ -46,6 +46,7 @@ fixed 1 ms, p2q3g2, stand 2.2e-4 -> 2.0e-10 and trot (fails without) 3.9e-7 m/ra
 without contact take the code path of before, bitwise.
 """
 
+from bisect import bisect_left, bisect_right
 from dataclasses import dataclass
 import time
 
@@ -68,6 +69,10 @@ MAX_SEGMENTS = 1_000_000   # guard against a schedule with absurdly many samples
 FAST_STEP_RTOL = 1e-9      # predict_step: dt up to config.step (1 + this) is one fixed step
 LIMITER_SEGMENT_TOL = 1e-9  # a segment longer than (1 + this) x the fixed step holds more steps
 ENGINES = ('auto', 'compiled', 'python')  # PredictorConfig.engine
+# predict_step: a state whose base quaternion has |norm^2 - 1| below this passes the compiled
+# step's own test (norm within 0.95e-6 of 1: inside the 1e-6 of Predictor._check_state by far
+# more than rounding); any other goes through _check_state
+QUAT_FAST_BAND = 1.9e-6
 
 
 class PredictionError(RuntimeError):
@@ -298,6 +303,38 @@ def _series(fun, t0, h, order, n):
     return np.linalg.solve(np.vander(nodes, m, increasing=True), vals)
 
 
+def _piece_index(times, t):
+    """``_Schedule._index``: the sample in effect at ``t``.
+
+    ``bisect`` gives ``np.searchsorted``'s answer on sorted times without its cost for one
+    scalar.
+    """
+    return max(bisect_right(times, t) - 1, 0)
+
+
+def _one_piece(t0, dt, torque, command):
+    """``(torque piece, command piece)`` in effect over ``[t0, t0 + dt]``, or ``None``.
+
+    ``None`` unless every input is ``None`` or a schedule (:class:`TorqueSchedule`,
+    :class:`CommandSchedule`) without a sample time strictly inside ``(t0, t0 + dt)``
+    (``_Schedule.breakpoints``); a piece is the sample index at the mid-time (-1: no input).
+    """
+    t1 = t0 + dt
+    tm = t0 + 0.5 * dt
+    out = []
+    for s, kind in ((torque, TorqueSchedule), (command, CommandSchedule)):
+        if s is None:
+            out.append(-1)
+            continue
+        if not isinstance(s, kind):
+            return None
+        times = s.times
+        if bisect_left(times, t1) > bisect_right(times, t0):
+            return None
+        out.append(_piece_index(times, tm))
+    return out
+
+
 class _StepInputs:
     """Taylor coefficients (in ``t - t0``) of the state-independent torque ``B`` of a step."""
 
@@ -497,6 +534,7 @@ class Predictor:
         self._stepper = None          # compiled stepper, built at the first prediction using it
         self._limiter = None          # contact step limiter, built at the first one needing it
         self._tol_cache = None        # (rtol, Newton tolerance) of the fast steps
+        self._atol_cache = None       # (atol, atol per state entry) of the fast steps
         if self.config.engine == 'compiled':
             reason = ineligibility(self.config)
             if reason is not None:
@@ -600,50 +638,124 @@ class Predictor:
         fast step fails in Newton (:meth:`predict` then retries it in sub-steps) -- it returns
         the :class:`Trajectory` of :meth:`predict` (check ``success``). ``tau`` is the torque
         the model applies at the end.
+
+        One C++ call (``HopStepper.run_step``, the GIL released) takes the step and maps its
+        end to Pinocchio's ``(q, v, a)`` (kernel/chart_map.cpp, the conventions of
+        :meth:`RobotModel.chart_to_pin`); the applied torque ``B`` of the input pieces and the
+        end torque are computed for the one row with the operations of
+        :meth:`_StepInputs.constant_rows` and :meth:`_StepInputs.applied_torque`.
         """
         cfg = self.config
         m = self.model
-        inputs = _StepInputs(m, torque, command)
-        fast = (cfg.step is not None and dt <= cfg.step * (1.0 + FAST_STEP_RTOL)
-                and cfg.integrals == cfg.p and m.contact is None
-                and isinstance(command, (type(None), CommandSchedule))
-                and isinstance(torque, (type(None), TorqueSchedule))
-                and not any(len(s.breakpoints(t0, t0 + dt)) for s in (torque, command)
-                            if s is not None))
-        stepper = self._compiled_stepper(inputs) if fast else None
+        step = cfg.step
+        pieces = None
+        if (step is not None and dt <= step * (1.0 + FAST_STEP_RTOL) and cfg.integrals == cfg.p
+                and m.contact is None):
+            pieces = _one_piece(t0, dt, torque, command)
+        stepper = None
+        if pieces is not None:
+            stepper = self._stepper
+            if stepper is None or cfg.engine == 'python' or cfg.jacobian != 'exact' \
+                    or not cfg.pairing:
+                # first use, or a configuration the compiled stepper may not run: the
+                # general rule (which raises for engine='compiled' when it cannot)
+                stepper = self._compiled_stepper(None)
         if stepper is None:
             return self.predict(q0, v0, dt, t0=t0, torque=torque, command=command)
-        q0, v0 = self._check_state(q0, v0)
+        q = np.asarray(q0, dtype=float).reshape(-1)
+        v = np.asarray(v0, dtype=float).reshape(-1)
+        if q.shape != (m.nq,) or v.shape != (m.nv,):
+            self._check_state(q0, v0)            # raises the shape error
+        q0, v0 = q, v
         if not (np.isfinite(dt) and dt > 0):
+            self._check_state(q0, v0)            # a bad state is reported first, as before
             raise ValueError('dt must be positive')
-        n = m.nv
-        meth = stepper.method
-        # x = 0 at the chart's centre, where the chart velocity is v0 (chart.py)
-        y0 = np.concatenate([np.zeros(n), v0])
         rtol, tol = self._newton_tolerances()
+        atol = self._atol_array()
         start = time.perf_counter()
-        B, stiff, damp = inputs.constant_rows((t0 + 0.5 * dt,))
-        out = stepper._impl.run(
-            _fresh_impl(self.kernel), q0, stiff[0], damp[0], B, float(t0), float(t0 + dt),
-            float(dt), float(dt), np.zeros((1, n)), v0[None, :], np.zeros(meth.q * n), y0,
-            rtol, np.full(2 * n, float(cfg.atol)), tol, cfg.newton == 'full', None,
-            1 + STEP_LIMIT_MARGIN)
-        info = {key: int(out[key]) for key in ('newton_iterations', 'residual_evaluations',
-                                               'jacobian_evaluations', 'lu_decompositions',
-                                               'failed_solves')}
-        info.update(steps=int(out['steps']), rejected_steps=0, restarts=0, split_steps=0,
-                    contact_limited_steps=0, contact_substeps=0)
-        if out['status'] != 'finished' or out['steps'] != 1:
+        B, stiff, damp = self._step_rows(pieces, torque, command)
+        t1 = float(t0 + dt)
+        args = (_fresh_impl(self.kernel), q0, v0, stiff, damp, B, float(t0), t1, float(dt),
+                rtol, atol, tol, cfg.newton == 'full', 1 + STEP_LIMIT_MARGIN)
+        # run_step first tests the state cheaply (finite, base quaternion norm well within
+        # the 1e-6 of _check_state); a state failing that goes through _check_state, which
+        # refuses exactly what it always refused (and lets a borderline quaternion through)
+        res = stepper._impl.run_step(*args, QUAT_FAST_BAND)
+        if res[0] == 'invalid':
+            self._check_state(q0, v0)
+            res = stepper._impl.run_step(*args)
+        status, _, q, v, a, iters, nfev, njev, nlu, nfailed, steps = res
+        if status != 'finished' or steps != 1:
             # the whole step failed: predict() retries it in sub-steps and reports the outcome
             return self.predict(q0, v0, dt, t0=t0, torque=torque, command=command)
-        coeffs = out['coeffs'][0]
-        k = np.arange(coeffs.shape[0], dtype=float)
-        yv = coeffs.sum(axis=0)
-        dyv = (k @ coeffs) / dt
-        q, v, a = m.chart_to_pin(q0, yv[:n], yv[n:], dyv[n:])
-        info['solve_time'] = time.perf_counter() - start
-        t1 = float(t0 + dt)
-        return t1, q, v, a, inputs.applied_torque(t1, q, v), info
+        info = dict(newton_iterations=iters, residual_evaluations=nfev,
+                    jacobian_evaluations=njev, lu_decompositions=nlu, failed_solves=nfailed,
+                    steps=steps, rejected_steps=0, restarts=0, split_steps=0,
+                    contact_limited_steps=0, contact_substeps=0,
+                    solve_time=time.perf_counter() - start)
+        return t1, q, v, a, self._step_torque(t1, q, v, torque, command), info
+
+    def _atol_array(self):
+        """``config.atol`` per state entry (2 nv) for the compiled step (cached per value)."""
+        atol = float(self.config.atol)
+        cached = self._atol_cache
+        if cached is None or cached[0] != atol:
+            cached = self._atol_cache = (atol, np.full(2 * self.model.nv, atol))
+        return cached[1]
+
+    def _step_rows(self, pieces, torque, command):
+        """``(B, stiffness, damping)`` (nv) of the input pieces ``pieces`` of a fast step.
+
+        Row 0 of :meth:`_StepInputs.constant_rows` at the step's mid-time, with the same
+        operations in the same order (so the same numbers, bitwise).
+        """
+        m = self.model
+        n = m.nv
+        act = self._act_idx
+        kp, kd = m.kp, m.kd
+        B = np.zeros(n)
+        if command is not None:
+            i = pieces[1]
+            kp, kd = kp.copy(), kd.copy()
+            kp[act] = command.kp[i]
+            kd[act] = command.kd[i]
+            full = np.zeros(n)
+            full[act] = command.tau_ff[i]
+            B += full
+            full[act] = command.q_des[i]
+            B += kp * full
+            full[act] = command.v_des[i]
+            B += kd * full
+        if torque is not None:
+            B += np.asarray(torque.values, dtype=float)[pieces[0]]
+        B += m.stiffness * m.rest_position
+        return B, m.stiffness + kp, m.damping + kd
+
+    def _step_torque(self, t1, q, v, torque, command):
+        """:meth:`_StepInputs.applied_torque` at ``t1`` for schedule inputs (same operations)."""
+        m = self.model
+        n = m.nv
+        th = np.zeros(n)
+        th[m._lin_v] = q[m._lin_q]
+        if m._cont_q.size:
+            th[m._cont_v] = np.arctan2(q[m._cont_q + 1], q[m._cont_q])
+        if command is not None:
+            act = self._act_idx
+            i = _piece_index(command.times, t1)
+            tau = np.zeros(n)
+            tau[act] = (command.tau_ff[i] + command.kp[i] * (command.q_des[i] - th[act])
+                        + command.kd[i] * (command.v_des[i] - v[act]))
+        else:
+            # RobotModel.actuator_torque without set-points (from zero, the sign of a zero
+            # cannot change when it is added to zero: no second zero array needed)
+            tau = np.zeros(n)
+            if m.kd.any():
+                tau -= m.kd * v
+            if m.kp.any():
+                tau -= m.kp * th
+        if torque is not None:
+            tau += np.asarray(torque.values[_piece_index(torque.times, t1)], dtype=float)
+        return tau
 
     def predict_steps(self, q0, v0, dt, t0, torque=None, command=None):
         """Many independent one-step predictions: from each row's state, ``dt`` ahead.
@@ -788,6 +900,7 @@ class Predictor:
             from dynamic_predictor.core.hop import _method
             meth = _method(cfg.p, cfg.q, cfg.integrals, 'second', True, None)
             self._stepper = CompiledStepper(meth, self.model.nv)
+            self._stepper.set_chart_layout(self.model)
         return self._stepper
 
     def _contact_limiter(self):
