@@ -107,11 +107,13 @@ class CompiledStepper:
         """Give the compiled stepper ``model``'s chart layout (for ``_impl.run_step``).
 
         ``run_step`` (one fixed step, :meth:`Predictor.predict_step`) maps the step's end to
-        Pinocchio's ``(q, v, a)`` in C++ with :meth:`RobotModel.chart_to_pin`'s conventions;
-        the joints of a model are fixed after construction, so this is set once.
+        Pinocchio's ``(q, v, a)`` in C++ with :meth:`RobotModel.chart_to_pin`'s conventions
+        and computes the inputs on the actuated joints (``model.joints``); the joints of a
+        model are fixed after construction, so this is set once.
         """
         self._impl.set_chart_layout(model.nq, model.floating_base, model._lin_q,
-                                    model._lin_v, model._cont_q, model._cont_v)
+                                    model._lin_v, model._cont_q, model._cont_v,
+                                    np.array([j.idx_v for j in model.joints], dtype=int))
 
     def advance(self, solver, kernel, q_centre, B, stiffness, damping, max_chart_angle=None,
                 defer_failure=False):

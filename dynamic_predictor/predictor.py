@@ -639,11 +639,12 @@ class Predictor:
         the :class:`Trajectory` of :meth:`predict` (check ``success``). ``tau`` is the torque
         the model applies at the end.
 
-        One C++ call (``HopStepper.run_step``, the GIL released) takes the step and maps its
+        One C++ call (``HopStepper.run_step``, the GIL released) computes the applied torque
+        ``B`` and the feedback terms of the input pieces (kernel/step_inputs.cpp: the
+        operations of :meth:`_StepInputs.constant_rows`, bitwise), takes the step, maps its
         end to Pinocchio's ``(q, v, a)`` (kernel/chart_map.cpp, the conventions of
-        :meth:`RobotModel.chart_to_pin`); the applied torque ``B`` of the input pieces and the
-        end torque are computed for the one row with the operations of
-        :meth:`_StepInputs.constant_rows` and :meth:`_StepInputs.applied_torque`.
+        :meth:`RobotModel.chart_to_pin`) and computes the end torque (those of
+        :meth:`_StepInputs.applied_torque`).
         """
         cfg = self.config
         m = self.model
@@ -660,7 +661,9 @@ class Predictor:
                 # first use, or a configuration the compiled stepper may not run: the
                 # general rule (which raises for engine='compiled' when it cannot)
                 stepper = self._compiled_stepper(None)
-        if stepper is None:
+        if stepper is None or (command is not None
+                               and command.q_des.shape[1] != self._act_idx.size):
+            # (a command of another number of joints: predict() says so)
             return self.predict(q0, v0, dt, t0=t0, torque=torque, command=command)
         q = np.asarray(q0, dtype=float).reshape(-1)
         v = np.asarray(v0, dtype=float).reshape(-1)
@@ -673,10 +676,16 @@ class Predictor:
         rtol, tol = self._newton_tolerances()
         atol = self._atol_array()
         start = time.perf_counter()
-        B, stiff, damp = self._step_rows(pieces, torque, command)
         t1 = float(t0 + dt)
-        args = (_fresh_impl(self.kernel), q0, v0, stiff, damp, B, float(t0), t1, float(dt),
-                rtol, atol, tol, cfg.newton == 'full', 1 + STEP_LIMIT_MARGIN)
+        # the samples in effect at the mid-time (B, gains) and at the end (applied torque)
+        cmd = None if command is None else (
+            command.q_des, command.v_des, command.tau_ff, command.kp, command.kd, pieces[1],
+            _piece_index(command.times, t1))
+        trq = None if torque is None else (torque.values, pieces[0],
+                                           _piece_index(torque.times, t1))
+        args = (_fresh_impl(self.kernel), q0, v0, m.kp, m.kd, m.stiffness, m.damping,
+                m.rest_position, cmd, trq, float(t0), t1, float(dt), rtol, atol, tol,
+                cfg.newton == 'full', 1 + STEP_LIMIT_MARGIN)
         # run_step first tests the state cheaply (finite, base quaternion norm well within
         # the 1e-6 of _check_state); a state failing that goes through _check_state, which
         # refuses exactly what it always refused (and lets a borderline quaternion through)
@@ -684,7 +693,7 @@ class Predictor:
         if res[0] == 'invalid':
             self._check_state(q0, v0)
             res = stepper._impl.run_step(*args)
-        status, _, q, v, a, iters, nfev, njev, nlu, nfailed, steps = res
+        status, _, q, v, a, tau, iters, nfev, njev, nlu, nfailed, steps = res
         if status != 'finished' or steps != 1:
             # the whole step failed: predict() retries it in sub-steps and reports the outcome
             return self.predict(q0, v0, dt, t0=t0, torque=torque, command=command)
@@ -693,7 +702,7 @@ class Predictor:
                     steps=steps, rejected_steps=0, restarts=0, split_steps=0,
                     contact_limited_steps=0, contact_substeps=0,
                     solve_time=time.perf_counter() - start)
-        return t1, q, v, a, self._step_torque(t1, q, v, torque, command), info
+        return t1, q, v, a, tau, info
 
     def _atol_array(self):
         """``config.atol`` per state entry (2 nv) for the compiled step (cached per value)."""
@@ -702,60 +711,6 @@ class Predictor:
         if cached is None or cached[0] != atol:
             cached = self._atol_cache = (atol, np.full(2 * self.model.nv, atol))
         return cached[1]
-
-    def _step_rows(self, pieces, torque, command):
-        """``(B, stiffness, damping)`` (nv) of the input pieces ``pieces`` of a fast step.
-
-        Row 0 of :meth:`_StepInputs.constant_rows` at the step's mid-time, with the same
-        operations in the same order (so the same numbers, bitwise).
-        """
-        m = self.model
-        n = m.nv
-        act = self._act_idx
-        kp, kd = m.kp, m.kd
-        B = np.zeros(n)
-        if command is not None:
-            i = pieces[1]
-            kp, kd = kp.copy(), kd.copy()
-            kp[act] = command.kp[i]
-            kd[act] = command.kd[i]
-            full = np.zeros(n)
-            full[act] = command.tau_ff[i]
-            B += full
-            full[act] = command.q_des[i]
-            B += kp * full
-            full[act] = command.v_des[i]
-            B += kd * full
-        if torque is not None:
-            B += np.asarray(torque.values, dtype=float)[pieces[0]]
-        B += m.stiffness * m.rest_position
-        return B, m.stiffness + kp, m.damping + kd
-
-    def _step_torque(self, t1, q, v, torque, command):
-        """:meth:`_StepInputs.applied_torque` at ``t1`` for schedule inputs (same operations)."""
-        m = self.model
-        n = m.nv
-        th = np.zeros(n)
-        th[m._lin_v] = q[m._lin_q]
-        if m._cont_q.size:
-            th[m._cont_v] = np.arctan2(q[m._cont_q + 1], q[m._cont_q])
-        if command is not None:
-            act = self._act_idx
-            i = _piece_index(command.times, t1)
-            tau = np.zeros(n)
-            tau[act] = (command.tau_ff[i] + command.kp[i] * (command.q_des[i] - th[act])
-                        + command.kd[i] * (command.v_des[i] - v[act]))
-        else:
-            # RobotModel.actuator_torque without set-points (from zero, the sign of a zero
-            # cannot change when it is added to zero: no second zero array needed)
-            tau = np.zeros(n)
-            if m.kd.any():
-                tau -= m.kd * v
-            if m.kp.any():
-                tau -= m.kp * th
-        if torque is not None:
-            tau += np.asarray(torque.values[_piece_index(torque.times, t1)], dtype=float)
-        return tau
 
     def predict_steps(self, q0, v0, dt, t0, torque=None, command=None):
         """Many independent one-step predictions: from each row's state, ``dt`` ahead.

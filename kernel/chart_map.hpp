@@ -26,6 +26,7 @@ struct ChartLayout {
   bool floating = false;                 ///< q[0:7], v[0:6] are a free-flyer base
   std::vector<int> lin_q, lin_v;         ///< revolute / prismatic joints
   std::vector<int> cont_q, cont_v;       ///< continuous joints (cos at cont_q, sin after it)
+  std::vector<int> act;                  ///< velocity index of each actuated joint
 };
 
 /// Free-flyer base: (q0[0:7], x[0:6], xd[0:6], xdd[0:6]) -> (q[0:7], v[0:6], a[0:6]).

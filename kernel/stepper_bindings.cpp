@@ -22,6 +22,7 @@
 #include "bound_kernel.hpp"
 #include "chart_map.hpp"
 #include "hop_stepper.hpp"
+#include "step_inputs.hpp"
 
 namespace py = pybind11;
 
@@ -49,6 +50,68 @@ std::vector<int> to_index(const IdxArr& a, int bound, const char* name) {
   for (int i : out)
     if (i < 0 || i >= bound) throw std::invalid_argument(std::string(name) + ": out of range");
   return out;
+}
+
+// A command argument of run_step: (q_des, v_des, tau_ff, kp, kd) of a CommandSchedule
+// (samples, na) and the indices of the samples in effect at the mid-time and at the end.
+struct CommandArg {
+  std::vector<Arr> arrays;
+  CommandRow mid, end;
+};
+
+CommandRow command_row(const std::vector<Arr>& a, py::ssize_t i, int na) {
+  return CommandRow{a[0].data() + i * na, a[1].data() + i * na, a[2].data() + i * na,
+                    a[3].data() + i * na, a[4].data() + i * na};
+}
+
+std::optional<CommandArg> command_arg(const py::object& o, int na) {
+  if (o.is_none()) return std::nullopt;
+  const py::tuple t = o.cast<py::tuple>();
+  if (t.size() != 7)
+    throw std::invalid_argument("command: (q_des, v_des, tau_ff, kp, kd, i_mid, i_end)");
+  CommandArg c;
+  for (int i = 0; i < 5; ++i) c.arrays.push_back(t[i].cast<Arr>());
+  const py::ssize_t m = c.arrays[0].ndim() == 2 ? c.arrays[0].shape(0) : -1;
+  for (const Arr& a : c.arrays) check_shape(a, {m, na}, "command");
+  const py::ssize_t i_mid = t[5].cast<py::ssize_t>(), i_end = t[6].cast<py::ssize_t>();
+  if (i_mid < 0 || i_mid >= m || i_end < 0 || i_end >= m)
+    throw std::invalid_argument("command: sample index out of range");
+  c.mid = command_row(c.arrays, i_mid, na);
+  c.end = command_row(c.arrays, i_end, na);
+  return c;
+}
+
+// A torque argument: (values (samples, nv) of a TorqueSchedule, i_mid, i_end).
+struct TorqueArg {
+  Arr values;
+  const double* mid = nullptr;
+  const double* end = nullptr;
+};
+
+std::optional<TorqueArg> torque_arg(const py::object& o, int nv) {
+  if (o.is_none()) return std::nullopt;
+  const py::tuple t = o.cast<py::tuple>();
+  if (t.size() != 3) throw std::invalid_argument("torque: (values, i_mid, i_end)");
+  TorqueArg a;
+  a.values = t[0].cast<Arr>();
+  check_shape(a.values, {-1, nv}, "torque");
+  const py::ssize_t m = a.values.shape(0);
+  const py::ssize_t i_mid = t[1].cast<py::ssize_t>(), i_end = t[2].cast<py::ssize_t>();
+  if (i_mid < 0 || i_mid >= m || i_end < 0 || i_end >= m)
+    throw std::invalid_argument("torque: sample index out of range");
+  a.mid = a.values.data() + i_mid * nv;
+  a.end = a.values.data() + i_end * nv;
+  return a;
+}
+
+ModelGains model_gains(const Arr& kp, const Arr& kd, const Arr& stiffness, const Arr& damping,
+                       const Arr& rest, int nv) {
+  check_shape(kp, {nv}, "kp");
+  check_shape(kd, {nv}, "kd");
+  check_shape(stiffness, {nv}, "stiffness");
+  check_shape(damping, {nv}, "damping");
+  check_shape(rest, {nv}, "rest_position");
+  return ModelGains{kp.data(), kd.data(), stiffness.data(), damping.data(), rest.data()};
 }
 
 const char* status_name(int s) {
@@ -230,7 +293,7 @@ void register_stepper(py::module_& m) {
       .def(
           "set_chart_layout",
           [](BoundStepper& s, int nq, bool floating, IdxArr lin_q, IdxArr lin_v, IdxArr cont_q,
-             IdxArr cont_v) {
+             IdxArr cont_v, IdxArr act) {
             const int nv = s.core->nv();
             ChartLayout L;
             L.nq = nq;
@@ -240,6 +303,7 @@ void register_stepper(py::module_& m) {
             L.lin_v = to_index(lin_v, nv, "lin_v");
             L.cont_q = to_index(cont_q, nq - 1, "cont_q");
             L.cont_v = to_index(cont_v, nv, "cont_v");
+            L.act = to_index(act, nv, "act");
             if (L.lin_q.size() != L.lin_v.size() || L.cont_q.size() != L.cont_v.size())
               throw std::invalid_argument("chart layout: index arrays of unequal length");
             if (floating && (nq < 7 || nv < 6))
@@ -249,9 +313,10 @@ void register_stepper(py::module_& m) {
             s.layout = std::move(L);
           },
           py::arg("nq"), py::arg("floating_base"), py::arg("lin_q"), py::arg("lin_v"),
-          py::arg("cont_q"), py::arg("cont_v"),
+          py::arg("cont_q"), py::arg("cont_v"), py::arg("act"),
           "The model's chart layout (RobotModel._lin_q, _lin_v, _cont_q, _cont_v and "
-          "floating_base) for run_step and chart_to_pin.")
+          "floating_base) and its actuated joints' velocity indices, for run_step, "
+          "chart_to_pin, input_rows and end_torque.")
       .def(
           "chart_to_pin",
           [](BoundStepper& s, Arr q0, Arr x, Arr xd, Arr xdd) {
@@ -272,8 +337,9 @@ void register_stepper(py::module_& m) {
           "map run_step applies to its end state. Returns (q, v, a).")
       .def(
           "run_step",
-          [](BoundStepper& s, BoundKernel& k, Arr q0, Arr v0, Arr stiff, Arr damp, Arr B,
-             double t, double t_bound, double h, double rtol, Arr atol, double newton_tol,
+          [](BoundStepper& s, BoundKernel& k, Arr q0, Arr v0, Arr kp, Arr kd, Arr stiffness,
+             Arr damping, Arr rest, py::object command, py::object torque, double t,
+             double t_bound, double h, double rtol, Arr atol, double newton_tol,
              bool full_newton, int max_steps, std::optional<double> state_check) {
             // run() of one fixed step from the chart centre q0 (x = 0, chart velocity v0)
             // with the start data of g = p (one row) and a zero guess, as
@@ -289,10 +355,11 @@ void register_stepper(py::module_& m) {
               throw std::invalid_argument("run_step: no chart layout of this model set");
             check_shape(q0, {k.nq}, "q0");
             check_shape(v0, {nv}, "v0");
-            check_shape(stiff, {nv}, "stiffness");
-            check_shape(damp, {nv}, "damping");
-            check_shape(B, {nv}, "B");
             check_shape(atol, {2 * nv}, "atol");
+            const ModelGains gains = model_gains(kp, kd, stiffness, damping, rest, nv);
+            const int na = static_cast<int>(L.act.size());
+            const auto cmd = command_arg(command, na);
+            const auto trq = torque_arg(torque, nv);
             if (!(h > 0.0 && t_bound > t))
               throw std::invalid_argument("need h > 0 and t_bound > t");
             if (state_check) {
@@ -308,13 +375,19 @@ void register_stepper(py::module_& m) {
               }
               if (!valid)
                 return py::tuple(py::make_tuple("invalid", std::string(), py::none(),
-                                                py::none(), py::none(), 0, 0, 0, 0, 0, 0));
+                                                py::none(), py::none(), py::none(), 0, 0, 0,
+                                                0, 0, 0));
             }
             const int Dp1 = s.core->n_coeff_rows();
             Arr q(std::vector<py::ssize_t>{k.nq}), v(std::vector<py::ssize_t>{nv}),
-                a(std::vector<py::ssize_t>{nv});
+                a(std::vector<py::ssize_t>{nv}), tau(std::vector<py::ssize_t>{nv});
             HopRunResult r;
             bool ok = false;
+            // B and the feedback terms of the input pieces at the mid-time; the model's
+            // arrays are read with the GIL held (as the Python code read them)
+            std::vector<double> B(nv), stiff(nv), damp(nv);
+            step_rows(nv, L.act, gains, cmd ? &cmd->mid : nullptr, trq ? trq->mid : nullptr,
+                      B.data(), stiff.data(), damp.data());
             {
               py::gil_scoped_release rel;
               std::lock_guard<std::mutex> g1(*s.lock);
@@ -364,27 +437,76 @@ void register_stepper(py::module_& m) {
                              v.mutable_data(), a.mutable_data());
               }
             }
-            py::object qo = py::none(), vo = py::none(), ao = py::none();
+            py::object qo = py::none(), vo = py::none(), ao = py::none(), to = py::none();
             if (ok) {
+              end_torque(L, gains, cmd ? &cmd->end : nullptr, trq ? trq->end : nullptr,
+                         q.data(), v.data(), tau.mutable_data());
               qo = q;
               vo = v;
               ao = a;
+              to = tau;
             }
-            return py::tuple(py::make_tuple(status_name(r.status), r.message, qo, vo, ao,
+            return py::tuple(py::make_tuple(status_name(r.status), r.message, qo, vo, ao, to,
                                             r.work.nnewton, r.work.nfev, r.work.njev,
                                             r.work.nlu, r.work.nfailed, r.n_steps));
           },
-          py::arg("kernel"), py::arg("q0"), py::arg("v0"), py::arg("stiffness"),
-          py::arg("damping"), py::arg("B"), py::arg("t"), py::arg("t_bound"), py::arg("h"),
-          py::arg("rtol"), py::arg("atol"), py::arg("newton_tol"), py::arg("full_newton"),
-          py::arg("max_steps"), py::arg("state_check") = py::none(),
+          py::arg("kernel"), py::arg("q0"), py::arg("v0"), py::arg("kp"), py::arg("kd"),
+          py::arg("stiffness"), py::arg("damping"), py::arg("rest_position"),
+          py::arg("command"), py::arg("torque"), py::arg("t"), py::arg("t_bound"),
+          py::arg("h"), py::arg("rtol"), py::arg("atol"), py::arg("newton_tol"),
+          py::arg("full_newton"), py::arg("max_steps"), py::arg("state_check") = py::none(),
           "One fixed step from (q0, v0) to t_bound (multi-integral method, needs "
-          "set_chart_layout), the GIL released. Returns (status, message, q, v, a, "
-          "newton_iterations, residual_evaluations, jacobian_evaluations, "
-          "lu_decompositions, failed_solves, steps); q, v, a are None unless the step "
-          "finished in one step. state_check (a band b): first test that q0, v0 are finite "
-          "and, on a free-flyer, |norm(q0[3:7])^2 - 1| < b; status 'invalid' (nothing run) "
-          "when they are not.")
+          "set_chart_layout), the GIL released. kp ... rest_position: the model's (nv); "
+          "command: None or (q_des, v_des, tau_ff, kp, kd, i_mid, i_end) of a "
+          "CommandSchedule, torque: None or (values, i_mid, i_end) of a TorqueSchedule "
+          "(the samples in effect at the mid-time and at t_bound). Returns (status, message, "
+          "q, v, a, tau, newton_iterations, residual_evaluations, jacobian_evaluations, "
+          "lu_decompositions, failed_solves, steps); q, v, a and the applied torque tau "
+          "are None unless the step finished in one step. state_check (a band b): first "
+          "test that q0, v0 are finite and, on a free-flyer, |norm(q0[3:7])^2 - 1| < b; "
+          "status 'invalid' (nothing run) when they are not.")
+      .def(
+          "input_rows",
+          [](BoundStepper& s, Arr kp, Arr kd, Arr stiffness, Arr damping, Arr rest,
+             py::object command, py::object torque) {
+            const ChartLayout& L = s.layout;
+            if (!L.set) throw std::invalid_argument("input_rows: no chart layout set");
+            const int nv = L.nv;
+            const ModelGains gains = model_gains(kp, kd, stiffness, damping, rest, nv);
+            const auto cmd = command_arg(command, static_cast<int>(L.act.size()));
+            const auto trq = torque_arg(torque, nv);
+            Arr B(std::vector<py::ssize_t>{nv}), st(std::vector<py::ssize_t>{nv}),
+                dm(std::vector<py::ssize_t>{nv});
+            step_rows(nv, L.act, gains, cmd ? &cmd->mid : nullptr, trq ? trq->mid : nullptr,
+                      B.mutable_data(), st.mutable_data(), dm.mutable_data());
+            return py::make_tuple(B, st, dm);
+          },
+          py::arg("kp"), py::arg("kd"), py::arg("stiffness"), py::arg("damping"),
+          py::arg("rest_position"), py::arg("command"), py::arg("torque"),
+          "(B, stiffness, damping) that run_step computes for its inputs (the samples at "
+          "i_mid).")
+      .def(
+          "end_torque",
+          [](BoundStepper& s, Arr q, Arr v, Arr kp, Arr kd, py::object command,
+             py::object torque) {
+            const ChartLayout& L = s.layout;
+            if (!L.set) throw std::invalid_argument("end_torque: no chart layout set");
+            check_shape(q, {L.nq}, "q");
+            check_shape(v, {L.nv}, "v");
+            check_shape(kp, {L.nv}, "kp");
+            check_shape(kd, {L.nv}, "kd");
+            const ModelGains gains{kp.data(), kd.data(), nullptr, nullptr, nullptr};
+            const auto cmd = command_arg(command, static_cast<int>(L.act.size()));
+            const auto trq = torque_arg(torque, L.nv);
+            Arr tau(std::vector<py::ssize_t>{L.nv});
+            end_torque(L, gains, cmd ? &cmd->end : nullptr, trq ? trq->end : nullptr,
+                       q.data(), v.data(), tau.mutable_data());
+            return tau;
+          },
+          py::arg("q"), py::arg("v"), py::arg("kp"), py::arg("kd"), py::arg("command"),
+          py::arg("torque"),
+          "The applied torque run_step returns for the end state (q, v) (the samples at "
+          "i_end).")
       .def(
           "run_steps",
           [](BoundStepper& s, BoundKernel& k, Arr Q0, Arr V0, Arr stiff, Arr damp, Arr B,

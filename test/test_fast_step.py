@@ -148,29 +148,42 @@ def test_run_step_needs_a_chart_layout():
     n = model.nv
     with pytest.raises(ValueError, match='chart layout'):
         bare._impl.run_step(_fresh_impl(pred.kernel), np.zeros(model.nq), np.zeros(n),
-                            np.zeros(n), np.zeros(n), np.zeros(n), 0.0, STEP, STEP, 1e-8,
+                            model.kp, model.kd, model.stiffness, model.damping,
+                            model.rest_position, None, None, 0.0, STEP, STEP, 1e-8,
                             np.full(2 * n, 1e-10), 1e-3, False, 3)
 
 
 # ---------------------------------------------------------------------- one-row inputs
+def _schedule_args(torque, command, i_mid, i_end):
+    """run_step's torque and command arguments for the samples i_mid and i_end."""
+    cmd = None if command is None else (command.q_des, command.v_des, command.tau_ff,
+                                        command.kp, command.kd, i_mid, i_end)
+    trq = None if torque is None else (torque.values, i_mid, i_end)
+    return cmd, trq
+
+
 @pytest.mark.parametrize('robot', ROBOTS)
-def test_step_rows_and_torque_equal_step_inputs(robot):
+def test_step_inputs_equal_step_inputs_of_python(robot):
     model = _model(robot)
     pred = Predictor(model, PredictorConfig(step=STEP))
+    impl = pred._compiled_stepper(None)._impl
     rng = np.random.default_rng(13)
     for kind in INPUTS:
         kw = _inputs(model, kind, rng)
         torque, command = kw.get('torque'), kw.get('command')
         inputs = _StepInputs(model, torque, command)
-        B, stiff, damp = pred._step_rows(_one_piece(T0, STEP, torque, command), torque, command)
-        B_ref, stiff_ref, damp_ref = inputs.constant_rows((T0 + 0.5 * STEP,))
-        np.testing.assert_array_equal(B, B_ref[0])
-        np.testing.assert_array_equal(stiff, stiff_ref[0])
-        np.testing.assert_array_equal(damp, damp_ref[0])
-        q, v = _state(model, rng)
-        for t in (T0 + 0.5 * STEP, T0 + STEP):   # before and at the next sample
-            np.testing.assert_array_equal(pred._step_torque(t, q, v, torque, command),
+        for i, t in ((0, T0 + 0.5 * STEP), (1, T0 + STEP)):   # the two samples
+            cmd, trq = _schedule_args(torque, command, i, i)
+            rows = impl.input_rows(model.kp, model.kd, model.stiffness, model.damping,
+                                   model.rest_position, cmd, trq)
+            # the same element-wise operations in the same order: bitwise
+            for got, ref in zip(rows, inputs.constant_rows((t,))):
+                np.testing.assert_array_equal(got, ref[0])
+            q, v = _state(model, rng)
+            np.testing.assert_array_equal(impl.end_torque(q, v, model.kp, model.kd, cmd, trq),
                                           inputs.applied_torque(t, q, v))
+    with pytest.raises(ValueError, match='out of range'):
+        impl.end_torque(q, v, model.kp, model.kd, *_schedule_args(None, command, 0, 2))
 
 
 def test_one_piece_refuses_what_predict_step_did():
