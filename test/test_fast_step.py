@@ -304,6 +304,9 @@ def test_inputs_the_fast_path_cannot_run_go_through_predict():
         assert isinstance(out, Trajectory)
         ref = Predictor(model, cfg).predict(q0, v0, STEP, t0=T0, **kw)
         np.testing.assert_array_equal(out.q, ref.q)
+    fewer = CommandSchedule.hold(*(np.zeros(n - 1),) * 5, t0=T0)
+    with pytest.raises(ValueError, match=f'command has {n - 1} joints'):
+        Predictor(model, cfg).predict_step(q0, v0, STEP, t0=T0, command=fewer)
     python = PredictorConfig(step=STEP, engine='python')
     assert isinstance(Predictor(model, python).predict_step(q0, v0, STEP, t0=T0), Trajectory)
     pred = Predictor(model, PredictorConfig(step=STEP, engine='compiled'))
