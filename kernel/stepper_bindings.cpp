@@ -363,7 +363,7 @@ void register_stepper(py::module_& m) {
             if (!(h > 0.0 && t_bound > t))
               throw std::invalid_argument("need h > 0 and t_bound > t");
             if (state_check) {
-              // the cheap test of a valid state (Predictor._check_step_state): all entries
+              // the cheap test of a valid state (Predictor.predict_step): all entries
               // finite and, for a free-flyer, |norm^2 - 1| of the quaternion below the band
               bool valid = true;
               for (int i = 0; i < k.nq; ++i) valid = valid && std::isfinite(q0.data()[i]);
