@@ -532,11 +532,13 @@ class RestOfHorizon:
         """Predict the next output point (or record the failure in :attr:`failure`)."""
         start = time.perf_counter()
         k = len(self._rows)
-        t0, t1 = float(self.times[k - 1]), float(self.times[k])
         q0, v0 = self._rows[-1][0], self._rows[-1][1]
         job = self.job
+        # the step is output_step itself: times[k] - times[k-1] carries the rounding of
+        # absolute stamps (~2e-7 s near 1.8e9 s), beyond the fast path's step tolerance
         try:
-            out = self.predictor.predict_step(q0, v0, t1 - t0, t0=t0, torque=job.torque,
+            out = self.predictor.predict_step(q0, v0, self.online.config.output_step,
+                                              t0=float(self.times[k - 1]), torque=job.torque,
                                               command=job.command)
         except (ValueError, np.linalg.LinAlgError, PredictionError) as exc:
             self.failure = ('failed_predictions', f'prediction: {exc}')

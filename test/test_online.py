@@ -256,3 +256,25 @@ def test_side_model_runs_the_feedforward(ur5):
     np.testing.assert_array_equal(results[1][1], results[0][1])
     kp = side.kp.copy()
     assert np.array_equal(kp, ur5.kp)      # gains restored after the commanded solves
+
+
+def test_rest_of_horizon_stays_on_the_fast_path_at_epoch_stamps(ur5, monkeypatch):
+    """Each step of the rest is one fast one-step prediction, also at stamps near 1.8e9 s.
+
+    The grid times there are spaced by 5 ms +- 2.4e-7 s (float rounding); steps taken as
+    their differences fell off the fast path (tolerance 1e-9 relative) into predict().
+    """
+    from dynamic_predictor.predictor import Predictor
+    rng = np.random.default_rng(12)
+    qj, vj = _state(ur5, rng)
+    op = OnlinePredictor(ur5, PCFG, OnlineConfig(horizon=0.05, output_step=0.005))
+    stamp = 1.797e9 + 0.123456
+    job = op.prepare(stamp, qj, vj, now=stamp)
+    first = op.finish(job, op.run_first(job))
+    calls = []
+    predict = Predictor.predict
+    monkeypatch.setattr(Predictor, 'predict', lambda self, *a, **k: calls.append(1) or
+                        predict(self, *a, **k))
+    full = op.finish_rest(first, op.run_rest(job, first))
+    assert not calls and full.info['steps'] == 10 and full.times.shape == (10,)
+    np.testing.assert_allclose(np.diff(full.times), 0.005, rtol=0, atol=5e-7)
