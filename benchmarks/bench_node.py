@@ -241,7 +241,7 @@ def in_process_cost(robot, mode, n=1500, warmup=300):
     serialized message, the inline path -- the receiver thread runs the same code after its
     wait -- with a real publisher), so this is the node's own cost per message, less noisy
     than the latency; with the trajectory, the whole callback includes the rest of the
-    horizon (the receiver mode runs it in its second thread). Returns medians in
+    horizon (the receiver mode runs it step by step between inputs). Returns medians in
     microseconds: to the predicted state published, the whole callback, the solve of the
     predicted state (``solve_time`` of the first output point) and, for a floating base, the
     odometry callback sent before each joint state.
@@ -348,14 +348,15 @@ def main():
         'message) received, in the publishing process, matched by frame_id. Node: default '
         'method (p=2, q=3, g=2, h=5 ms), predictions in the node\'s receiver thread '
         '(`prediction_thread: receiver`, the default: it waits on the joint_states and odometry '
-        'readers itself, outside the executor, and hands the rest of the horizon to a second '
-        'thread). Outputs *state*: `~/predicted_joint_states` only '
+        'readers itself, outside the executor, and computes the rest of the horizon one step at '
+        'a time between inputs). Outputs *state*: `~/predicted_joint_states` only '
         '(`publish.predicted_trajectory:=false`: one 5 ms step per input); *trajectory*: '
         'also `~/predicted_trajectory` over the default 50 ms horizon (10 steps per input; '
         'the latency is to the predicted state, published before the rest of the horizon is '
-        'solved in the second thread; trajectories overwritten by a newer input before they '
-        'started are skipped and counted). Executor: the node\'s (it serves commands, odometry '
-        'for the other modes, the service and parameters). Baseline: a plain republish node '
+        'solved; of the inputs that arrive while a trajectory is computed, the newest is next '
+        'and the others\' trajectories are skipped and counted). Executor: the node\'s (it '
+        'serves commands, odometry for the other modes, the service and parameters). '
+        'Baseline: a plain republish node '
         'with the same executor. The three '
         f'processes run at once and are fed in turns of {BLOCK} s (after one unrecorded '
         'turn each), so that they share the machine load of the run; the measuring process '
