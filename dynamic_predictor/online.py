@@ -113,16 +113,15 @@ class PredictionJob:
 class OnlinePredictor:
     """Turn measured states and commands into predictions (see the module docstring)."""
 
-    def __init__(self, model, predictor_config=None, config=None, side_model=None):
+    def __init__(self, model, predictor_config=None, config=None):
         self.model = model
         self.config = config or OnlineConfig()
         self.predictor = Predictor(model, predictor_config or PredictorConfig())
         # The horizon after the first step (run_rest, RestOfHorizon) and the feed-forward run
-        # on predictors of their own (the one-step predictor's Jacobian/LU caches stay those
-        # of the previous first step). The feed-forward's is on ``side_model`` (default:
-        # ``model``): a copy lets a front end run it in another thread than the predictions
-        # (a prediction sets its model's PD gains to its command's while it runs).
-        self.side_model = model if side_model is None else side_model
+        # on predictors of their own: the one-step predictor's Jacobian/LU caches stay those
+        # of the previous first step. (A front end that runs the feed-forward beside the
+        # predictions uses FeedforwardProcess: a prediction sets its model's PD gains to its
+        # command's while it runs.)
         self._rest_predictor = None
         self._rest_pin_data = None
         self._ff_predictor = None
@@ -457,7 +456,7 @@ class OnlinePredictor:
         pd_only = CommandSchedule(cmd.times, cmd.q_des, cmd.v_des, np.zeros_like(cmd.tau_ff),
                                   cmd.kp, cmd.kd)
         if self._ff_predictor is None:     # of its own, as run_rest's
-            self._ff_predictor = Predictor(self.side_model, self.predictor.config)
+            self._ff_predictor = Predictor(self.model, self.predictor.config)
         ff = self._ff_predictor.feedforward(job.q, job.v, q_des, v_des, dt, t0=job.stamp,
                                             command=pd_only)
         if not ff.success:
@@ -582,3 +581,95 @@ class RestOfHorizon:
             joint_q=online.joint_positions(q), joint_v=v[:, online.iv],
             joint_a=a[:, online.iv], joint_tau=tau[:, online.iv], source=self.job.source,
             feedforward=None, solve_time=first.solve_time + self._elapsed, info=info)
+
+
+FEEDFORWARD_POLL = 0.1   # s between checks that the feed-forward process is alive
+FEEDFORWARD_NICE = 10    # niceness of the feed-forward process
+
+
+class FeedforwardProcess:
+    """:meth:`OnlinePredictor.feedforward` in a process of its own.
+
+    The feed-forward is a Python-heavy solve (milliseconds); in a thread beside a
+    latency-critical one (the node's receiver) it holds the GIL for most of that time and
+    every hand-over of the GIL delays the other thread. In a process of its own it shares
+    nothing but the CPUs. The process (``multiprocessing`` spawn context: no fork of a
+    process running DDS threads) is started at the first :meth:`solve`, with a copy of the
+    model; each request carries the configurations, so parameter changes apply. One
+    request at a time (the caller's thread waits, GIL released, for the answer).
+    """
+
+    def __init__(self, model):
+        self.model = model
+        self._proc = self._conn = None
+
+    def solve(self, predictor_config, config, job):
+        """Return what :meth:`OnlinePredictor.feedforward` returns for ``job``.
+
+        A failure of the process itself (it ended, or cannot be started) is returned as a
+        ``('feedforward_failures', reason)`` pair; the next call starts a new process.
+        """
+        try:
+            if self._proc is None or not self._proc.is_alive():
+                self._start()
+            self._conn.send((predictor_config, config, job))
+            while not self._conn.poll(FEEDFORWARD_POLL):      # GIL released while it waits
+                if not self._proc.is_alive():
+                    raise EOFError(f'ended with exit code {self._proc.exitcode}')
+            return self._conn.recv()
+        except (EOFError, OSError) as exc:
+            self.close()
+            return 'feedforward_failures', f'feed-forward process: {exc!r}'
+
+    def _start(self):
+        import multiprocessing
+        ctx = multiprocessing.get_context('spawn')
+        self._conn, child = ctx.Pipe()
+        self._proc = ctx.Process(target=_feedforward_server, args=(child, self.model),
+                                 name='dynamic_predictor_feedforward', daemon=True)
+        self._proc.start()
+        child.close()
+
+    def close(self, timeout=5.0):
+        """End the process (if started)."""
+        proc, conn, self._proc, self._conn = self._proc, self._conn, None, None
+        if proc is None:
+            return
+        try:
+            conn.send(None)
+        except (OSError, ValueError):
+            pass
+        proc.join(timeout)
+        if proc.is_alive():
+            proc.terminate()
+            proc.join(timeout)
+        conn.close()
+
+
+def _feedforward_server(conn, model):
+    """Serve :class:`FeedforwardProcess` requests in its process: requests in, outcomes out."""
+    import os
+    import signal
+    signal.signal(signal.SIGINT, signal.SIG_IGN)      # the parent ends it (close, or exit)
+    try:        # below the predictions beside it (and the controller) for the CPU
+        os.nice(FEEDFORWARD_NICE)
+    except OSError:
+        pass
+    online = {}
+    while True:
+        try:
+            item = conn.recv()
+        except (EOFError, OSError):
+            return
+        if item is None:
+            return
+        predictor_config, config, job = item
+        key = repr((predictor_config, config))
+        op = online.get(key)
+        if op is None:
+            op = online[key] = OnlinePredictor(model, predictor_config, config)
+        try:
+            out = op.feedforward(job)
+        except Exception as exc:        # reported to the caller, the process keeps serving
+            out = ('feedforward_failures', f'feed-forward: {exc!r}')
+        conn.send(out)

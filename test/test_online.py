@@ -225,37 +225,55 @@ def test_horizon_is_one_solve_when_it_cannot_continue_the_first_step(ur5):
     assert res.complete and res.times.shape == (1,)
 
 
-def test_side_model_runs_the_feedforward(ur5):
-    """With a side model the feed-forward runs on it, the predictions on the model.
+def test_feedforward_process_equals_the_in_process_solve(ur5):
+    """FeedforwardProcess: the same feed-forward, computed in a process of its own.
 
-    The node's receiver mode runs the feed-forward in a second thread; a prediction sets its
-    model's gains to its command's while it runs, so the two must not share a model. The
-    numbers are those of a single-model predictor: the copy has equal parameters.
+    The model travels to the process by pickling: equal parameters, so the solve is the same
+    deterministic computation (bit-identical). A request that fails there comes back as the
+    counted failure; a process that ended is replaced at the next request.
     """
-    import copy
+    from dynamic_predictor.online import FeedforwardProcess
     rng = np.random.default_rng(7)
     qj, vj = _state(ur5, rng)
     n = len(qj)
     cmd = (qj + 0.01, np.zeros(n), np.zeros(n), np.full(n, 300.0), np.full(n, 6.0))
-    side = copy.deepcopy(ur5)
     cfg = OnlineConfig(horizon=0.02)
-    a = OnlinePredictor(ur5, PCFG, cfg)
-    b = OnlinePredictor(ur5, PCFG, cfg, side_model=side)
-    results = []
-    for op in (a, b):
-        assert op.set_command(0.0, *cmd)
-        job = op.prepare(0.001, qj, vj)
-        first = op.finish(job, op.run_first(job))
-        assert not first.complete
-        full = op.finish_rest(first, op.run_rest(job, first))
-        results.append((full, op.finish_feedforward(op.feedforward(job))))
-    assert b._ff_predictor.model is side and a._ff_predictor.model is ur5
-    assert b._rest_predictor.model is ur5 and b.predictor.model is ur5
-    # same computation on equal models with fresh caches: bit-identical
-    np.testing.assert_array_equal(results[1][0].q, results[0][0].q)
-    np.testing.assert_array_equal(results[1][1], results[0][1])
-    kp = side.kp.copy()
-    assert np.array_equal(kp, ur5.kp)      # gains restored after the commanded solves
+    op = OnlinePredictor(ur5, PCFG, cfg)
+    assert op.set_command(0.0, *cmd)
+    job = op.prepare(0.001, qj, vj)
+    want = op.feedforward(job)
+    proc = FeedforwardProcess(ur5)
+    try:
+        np.testing.assert_array_equal(proc.solve(PCFG, cfg, job), want)
+        bad = PredictionJob(job.stamp, job.q, job.v, 'effort', None, None, None)
+        counter, reason = proc.solve(PCFG, cfg, bad)
+        assert counter == 'feedforward_failures' and 'needs a job with a command' in reason
+        proc._proc.terminate()          # an ended process is replaced at the next request
+        proc._proc.join()
+        np.testing.assert_array_equal(proc.solve(PCFG, cfg, job), want)
+    finally:
+        proc.close()
+    assert proc._proc is None
+
+
+def test_feedforward_process_that_dies_is_reported(ur5, monkeypatch):
+    """A feed-forward process that ends before answering: a counted failure, no hang."""
+    import multiprocessing
+    import os
+    from dynamic_predictor.online import FeedforwardProcess
+    proc = FeedforwardProcess(ur5)
+
+    def start_dying():      # a process that exits at once instead of serving
+        ctx = multiprocessing.get_context('spawn')
+        proc._conn, child = ctx.Pipe()
+        proc._proc = ctx.Process(target=os._exit, args=(3,), daemon=True)
+        proc._proc.start()
+        child.close()
+    monkeypatch.setattr(proc, '_start', start_dying)
+    counter, reason = proc.solve(PCFG, OnlineConfig(), None)
+    # (the request meets a closed pipe or a process that ended: either is reported)
+    assert counter == 'feedforward_failures' and 'feed-forward process' in reason, reason
+    assert proc._proc is None
 
 
 def test_rest_of_horizon_stays_on_the_fast_path_at_epoch_stamps(ur5, monkeypatch):

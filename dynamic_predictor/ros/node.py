@@ -15,9 +15,10 @@ not hold its rate on a loaded machine). Where it runs is ``prediction_thread``:
   horizon, and the predicted state is published for every input even when the horizon takes
   longer than the input period. The trajectory in progress is finished; of the inputs that
   arrive meanwhile the newest is next, the others' trajectories are skipped and counted
-  (``skipped_trajectories``). The feed-forward (commands only) runs in a second thread, at
-  a lower CPU priority and on a copy of the robot model (the newest command's job; ones
-  overwritten before they started: ``skipped_feedforwards``).
+  (``skipped_trajectories``). The feed-forward (commands only) is solved in a process of its
+  own (:class:`~dynamic_predictor.online.FeedforwardProcess`, on a copy of the robot model:
+  no GIL shared with the receiver), fed by a second thread with the newest commanded job
+  (ones overwritten before they started: ``skipped_feedforwards``).
 * ``inline``: the prediction runs in the executor's joint_states callback (queued states as
   above), the slower outputs after it in the same callback.
 * ``worker``: the callback hands each message to a worker thread through a one-slot mailbox
@@ -48,7 +49,6 @@ import contextlib
 import copy
 import dataclasses
 import math
-import os
 import sys
 import threading
 
@@ -72,7 +72,8 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from dynamic_predictor.inputs import CommandSchedule
 from dynamic_predictor.model import RobotModel
-from dynamic_predictor.online import OnlineConfig, OnlinePredictor, TORQUE_SOURCES
+from dynamic_predictor.online import (FeedforwardProcess, OnlineConfig, OnlinePredictor,
+                                      TORQUE_SOURCES)
 from dynamic_predictor.predictor import Predictor, PredictorConfig
 from dynamic_predictor.ros.conversions import (
     base_state_from_arrays, InvalidInput, joint_command_to_arrays, joint_state_to_arrays,
@@ -87,12 +88,9 @@ RECEIVE_TIMEOUT_NS = 100_000_000   # the receiver thread checks for shutdown eve
 # re-takes the GIL after every call that releases it (the wait, the compiled step, publish);
 # with a second Python thread computing beside it each such hand-over costs up to the
 # interval (measured with the whole horizon in a second thread, solo12 at 1 kHz: 2e-4 s gave
-# 1.9 ms at p50 from joint state to predicted state, 2e-5 s 0.8-1.8 ms). Now only the
-# feed-forward (with commands) runs beside the receiver.
+# 1.9 ms at p50 from joint state to predicted state, 2e-5 s 0.8-1.8 ms). Now the threads
+# beside the receiver only wait (the feed-forward's solve runs in a process of its own).
 SWITCH_INTERVAL = 2e-5             # s
-# nice value of the feed-forward's thread: the receiver thread and the processes beside the
-# node go first for the CPU
-OUTPUTS_NICE = 10
 MIN_DIAGNOSTICS_PERIOD = 0.1   # s; /diagnostics at 1-10 Hz
 MAX_DIAGNOSTICS_PERIOD = 1.0
 # Reader history of joint_states (sensor-data QoS otherwise): the inline path takes every
@@ -246,9 +244,11 @@ class DynamicPredictorNode(Node):
                                 values['floating_base'])
         self._apply_springs(values)
         thread = values['prediction_thread']
-        # the slower outputs of the receiver mode run in a thread of their own, on a copy of the
-        # model: a prediction sets its model's gains to its command's while it runs
-        self._side_model = copy.deepcopy(self.model) if thread == 'receiver' else None
+        # the receiver mode's feed-forward runs in a process of its own (FeedforwardProcess,
+        # started at the first command), on a copy of the model taken now: a prediction sets
+        # its model's gains to its command's while it runs
+        self._ff_process = (FeedforwardProcess(copy.deepcopy(self.model))
+                            if thread == 'receiver' else None)
         self._lock = threading.Lock()
         self._values = values
         self.online = self._make_online(values)
@@ -306,9 +306,16 @@ class DynamicPredictorNode(Node):
             self._sub_odom = self.create_subscription(Odometry, values['topics.odom'],
                                                       self._on_odometry, qos_profile_sensor_data,
                                                       raw=True, event_callbacks=sensor_events)
+        self._input_readers = ()
         if thread == 'receiver':
-            # the receiver thread reads these two itself: hidden from executors (subscriptions)
-            self._readers = tuple(s for s in (self._sub_odom, self._sub_js) if s is not None)
+            # the receiver thread reads joint states and odometry itself: hidden from
+            # executors (subscriptions); odometry is taken before each joint state. (Commands
+            # stay with the executor: taken here, their conversion measured 0.2-0.3 ms per
+            # message in this thread, more than the executor's wake-up costs beside it.)
+            self._input_readers = tuple(
+                (sub, handler) for sub, handler in ((self._sub_odom, self._on_odometry),)
+                if sub is not None)
+            self._readers = tuple(sub for sub, _ in self._input_readers) + (self._sub_js,)
             self._outputs_box = _Mailbox()
             self._threads += [
                 threading.Thread(target=self._receive, daemon=False,
@@ -419,7 +426,7 @@ class DynamicPredictorNode(Node):
         self._kp, self._kd = self._gains(v)
         self._outputs = (v['publish.predicted_joint_states'], v['publish.predicted_trajectory'],
                          v['publish.feedforward'])
-        online = OnlinePredictor(self.model, pcfg, ocfg, side_model=self._side_model)
+        online = OnlinePredictor(self.model, pcfg, ocfg)
         old = getattr(self, 'online', None)
         if old is not None:   # keep counters and the latest inputs across a reconfiguration
             online.counters = old.counters
@@ -586,15 +593,17 @@ class DynamicPredictorNode(Node):
                 self._stop.wait(0.01)
 
     def _take_inputs(self):
-        """Take the odometry and joint states waiting; True if a joint state was taken."""
-        odom = self._sub_odom
-        if odom is not None:
+        """Take the inputs waiting, joint states last; True if a joint state was taken.
+
+        Odometry: every message in order (each is validated and counted).
+        """
+        for sub, handler in self._input_readers:
             while True:
-                with odom.handle:
-                    item = odom.handle.take_message(odom.msg_type, odom.raw)
+                with sub.handle:
+                    item = sub.handle.take_message(sub.msg_type, sub.raw)
                 if item is None:
                     break
-                self._on_odometry(item[0])
+                handler(item[0])
         msg, taken = self._take_queued()
         if msg is None:
             return False
@@ -623,17 +632,19 @@ class DynamicPredictorNode(Node):
             self._publish_trajectory(result, frame_id)
 
     def _outputs_worker(self):
-        """Run the receiver mode's second thread: the feed-forward of the newest command."""
-        try:      # below the receiver (and the controller beside the node) for the CPU
-            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), OUTPUTS_NICE)
-        except OSError:
-            pass
+        """Run the receiver mode's second thread: the feed-forward of the newest command.
+
+        The solve itself runs in the feed-forward process; this thread waits for it with the
+        GIL released, then records and publishes.
+        """
         while True:
             item = self._outputs_box.get(self._alive)
             if item is None:
                 return
+            online, job = item
             try:
-                self._publish_feedforward(*item)
+                outcome = self._ff_process.solve(online.predictor.config, online.config, job)
+                self._publish_feedforward(online, job, outcome)
             except Exception as exc:    # never let the thread die: count and report
                 with self._lock:
                     self.online._fail('failed_predictions', f'internal error: {exc!r}')
@@ -727,9 +738,10 @@ class DynamicPredictorNode(Node):
             result.t0, result.times, self.model.joint_names, result.joint_q, result.joint_v,
             result.joint_a, result.joint_tau, frame_id))
 
-    def _publish_feedforward(self, online, job):
-        """Solve and publish the feed-forward of a commanded job (after its predicted state)."""
-        ff_outcome = online.feedforward(job)
+    def _publish_feedforward(self, online, job, ff_outcome=None):
+        """Solve (unless solved) and publish the feed-forward of a commanded job."""
+        if ff_outcome is None:
+            ff_outcome = online.feedforward(job)
         with self._lock:
             tau0 = self.online.finish_feedforward(ff_outcome)
             if tau0 is None:
@@ -875,6 +887,8 @@ class DynamicPredictorNode(Node):
         for t in self._threads:
             if t.is_alive():
                 t.join(timeout=5.0)
+        if self._ff_process is not None:
+            self._ff_process.close()
         super().destroy_node()
 
 
