@@ -2,12 +2,14 @@
 # SPDX-License-Identifier: Apache-2.0
 """Latency of the ROS node: joint_states published -> matching prediction received.
 
-For each robot, executor and input rate, runs three processes at once on a domain of their
+For each robot, executor and input rate, runs four processes at once on a domain of their
 own (real Fast DDS on localhost): a plain republish node (subscribe JointState, publish it
 again) as the baseline, ``dynamic_predictor_node`` with ``publish.predicted_trajectory:=false``
-(*state*: one 5 ms step per input) and one with the default 50 ms trajectory (*trajectory*).
+(*state*: one 5 ms step per input), one with the default 50 ms trajectory (*trajectory*) and
+one as *state* that also gets a JointCommand before each joint state (*command*: the
+predictions follow the command and each input asks for a feed-forward).
 The default method: p=2, q=3, g=2, h=5 ms. This process publishes joint states at the rate
-(and, for a floating base, odometry before each) to one of the three at a time, in turns of
+(and, for a floating base, odometry before each) to one of the four at a time, in turns of
 ``BLOCK`` seconds (after one unrecorded turn each), so that the baseline and the node see
 the same machine load; each prediction is matched to its input by ``header.frame_id``.
 The measuring process spins an EventsExecutor (``BENCH_PEER_EXECUTOR=single`` for the
@@ -36,7 +38,10 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 PYTHON = sys.executable
 BLOCK = 0.5        # s fed to one process before the next one's turn
 GAP = 0.05         # s between turns: late answers of the previous turn still arrive
-KINDS = (('republish', 'state'), ('node', 'state'), ('node', 'trajectory'))
+KINDS = (('republish', 'state'), ('node', 'state'), ('node', 'trajectory'), ('node', 'command'))
+MODES = ('state', 'trajectory', 'command')
+# *command*: outputs as *state*, and a JointCommand (PD targets 0.02 rad away) published
+# before each joint state: the predictions use it and the node solves a feed-forward each
 
 REPUBLISH = textwrap.dedent('''
     import sys
@@ -67,14 +72,26 @@ REPUBLISH = textwrap.dedent('''
 
 
 def cpu_seconds(pid):
-    """User + system CPU seconds of a process (from /proc)."""
+    """User + system CPU seconds of a process and its live child processes (from /proc).
+
+    The children: the node's feed-forward process (*command*).
+    """
+    total = 0.0
     with open(f'/proc/{pid}/stat') as fh:
         fields = fh.read().rsplit(')', 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+    total += (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+    for task in os.listdir(f'/proc/{pid}/task'):
+        try:
+            with open(f'/proc/{pid}/task/{task}/children') as fh:
+                children = [int(c) for c in fh.read().split()]
+        except OSError:
+            continue
+        total += sum(cpu_seconds(c) for c in children)
+    return total
 
 
 def topics(kind, mode):
-    """(joint_states in, odom in, prediction out) of one of the three processes."""
+    """(joint_states in, odom in, prediction out) of one of the four processes."""
     if kind == 'republish':
         return 'joint_states_republish', None, '/republish/predicted_joint_states'
     name = f'dp_{mode}'
@@ -122,7 +139,7 @@ def stop(proc):
 
 
 def run_config(robot, executor, rate, duration, domain, tmp, params=()):
-    """Feed the three processes in turns; one result dict per process (``KINDS`` order)."""
+    """Feed the four processes in turns; one result dict per process (``KINDS`` order)."""
     import rclpy
     from rclpy.context import Context
     from rclpy.qos import qos_profile_sensor_data
@@ -133,6 +150,7 @@ def run_config(robot, executor, rate, duration, domain, tmp, params=()):
     model = RobotModel.from_config(robot)
     names, floating = model.joint_names, model.floating_base
     procs = [start(kind, robot, executor, domain, tmp, mode, params) for kind, mode in KINDS]
+    from dynamic_predictor_interfaces.msg import JointCommand
     ctx = Context()
     rclpy.init(context=ctx, domain_id=domain)
     peer = rclpy.create_node('bench_peer', context=ctx)
@@ -150,24 +168,27 @@ def run_config(robot, executor, rate, duration, domain, tmp, params=()):
             wait_ready(proc, log)
         sent = [{} for _ in KINDS]
         received = [{} for _ in KINDS]
-        pubs, odom_pubs = [], []
+        pubs, odom_pubs, cmd_pubs = [], [], []
         for i, (kind, mode) in enumerate(KINDS):
             js, odom, out = topics(kind, mode)
             pubs.append(peer.create_publisher(JointState, js, qos_profile_sensor_data))
             odom_pubs.append(peer.create_publisher(Odometry, odom, qos_profile_sensor_data)
                              if floating and odom else None)
+            cmd_pubs.append(peer.create_publisher(JointCommand, f'/dp_{mode}/joint_command', 10)
+                            if mode == 'command' else None)
             peer.create_subscription(
                 JointState, out,
                 lambda msg, rec=received[i]: rec.setdefault(msg.header.frame_id,
                                                             time.perf_counter()), 100)
         deadline = time.monotonic() + 30
-        while (any(p.get_subscription_count() == 0 for p in pubs)
+        while (any(p.get_subscription_count() == 0 for p in pubs + cmd_pubs if p is not None)
                and time.monotonic() < deadline):
             ex.spin_once(timeout_sec=0.05)
         t_end = time.monotonic() + 1.0
         while time.monotonic() < t_end:     # let discovery of the output topics settle
             ex.spin_once(timeout_sec=0.05)
         q = [0.1] * len(names)
+        q_des = [0.12] * len(names)
         period = 1.0 / rate
         per_block = max(1, int(round(BLOCK * rate)))
         n_total = int(duration * rate)
@@ -193,6 +214,12 @@ def run_config(robot, executor, rate, duration, domain, tmp, params=()):
                         od.pose.pose.position.z = 0.5
                         od.pose.pose.orientation.w = 1.0
                         odom_pubs[i].publish(od)
+                    if cmd_pubs[i] is not None:
+                        cmd = JointCommand(name=names, position=q_des, velocity=[0.0] * len(names),
+                                           kp=[50.0] * len(names), kd=[1.0] * len(names),
+                                           effort_ff=[0.0] * len(names))
+                        cmd.header.stamp.sec, cmd.header.stamp.nanosec = sec, nanosec
+                        cmd_pubs[i].publish(cmd)
                     msg = JointState(name=names, position=q, velocity=[0.0] * len(names))
                     msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nanosec
                     msg.header.frame_id = str(k)
@@ -354,13 +381,16 @@ def main():
         'also `~/predicted_trajectory` over the default 50 ms horizon (10 steps per input; '
         'the latency is to the predicted state, published before the rest of the horizon is '
         'solved; of the inputs that arrive while a trajectory is computed, the newest is next '
-        'and the others\' trajectories are skipped and counted). Executor: the node\'s (it '
-        'serves commands, odometry for the other modes, the service and parameters). '
-        'Baseline: a plain republish node '
-        'with the same executor. The three '
+        'and the others\' trajectories are skipped and counted); *command*: as *state*, with '
+        'a `~/joint_command` (PD targets 0.02 rad away, kp 50, kd 1) published before each '
+        'joint state: the prediction applies it and the node solves a feed-forward for it in '
+        'its feed-forward process. Executor: the node\'s (it serves commands, odometry for '
+        'the other modes, the service and parameters). Baseline: a plain republish node '
+        'with the same executor. The four '
         f'processes run at once and are fed in turns of {BLOCK} s (after one unrecorded '
         'turn each), so that they share the machine load of the run; the measuring process '
-        'spins an EventsExecutor. CPU: share of one core used by the process while fed.', '',
+        'spins an EventsExecutor. CPU: share of one core used by the process (and its child '
+        'processes: the feed-forward process of *command*) while fed.', '',
         '| robot | executor | rate (Hz) | outputs | node p50 / p99 / max (ms) | republish p50 / '
         'p99 / max (ms) | added at p50 (ms) | node CPU | node answered |',
         '|---|---|---|---|---|---|---|---|---|']
@@ -370,7 +400,7 @@ def main():
             for rate in rates:
                 rp = next(r for r in rows if r['kind'] == 'republish' and r['robot'] == robot
                           and r['executor'] == executor and r['rate'] == rate)
-                for mode in ('state', 'trajectory'):
+                for mode in MODES:
                     nd = next(r for r in rows if r['kind'] == 'node' and r['robot'] == robot
                               and r['executor'] == executor and r['rate'] == rate
                               and r['mode'] == mode)
@@ -382,7 +412,7 @@ def main():
                         f'{rp["p99"]:.2f} / {rp["max"]:.1f} | {added:.2f} | '
                         f'{100 * nd["cpu"]:.0f} % | {nd["received"]}/{nd["sent"]} |')
     lines.append('')
-    for mode in ('state', 'trajectory'):
+    for mode in MODES:
         added = [a for m, a in verdicts if m == mode]
         met = sum(a <= 0.5 for a in added)
         lines.append(f'Target (the node adds <= 0.5 ms at p50 over a plain republish), outputs '
