@@ -12,6 +12,7 @@
       q: 3                      # free parameters (q = p+1 or p+2: A- and L-stable)
       integrals: 2              # 0: multi-derivative, p: multi-integral (robust on stiff joints)
       step: 0.005               # s
+      recompute_rate: 0.01      # simplified Newton: re-evaluate the matrix after slower solves
     horizon: 0.05               # s predicted ahead on ~/predicted_trajectory
     horizon_steps: 0            # > 0: horizon = horizon_steps * method.step instead
     output_step: 0.005          # s between trajectory points; ~/predicted_joint_states is the first

@@ -72,7 +72,7 @@ class CompiledStepper:
         Number of chart coordinates.
     """
 
-    def __init__(self, method, nv):
+    def __init__(self, method, nv, recompute_rate=_hop.RECOMPUTE_RATE):
         if method.kind != 'second' or not method.pairing:
             raise ValueError('the compiled stepper needs a second-order method with pairing')
         self.method = method
@@ -84,7 +84,7 @@ class CompiledStepper:
             max_iter=_newton.NEWTON_MAXITER, max_rate=_newton.NEWTON_MAX_RATE,
             first_update_factor=_newton.NEWTON_FIRST_UPDATE_FACTOR,
             full_iter_factor=_hop.FULL_NEWTON_ITER_FACTOR,
-            recompute_rate=_hop.RECOMPUTE_RATE,
+            recompute_rate=float(recompute_rate),
             lu_keep=np.asarray(_hop.LU_CACHE_KEEP_FACTORS, dtype=float),
             last_step_tol=_hop.FIXED_LAST_STEP_TOL, t_bound_tol=_hop.T_BOUND_TOL,
             lu_key_digits=_hop.LU_KEY_DIGITS)

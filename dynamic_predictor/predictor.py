@@ -56,7 +56,7 @@ from dynamic_predictor.compiled_stepper import (STEP_LIMIT_MARGIN, CompiledStepp
                                                 ineligibility)
 from dynamic_predictor.contact_limiter import ContactStepLimiter
 from dynamic_predictor.core import HOPSolver, Jet
-from dynamic_predictor.core.hop import newton_tolerance
+from dynamic_predictor.core.hop import newton_tolerance, RECOMPUTE_RATE
 from dynamic_predictor.core.newton import EPS
 from dynamic_predictor.core.models import ResidualModel
 from dynamic_predictor.inputs import CommandSchedule, FunctionCommand, TorqueSchedule
@@ -105,6 +105,14 @@ class PredictorConfig:
         a single ``computeRNEADerivatives`` at the step start (cheaper, converges linearly).
     newton : {'simplified', 'full'}
         Reuse factorisations across steps, or re-factor at every iteration.
+    recompute_rate : float
+        Simplified Newton drops a cached factorisation when a solve needed more than two
+        iterations at a convergence rate above this (SciPy's Radau rule, 1e-3). A
+        one-step prediction starts Newton from a zero guess, so its rate reflects the guess
+        more than a stale matrix: with a command, solo12's one steps then re-factor at
+        every call without taking fewer iterations (measured 5 either way, 520 against
+        176 us per prediction with 1e-2); the node uses 1e-2 (``method.recompute_rate``).
+        A cached factorisation that does not converge is always replaced.
     engine : {'auto', 'compiled', 'python'}
         Who runs the fixed steps: the compiled stepper
         (:mod:`dynamic_predictor.compiled_stepper`, the same algorithm in C++: tens of
@@ -130,6 +138,7 @@ class PredictorConfig:
     newton: str = 'simplified'
     engine: str = 'auto'
     contact_limit: bool = True
+    recompute_rate: float = RECOMPUTE_RATE
 
     def __post_init__(self):
         if self.integrals is None:
@@ -144,6 +153,8 @@ class PredictorConfig:
             raise ValueError("newton must be 'simplified' or 'full'")
         if self.engine not in ENGINES:
             raise ValueError(f'engine must be one of {ENGINES}, got {self.engine!r}')
+        if not (np.isfinite(self.recompute_rate) and self.recompute_rate > 0):
+            raise ValueError('recompute_rate must be positive')
 
 
 class Trajectory:
@@ -854,7 +865,7 @@ class Predictor:
         if self._stepper is None:
             from dynamic_predictor.core.hop import _method
             meth = _method(cfg.p, cfg.q, cfg.integrals, 'second', True, None)
-            self._stepper = CompiledStepper(meth, self.model.nv)
+            self._stepper = CompiledStepper(meth, self.model.nv, cfg.recompute_rate)
             self._stepper.set_chart_layout(self.model)
         return self._stepper
 
@@ -892,7 +903,8 @@ class Predictor:
                            integrals=cfg.integrals, step=cfg.step, rtol=cfg.rtol,
                            atol=cfg.atol, pairing=cfg.pairing, newton=cfg.newton,
                            first_step=None if cfg.step is not None else min(1e-3, tb - t_start),
-                           lu_cache=self._lu_cache if cfg.jacobian == 'exact' else None)
+                           lu_cache=self._lu_cache if cfg.jacobian == 'exact' else None,
+                           recompute_rate=cfg.recompute_rate)
         ok, message = True, 'ok'
         if solver.status == 'failed':
             ok, message = False, solver.message

@@ -116,3 +116,27 @@ def test_joint_state_encoder_round_trips_through_rclpy(names):
             assert fast.name == names and fast.header.frame_id == frame_id
             for got, want in zip((fast.position, fast.velocity, fast.effort), arrays):
                 np.testing.assert_array_equal(got, want)
+
+
+def test_joint_command_decoder_equals_the_deserialized_message():
+    """JointStateDecoder(FastJointCommand): the node's reader of raw JointCommands."""
+    from rclpy.serialization import deserialize_message, serialize_message
+    from dynamic_predictor_interfaces.msg import JointCommand
+    from dynamic_predictor.ros.conversions import FastJointCommand, JointStateDecoder
+    rng = np.random.default_rng(5)
+    decode = JointStateDecoder(FastJointCommand)
+    fields = ('position', 'velocity', 'kp', 'kd', 'effort_ff')
+    for fid_len in range(9):
+        for names in (['a'], [f'j{i}' for i in range(12)]):
+            n = len(names)
+            sizes = rng.choice([0, n], size=5)
+            msg = JointCommand(name=names, **{f: rng.normal(size=k).tolist()
+                                              for f, k in zip(fields, sizes)})
+            msg.header.stamp.sec, msg.header.stamp.nanosec = 7, 123456789
+            msg.header.frame_id = 'x' * fid_len
+            data = serialize_message(msg)
+            got, want = decode(data), deserialize_message(data, JointCommand)
+            assert got.name == list(want.name) and got.header.frame_id == want.header.frame_id
+            assert (got.header.stamp.sec, got.header.stamp.nanosec) == (7, 123456789)
+            for f in fields:
+                np.testing.assert_array_equal(getattr(got, f), np.asarray(getattr(want, f)))

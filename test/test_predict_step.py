@@ -62,3 +62,41 @@ def test_failed_fast_step_goes_through_predict():
     out = pred.predict_step(q0, v0, STEP)
     assert isinstance(out, Trajectory) and not out.success
     assert 'non-finite residual' in out.message
+
+
+def test_recompute_rate_keeps_the_factorisation_of_commanded_one_steps():
+    """PredictorConfig.recompute_rate: SciPy's 1e-3 re-factors every commanded one step.
+
+    From a zero guess each one-step prediction needs ~5 simplified-Newton iterations at a
+    rate above 1e-3 whatever the matrix, so the rule drops the factorisation every time;
+    with 1e-2 it is kept, the iterations stay the same and the results agree to Newton's
+    tolerance (measured 0 rad; bound from rtol 1e-8 on states of order 1).
+    """
+    from dynamic_predictor.inputs import CommandSchedule
+    from dynamic_predictor.model import RobotModel
+    from dynamic_predictor.predictor import Predictor, PredictorConfig
+    with pytest.raises(ValueError, match='recompute_rate'):
+        PredictorConfig(recompute_rate=0.0)
+    model = RobotModel.from_config('solo12')
+    import pinocchio as pin
+    q0 = pin.neutral(model.pin_model)
+    q0[2], q0[7:] = 0.5, 0.1           # the node benchmark's state and command
+    v0 = np.zeros(model.nv)
+    n = len(model.joint_names)
+    work, out = {}, {}
+    for rate in (1e-3, 1e-2):
+        pred = Predictor(model, PredictorConfig(p=2, q=3, integrals=2, step=0.005,
+                                                recompute_rate=rate))
+        jac, its = 0, 0
+        for k in range(20):
+            t0 = 1.0 + 0.002 * k
+            cmd = CommandSchedule.hold(q0[7:] + 0.02, np.zeros(n), np.zeros(n),
+                                       np.full(n, 50.0), np.full(n, 1.0), t0=t0)
+            res = pred.predict_step(q0, v0, 0.005, t0=t0, command=cmd)
+            assert isinstance(res, tuple)
+            jac += res[5]['jacobian_evaluations']
+            its += res[5]['newton_iterations']
+        work[rate], out[rate] = (jac, its), res[1]
+    assert work[1e-3][0] >= 19 and work[1e-2][0] <= 1, work     # measured 20 and 1
+    assert work[1e-2][1] <= work[1e-3][1], work
+    np.testing.assert_allclose(out[1e-2], out[1e-3], rtol=0, atol=1e-8)

@@ -257,8 +257,10 @@ class HOPSolver:
 
     def __init__(self, model, t0, y0, t_bound, p=2, q=3, integrals=0, step=None,
                  rtol=1e-6, atol=1e-9, pairing=True, N=None, newton='simplified',
-                 first_step=None, max_step=np.inf, reuse_lu=None, lu_cache=None):
+                 first_step=None, max_step=np.inf, reuse_lu=None, lu_cache=None,
+                 recompute_rate=RECOMPUTE_RATE):
         self.model = model
+        self.recompute_rate = float(recompute_rate)
         self.kind = model.kind
         self.n = model.n
         y0 = np.asarray(y0, dtype=float)
@@ -502,7 +504,7 @@ class HOPSolver:
                 raise StepFailure(res.message)
         if not self.newton_full:
             rate = res.rate
-            if res.n_iter > 2 and np.isfinite(rate) and rate > RECOMPUTE_RATE:
+            if res.n_iter > 2 and np.isfinite(rate) and rate > self.recompute_rate:
                 self._lu_cache.pop(key, None)
             else:
                 keep = tuple(lu_key(f * h) for f in LU_CACHE_KEEP_FACTORS)

@@ -343,6 +343,14 @@ class FastJointState:
     """A decoded sensor_msgs/JointState (same field names; arrays are read-only views)."""
 
     __slots__ = ('header', 'name', 'position', 'velocity', 'effort')
+    FIELDS = ('position', 'velocity', 'effort')
+
+
+class FastJointCommand:
+    """A decoded dynamic_predictor_interfaces/JointCommand (same field names)."""
+
+    __slots__ = ('header', 'name', 'position', 'velocity', 'kp', 'kd', 'effort_ff')
+    FIELDS = ('position', 'velocity', 'kp', 'kd', 'effort_ff')
 
 
 class JointStateDecoder:
@@ -352,15 +360,18 @@ class JointStateDecoder:
     decoded once and reused while the bytes of the name list repeat. Returns None for data
     it does not handle (big-endian), so that the caller falls back to the typestore.
     Equality with the typestore's result is tested in test_replay_io.py; the node reads its
-    joint_states with it too (raw subscription).
+    joint_states with it too (raw subscription). ``JointStateDecoder(FastJointCommand)``
+    decodes ``JointCommand`` (the same layout: header, names, float64 arrays), tested in
+    test_node_conversions.py.
     """
 
-    def __init__(self):
+    def __init__(self, kind=FastJointState):
+        self._kind = kind
         self._name_bytes = None
         self._names = None
 
     def __call__(self, data):
-        """Return a :class:`FastJointState` or None."""
+        """Return a :class:`FastJointState` (or the ``kind`` given) or None."""
         if len(data) < 4 or data[1] != 1:
             return None
         unpack = struct.unpack_from
@@ -386,19 +397,17 @@ class JointStateDecoder:
                 pos += ln
             self._name_bytes = bytes(data[start:pos])
             self._names = names
-        arrays = []
-        for _ in range(3):
+        msg = self._kind()
+        for field in self._kind.FIELDS:
             pos = 4 + ((pos - 4 + 3) & ~3)
             (k,) = unpack('<I', data, pos)
             pos += 4
             if k:
                 pos = 4 + ((pos - 4 + 7) & ~7)
-            arrays.append(np.frombuffer(data, dtype='<f8', count=k, offset=pos))
+            setattr(msg, field, np.frombuffer(data, dtype='<f8', count=k, offset=pos))
             pos += 8 * k
-        msg = FastJointState()
         msg.header = CdrHeader(CdrStamp(sec, nanosec), frame_id)
         msg.name = list(names)
-        msg.position, msg.velocity, msg.effort = arrays
         return msg
 
 

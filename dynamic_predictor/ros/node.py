@@ -4,11 +4,13 @@
 Every ``joint_states`` message triggers one prediction (event-driven; a 1 kHz rclpy timer does
 not hold its rate on a loaded machine). Where it runs is ``prediction_thread``:
 
-* ``receiver`` (default): a thread of its own waits on the joint_states reader (and, for a
-  floating base, the odometry reader) directly, outside the executor, and predicts. Joint
+* ``receiver`` (default): a thread of its own waits on the joint_states and JointCommand
+  readers (and, for a floating base, the odometry reader) directly, outside the executor, and
+  predicts. Joint
   states that queued up while it predicted are taken at once: the newest is predicted, the
-  older ones are dropped and counted (``dropped_joint_states``). The executor keeps commands,
-  the service, parameters and diagnostics; no executor wake-up stands between a joint state
+  older ones are dropped and counted (``dropped_joint_states``). The executor keeps
+  trajectory commands, the service, parameters and diagnostics; no executor wake-up stands
+  between a joint state
   and its prediction. The rest of the trajectory's horizon is computed by the same thread
   one step at a time (:class:`~dynamic_predictor.online.RestOfHorizon`), looking for new
   inputs between the steps: a joint state waits at most one step of another input's
@@ -77,7 +79,8 @@ from dynamic_predictor.online import (FeedforwardProcess, OnlineConfig, OnlinePr
 from dynamic_predictor.predictor import Predictor, PredictorConfig
 from dynamic_predictor.ros.conversions import (
     base_state_from_arrays, InvalidInput, joint_command_to_arrays, joint_state_to_arrays,
-    joint_trajectory_to_commands, JointStateDecoder, JointStateEncoder, JointStateMatcher,
+    FastJointCommand, joint_trajectory_to_commands, JointStateDecoder, JointStateEncoder,
+    JointStateMatcher,
     odometry_fields_from_cdr, odometry_to_base_state, seconds_to_stamp_fields,
     stamp_to_seconds)
 
@@ -114,6 +117,10 @@ PARAMETERS = {
     'method.integrals': (2, 'integrations g, 0 <= g <= p (0: multi-derivative, p: '
                          'multi-integral)', False),
     'method.step': (0.005, 'step size in seconds (> 0)', False),
+    'method.recompute_rate': (1e-2, 'simplified Newton re-evaluates its matrix after a solve '
+                              'slower than this rate (> 0; SciPy Radau: 1e-3, which '
+                              're-factors nearly every commanded one-step prediction for no '
+                              'fewer iterations)', False),
     'horizon': (0.05, 'prediction horizon in seconds (see horizon_steps)', False),
     'horizon_steps': (0, 'prediction horizon in steps of method.step; 0: use `horizon`',
                       False),
@@ -280,6 +287,7 @@ class DynamicPredictorNode(Node):
         # Publisher.publish(bytes)): decoding only the newest of the queued messages, and no
         # Python message built and converted to C for either
         self._decode_js = JointStateDecoder()
+        self._decode_jcmd = JointStateDecoder(FastJointCommand)
         self._encode_state = JointStateEncoder(self.model.joint_names)
         self._dropped = 0                          # inline/receiver: queued states not predicted
         self._mailbox = self._worker = self._outputs_box = None
@@ -300,7 +308,7 @@ class DynamicPredictorNode(Node):
         self._sub_cmd = self.create_subscription(JointTrajectory, values['topics.command'],
                                                  self._on_trajectory_command, 10)
         self._sub_jcmd = self.create_subscription(JointCommand, values['topics.joint_command'],
-                                                  self._on_joint_command, 10)
+                                                  self._on_joint_command, 10, raw=True)
         self._sub_odom = None
         if self.model.floating_base:
             self._sub_odom = self.create_subscription(Odometry, values['topics.odom'],
@@ -308,12 +316,13 @@ class DynamicPredictorNode(Node):
                                                       raw=True, event_callbacks=sensor_events)
         self._input_readers = ()
         if thread == 'receiver':
-            # the receiver thread reads joint states and odometry itself: hidden from
-            # executors (subscriptions); odometry is taken before each joint state. (Commands
-            # stay with the executor: taken here, their conversion measured 0.2-0.3 ms per
-            # message in this thread, more than the executor's wake-up costs beside it.)
+            # the receiver thread reads joint states, odometry and JointCommands itself:
+            # hidden from executors (subscriptions); odometry and commands are taken before
+            # each joint state. (A command handled by the executor beside the receiver costs
+            # both threads GIL hand-overs; JointTrajectory commands stay with the executor.)
             self._input_readers = tuple(
-                (sub, handler) for sub, handler in ((self._sub_odom, self._on_odometry),)
+                (sub, handler) for sub, handler in ((self._sub_odom, self._on_odometry),
+                                                    (self._sub_jcmd, self._on_joint_command))
                 if sub is not None)
             self._readers = tuple(sub for sub, _ in self._input_readers) + (self._sub_js,)
             self._outputs_box = _Mailbox()
@@ -351,7 +360,7 @@ class DynamicPredictorNode(Node):
         """Return '' if the parameter set is valid, else the reason."""
         try:
             PredictorConfig(p=v['method.p'], q=v['method.q'], integrals=v['method.integrals'],
-                            step=v['method.step'])
+                            step=v['method.step'], recompute_rate=v['method.recompute_rate'])
             if v['horizon_steps'] < 0:
                 raise ValueError('horizon_steps must be >= 0')
             OnlineConfig(horizon=DynamicPredictorNode._horizon(v), output_step=v['output_step'],
@@ -416,7 +425,8 @@ class DynamicPredictorNode(Node):
 
     def _make_online(self, v):
         pcfg = PredictorConfig(p=v['method.p'], q=v['method.q'],
-                               integrals=v['method.integrals'], step=v['method.step'])
+                               integrals=v['method.integrals'], step=v['method.step'],
+                               recompute_rate=v['method.recompute_rate'])
         ocfg = OnlineConfig(horizon=self._horizon(v), output_step=v['output_step'],
                             torque_source=v['torque_source'],
                             command_timeout=v['command_timeout'], max_future=v['max_future'],
@@ -491,7 +501,17 @@ class DynamicPredictorNode(Node):
             return arrays, offsets
         self._store_command(msg.header.stamp, convert)
 
-    def _on_joint_command(self, msg):
+    def _on_joint_command(self, data):
+        # a raw subscription: decoded here (JointStateDecoder's layout), no rclpy message
+        try:
+            msg = self._decode_jcmd(data)
+            if msg is None:              # an encoding the decoder does not read
+                msg = deserialize_message(data, JointCommand)
+        except Exception as exc:         # struct.error, ValueError, rclpy's RMWError
+            with self._lock:
+                self.online.invalid_command(f'JointCommand: cannot deserialize: {exc}')
+            self._log_error()
+            return
         self._store_command(msg.header.stamp, lambda: (joint_command_to_arrays(
             msg.name, msg.position, msg.velocity, msg.kp, msg.kd, msg.effort_ff,
             self.model.joint_names), None))
@@ -558,8 +578,9 @@ class DynamicPredictorNode(Node):
     def _receive(self):
         """Run the receiver thread: wait on its readers (GIL released), take and predict.
 
-        Odometry first, every message in order (each is validated and counted), then the
-        joint states: the newest is predicted, the others are dropped and counted. While a
+        Odometry and JointCommands first, every message in order (each is validated and
+        counted), then the joint states: the newest is predicted, the others are dropped and
+        counted. While a
         trajectory is being computed the thread does not wait: it looks for new inputs
         between the steps of the horizon (:meth:`_trajectory_slice`), so a joint state waits
         at most one step for its prediction.
@@ -595,7 +616,7 @@ class DynamicPredictorNode(Node):
     def _take_inputs(self):
         """Take the inputs waiting, joint states last; True if a joint state was taken.
 
-        Odometry: every message in order (each is validated and counted).
+        Odometry and JointCommands: every message in order (each validated and counted).
         """
         for sub, handler in self._input_readers:
             while True:
