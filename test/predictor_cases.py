@@ -43,3 +43,21 @@ def max_position_error(model, q_ref, q):
     import pinocchio as pin
     return max(float(np.abs(pin.difference(model.pin_model, a, b)).max())
                for a, b in zip(q_ref, q))
+
+
+def sprung_actuated_model(robot):
+    """``ur5``, ``solo12`` or ``double_pendulum_continuous`` with PD actuators and springs.
+
+    Every joint: kp 50, kd 1, a spring of 200 N m/rad (rest 0.1 rad) and damping 0.05: the
+    one-step tests exercise every input term (test_predict_steps.py, test_fast_step.py).
+    """
+    if robot == 'double_pendulum_continuous':
+        from dynamic_predictor.model import example_robot_data_dir
+        path = example_robot_data_dir() / 'double_pendulum_description' / 'urdf'
+        model = RobotModel.from_urdf(str(path / 'double_pendulum_continuous.urdf'))
+    else:
+        model = RobotModel.from_config(robot)
+    for name in model.joint_names:
+        model.set_actuator(name, kp=50.0, kd=1.0)
+        model.set_joint_spring(name, stiffness=200.0, damping=0.05, rest_position=0.1)
+    return model

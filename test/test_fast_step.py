@@ -10,13 +10,14 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from dynamic_predictor import Predictor, PredictorConfig, RobotModel
+from dynamic_predictor import Predictor, PredictorConfig
 from dynamic_predictor.compiled_stepper import STEP_LIMIT_MARGIN, _fresh_impl
 from dynamic_predictor.inputs import CommandSchedule, FunctionCommand, TorqueSchedule
-from dynamic_predictor.model import chart, example_robot_data_dir
+from dynamic_predictor.model import chart
 from dynamic_predictor.model import kernel as kernel_module
 from dynamic_predictor.predictor import Trajectory, _one_piece, _StepInputs
 from dynamic_predictor.reference.contact_cases import SOLO12_STAND
+from predictor_cases import sprung_actuated_model
 
 STEP = 0.001
 T0 = 1.0
@@ -26,16 +27,7 @@ COUNTERS = ('newton_iterations', 'residual_evaluations', 'jacobian_evaluations',
             'lu_decompositions', 'failed_solves', 'steps')
 
 
-def _model(robot):
-    if robot == 'double_pendulum_continuous':
-        path = example_robot_data_dir() / 'double_pendulum_description' / 'urdf'
-        model = RobotModel.from_urdf(str(path / 'double_pendulum_continuous.urdf'))
-    else:
-        model = RobotModel.from_config(robot)
-    for name in model.joint_names:
-        model.set_actuator(name, kp=50.0, kd=1.0)
-        model.set_joint_spring(name, stiffness=200.0, damping=0.05, rest_position=0.1)
-    return model
+_model = sprung_actuated_model
 
 
 def _state(model, rng):

@@ -4,26 +4,17 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from dynamic_predictor import Predictor, PredictorConfig, RobotModel
+from dynamic_predictor import Predictor, PredictorConfig
 from dynamic_predictor.inputs import CommandSchedule, TorqueSchedule
 from dynamic_predictor.model import chart
 from dynamic_predictor.predictor import StepBatch, Trajectory
+from predictor_cases import sprung_actuated_model
 
 STEP = 0.001
 N_ROWS = 40
 
 
-def _model(robot):
-    if robot == 'double_pendulum_continuous':
-        from dynamic_predictor.model import example_robot_data_dir
-        path = example_robot_data_dir() / 'double_pendulum_description' / 'urdf'
-        model = RobotModel.from_urdf(str(path / 'double_pendulum_continuous.urdf'))
-    else:
-        model = RobotModel.from_config(robot)
-    for name in model.joint_names:
-        model.set_actuator(name, kp=50.0, kd=1.0)
-        model.set_joint_spring(name, stiffness=200.0, damping=0.05, rest_position=0.1)
-    return model
+_model = sprung_actuated_model
 
 
 def _rows(model, rng):
