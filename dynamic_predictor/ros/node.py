@@ -154,11 +154,11 @@ PARAMETERS = {
     'executor': ('single', "executor of the node's callbacks: 'single' (SingleThreadedExecutor) "
                  "or 'events' (rclpy.experimental.EventsExecutor)", True),
     'prediction_thread': ('receiver', "where predictions run: 'receiver' (a thread of its own "
-                          "waits on joint_states and odometry outside the executor; the rest "
-                          "of the horizon and the feed-forward in a second thread; lowest "
-                          "latency), 'inline' (in the executor's joint_states callback) or "
-                          "'worker' (the callback hands each message to a worker thread)",
-                          True),
+                          "reads joint_states, ~/joint_command and odometry outside the "
+                          "executor and computes the horizon step by step between inputs; "
+                          "the feed-forward in a process of its own; lowest latency), "
+                          "'inline' (in the executor's joint_states callback) or 'worker' "
+                          "(the callback hands each message to a worker thread)", True),
     'diagnostics_period': (1.0, f'seconds between /diagnostics messages '
                            f'[{MIN_DIAGNOSTICS_PERIOD}, {MAX_DIAGNOSTICS_PERIOD}]', False),
 }
@@ -739,7 +739,7 @@ class DynamicPredictorNode(Node):
                 self._publish_feedforward(online, job)
             return
         # receiver: the rest of the horizon between the next inputs (_trajectory_slice),
-        # the feed-forward in the second thread
+        # the feed-forward through the second thread to the feed-forward process
         if not result.complete:
             if self._rest_next is not None:
                 self._skipped_trajectories += 1
