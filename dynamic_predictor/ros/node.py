@@ -63,6 +63,7 @@ import numpy as np
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 import rclpy
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
@@ -589,7 +590,6 @@ class DynamicPredictorNode(Node):
         between the steps of the horizon (:meth:`_trajectory_slice`), so a joint state waits
         at most one step for its prediction.
         """
-        from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
         readers = self._readers
         with self.context.handle:
             wait_set = _rclpy.WaitSet(len(readers), 0, 0, 0, 0, 0, self.context.handle)
@@ -943,7 +943,12 @@ def main(args=None):
     finally:
         if node is not None:
             node.destroy_node()
-        rclpy.try_shutdown()
+        try:
+            rclpy.try_shutdown()
+        except _rclpy.RCLError:
+            # SIGINT's handler shut the context down between try_shutdown's check and its
+            # call ("rcl_shutdown already called"): shut down is what was asked
+            pass
     return status
 
 
