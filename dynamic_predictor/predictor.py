@@ -59,7 +59,8 @@ from dynamic_predictor.core import HOPSolver, Jet
 from dynamic_predictor.core.hop import newton_tolerance, RECOMPUTE_RATE
 from dynamic_predictor.core.newton import EPS
 from dynamic_predictor.core.models import ResidualModel
-from dynamic_predictor.inputs import CommandSchedule, FunctionCommand, TorqueSchedule
+from dynamic_predictor.inputs import (CommandSchedule, CommandSpline, FunctionCommand,
+                                      TorqueSchedule)
 
 __all__ = ['Predictor', 'PredictorConfig', 'Trajectory', 'PredictionError', 'StepBatch']
 
@@ -596,8 +597,9 @@ class Predictor:
         if not (np.isfinite(horizon) and horizon > 0):
             raise ValueError('horizon must be positive')
         if command is not None:
-            if not isinstance(command, (CommandSchedule, FunctionCommand)):
-                raise TypeError('command must be a CommandSchedule or a FunctionCommand')
+            if not isinstance(command, (CommandSchedule, FunctionCommand, CommandSpline)):
+                raise TypeError('command must be a CommandSchedule, a CommandSpline or a '
+                                'FunctionCommand')
             n_cmd = command.q_des.shape[1] if isinstance(command, CommandSchedule) \
                 else command.n
             if n_cmd != len(m.joints):
