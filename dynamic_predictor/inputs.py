@@ -248,6 +248,14 @@ class PiecewisePolynomial:
         k = np.arange(1, d + 1)[None, :, None]
         return PiecewisePolynomial(self.breaks, self.coeffs[:, 1:] * k, (zero, zero))
 
+    def shifted(self, offset):
+        """Return the same signals on a time axis whose origin is ``offset`` s earlier.
+
+        The value at ``t + offset`` of the result is the value at ``t`` of this one (the
+        coefficients are local to each piece, so only the breaks move).
+        """
+        return PiecewisePolynomial(self.breaks + float(offset), self.coeffs, self.outside)
+
     def breakpoints(self, t0, t1):
         """Return the breaks strictly inside ``(t0, t1)``: where a derivative may jump."""
         lo = np.searchsorted(self.breaks, t0, side='right')
@@ -297,6 +305,12 @@ class CommandSpline:
     def signals(self):
         """Return the ``(q_des, v_des, tau_ff)`` callables (None where absent)."""
         return self.q_des_pp, self.v_des_pp, self.tau_ff_pp
+
+    def shifted(self, offset):
+        """Return the same command on a time axis whose origin is ``offset`` s earlier."""
+        tau = None if self.tau_ff_pp is None else self.tau_ff_pp.shifted(offset)
+        return CommandSpline(self.q_des_pp.shifted(offset), self.v_des_pp.shifted(offset), tau,
+                             self.kp, self.kd)
 
     def breakpoints(self, t0, t1):
         """Return the breaks of any set point strictly inside ``(t0, t1)``."""
