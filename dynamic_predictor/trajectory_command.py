@@ -41,6 +41,11 @@ missing joints           rejected (``allow_partial_joints_goal``      same
                          velocity, acceleration and effort 0
 ======================== ============================================ ======================
 
+Before its receipt a command is not in effect (:class:`CommandHistory` gives the one that
+is); its spline holds its first knot there. ``'hold'`` is the zero-order hold of the points;
+the controller's ``interpolation_method: none`` differs from it (it commands the state at
+receipt until point 0 is due, then the *next* point of each segment).
+
 Rejected with :class:`InvalidTrajectory` (the controller rejects the same and keeps its
 active trajectory): no joint names, an unknown or duplicate joint, missing joints (unless
 ``allow_partial_joints_goal``), no points, positions missing or of the wrong length,
@@ -213,8 +218,7 @@ def trajectory_command(joint_names, points, stamp_ns, receipt_ns, model_joints,
                                                                   'current_velocities')
     e_now = np.zeros(m) if current_effort is None else _state(current_effort, m,
                                                               'current_effort')
-    kp = _state(np.broadcast_to(np.asarray(kp, dtype=float), (m,)), m, 'kp')
-    kd = _state(np.broadcast_to(np.asarray(kd, dtype=float), (m,)), m, 'kd')
+    kp, kd = (_state(_per_joint(g, m, name), m, name) for g, name in ((kp, 'kp'), (kd, 'kd')))
     stamp_ns = _integer_ns(stamp_ns, 'header stamp', InvalidTrajectory)
     receipt_ns = _integer_ns(receipt_ns, 'receipt time')
     if stamp_ns < 0:
@@ -257,6 +261,13 @@ def _integer_ns(value, what, error=ValueError):
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
         raise error(f'{what} must be integer nanoseconds, got {value!r}')
     return int(value)
+
+
+def _per_joint(gain, m, name):
+    gain = np.asarray(gain, dtype=float)
+    if gain.ndim == 0:
+        return np.full(m, float(gain))
+    return gain
 
 
 def _state(values, m, name):

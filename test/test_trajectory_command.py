@@ -317,6 +317,10 @@ def test_bad_caller_data_is_a_plain_value_error():
     for kwargs, match in ((dict(mode='spline'), 'mode'), (dict(current_effort=[1.0]), 'shape')):
         with pytest.raises(ValueError, match=match):
             trajectory_command(*args, Q_NOW, V_NOW, KP, KD, **kwargs)
+    with pytest.raises(ValueError, match=r'kd: shape \(2,\)'):
+        trajectory_command(*args, Q_NOW, V_NOW, 10.0, [1.0, 2.0])
+    with pytest.raises(ValueError, match='kp: non-finite'):
+        trajectory_command(*args, Q_NOW, V_NOW, np.inf, KD)
     for state, match in (((Q_NOW[:2], V_NOW), 'shape'), (([np.nan, 0, 0], V_NOW), 'non-finite'),
                          ((Q_NOW, V_NOW), 'receipt time')):
         with pytest.raises(ValueError, match=match) as err:
