@@ -23,8 +23,6 @@ RESULTS = ROOT / 'benchmarks' / 'results'
 BENCHMARKS = {
     'hop_core': ('benchmarks/bench_hop_core.py', 'hop_core.md'),
     'kernel': ('benchmarks/bench_kernel.py', 'kernel.md'),
-    'predictor': ('benchmarks/bench_predictor.py', 'predictor.md'),
-    'contact': ('benchmarks/bench_contact.py', 'contact.md'),
     'replay': ('benchmarks/bench_replay.py', 'replay.md'),
     'node': ('benchmarks/bench_node.py', 'node.md'),
 }

@@ -27,7 +27,8 @@ import numpy as np
 import pinocchio as pin
 
 from dynamic_predictor.inputs import CommandSchedule, TorqueSchedule
-from dynamic_predictor.predictor import PredictionError, Predictor, PredictorConfig
+from dynamic_predictor.predictor import (PredictionError, Predictor, PredictorConfig,
+                                        StepResult)
 
 TORQUE_SOURCES = ('auto', 'command', 'effort', 'zero')
 QUATERNION_NORM_TOL = 1e-3   # |q| of an odometry quaternion must be within this of 1
@@ -95,6 +96,9 @@ class OnlineResult:
     solve_time: float
     info: dict = field(default_factory=dict)
     complete: bool = True      # False: the first output point only, the horizon still to come
+    error_q: np.ndarray | None = None   # (m,) estimated position error at the output points
+    error_v: np.ndarray | None = None   # (m,) estimated velocity error
+    error_vector: np.ndarray | None = None  # signed estimate at the last point (chains on)
 
 
 @dataclass
@@ -393,20 +397,23 @@ class OnlinePredictor:
     def _points(self, stamp, traj, n_out, start, source, skip=0):
         """Output points ``skip`` .. ``n_out - 1`` of a prediction; a result or a failure."""
         cfg = self.config
-        if isinstance(traj, tuple):
-            t1, q1, v1, a1, tau1, info = traj
-            times = np.array([t1])
-            q_out, v_out, a_out, tau_out = q1[None], v1[None], a1[None], tau1[None]
+        if not traj.success:
+            return 'failed_predictions', f'prediction failed: {traj.message}'
+        info = traj.info
+        if isinstance(traj, StepResult):
+            times = np.array([traj.t])
+            q_out, v_out, a_out, tau_out = (x[None] for x in (traj.q, traj.v, traj.a, traj.tau))
+            err_q, err_v = np.array([traj.error_q]), np.array([traj.error_v])
+            err_vec = traj.error_vector
         else:
-            if not traj.success:
-                return 'failed_predictions', f'prediction failed: {traj.message}'
-            info = traj.info
             times = stamp + cfg.output_step * np.arange(1, n_out + 1)
             times[-1] = min(times[-1], traj.t_end)
             times = times[skip:]
             q_out, v_out, a_out = traj.at(times, acceleration=True)
             tau_out = np.array([traj.applied_torque(t, qq, vv)
                                 for t, qq, vv in zip(times, q_out, v_out)])
+            err_q, err_v = traj.error_at(times)
+            err_vec = None
         elapsed = time.perf_counter() - start
         if not all_finite(q_out, v_out, a_out, tau_out):
             return 'non_finite_predictions', 'prediction produced non-finite values'
@@ -414,7 +421,8 @@ class OnlinePredictor:
             t0=stamp, times=times, q=q_out, v=v_out, a=a_out, tau=tau_out,
             joint_q=self.joint_positions(q_out), joint_v=v_out[:, self.iv],
             joint_a=a_out[:, self.iv], joint_tau=tau_out[:, self.iv], source=source,
-            feedforward=None, solve_time=elapsed, info=info)
+            feedforward=None, solve_time=elapsed, info=info, error_q=err_q, error_v=err_v,
+            error_vector=err_vec)
 
     def finish(self, job, outcome):
         """Record the outcome of :meth:`run` (counters, statistics); the result or None."""
@@ -518,6 +526,8 @@ class RestOfHorizon:
         self.times[0] = first.times[0]
         self._rows = []
         self._append(first.q[0], first.v[0], first.tau[0])
+        self._errors = [(first.error_q[0], first.error_v[0])]
+        self._error_vector = first.error_vector
         self._info = {k: v for k, v in first.info.items() if isinstance(v, (int, float))}
         self._elapsed = 0.0
         self.failure = None
@@ -538,19 +548,16 @@ class RestOfHorizon:
         try:
             out = self.predictor.predict_step(q0, v0, self.online.config.output_step,
                                               t0=float(self.times[k - 1]), torque=job.torque,
-                                              command=job.command)
+                                              command=job.command, error0=self._error_vector)
         except (ValueError, np.linalg.LinAlgError, PredictionError) as exc:
             self.failure = ('failed_predictions', f'prediction: {exc}')
             return
-        if isinstance(out, tuple):
-            _, q1, v1, a1, tau1, info = out
-        else:              # the step ran through predict() (input breakpoint, split step)
-            if not out.success:
-                self.failure = ('failed_predictions', f'prediction failed: {out.message}')
-                return
-            info = out.info
-            q1, v1, a1 = (x[0] for x in out.at([out.t_end], acceleration=True))
-            tau1 = out.applied_torque(out.t_end, q1, v1)
+        if not out.success:
+            self.failure = ('failed_predictions', f'prediction failed: {out.message}')
+            return
+        info, q1, v1, a1, tau1 = out.info, out.q, out.v, out.a, out.tau
+        self._errors.append((out.error_q, out.error_v))
+        self._error_vector = out.error_vector
         if not all_finite(q1, v1, a1, tau1):
             self.failure = ('non_finite_predictions', 'prediction produced non-finite values')
             return
@@ -574,13 +581,15 @@ class RestOfHorizon:
             raise RuntimeError('the rest of the horizon is not computed yet')
         online, first = self.online, self.first
         q, v, a, tau = (np.array(x) for x in zip(*self._rows))
+        err_q, err_v = (np.array(x) for x in zip(*self._errors))
         info = dict(first.info)
         info.update(self._info)
         return OnlineResult(
             t0=self.job.stamp, times=self.times.copy(), q=q, v=v, a=a, tau=tau,
             joint_q=online.joint_positions(q), joint_v=v[:, online.iv],
             joint_a=a[:, online.iv], joint_tau=tau[:, online.iv], source=self.job.source,
-            feedforward=None, solve_time=first.solve_time + self._elapsed, info=info)
+            feedforward=None, solve_time=first.solve_time + self._elapsed, info=info,
+            error_q=err_q, error_v=err_v, error_vector=self._error_vector)
 
 
 FEEDFORWARD_POLL = 0.1   # s between checks that the feed-forward process is alive

@@ -18,11 +18,9 @@ set(CMAKE_CXX_FLAGS_RELEASE "-O3 -DNDEBUG")
 find_package(Python3 REQUIRED COMPONENTS Interpreter Development.Module)
 find_package(pybind11 CONFIG REQUIRED)
 
-pybind11_add_module(_kernel MODULE bindings.cpp taylor_rnea.cpp hop_stepper.cpp stepper_bindings.cpp
-                   chart_map.cpp step_inputs.cpp)
+pybind11_add_module(_kernel MODULE bindings.cpp taylor_rnea.cpp chart_map.cpp dense_lu.cpp engine.cpp
+                   engine_bindings.cpp)
 target_compile_options(_kernel PRIVATE -Wall -Wextra)
-# the one-step inputs repeat numpy's element-wise operations bitwise: never fuse them
-set_source_files_properties(step_inputs.cpp PROPERTIES COMPILE_OPTIONS -ffp-contract=off)
 
 if(DEFINED KERNEL_INSTALL_DIR)
   add_custom_command(TARGET _kernel POST_BUILD

@@ -20,7 +20,7 @@
 #include "binding_utils.hpp"
 #include "bound_kernel.hpp"
 #include "residual_terms.hpp"
-#include "stepper_bindings.hpp"
+#include "engine_bindings.hpp"
 #include "taylor_rnea.hpp"
 
 namespace py = pybind11;
@@ -346,5 +346,5 @@ PYBIND11_MODULE(_kernel, m) {
       py::arg("xdd"),
       "Add the free-flyer chart terms to Pinocchio's RNEA derivatives at x = 0.");
 
-  dp_kernel::register_stepper(m);
+  dp_kernel::register_engine(m);
 }

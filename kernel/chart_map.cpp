@@ -115,6 +115,45 @@ void base_chart_to_pin(const double* q0, const double* x, const double* xd, cons
   }
 }
 
+void base_perturbation_to_centre(const double* x, const double* xd, const double* dx,
+                                 const double* dxd, double* out_dx, double* out_dxd) {
+  // chart transition x -> x' of the chart centred on x: x'_lin = Rrel^T (x_lin - x_end_lin)
+  // (linear), Rxyz(x'_ang) = Rrel^T Rxyz(x_ang); velocities x'_dot = Jr(x')^{-1} Jr(x) x_dot
+  const double ca = std::cos(x[3]), sa = std::sin(x[3]), cb = std::cos(x[4]),
+               sb = std::sin(x[4]), cc = std::cos(x[5]), sc = std::sin(x[5]);
+  const double Rrel[9] = {cb * cc, -cb * sc, sb,
+                          ca * sc + sa * sb * cc, ca * cc - sa * sb * sc, -sa * cb,
+                          sa * sc - ca * sb * cc, sa * cc + ca * sb * sc, ca * cb};
+  const double Jr[9] = {cb * cc, sc, 0.0, -cb * sc, cc, 0.0, sb, 0.0, 1.0};
+  // Jr'(x; dx_ang): chart.angular_jacobian_dot with the perturbation as the rates
+  const double bd = dx[4], cd = dx[5];
+  const double Jd[9] = {-sb * bd * cc - cb * sc * cd, cc * cd, 0.0,
+                        sb * bd * sc - cb * cc * cd, -sc * cd, 0.0,
+                        cb * bd, 0.0, 0.0};
+  double dth[3], om[3], t1[3], t2[3];
+  matvec3_t(Rrel, dx, out_dx);
+  matvec3(Jr, dx + 3, dth);
+  for (int i = 0; i < 3; ++i) out_dx[3 + i] = dth[i];
+  matvec3_t(Rrel, dxd, out_dxd);
+  matvec3(Jr, xd + 3, om);
+  matvec3(Jr, dxd + 3, t1);
+  matvec3(Jd, xd + 3, t2);
+  // - Jr'(0; dth) omega, with Jr'(0; r) = [[0, r2, 0], [-r2, 0, 0], [r1, 0, 0]]
+  const double t3[3] = {dth[2] * om[1], -dth[2] * om[0], dth[1] * om[0]};
+  for (int i = 0; i < 3; ++i) out_dxd[3 + i] = t1[i] + t2[i] - t3[i];
+}
+
+void chart_error_to_pin(const double* v, const double* dx, const double* dxd, double* dv) {
+  const double* th = dx + 3;
+  dv[0] = dxd[0] + v[1] * th[2] - v[2] * th[1];
+  dv[1] = dxd[1] + v[2] * th[0] - v[0] * th[2];
+  dv[2] = dxd[2] + v[0] * th[1] - v[1] * th[0];
+  // Jr'(0; th) omega = (th2 w1, -th2 w0, th1 w0)
+  dv[3] = dxd[3] + th[2] * v[4];
+  dv[4] = dxd[4] - th[2] * v[3];
+  dv[5] = dxd[5] + th[1] * v[3];
+}
+
 void chart_to_pin(const ChartLayout& layout, const double* q0, const double* x,
                   const double* xd, const double* xdd, double* q, double* v, double* a) {
   for (int i = 0; i < layout.nq; ++i) q[i] = q0[i];

@@ -33,6 +33,20 @@ struct ChartLayout {
 void base_chart_to_pin(const double* q0, const double* x, const double* xd, const double* xdd,
                        double* q, double* v, double* a);
 
+/// A first-order perturbation (dx, dxd) of the base chart state (x, xd) (6 each) expressed in
+/// the chart centred on the point x itself (chart.py conventions): out_dx = (Rrel^T dx_lin,
+/// Jr dx_ang), out_dxd = (Rrel^T dxd_lin, Jr dxd_ang + Jr'(x; dx_ang) xd_ang
+/// - Jr'(0; Jr dx_ang) Jr xd_ang), the derivative of the chart transition map and of its
+/// velocity map. Used to carry an error vector across a re-centring of the chart.
+void base_perturbation_to_centre(const double* x, const double* xd, const double* dx,
+                                 const double* dxd, double* out_dx, double* out_dxd);
+
+/// A chart perturbation (dx, dxd) at the centre (x = 0) of a free-flyer base chart with
+/// velocity v (6) as the difference of Pinocchio base velocities (base frame):
+/// dv_lin = dxd_lin + v_lin x dx_ang, domega = dxd_ang + Jr'(0; dx_ang) omega (the chart
+/// velocity of a point off the centre is not its body velocity). dv: 6 values.
+void chart_error_to_pin(const double* v, const double* dx, const double* dxd, double* dv);
+
 /// Whole chart map: q (nq), v, a (nv) from q0 (nq) and the chart state x, xd, xdd (nv).
 void chart_to_pin(const ChartLayout& layout, const double* q0, const double* x,
                   const double* xd, const double* xdd, double* q, double* v, double* a);

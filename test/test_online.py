@@ -85,9 +85,10 @@ def test_state_only_predicts_one_output_step(ur5):
                                                     trajectory=False))
     rf, rs = full.step(0.0, qj, vj), short.step(0.0, qj, vj)
     assert rf.times.shape == (10,) and rs.times.shape == (1,)
-    assert rs.info['steps'] == 1 and rf.info['steps'] == 10
-    # the first output point is the same step of the same solver (fixed 5 ms steps)
+    assert rs.info['steps'] < rf.info['steps']
+    # the first output point is the same one-step prediction in both (fixed 5 ms steps)
     np.testing.assert_allclose(rs.q[0], rf.q[0], rtol=0, atol=1e-13)
+    assert rs.error_q.shape == (1,) and rf.error_q.shape == (10,) and rs.error_q[0] > 0
 
 
 def test_trajectory_command_points_take_effect_at_their_times(ur5):
@@ -158,19 +159,19 @@ def test_first_point_then_the_rest_equals_one_solve_over_the_horizon(ur5):
     job = op.prepare(2.0, qj, vj, effort)
     assert job.source == 'effort'
     first = op.run_first(job)
-    assert not first.complete and first.times.shape == (1,) and first.info['steps'] == 1
+    assert not first.complete and first.times.shape == (1,)
     assert op.finish(job, first) is first
     full = op.finish_rest(first, op.run_rest(job, first))
-    assert full.complete and full.times.shape == (10,) and full.info['steps'] == 10
+    assert full.complete and full.times.shape == (10,)
     np.testing.assert_array_equal(full.q[0], first.q[0])      # the published state
     ref = Predictor(ur5, PCFG).predict(job.q, job.v, 0.05, t0=2.0, torque=job.torque)
-    assert ref.info['split_steps'] == 0
     q_ref, v_ref = ref.at(full.times)
-    # the same fixed 5 ms steps, each restarted at the previous step's end (a one-step
-    # prediction): equal to Newton's tolerance (measured 4.5e-14 rad, 2.7e-12 rad/s;
-    # bounds ~20-40x those)
-    np.testing.assert_allclose(full.q, q_ref, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(full.v, v_ref, rtol=0, atol=1e-10)
+    # the same 5 ms output steps, each restarted at the previous step's end (a one-step
+    # prediction, its error estimate carried on): the two solves meet the same tolerance
+    # and differ by less than their estimated errors
+    assert np.all(np.abs(full.q - q_ref).max(axis=1) <= 2 * (full.error_q + ref.error_at(
+        full.times)[0]) + 1e-15)
+
     # accelerations: the dynamics at each predicted state, against a DOP853 solution at
     # rtol 1e-13 on pin.aba (independent of the HOP code): measured <= 0.61 rad/s^2 with
     # |a| up to 970 rad/s^2 (the state error ~1e-5 rad through the PD gains), as accurate as
@@ -189,6 +190,12 @@ def test_first_point_then_the_rest_equals_one_solve_over_the_horizon(ur5):
     sol = solve_ivp(f, (2.0, 2.05), np.concatenate([job.q, job.v]), method='DOP853',
                     rtol=1e-13, atol=1e-13, dense_output=True)
     a_ref = np.array([f(t, sol.sol(t))[n:] for t in full.times])
+    # the chained error estimate against the DOP853 solution (calibration bounds of
+    # dynamic_predictor.reference.calibration: at most 10x too small, not vacuous)
+    actual = np.abs(full.q - np.array([sol.sol(t)[:n] for t in full.times])).max(axis=1)
+    judged = actual > 1e-12
+    assert np.all(actual[judged] <= 10 * full.error_q[judged]), (actual, full.error_q)
+    assert np.median(full.error_q[judged] / actual[judged]) < 100
     np.testing.assert_allclose(full.a, a_ref, rtol=0, atol=1.0)
     q_end, v_end, a_end = ref.at(full.times - 1e-12, acceleration=True)
     assert np.abs(full.a - a_end).max() < 0.05      # measured 0.02
@@ -274,25 +281,3 @@ def test_feedforward_process_that_dies_is_reported(ur5, monkeypatch):
     # (the request meets a closed pipe or a process that ended: either is reported)
     assert counter == 'feedforward_failures' and 'feed-forward process' in reason, reason
     assert proc._proc is None
-
-
-def test_rest_of_horizon_stays_on_the_fast_path_at_epoch_stamps(ur5, monkeypatch):
-    """Each step of the rest is one fast one-step prediction, also at stamps near 1.8e9 s.
-
-    The grid times there are spaced by 5 ms +- 2.4e-7 s (float rounding); steps taken as
-    their differences fell off the fast path (tolerance 1e-9 relative) into predict().
-    """
-    from dynamic_predictor.predictor import Predictor
-    rng = np.random.default_rng(12)
-    qj, vj = _state(ur5, rng)
-    op = OnlinePredictor(ur5, PCFG, OnlineConfig(horizon=0.05, output_step=0.005))
-    stamp = 1.797e9 + 0.123456
-    job = op.prepare(stamp, qj, vj, now=stamp)
-    first = op.finish(job, op.run_first(job))
-    calls = []
-    predict = Predictor.predict
-    monkeypatch.setattr(Predictor, 'predict', lambda self, *a, **k: calls.append(1) or
-                        predict(self, *a, **k))
-    full = op.finish_rest(first, op.run_rest(job, first))
-    assert not calls and full.info['steps'] == 10 and full.times.shape == (10,)
-    np.testing.assert_allclose(np.diff(full.times), 0.005, rtol=0, atol=5e-7)

@@ -1,11 +1,11 @@
 # SPDX-License-Identifier: Apache-2.0
-"""Predictor.predict_step: the one-step fast path equals predict() on the same step."""
+"""Predictor.predict_step: one result type, the same numbers as predict(), chains of steps."""
 import numpy as np
 import pytest
 
 from dynamic_predictor import Predictor, PredictorConfig, RobotModel
 from dynamic_predictor.inputs import CommandSchedule, TorqueSchedule
-from dynamic_predictor.predictor import Trajectory
+from dynamic_predictor.predictor import StepResult
 
 
 STEP = 0.001
@@ -23,80 +23,88 @@ def _setup(robot):
 
 
 @pytest.mark.parametrize('robot', ['ur5', 'solo12'])
-def test_fast_step_equals_predict(robot):
+def test_step_equals_the_end_of_predict(robot):
     model, q0, v0, cmd = _setup(robot)
     cfg = PredictorConfig(p=2, q=3, integrals=2, step=STEP)
     # two fresh predictors: the same factorisation-cache history, so the same arithmetic
     out = Predictor(model, cfg).predict_step(q0, v0, STEP, t0=1.0, command=cmd)
-    assert isinstance(out, tuple)
-    t1, q, v, a, tau, info = out
+    assert isinstance(out, StepResult) and out.success
     tr = Predictor(model, cfg).predict(q0, v0, STEP, t0=1.0, command=cmd)
-    t_ref, q_ref, v_ref = tr.final_state()
-    assert t1 == t_ref
-    # same algorithm and data; only the final conversions are summed in another order
-    np.testing.assert_allclose(q, q_ref, rtol=0, atol=1e-13)
-    np.testing.assert_allclose(v, v_ref, rtol=0, atol=1e-11 * max(1.0, np.abs(v_ref).max()))
-    np.testing.assert_allclose(a, tr.a[-1], rtol=1e-9, atol=1e-9)
-    np.testing.assert_allclose(tau, tr.tau[-1], rtol=1e-12, atol=1e-12)
+    assert out.t == tr.t[-1]
+    for a, b in ((out.q, tr.q[-1]), (out.v, tr.v[-1]), (out.a, tr.a[-1]), (out.tau, tr.tau[-1])):
+        np.testing.assert_array_equal(a, b)
+    assert (out.error_q, out.error_v) == (tr.error_q[-1], tr.error_v[-1])
+    assert 0.0 < out.error_q < 1e-6 and out.error_vector.shape == (2 * model.nv,)
     for key in ('newton_iterations', 'jacobian_evaluations', 'lu_decompositions'):
-        assert info[key] == tr.info[key], key
+        assert out.info[key] == tr.info[key], key
 
 
-def test_falls_back_to_predict_when_not_one_fixed_step():
+def test_input_breaks_inside_the_step_and_longer_steps():
     model, q0, v0, cmd = _setup('ur5')
     pred = Predictor(model, PredictorConfig(p=2, q=3, integrals=2, step=STEP))
-    assert isinstance(pred.predict_step(q0, v0, 2 * STEP, t0=1.0, command=cmd), Trajectory)
     jump = TorqueSchedule([1.0, 1.0 + 0.5 * STEP], np.zeros((2, model.nv)))
-    assert isinstance(pred.predict_step(q0, v0, STEP, t0=1.0, torque=jump), Trajectory)
-    g0 = Predictor(model, PredictorConfig(p=2, q=3, integrals=0, step=STEP))
-    assert isinstance(g0.predict_step(q0, v0, STEP, t0=1.0, command=cmd), Trajectory)
+    r = pred.predict_step(q0, v0, STEP, t0=1.0, torque=jump)
+    assert r.success and r.info['restarts'] == 1 and r.info['steps'] == 2
+    long = pred.predict_step(q0, v0, 3 * STEP, t0=1.0, command=cmd)
+    tr = pred.predict(q0, v0, 3 * STEP, t0=1.0, command=cmd)
+    # one output step of 3 ms (sub-stepped as the error test needs) against three of 1 ms:
+    # both meet rtol 1e-8 per step, their difference is within their error estimates
+    assert long.success and np.abs(long.q - tr.q[-1]).max() < 10 * (long.error_q + tr.error_q[-1])
 
 
-def test_failed_fast_step_goes_through_predict():
-    # a failed fast step is retried by predict() in sub-steps; here those fail too, and the
-    # failure is reported as a failed Trajectory (never a state)
+def test_failed_step_is_reported_with_nan_state():
     model, q0, v0, _ = _setup('ur5')
     for name in model.joint_names:
         model.set_joint_spring(name, stiffness=1e300, damping=0.0, rest_position=0.0)
-    pred = Predictor(model, PredictorConfig(p=2, q=3, integrals=2, step=STEP))
-    out = pred.predict_step(q0, v0, STEP)
-    assert isinstance(out, Trajectory) and not out.success
-    assert 'non-finite residual' in out.message
+    out = Predictor(model, PredictorConfig(p=2, q=3, integrals=2, step=STEP)).predict_step(
+        q0, v0, STEP)
+    assert isinstance(out, StepResult) and not out.success
+    assert 'non-finite' in out.message
+    assert np.all(np.isnan(out.q)) and np.all(np.isnan(out.v)) and np.isnan(out.error_q)
 
 
-def test_recompute_rate_keeps_the_factorisation_of_commanded_one_steps():
-    """PredictorConfig.recompute_rate: SciPy's 1e-3 re-factors every commanded one step.
+@pytest.mark.parametrize('robot', ['ur5', 'solo12'])
+def test_a_chain_of_steps_carries_the_global_error(robot):
+    """predict_step(error0=previous.error_vector) continues the estimate of one prediction."""
+    model, q0, v0, cmd = _setup(robot)
+    cfg = PredictorConfig(p=2, q=3, integrals=2, step=5e-3)
+    pred = Predictor(model, cfg)
+    tr = pred.predict(q0, v0, 0.05, t0=1.0, command=cmd)
+    q, v, e, t = q0, v0, None, 1.0
+    for _ in range(10):
+        r = pred.predict_step(q, v, 5e-3, t0=t, command=cmd, error0=e)
+        assert r.success
+        q, v, e, t = r.q, r.v, r.error_vector, r.t
+    # the chain restarts Newton at every step (another iterate than the one solve's): both
+    # are judged against a solve converged far below their errors (rtol 1e-13)
+    ref = Predictor(model, PredictorConfig(p=2, q=3, integrals=2, step=5e-3, rtol=1e-13,
+                                           atol=1e-15)).predict(q0, v0, 0.05, t0=1.0,
+                                                                command=cmd)
+    import pinocchio as pin
+    for q_end, est in ((q, r.error_q), (tr.q[-1], tr.error_q[-1])):
+        actual = np.abs(pin.difference(model.pin_model, ref.q[-1], q_end)).max()
+        assert ref.error_q[-1] < 0.05 * actual and 0.3 < actual / est < 3, (actual, est)
+    with pytest.raises(ValueError, match='error0'):
+        pred.predict_step(q0, v0, 5e-3, error0=np.zeros(3))
 
-    From a zero guess each one-step prediction needs ~5 simplified-Newton iterations at a
-    rate above 1e-3 whatever the matrix, so the rule drops the factorisation every time;
-    with 1e-2 it is kept, the iterations stay the same and the results agree to Newton's
-    tolerance (measured 0 rad; bound from rtol 1e-8 on states of order 1).
-    """
-    from dynamic_predictor.inputs import CommandSchedule
-    from dynamic_predictor.model import RobotModel
-    from dynamic_predictor.predictor import Predictor, PredictorConfig
-    with pytest.raises(ValueError, match='recompute_rate'):
-        PredictorConfig(recompute_rate=0.0)
+
+def test_factorisations_are_kept_across_one_step_predictions():
+    """A control loop predicts similar states every cycle (here: held at its set point):
+    the engine keeps its partial series and factorisations across calls, and refreshes them
+    only when Newton slows or the configuration has moved."""
     model = RobotModel.from_config('solo12')
     import pinocchio as pin
     q0 = pin.neutral(model.pin_model)
-    q0[2], q0[7:] = 0.5, 0.1           # the node benchmark's state and command
+    q0[2], q0[7:] = 0.5, 0.1
     v0 = np.zeros(model.nv)
     n = len(model.joint_names)
-    work, out = {}, {}
-    for rate in (1e-3, 1e-2):
-        pred = Predictor(model, PredictorConfig(p=2, q=3, integrals=2, step=0.005,
-                                                recompute_rate=rate))
-        jac, its = 0, 0
-        for k in range(20):
-            t0 = 1.0 + 0.002 * k
-            cmd = CommandSchedule.hold(q0[7:] + 0.02, np.zeros(n), np.zeros(n),
-                                       np.full(n, 50.0), np.full(n, 1.0), t0=t0)
-            res = pred.predict_step(q0, v0, 0.005, t0=t0, command=cmd)
-            assert isinstance(res, tuple)
-            jac += res[5]['jacobian_evaluations']
-            its += res[5]['newton_iterations']
-        work[rate], out[rate] = (jac, its), res[1]
-    assert work[1e-3][0] >= 19 and work[1e-2][0] <= 1, work     # measured 20 and 1
-    assert work[1e-2][1] <= work[1e-3][1], work
-    np.testing.assert_allclose(out[1e-2], out[1e-3], rtol=0, atol=1e-8)
+    pred = Predictor(model, PredictorConfig(p=2, q=3, integrals=2, step=0.005))
+    jac = 0
+    for k in range(20):
+        t0 = 1.0 + 0.002 * k
+        cmd = CommandSchedule.hold(q0[7:], np.zeros(n), np.zeros(n),
+                                   np.full(n, 50.0), np.full(n, 1.0), t0=t0)
+        res = pred.predict_step(q0, v0, 0.005, t0=t0, command=cmd)
+        assert res.success
+        jac += res.info['jacobian_evaluations']
+    assert jac <= 2, jac    # measured 1: the first call's

@@ -7,7 +7,7 @@ import pytest
 from dynamic_predictor import Predictor, PredictorConfig
 from dynamic_predictor.inputs import CommandSchedule, TorqueSchedule
 from dynamic_predictor.model import chart
-from dynamic_predictor.predictor import StepBatch, Trajectory
+from dynamic_predictor.predictor import StepBatch
 from predictor_cases import sprung_actuated_model
 
 STEP = 0.001
@@ -42,20 +42,18 @@ def _assert_rows_equal(pred, batch, Q, V, T, dt=STEP, **inputs):
     dt = np.broadcast_to(dt, T.shape)
     for i in range(len(T)):
         out = pred.predict_step(Q[i], V[i], dt[i], t0=T[i], **inputs)
-        if isinstance(out, Trajectory):
-            assert out.success
-            q, v, a, tau = out.q[-1], out.v[-1], out.a[-1], out.tau[-1]
-        else:
-            _, q, v, a, tau, _ = out
-        # the same algorithm, start data, guess and Newton plan, and (two fresh predictors fed
-        # the same rows in the same order) the same factorisation-cache history: the rows
-        # differ only by the order of the final sums and the batched chart conversion
-        # (measured <= 1e-14 relative in a; the bounds leave a factor of ~10)
+        assert out.success
+        # the same engine, start data, guess and Newton plan, and (two fresh predictors fed
+        # the same rows in the same order) the same factorisation-cache history; the inputs
+        # are re-expanded from another piece start (the batch's pieces span all rows):
+        # measured equal to the last bits, bounds a factor ~10 above
         scale = lambda x: max(1.0, np.abs(x).max())  # noqa: E731
-        np.testing.assert_allclose(pin.difference(m.pin_model, q, batch.q[i]), 0, atol=1e-14)
-        np.testing.assert_allclose(batch.v[i], v, rtol=0, atol=1e-14 * scale(v))
-        np.testing.assert_allclose(batch.a[i], a, rtol=0, atol=1e-13 * scale(a))
-        np.testing.assert_allclose(batch.tau[i], tau, rtol=0, atol=1e-14 * scale(tau))
+        np.testing.assert_allclose(pin.difference(m.pin_model, out.q, batch.q[i]), 0,
+                                   atol=1e-14)
+        np.testing.assert_allclose(batch.v[i], out.v, rtol=0, atol=1e-14 * scale(out.v))
+        np.testing.assert_allclose(batch.a[i], out.a, rtol=0, atol=1e-13 * scale(out.a))
+        np.testing.assert_allclose(batch.tau[i], out.tau, rtol=0, atol=1e-14 * scale(out.tau))
+        assert batch.error_q[i] == pytest.approx(out.error_q, rel=1e-6, abs=1e-20)
         assert batch.t[i] == pytest.approx(T[i] + dt[i], abs=1e-15)
 
 
@@ -66,12 +64,13 @@ def test_batch_equals_rows(robot):
     Q, V, T = _rows(model, rng)
     cmd = _commands(model, rng, every=2)
     T = T.copy()
-    T[7] += 0.5 * STEP           # a command sample inside this row's step: not a fast row
+    T[7] += 0.5 * STEP           # a command sample inside this row's step: two steps
     cfg = PredictorConfig(p=2, q=3, integrals=2, step=STEP)
     batch = Predictor(model, cfg).predict_steps(Q, V, STEP, T, command=cmd)
     assert isinstance(batch, StepBatch) and len(batch) == N_ROWS
     assert batch.success.all(), batch.message
-    assert np.all(batch.info['steps'] >= 1) and batch.info['steps'][7] == 2
+    assert np.all(batch.info['steps'] >= 1) and batch.info['steps'][7] >= 2
+    assert batch.info['restarts'][7] == 1 and batch.info['restarts'].sum() == 1
     assert np.all(batch.info['newton_iterations'] >= 1)
     assert np.all(batch.info['solve_time'] > 0)
     _assert_rows_equal(Predictor(model, cfg), batch, Q, V, T, command=cmd)
@@ -103,17 +102,16 @@ def test_batch_with_torque_schedule_and_no_command():
     _assert_rows_equal(Predictor(model, cfg), batch, Q, V, T, torque=torque)
 
 
-def test_rows_not_eligible_for_the_compiled_path():
-    # multi-derivative (g < p) and the Python engine: every row goes through predict_step
+def test_multi_derivative_rows():
+    # g < p: start derivatives by the inverse procedure at every row, in the same batch call
     rng = np.random.default_rng(7)
     model = _model('ur5')
     Q, V, T = _rows(model, rng)
     cmd = _commands(model, rng, every=4)
-    for cfg in (PredictorConfig(p=2, q=3, integrals=0, step=STEP),
-                PredictorConfig(p=2, q=3, integrals=2, step=STEP, engine='python')):
-        batch = Predictor(model, cfg).predict_steps(Q[:5], V[:5], STEP, T[:5], command=cmd)
-        assert batch.success.all()
-        _assert_rows_equal(Predictor(model, cfg), batch, Q[:5], V[:5], T[:5], command=cmd)
+    cfg = PredictorConfig(p=2, q=3, integrals=0, step=STEP)
+    batch = Predictor(model, cfg).predict_steps(Q[:5], V[:5], STEP, T[:5], command=cmd)
+    assert batch.success.all()
+    _assert_rows_equal(Predictor(model, cfg), batch, Q[:5], V[:5], T[:5], command=cmd)
 
 
 def test_a_failing_row_is_reported_and_the_others_are_not_affected():
@@ -169,24 +167,3 @@ def test_chart_batch_equals_single_rows():
         np.testing.assert_allclose(q[i], q1, rtol=0, atol=2e-15)   # same formulas and signs
         np.testing.assert_allclose(v[i], v1, rtol=0, atol=1e-14)
         np.testing.assert_allclose(a[i], a1, rtol=0, atol=1e-14)
-
-
-def test_constant_rows_equal_the_per_piece_coefficients():
-    # the batch's B and feedback terms against apply_gains + coefficients, row by row
-    from dynamic_predictor.predictor import _StepInputs
-    rng = np.random.default_rng(12)
-    model = _model('solo12')
-    cmd = _commands(model, rng, every=3)
-    ts = 1.0 + 2 * STEP * np.arange(N_ROWS)
-    torque = TorqueSchedule(ts, rng.standard_normal((ts.size, model.nv)))
-    T = 1.0 + STEP * (np.arange(N_ROWS) + rng.random(N_ROWS))
-    for tq, cm in ((None, cmd), (torque, None), (torque, cmd), (None, None)):
-        inputs = _StepInputs(model, tq, cm)
-        B, stiff, damp = inputs.constant_rows(T)
-        saved = (model.kp.copy(), model.kd.copy())
-        for i, t in enumerate(T):
-            inputs.apply_gains(t)
-            np.testing.assert_array_equal(B[i], inputs._coefficients(t - 1e-4, 2e-4, 0)[0])
-            np.testing.assert_array_equal(stiff[i], model.feedback_stiffness)
-            np.testing.assert_array_equal(damp[i], model.feedback_damping)
-            model.kp[:], model.kd[:] = saved

@@ -41,10 +41,12 @@ def test_feedforward_reaches_target_in_independent_simulation(name):
 
 def test_failed_solve_is_reported_and_truncated():
     # Multi-derivative p = 3, q = 4 at h = 5 ms on k = 1e6 springs: Newton diverges (the
-    # multi-integral variant exists for exactly this; patent Sec. 2.2).
+    # multi-integral variant exists for exactly this; patent Sec. 2.2); without sub-steps
+    # (max_sub_levels=0) the failure ends the prediction.
     case = get_case('rr_k1e6')
     model, torque, _ = model_from_case(case)
-    traj = Predictor(model, PredictorConfig(p=3, q=4, integrals=0, step=5e-3)).predict(
+    traj = Predictor(model, PredictorConfig(p=3, q=4, integrals=0, step=5e-3,
+                                            max_sub_levels=0)).predict(
         case.q0, case.v0, 0.5, torque=torque)
     assert not traj.success
     assert 'Newton' in traj.message
@@ -89,7 +91,9 @@ def test_zero_order_hold_inputs_split_the_steps():
     pred = Predictor(model, PredictorConfig(p=2, q=3, integrals=2, step=5e-3))
     traj = pred.predict(case.q0, case.v0, 0.02, command=cmd)
     assert traj.success, traj.message
-    assert np.all(np.isin(np.round(times[1:], 12), np.round(traj.t, 12)))
+    # outputs on the 5 ms grid; every sample time inside the horizon restarted a step
+    np.testing.assert_allclose(traj.t, np.arange(5) * 5e-3, atol=1e-15)
+    assert traj.info['restarts'] == times.size - 1
     # Independent: DOP853 integrating sample interval by sample interval with held inputs.
     q, v = case.q0.copy(), case.v0.copy()
     for i, t in enumerate(times):
@@ -109,14 +113,16 @@ def test_torque_schedule_breakpoints():
 
 
 @pytest.mark.parametrize('name', ['ur5_k1e4', 'solo12_free'])
-def test_frozen_jacobian_gives_the_same_trajectory(name):
+def test_full_and_simplified_newton_give_the_same_trajectory(name):
     """Newton's matrix only changes the iteration, not the solution (to Newton's tolerance)."""
     case = get_case(name)
     model, torque, _ = model_from_case(case)
-    runs = [Predictor(model, PredictorConfig(p=2, q=3, integrals=2, step=2e-3,
-                                             jacobian=jac)).predict(case.q0, case.v0, 0.1,
-                                                                    torque=torque)
-            for jac in ('exact', 'frozen')]
+    runs = [Predictor(model, PredictorConfig(p=2, q=3, integrals=2, step=2e-3, rtol=1e-8,
+                                             atol=1e-10, newton=newton)).predict(
+        case.q0, case.v0, 0.1, torque=torque)
+            for newton in ('simplified', 'full')]
     assert all(r.success for r in runs), [r.message for r in runs]
-    # Newton tolerance rtol = 1e-8 on states of size ~1: 1e-9 leaves an order of margin.
+    # both converge to a small fraction of the error control's scale (rtol 1e-8, atol 1e-10
+    # on states of size ~1) at every step; each run's own error estimate is below 1e-9
+    assert max(r.error_q.max() for r in runs) < 1e-9
     assert np.abs(runs[0].q - runs[1].q).max() < 1e-9

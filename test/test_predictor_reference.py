@@ -1,10 +1,19 @@
 # SPDX-License-Identifier: Apache-2.0
-"""The robot predictor against references it does not share code with.
+"""The robot predictor and its error estimate against references it does not share code with.
 
 References: SciPy DOP853 (rtol = atol = 1e-12) on ``pinocchio.aba`` and MuJoCo RK4 at
-dt = 1e-5 with Richardson extrapolation, on the same URDF and joint force law, precomputed by
-``python scripts/make_reference_data.py`` into ``test/data/reference_<case>.npz`` (1 s, 51
-samples). Radau is run here on short spans.
+dt = 1e-5 with Richardson extrapolation, on the same URDF and joint force law (smooth
+sinusoidal torques and set points), precomputed by ``python scripts/make_reference_data.py``
+into ``test/data/reference_<case>.npz`` (1 s, 51 samples; test/data/reference_README.md). Their
+disagreement bounds what they can judge: samples are judged only where the prediction's
+actual error is 10x the references' running disagreement and above 1e-12
+(:mod:`dynamic_predictor.reference.calibration`).
+
+The bounds: actual/estimated <= 3 at 95 % of the judged samples and <= 10 at all of them,
+estimated/actual <= 100 at the median; adaptive runs within 10x their tolerance over the first
+0.5 s. This is a representative part of the case matrix (every case with the configurations
+that run in a few seconds here); ``benchmarks/bench_calibration.py`` runs the whole matrix
+(all cases x fixed 5 ms defaults, p3q4g3 at 1 ms, adaptive 1e-6 and 1e-9).
 """
 
 import pathlib
@@ -14,38 +23,26 @@ import pytest
 
 from dynamic_predictor.predictor import Predictor, PredictorConfig
 from dynamic_predictor.reference import get_case
+from dynamic_predictor.reference.calibration import calibrate
 from predictor_cases import max_position_error, model_from_case
 
 DATA = pathlib.Path(__file__).parent / 'data'
 
-# Multi-integral p = 3, q = 4 (order 7, L-stable) at h = 1 ms over 1 s. The references agree
-# with each other to <= 1e-11 (1e-8 for solo12_k1e6; see each file's meta). Tolerances are ~10x
-# the measured predictor-vs-DOP853 difference, so that losing an order of accuracy fails:
-# * smooth cases: the method's truncation error, 1e-14 .. 1e-8 measured;
-# * stiff springs with light damping (k = 1e4 on the light double pendulum and solo12 legs,
-#   k = 1e6 everywhere): the spring mode (omega ~ 1e3 .. 1e4 rad/s) is not resolved at
-#   h = 1 ms; the L-stable step damps it where the references keep it, so the difference is
-#   that mode's amplitude (measured 6e-7 .. 3e-5), not a truncation error.
-CASES = {
-    # case: tolerance on the max-norm of pin.difference (rad or m), measured value / 10
-    'rr_free': 1e-9,               # 1.2e-10
-    'rr_k1e4': 2e-8,               # 2.0e-9
-    'rr_k1e6': 6e-6,               # 5.6e-7 (unresolved spring mode)
-    'rr_pd': 1e-12,                # 2.7e-14
-    'double_pendulum_free': 1e-7,  # 1.2e-8
-    'double_pendulum_k1e4': 3e-4,  # 2.8e-5 (unresolved spring mode)
-    'double_pendulum_k1e6': 1e-4,  # 9.4e-6 (unresolved spring mode)
-    'double_pendulum_pd': 3e-12,   # 2.5e-13
-    'ur5_free': 1e-9,              # 8.2e-11
-    'ur5_k1e4': 4e-10,             # 3.4e-11
-    'ur5_k1e6': 3e-5,              # 3.1e-6 (unresolved spring mode)
-    'ur5_pd': 1e-10,               # 1.1e-11
-    'solo12_free': 4e-10,          # 3.8e-11
-    'solo12_k1e4': 2e-4,           # 2.1e-5 (unresolved spring mode)
-    'solo12_k1e6': 7e-5,           # 7.1e-6 (unresolved spring mode)
-    'solo12_pd': 3e-10,            # 2.9e-11
+CONFIGS = {
+    'default_5ms': PredictorConfig(),
+    'p3q4g3_1ms': PredictorConfig(p=3, q=4, step=1e-3),
+    'adaptive_1e-6': PredictorConfig(step=None, rtol=1e-6, atol=1e-8),
+    'adaptive_1e-9': PredictorConfig(step=None, rtol=1e-9, atol=1e-11),
 }
-CONFIG = PredictorConfig(p=3, q=4, integrals=3, step=1e-3)
+FAST = ['rr_free', 'rr_pd', 'double_pendulum_free', 'double_pendulum_pd', 'ur5_free', 'ur5_pd',
+        'solo12_free', 'solo12_pd']
+MATRIX = ([(name, cfg) for name in FAST for cfg in CONFIGS]
+          + [('rr_k1e4', 'adaptive_1e-6'), ('ur5_k1e4', 'adaptive_1e-6'),
+             ('ur5_k1e4', 'p3q4g3_1ms'), ('double_pendulum_k1e4', 'adaptive_1e-6'),
+             ('solo12_k1e4', 'default_5ms'), ('rr_k1e6', 'default_5ms'),
+             ('ur5_k1e6', 'adaptive_1e-6'), ('solo12_k1e6', 'default_5ms')])
+ADAPTIVE_SPAN = 0.5    # s: adaptive runs meet their tolerance within 10x over this span
+TOLERANCE_FACTOR = 10.0
 
 
 def load_reference(name):
@@ -54,22 +51,33 @@ def load_reference(name):
     return np.load(path)
 
 
-@pytest.mark.parametrize('name', sorted(CASES))
-def test_against_dop853_and_mujoco(name):
+def _gap(model, ref):
+    """Max-norm disagreement of the two references at each sample."""
+    import pinocchio as pin
+    return np.array([np.abs(pin.difference(model.pin_model, a, b)).max()
+                     for a, b in zip(ref['dop_q'], ref['mj_q'])])
+
+
+@pytest.mark.parametrize('name,config', MATRIX, ids=[f'{n}-{c}' for n, c in MATRIX])
+def test_error_estimate_is_calibrated(name, config):
     case = get_case(name)
     ref = load_reference(name)
     model, torque, command = model_from_case(case)
-    traj = Predictor(model, CONFIG).predict(case.q0, case.v0, case.duration, torque=torque,
-                                            command=command)
+    cfg = CONFIGS[config]
+    traj = Predictor(model, cfg).predict(case.q0, case.v0, case.duration, torque=torque,
+                                         command=command)
     assert traj.success, traj.message
-    q, v = traj.at(ref['t'])
-    tol = CASES[name]
-    err_dop = max_position_error(model, ref['dop_q'], q)
-    err_mj = max_position_error(model, ref['mj_q'], q)
-    ref_gap = max_position_error(model, ref['dop_q'], ref['mj_q'])
-    assert err_dop < tol, f'vs DOP853: {err_dop:.2e} (tolerance {tol:.0e})'
-    # MuJoCo agrees with DOP853 to ref_gap; the predictor must be as close to it as that allows.
-    assert err_mj < tol + 2 * ref_gap, f'vs MuJoCo: {err_mj:.2e} (references differ {ref_gap:.1e})'
+    cal = calibrate(model, traj, ref['t'], ref['dop_q'], _gap(model, ref))
+    ok, why = cal.within_bounds()
+    s = cal.summary()
+    print(f"{name} {config}: max actual {s['max_actual']:.2e}, max estimated "
+          f"{s['max_estimated']:.2e}, {s['judged']} judged, actual/estimated median "
+          f"{s['median']:.3g} p95 {s['p95']:.3g} max {s['max']:.3g}")
+    assert ok, why
+    if cfg.step is None:
+        early = ref['t'] <= ADAPTIVE_SPAN + 1e-12
+        tol = cfg.atol + cfg.rtol * max(1.0, float(np.abs(ref['dop_q'][early]).max()))
+        assert cal.actual[early].max() <= TOLERANCE_FACTOR * tol, (cal.actual[early].max(), tol)
 
 
 @pytest.mark.parametrize('name', ['ur5_k1e4', 'solo12_pd'])
@@ -79,12 +87,19 @@ def test_against_radau(name):
     radau = case.run_aba(t, method='Radau', rtol=1e-12, atol=1e-12)
     assert radau.success
     model, torque, command = model_from_case(case)
-    traj = Predictor(model, CONFIG).predict(case.q0, case.v0, 0.2, torque=torque,
-                                            command=command)
+    traj = Predictor(model, PredictorConfig(p=3, q=4, step=1e-3, rtol=1e-9, atol=1e-11)).predict(
+        case.q0, case.v0, 0.2, torque=torque, command=command)
     q, _ = traj.at(t)
-    # Radau at 1e-12 is accuracy-limited near 1e-10 (reference-checks.md); the predictor's own
-    # error here is below 1e-11.
+    # Radau at 1e-12 is accuracy-limited near 1e-10; the predictor's own error (its estimate,
+    # checked above) is below 1e-10 here.
+    assert traj.error_at(t)[0].max() < 1e-10
     assert max_position_error(model, radau.q, q) < 1e-8
+
+
+def _pure_steps(p, q, g, h):
+    """Fixed steps without sub-steps, Newton to far below the method's error."""
+    return PredictorConfig(p=p, q=q, integrals=g, step=h, rtol=1e-12, atol=1e-14,
+                           max_sub_levels=0)
 
 
 @pytest.mark.parametrize('name,p,q,g', [('rr_free', 2, 3, 0), ('rr_free', 2, 3, 2),
@@ -99,28 +114,14 @@ def test_order_of_convergence(name, p, q, g):
     steps = np.array([0.01, 0.005, 0.0025])
     errors = []
     for h in steps:
-        traj = Predictor(model, PredictorConfig(p=p, q=q, integrals=g, step=h)).predict(
+        traj = Predictor(model, _pure_steps(p, q, g, h)).predict(
             case.q0, case.v0, 0.5, torque=torque, command=command)
         assert traj.success, traj.message
         errors.append(max_position_error(model, ref.q, traj.at(t)[0]))
     slope = np.polyfit(np.log(steps), np.log(errors), 1)[0]
-    # The issue's bound: p + q within +-0.5. The errors (1e-10 .. 1e-4) stay well above the
-    # reference's (~1e-12), so the regression sees the method, not the reference.
+    # p + q within +-0.5: the errors (1e-10 .. 1e-4) stay well above the reference's
+    # (~1e-12), so the regression sees the method, not the reference.
     assert abs(slope - (p + q)) < 0.5, (errors, slope)
-
-
-def test_pairing_on_and_off_give_the_same_trajectory():
-    case = get_case('ur5_k1e4')
-    model, torque, command = model_from_case(case)
-    runs = {}
-    for pairing in (True, False):
-        cfg = PredictorConfig(p=2, q=3, integrals=2, step=2e-3, pairing=pairing)
-        runs[pairing] = Predictor(model, cfg).predict(case.q0, case.v0, 0.2, torque=torque)
-    assert runs[True].success and runs[False].success
-    # Both solve the same polynomial equations; differences are Newton tolerance (rtol 1e-8
-    # on a state of size ~1): 1e-9 is an order of margin.
-    assert np.abs(runs[True].q - runs[False].q).max() < 1e-9
-    assert np.abs(runs[True].v - runs[False].v).max() < 1e-8
 
 
 @pytest.mark.parametrize('robot', ['rr', 'double_pendulum', 'ur5', 'solo12'])
@@ -132,7 +133,8 @@ def test_both_methods_work_on_every_robot(robot, g):
     traj = Predictor(model, cfg).predict(case.q0, case.v0, 0.2, torque=torque, command=command)
     assert traj.success, traj.message
     ref = case.run_aba(traj.t[::10])
-    # order-5 method at h = 2 ms over 0.2 s: errors measured 1e-12..1e-7 (double pendulum).
+    # order-5 method at h = 2 ms over 0.2 s with rtol 1e-8: errors measured 1e-12..1e-7
+    # (double pendulum).
     assert max_position_error(model, ref.q, traj.q[::10]) < 1e-6
 
 
@@ -149,8 +151,7 @@ def test_energy_drift_consistent_with_order():
     drifts = []
     steps = np.array([0.01, 0.005])
     for h in steps:
-        traj = Predictor(model, PredictorConfig(p=2, q=3, integrals=0, step=h)).predict(
-            case.q0, case.v0, 1.0)
+        traj = Predictor(model, _pure_steps(2, 3, 0, h)).predict(case.q0, case.v0, 1.0)
         e = np.array([energy(q, v) for q, v in zip(traj.q, traj.v)])
         drifts.append(np.abs(e - e[0]).max())
     ratio = drifts[0] / drifts[1]

@@ -55,14 +55,15 @@ def _work(res, keys=BATCH_WORK):
 
 def _assert_same_results(a, b, records_a=None, records_b=None):
     assert a.counts == b.counts
-    # predict_step(s) and predict + Trajectory.at sum the final conversions in another order
-    # (test_predict_step: 1e-13 rad, 1e-11 relative in v); errors are ~1e-5 here
-    for key, atol in (('position', 1e-13), ('velocity', 1e-10)):
+    # The paths run the same engine, but which predictions came before decides the kept
+    # partial series and factorisations, hence the iterate where Newton stops: the
+    # statistics agree to Newton's tolerance (measured a few 1e-9 relative)
+    for key, atol in (('position', 1e-12), ('velocity', 1e-10)):
         for stat in ('max_abs', 'rmse', 'mean_abs', 'bias'):
             np.testing.assert_allclose(a.one_step[key][stat], b.one_step[key][stat],
-                                       rtol=0, atol=atol)
+                                       rtol=1e-6, atol=atol)
             for ha, hb in zip(a.horizon, b.horizon):
-                np.testing.assert_allclose(ha[key][stat], hb[key][stat], rtol=0, atol=atol)
+                np.testing.assert_allclose(ha[key][stat], hb[key][stat], rtol=1e-6, atol=atol)
     for k in ('t', 'q_rec', 'q_pred', 'v_pred', 't_h', 'qh_pred'):
         np.testing.assert_allclose(a.traces[k], b.traces[k], rtol=0, atol=1e-10)
     if records_a is None:
@@ -73,13 +74,14 @@ def _assert_same_results(a, b, records_a=None, records_b=None):
         assert (x.one_step is None) == (y.one_step is None)
         if y.one_step is not None:
             assert x.one_step[0] == y.one_step[0]
-            for u, w, tol in zip(x.one_step[1:], y.one_step[1:], (1e-13, 1e-10, 1e-9)):
+            # (states: Newton's tolerance on the paths' different iterates, see above)
+            for u, w, tol in zip(x.one_step[1:], y.one_step[1:], (1e-11, 1e-9, 1e-8)):
                 np.testing.assert_allclose(u, w, rtol=0, atol=tol)
         assert (x.horizon is None) == (y.horizon is None)
         if x.horizon is not None:
             np.testing.assert_array_equal(x.horizon[0], y.horizon[0])
-            np.testing.assert_allclose(x.horizon[1], y.horizon[1], rtol=0, atol=1e-13)
-            np.testing.assert_allclose(x.horizon[2], y.horizon[2], rtol=0, atol=1e-10)
+            np.testing.assert_allclose(x.horizon[1], y.horizon[1], rtol=0, atol=1e-9)
+            np.testing.assert_allclose(x.horizon[2], y.horizon[2], rtol=0, atol=1e-7)
 
 
 @pytest.mark.parametrize('horizon, checkpoints', [(0.001, [0.001]), (0.005, [0.002, 0.005])])
@@ -96,7 +98,7 @@ def test_batch_and_step_paths_equal_the_predict_path(horizon, checkpoints):
     step = replay(BAG, cfg, predictor=stepper, sink=rec['step'].append)
     generic = replay(BAG, cfg, predictor=PredictOnly(make_predictor(model, cfg.method)),
                      sink=rec['generic'].append)
-    assert stepper.kinds == ['tuple'] * (n - 1)  # every one step: predict_step's fast path
+    assert stepper.kinds == ['StepResult'] * (n - 1)  # every one step: one result type
     assert batch.counts['predictions_one_step'] == n - 1 and not batch.warnings
     assert len(rec['generic']) == n - 1  # none at the last sample
     _assert_same_results(batch, generic, rec['batch'], rec['generic'])
@@ -118,21 +120,6 @@ def test_batch_and_step_paths_equal_the_predict_path(horizon, checkpoints):
         assert batch.work['horizon']['steps'] == generic.work['horizon']['steps']
     for r in (batch, step):
         assert r.solve_time['one_step']['count'] == generic.solve_time['one_step']['count']
-
-
-def test_trajectory_returned_by_predict_step_is_used_like_predict():
-    # predict_step returns predict()'s Trajectory when the step is not one fixed compiled
-    # step (an input breakpoint inside it, a failed Newton solve): the replay takes it as is
-    cfg = load_config(CONFIG, every=1, horizon=0.001, checkpoints=[], max_samples=40)
-    model = load_robot(cfg)
-    pred = make_predictor(model, cfg.method)
-    via_traj = StepOnly(pred)
-    via_traj.predict_step = (lambda q0, v0, dt, t0=0.0, torque=None, command=None:
-                             pred.predict(q0, v0, dt, t0=t0, torque=torque, command=command))
-    a = replay(BAG, cfg, predictor=via_traj)
-    b = replay(BAG, cfg, predictor=StepOnly(make_predictor(model, cfg.method)))
-    assert a.work == b.work
-    _assert_same_results(a, b)
 
 
 class FailingRows:
@@ -176,7 +163,7 @@ def test_failed_batch_rows_are_counted_and_the_horizon_is_predicted_alone():
     at_end = int(pred.last_t0 in pred.failed_t0)
     assert res.solve_time['horizon']['count'] == pred.failed - at_end
     np.testing.assert_allclose(res.horizon[0]['position']['max_abs'],
-                               ref.horizon[0]['position']['max_abs'], rtol=0, atol=1e-13)
+                               ref.horizon[0]['position']['max_abs'], rtol=1e-5, atol=1e-13)
 
 
 def test_a_raising_batch_falls_back_to_one_step_at_a_time():

@@ -46,7 +46,6 @@ References
        Equations I", 2nd ed., Springer, 1993.
 .. [2] P. H. Milenkovic, US patent 9,260,147 B2, 2016.
 """
-import contextlib
 import functools
 
 import numpy as np
@@ -594,19 +593,16 @@ class HOPSolver:
         return None
 
     # ------------------------------------------------------------ stepping
-    def step(self, split_only=False):
+    def step(self):
         """Advance one (accepted) step; returns ``None`` or a failure message.
 
         Fixed steps: a step whose Newton solve fails is retried as 2, 4, ...
-        ``2**FIXED_STEP_MAX_SPLITS`` equal sub-steps (counted in :attr:`nsplit`; e.g. a foot
-        touching down within the step, where the contact force's series converges only over a
-        fraction of it). ``split_only``: skip the attempt with the whole step (a compiled
-        stepper continuing this solver already made it).
+        ``2**FIXED_STEP_MAX_SPLITS`` equal sub-steps (counted in :attr:`nsplit`).
         """
         if self.status != 'running':
             raise RuntimeError('attempt to step on a failed or finished solver')
         if self.fixed_step is not None:
-            ok, msg = self._step_fixed(first_level=1 if split_only else 0)
+            ok, msg = self._step_fixed()
         else:
             ok, msg = self._step_adaptive()
         if not ok:
@@ -618,33 +614,6 @@ class HOPSolver:
             self.message = FINISHED_MESSAGE
         return None
 
-    @contextlib.contextmanager
-    def substep_window(self, n_sub):
-        """Within the block, fixed steps are ``1 / n_sub`` of the next fixed step, up to its end.
-
-        For an a priori step limit (the contact step limiter,
-        :mod:`dynamic_predictor.contact_limiter`): the next fixed step ``h`` (as
-        :meth:`next_fixed_step` would take it) is to be taken as ``n_sub`` equal sub-steps by
-        the caller's :meth:`step` calls (or a compiled stepper) inside the block; each is an
-        ordinary fixed step of ``h / n_sub`` (Eq. 18 start data, dense output per sub-step,
-        the split-on-failure fallback below it). The block ends the window at ``t + h``;
-        afterwards the solver's fixed step and ``t_bound`` are its own again. Yields the
-        window's end time.
-        """
-        h = self._fixed_h()
-        saved = (self.fixed_step, self.t_bound)
-        t_stop = saved[1] if h == saved[1] - self.t else self.t + h
-        self.fixed_step, self.t_bound = h / n_sub, t_stop
-        try:
-            yield t_stop
-        finally:
-            self.fixed_step, self.t_bound = saved
-            if self.status == 'finished':
-                self.status, self.message = 'running', ''
-            if self.status == 'running' and \
-                    self.t_bound - self.t <= T_BOUND_TOL * max(1.0, abs(self.t_bound)):
-                self.status, self.message = 'finished', FINISHED_MESSAGE
-
     def _accept(self, h, Y, V, y_end):
         self.segments.append(HermiteSegment(
             self.t, h, Y if V is None else np.hstack([Y, V])))
@@ -652,49 +621,11 @@ class HOPSolver:
         self.t = self.t + h
         self.y = y_end
 
-    def next_fixed_step(self):
-        """Return ``(h, start, guess)`` of the next fixed step: size, start data and guess.
-
-        ``start = (Yf, Vf)`` are the fixed scaled coefficients ``0..p-g`` (the rescaled start
-        procedure's after a (re)start, else Eq. 18 from the last step), ``guess`` the free
-        parameters' initial values. What :meth:`step` solves in fixed-step mode; a compiled
-        stepper continuing this solver starts from it (see :meth:`adopt_fixed_steps`).
-        """
-        h = self._fixed_h()
-        start, guess = self._start_and_guess(h)
-        return h, start, guess
-
     def _fixed_h(self):
         h = self.fixed_step
         if self.t_bound - self.t - h <= FIXED_LAST_STEP_TOL * h:
             h = self.t_bound - self.t  # last step lands exactly on t_bound
         return h
-
-    def adopt_fixed_steps(self, t, y, h_last, coeffs_last, n_steps, work, message=None):
-        """Take over ``n_steps`` fixed steps that a compiled stepper took from this solver.
-
-        ``t``, ``y``: time and state reached; ``h_last``, ``coeffs_last`` ((D+1, 2n) scaled
-        ``[Y | V]``): the last step's polynomial (start of the next step, Eq. 18); ``work``:
-        dict of the counters ``residual_evaluations``, ``jacobian_evaluations``,
-        ``lu_decompositions``, ``newton_iterations``, ``failed_solves``. ``message`` (not
-        ``None``) marks the solver failed with it. Dense output of the adopted steps is the
-        caller's (they are not appended to :attr:`segments`).
-        """
-        if n_steps:
-            n = self.n
-            self.t, self.y = float(t), np.asarray(y, dtype=float).copy()
-            self._last_poly = (float(h_last), coeffs_last[:, :n], coeffs_last[:, n:])
-        self.nsteps += n_steps
-        self.nfev += work['residual_evaluations']
-        self.njev += work['jacobian_evaluations']
-        self.nlu += work['lu_decompositions']
-        self.nnewton += work['newton_iterations']
-        self.nfailed += work['failed_solves']
-        if message is not None:
-            self.status, self.message = 'failed', message
-        elif self.t_bound - self.t <= T_BOUND_TOL * max(1.0, abs(self.t_bound)):
-            self.status = 'finished'
-            self.message = FINISHED_MESSAGE
 
     def _step_fixed(self, first_level=0):
         h = self._fixed_h()

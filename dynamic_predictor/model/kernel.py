@@ -226,25 +226,30 @@ class TaylorKernel:
         """Chart offsets theta0 (joint coordinates at q0; 0 for the free-flyer chart)."""
         return self._impl.chart_offsets(np.asarray(q0, dtype=float))
 
-    def residual(self, q0, X, V, B=None, order=None):
+    def residual(self, q0, X, V, B=None, order=None, stiffness=None, damping=None):
         """Residual coefficients E[0..order], shape (order+1, nv).
 
         ``X`` (N+1, nv) and ``V`` (M+1, nv) are chart coefficients, ``B`` the applied-torque
-        coefficients; ``order`` defaults to ``len(X) - 1``.
+        coefficients; ``order`` defaults to ``len(X) - 1``. ``stiffness``, ``damping`` (nv):
+        the feedback terms ``k + kp``, ``d + kd`` (default the model's).
         """
         K = len(X) - 1 if order is None else int(order)
         m = self.model
         self._sync()
-        return self._impl.residual(q0, X, V, K, m.feedback_stiffness, m.feedback_damping,
-                                   self._zero_b if B is None else B)
+        return self._impl.residual(
+            q0, X, V, K, m.feedback_stiffness if stiffness is None else stiffness,
+            m.feedback_damping if damping is None else damping,
+            self._zero_b if B is None else B)
 
-    def residual_and_partials(self, q0, X, V, B=None, order=None):
+    def residual_and_partials(self, q0, X, V, B=None, order=None, stiffness=None,
+                              damping=None):
         """Return ``(E, Partials)``: residual coefficients and the exact partial series."""
         K = len(X) - 1 if order is None else int(order)
         m = self.model
         self._sync()
         E, dq, dv, da = self._impl.residual_and_partials(
-            q0, X, V, K, m.feedback_stiffness, m.feedback_damping,
+            q0, X, V, K, m.feedback_stiffness if stiffness is None else stiffness,
+            m.feedback_damping if damping is None else damping,
             self._zero_b if B is None else B)
         return E, Partials(dq, dv, da)
 

@@ -308,6 +308,16 @@ class RobotModel:
                 raise ValueError("effort_limit must be positive")
             self.effort_limit[j.idx_v] = effort_limit
 
+    def check_predictable(self):
+        """Raise ``ValueError`` with the reason when the model cannot be predicted.
+
+        A model needs at least one moving joint (a fixed-base URDF whose joints are all
+        fixed has nothing to predict).
+        """
+        if self.nv == 0:
+            raise ValueError(f'robot {self.name!r} has no moving joint: nothing to predict '
+                             '(all joints of the URDF are fixed)')
+
     def set_contact(self, contact):
         """Set (or with ``None`` remove) the foot-ground :class:`~.contact.ContactModel`.
 

@@ -627,15 +627,11 @@ class _Replayer:
             self._fail('one_step', t0, f'{type(err).__name__}: {err}')
             return None
         elapsed = time.perf_counter() - start
-        if not isinstance(out, tuple):  # not a single fixed step: predict()'s Trajectory
-            if not out.success:
-                self._fail('one_step', t0, str(out.message))
-                return None
-            self._account('one_step', elapsed, out.info)
-            return self._end_state(out, t0 + dt)
-        _, q1, v1, _, tau, info = out
-        self._account('one_step', elapsed, info)
-        return q1, v1, (None if tau is None else tau[self.act_v])
+        if not out.success:
+            self._fail('one_step', t0, str(out.message))
+            return None
+        self._account('one_step', elapsed, out.info)
+        return out.q, out.v, out.tau[self.act_v]
 
     def _end_state(self, traj, t1):
         q1, v1 = traj.at([t1])
