@@ -8,6 +8,7 @@ import sys
 
 import numpy as np
 import pytest
+import yaml
 
 from dynamic_predictor.replay.bagio import BagWriter, joint_state_msg, joint_trajectory_msg
 
@@ -136,17 +137,9 @@ def test_every_config_runs(config, ur5_bag, tmp_path):
     out = tmp_path / 'out'
     r = run('replay', bag, '--config', config, '--max-samples', '200', '--every', '20',
             '--horizon', '0.005', '--out', out, '--quiet')
-    name = 'hop' if 'hop' in config.read_text() else 'baseline'
-    try:
-        import dynamic_predictor.predictor  # noqa: F401
-        hop_available = True
-    except ImportError:
-        hop_available = False
-    if name == 'hop' and not hop_available:  # before issue 5 lands: the clear error
-        assert r.returncode == 1 and 'HOP predictor not available yet' in r.stderr
-        return
     assert r.returncode == 0, r.stderr
     d = json.loads((out / 'summary.json').read_text())
+    assert d['method']['name'] == yaml.safe_load(config.read_text())['method']['name']
     assert d['complete'] and d['counts']['samples'] == 200
     assert d['counts']['predictions_one_step'] + d['counts']['failed_one_step'] == 10
     assert d['one_step']['position']['count'] == d['counts']['predictions_one_step']

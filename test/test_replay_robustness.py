@@ -293,13 +293,30 @@ def test_method_selection():
         make_predictor(m, {'name': 'euler'})
     with pytest.raises(ValueError, match='unknown dop853 parameters'):
         make_predictor(m, {'name': 'dop853', 'p': 2})
-    try:
-        hop = make_predictor(m, {'name': 'hop', 'p': 2, 'q': 3, 'integrals': 0,
-                                 'step': 0.001})
-    except PredictorUnavailable as err:  # before issue 5 lands: the clear error
-        assert 'HOP predictor not available yet' in str(err)
-    else:
-        assert hop.model is m and callable(hop.predict)
+    from dynamic_predictor.predictor import Predictor
+
+    hop = make_predictor(m, {'name': 'hop', 'p': 2, 'q': 3, 'integrals': 0, 'step': 0.001})
+    assert isinstance(hop, Predictor) and hop.model is m
+    assert (hop.config.p, hop.config.q, hop.config.step) == (2, 3, 0.001)
+    with pytest.raises(ValueError, match='unknown hop parameters'):
+        make_predictor(m, {'name': 'hop', 'rtol': 1e-8})
+
+
+def test_hop_unavailable_only_when_the_predictor_module_is_missing(monkeypatch):
+    import sys
+    import types
+
+    m = model()
+    # the module itself missing (a partial install): the clear error naming the baseline
+    monkeypatch.setitem(sys.modules, 'dynamic_predictor.predictor', None)
+    with pytest.raises(PredictorUnavailable, match='not installed.*dop853'):
+        make_predictor(m, {'name': 'hop'})
+    # the module present but broken (here: no Predictor in it): that import error, unchanged
+    monkeypatch.setitem(sys.modules, 'dynamic_predictor.predictor',
+                        types.ModuleType('dynamic_predictor.predictor'))
+    with pytest.raises(ImportError, match="cannot import name 'Predictor'") as err:
+        make_predictor(m, {'name': 'hop'})
+    assert not isinstance(err.value, PredictorUnavailable)
 
 
 def test_config_rejects_unknown_keys(tmp_path):

@@ -146,7 +146,8 @@ def make_predictor(model, method):
     Raises
     ------
     PredictorUnavailable
-        For ``hop`` while ``dynamic_predictor.predictor`` does not exist yet.
+        For ``hop`` when the module ``dynamic_predictor.predictor`` itself is missing (any
+        other import error of the predictor propagates unchanged: it names the real cause).
     ValueError
         For an unknown method name or parameter.
     """
@@ -155,10 +156,12 @@ def make_predictor(model, method):
     if name == 'hop':
         try:
             from dynamic_predictor.predictor import Predictor, PredictorConfig
-        except ImportError as err:
-            raise PredictorUnavailable(f'HOP predictor not available yet ({err}); use '
-                                       'method {name: dop853} (config/replay_dop853.yaml)'
-                                       ) from None
+        except ModuleNotFoundError as err:
+            if err.name != 'dynamic_predictor.predictor':
+                raise  # a dependency of the predictor is missing: its own error says which
+            raise PredictorUnavailable(
+                'dynamic_predictor.predictor is not installed (a partial install); use '
+                'method {name: dop853} (config/replay_dop853.yaml)') from None
         allowed = {'p', 'q', 'integrals', 'step'}
         bad = sorted(set(spec) - allowed)
         if bad:
