@@ -21,8 +21,8 @@ import sys
 __all__ = ['build_parser', 'main', 'run_replay']
 
 EXIT_OK = 0
-EXIT_ERROR = 1        # unusable input: nothing replayed
-EXIT_INCOMPLETE = 3   # the bag was damaged: results of the part before the damage written
+EXIT_ERROR = 1        # unusable input: nothing replayed (no usable sample: summary written)
+EXIT_INCOMPLETE = 3   # the bag was damaged: results of what could be read written
 
 
 def _config_dir():
@@ -38,16 +38,22 @@ def build_parser():
 
     rp = sub.add_parser(
         'replay', help='replay a recorded bag and measure the prediction error',
-        description='Stream a bag (MCAP file or rosbag2 directory), predict one step and a '
-                    'horizon ahead at every (k-th) joint-state sample with the recorded inputs '
-                    '(zero-order hold), and compare with the recorded states.')
+        description='Stream a bag (MCAP file or rosbag2 directory), predict one step ahead at '
+                    'every (k-th) joint-state sample and a horizon ahead at every m-th, with '
+                    'the recorded inputs, and compare with the recorded states at the recorded '
+                    'sample times.')
     rp.add_argument('bag', type=Path, help='MCAP file or rosbag2 directory')
     g = rp.add_argument_group('configuration')
     g.add_argument('--config', type=Path, default=None,
                    help='replay YAML (see config/replay*.yaml); command-line options override '
                         'it (default: config/replay.yaml)')
     g.add_argument('--robot', default=None,
-                   help='robot config name, robot YAML or URDF path (overrides the config)')
+                   help='robot config name, robot YAML or URDF path, or auto: from the bag\'s '
+                        '/robot_description, else the bundled robot whose joints the bag '
+                        'names (overrides the config; default of config/replay.yaml: auto)')
+    g.add_argument('--floating-base', choices=('auto', 'true', 'false'), default=None,
+                   help='for a URDF path or /robot_description: auto -- floating when the '
+                        'bag carries the base pose (odometry or /tf)')
     g.add_argument('--method', default=None,
                    help='predictor name: hop, dop853, radau (overrides method.name; other '
                         'method parameters of the config are kept when the name is unchanged)')
@@ -55,10 +61,32 @@ def build_parser():
     g.add_argument('--horizon', type=float, default=None, metavar='S',
                    help='horizon of the long prediction in seconds')
     g.add_argument('--every', type=int, default=None, metavar='K',
-                   help='predict at every K-th sample only')
+                   help='one-step prediction at every K-th sample')
+    g.add_argument('--horizon-every', type=int, default=None, metavar='M',
+                   help='horizon prediction at every M-th sample')
     g.add_argument('--torque-source', choices=('command', 'effort', 'zero'), default=None,
                    help='inputs applied: commands through the actuator model, the recorded '
                         'joint-state effort (held over each sample interval) or none')
+    g.add_argument('--hold', choices=('zero', 'first_order'), default=None,
+                   help='recorded inputs between their samples: held (zero) or linear to the '
+                        'next sample (first_order: for plants that followed continuous set '
+                        'points)')
+    g.add_argument('--command-joints', default=None, metavar='J1,J2,...',
+                   help='joint order of std_msgs/Float64MultiArray effort commands '
+                        '(ros2_control forward controllers), or "model"')
+    g.add_argument('--controllers', default=None, metavar='YAML',
+                   help='ros2_control parameters file: the joints of the controller whose '
+                        '/<controller>/commands is the command topic')
+    g.add_argument('--base-pose', choices=('auto', 'odom', 'tf'), default=None,
+                   help='floating-base pose: nav_msgs/Odometry, /tf (twist derived), or auto')
+    g.add_argument('--tf-frames', default=None, metavar='PARENT[,CHILD]',
+                   help='the /tf transform of the base (default odom and the model\'s root '
+                        'link)')
+    g.add_argument('--reorder-window', type=int, default=None, metavar='N',
+                   help='joint-state samples a message may be logged late and still be put '
+                        'in stamp order (0: none)')
+    g.add_argument('--min-bin-samples', type=int, default=None, metavar='N',
+                   help='flag lead bins with fewer comparisons')
     g.add_argument('--max-samples', type=int, default=None, metavar='N',
                    help='stop after N joint-state samples')
     g = rp.add_argument_group('topics')
@@ -68,6 +96,8 @@ def build_parser():
                         'dynamic_predictor_interfaces/JointCommand')
     g.add_argument('--odom-topic', default=None, metavar='TOPIC',
                    help='nav_msgs/Odometry of the floating base')
+    g.add_argument('--tf-topic', default=None, metavar='TOPIC',
+                   help='tf2_msgs/TFMessage with the floating base\'s transform')
     g = rp.add_argument_group('output')
     g.add_argument('--out', type=Path, default=None, metavar='DIR',
                    help='output directory (summary.json, predictions/ bag, plots/)')
@@ -100,41 +130,91 @@ def _load(args):
     cfg = load_config(path)
     topics = {k: v for k, v in (('joint_states', args.joint_states_topic),
                                 ('command', args.command_topic),
-                                ('odom', args.odom_topic)) if v}
+                                ('odom', args.odom_topic), ('tf', args.tf_topic)) if v}
     method = None
     if args.method:
         same = str(cfg.method.get('name', '')).lower() == args.method.lower()
         method = dict(cfg.method) if same else {'name': args.method}
+    frames = None
+    if args.tf_frames:
+        parts = [x.strip() for x in args.tf_frames.split(',')]
+        frames = {'parent': parts[0]}
+        if len(parts) > 1 and parts[1]:
+            frames['child'] = parts[1]
+    floating = None if args.floating_base is None else (
+        args.floating_base if args.floating_base == 'auto' else args.floating_base == 'true')
     return cfg.replace(robot=args.robot, method=method, horizon=args.horizon,
-                       every=args.every, torque_source=args.torque_source,
-                       max_samples=args.max_samples, topics=topics or None)
+                       every=args.every, horizon_every=args.horizon_every,
+                       torque_source=args.torque_source, max_samples=args.max_samples,
+                       topics=topics or None, hold=args.hold, floating_base=floating,
+                       command_joints=args.command_joints, controllers=args.controllers,
+                       base_pose=args.base_pose, tf_frames=frames,
+                       reorder_window=args.reorder_window,
+                       min_bin_samples=args.min_bin_samples)
+
+
+LEGEND = ('errors are predicted minus recorded at the recorded sample times (position: '
+          'pin.difference, rad or m; velocity: rad/s or m/s); a lead bin holds every '
+          'comparison whose lead (time since the prediction start) lies in its range; '
+          'calibration ratio = actual / estimated error (<= 1: the estimate bounds the error)')
 
 
 def _report(result, stream):
     one = result.one_step
     c = result.counts
-    print(f'{result.robot} | {result.predictor} | torque: {result.torque_source}', file=stream)
-    print(f'samples {c["samples"]}, one-step predictions {c["predictions_one_step"]} '
-          f'(failed {c["failed_one_step"]}), horizon predictions {c["predictions_horizon"]} '
-          f'(failed {c["failed_horizon"]})', file=stream)
+
+    def out(text):
+        print(text, file=stream)
+
+    inputs = ', '.join(f'{k}: {v}' for k, v in result.inputs.items())
+    out(f'{result.robot_source.get("note", result.robot)} | {result.predictor}')
+    out(f'inputs: {inputs}')
+    out(f'samples {c["samples"]} of {c["joint_states"]} joint states, one-step predictions '
+        f'{c["predictions_one_step"]} (failed {c["failed_one_step"]}), horizon predictions '
+        f'{c["predictions_horizon"]} (failed {c["failed_horizon"]})')
+    if not result.usable:
+        out(f'NOT USABLE: {result.reason}')
+    out(LEGEND)
     if one['position']['count']:
-        print(f'one step: max |position error| {max(one["position"]["max_abs"]):.3e}, '
-              f'max |velocity error| {max(one["velocity"]["max_abs"]):.3e}', file=stream)
+        out(f'one step (mean lead {one["mean_lead"] * 1e3:.3g} ms, {one["position"]["count"]} '
+            f'predictions): max |position error| {max(one["position"]["max_abs"]):.3e}, '
+            f'max |velocity error| {max(one["velocity"]["max_abs"]):.3e}')
     for h in result.horizon:
-        if h['position']['count']:
-            print(f'lead {h["mean_lead"]:.4f} s: max RMS position error '
-                  f'{max(h["position"]["rmse"]):.3e}, velocity {max(h["velocity"]["rmse"]):.3e}',
-                  file=stream)
-    print(f'{result.samples_per_second:.0f} samples/s, {result.real_time_factor:.3g} x real '
-          'time', file=stream)
+        lo, hi = (x * 1e3 for x in h['lead_range'])
+        head = (f'lead bin {h["checkpoint"] * 1e3:g} ms ({lo:.3g}, {hi:.3g}] ms: '
+                f'{h["count"]} comparisons')
+        if h['count']:
+            out(f'{head}, mean lead {h["mean_lead"] * 1e3:.3g} ms: max RMS position error '
+                f'{max(h["position"]["rmse"]):.3e}, velocity {max(h["velocity"]["rmse"]):.3e}'
+                + (' (too few)' if h['too_few'] else ''))
+        elif result.counts['predictions_horizon']:
+            out(f'{head} (empty)')
+    if result.calibrated:
+        for label, cal in [('one step', one['calibration'])] + [
+                (f'lead bin {h["checkpoint"] * 1e3:g} ms', h['calibration'])
+                for h in result.horizon]:
+            q = cal['position']
+            if q['count']:
+                out(f'calibration {label}: position error / estimate median '
+                    f'{q["ratio_median"]:.2g}, p95 {q["ratio_p95"]:.2g}, max '
+                    f'{q["ratio_max"]:.2g}, underestimated '
+                    f'{100 * q["fraction_underestimated"]:.1f} %')
+    elif c['predictions_one_step'] or c['predictions_horizon']:
+        out('calibration: none (the predictions carry no error estimate)')
+    out(f'{result.samples_per_second:.0f} samples/s, {result.real_time_factor:.3g} x real time')
+    nonzero = [f'{k} {v}' for k, v in c.items() if v and k not in (
+        'messages', 'joint_states', 'samples', 'predictions_one_step', 'predictions_horizon',
+        'failed_one_step', 'failed_horizon')]
+    if nonzero:
+        out('counters: ' + ', '.join(nonzero))
     for w in result.warnings:
-        print(f'warning: {w}', file=stream)
+        out(f'warning: {w}')
 
 
 def run_replay(args):
     """Glue of ``replay``: config, output directory, sink, summary, plots; return exit code."""
     from dynamic_predictor.replay import (BagError, PredictorUnavailable, ReplayInputError,
-                                          load_robot, make_predictor, replay)
+                                          make_predictor, prepare, replay)
     from dynamic_predictor.replay.outputs import (PredictionBagSink, ProgressBar, make_plots,
                                                   write_summary)
 
@@ -153,8 +233,11 @@ def run_replay(args):
         print('dynamic-predictor replay: --plot needs --out', file=sys.stderr)
         return EXIT_ERROR
     try:
-        model = load_robot(cfg)
+        _, model, choice = prepare(args.bag, cfg)
         predictor = make_predictor(model, cfg.method)
+    except (BagError, ReplayInputError) as err:
+        print(f'dynamic-predictor replay: {err}', file=sys.stderr)
+        return EXIT_ERROR
     except (PredictorUnavailable, ValueError, OSError) as err:
         print(f'dynamic-predictor replay: {err}', file=sys.stderr)
         return EXIT_ERROR
@@ -167,7 +250,8 @@ def run_replay(args):
         sink = PredictionBagSink(out / 'predictions', model)
     progress = None if args.quiet else ProgressBar()
     try:
-        result = replay(args.bag, cfg, predictor=predictor, sink=sink, progress=progress)
+        result = replay(args.bag, cfg, predictor=predictor, sink=sink, progress=progress,
+                        robot_choice=choice)
     except (BagError, ReplayInputError) as err:
         print(f'dynamic-predictor replay: {err}', file=sys.stderr)
         return EXIT_ERROR
@@ -185,9 +269,12 @@ def run_replay(args):
         write_summary(out / 'summary.json', result, extra)
     if not args.quiet:
         _report(result, sys.stdout)
+    if not result.usable:
+        print(f'dynamic-predictor replay: {result.reason}', file=sys.stderr)
+        return EXIT_ERROR
     if not result.complete:
         print(f'dynamic-predictor replay: the bag is damaged ({result.error}); the results '
-              'cover only the part read before the damage', file=sys.stderr)
+              'cover what could be read (counters in the summary)', file=sys.stderr)
         return EXIT_INCOMPLETE
     return EXIT_OK
 

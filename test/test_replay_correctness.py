@@ -89,7 +89,8 @@ def test_ur5_pd_trajectory_commands_one_step_at_reference_accuracy(tmp_path):
     bag = record_ur5_pd(tmp_path, n_samples=50)
     model = RobotModel.from_config(str(ur5_with_gains(tmp_path)))
     pred = ScipyPredictor(model, rtol=1e-12, atol=1e-12)
-    cfg = ReplayConfig(robot=str(ur5_with_gains(tmp_path)), method={'name': 'dop853'},
+    cfg = ReplayConfig(horizon_every=1, min_bin_samples=1,
+                       robot=str(ur5_with_gains(tmp_path)), method={'name': 'dop853'},
                        torque_source='command', horizon=0.01,
                        checkpoints=[0.002, 0.006, 0.01])
     res = replay(bag, cfg, predictor=pred)
@@ -108,8 +109,12 @@ def test_ur5_pd_trajectory_commands_one_step_at_reference_accuracy(tmp_path):
     assert pos_max < 1e-12
     assert vel_max < 2e-10
     # the horizon statistics exist for every checkpoint and grow with the lead
+    # every sample within the horizon is compared, in the lead bin of its lead: bins
+    # (0, 3.46], (3.46, 7.75], (7.75, 10] ms hold the leads 2 / 4, 6 / 8, 10 ms
     leads = [h['mean_lead'] for h in res.horizon]
-    assert leads == pytest.approx([0.002, 0.006, 0.01], abs=1e-9)  # exact sample leads
+    assert leads == pytest.approx([0.002, 0.005, 0.009], abs=1e-9)
+    assert [h['count'] for h in res.horizon] == [44, 88, 88]
+    assert [h['min_lead'] for h in res.horizon] == pytest.approx([0.002, 0.004, 0.008])
     rms = [max(h['position']['rmse']) for h in res.horizon]
     print('horizon max RMS position error per checkpoint', rms)
     assert rms[-1] < 1e-12  # 10 ms ahead, 5 held commands: measured 4.3e-14, 20x margin
@@ -125,7 +130,8 @@ def test_multi_point_trajectories_equal_per_sample_commands(tmp_path):
     multi = record_ur5_pd(tmp_path, n_samples=24, points_per_message=4)
     model = RobotModel.from_config(str(ur5_with_gains(tmp_path)))
     pred = ScipyPredictor(model, rtol=1e-12, atol=1e-12)
-    cfg = ReplayConfig(robot=str(ur5_with_gains(tmp_path)), method={'name': 'dop853'},
+    cfg = ReplayConfig(horizon_every=1, min_bin_samples=1,
+                       robot=str(ur5_with_gains(tmp_path)), method={'name': 'dop853'},
                        torque_source='command', horizon=0.01, checkpoints=[0.002, 0.01])
     r1, r4 = replay(single, cfg, predictor=pred), replay(multi, cfg, predictor=pred)
     assert r4.counts['commands'] == 6 and r1.counts['commands'] == 24
@@ -144,7 +150,8 @@ def test_ur5_joint_command_messages_with_own_gains(tmp_path):
     bag = record_ur5_pd(tmp_path, n_samples=40, message='joint_command', kp=150.0, kd=8.0)
     model = RobotModel.from_config('ur5')
     pred = ScipyPredictor(model, rtol=1e-12, atol=1e-12)
-    cfg = ReplayConfig(robot='ur5', method={'name': 'dop853'}, horizon=DT)
+    cfg = ReplayConfig(horizon_every=1, min_bin_samples=1,
+                       robot='ur5', method={'name': 'dop853'}, horizon=DT)
     res = replay(bag, cfg, predictor=pred)
     assert res.complete and res.counts['commands'] == 40
     pos_max = max(res.one_step['position']['max_abs'])
@@ -189,7 +196,8 @@ def test_solo12_floating_base_effort_and_odometry(tmp_path):
     bag = record_solo12_effort(tmp_path, n_samples=30)
     model = RobotModel.from_config('solo12')
     pred = ScipyPredictor(model, rtol=1e-12, atol=1e-12)
-    cfg = ReplayConfig(robot='solo12', method={'name': 'dop853'}, torque_source='effort',
+    cfg = ReplayConfig(horizon_every=1, min_bin_samples=1,
+                       robot='solo12', method={'name': 'dop853'}, torque_source='effort',
                        horizon=0.006, checkpoints=[0.002, 0.006])
     res = replay(bag, cfg, predictor=pred)
     assert res.complete and not res.warnings, res.warnings
@@ -221,7 +229,8 @@ def test_zero_order_hold_of_effort_matters(tmp_path):
                                    torque=lambda t: torque(t + DT))
 
     # the horizon prediction sees several held efforts (the one-step only one)
-    cfg = ReplayConfig(robot='solo12', method={'name': 'dop853'}, torque_source='effort',
+    cfg = ReplayConfig(horizon_every=1, min_bin_samples=1,
+                       robot='solo12', method={'name': 'dop853'}, torque_source='effort',
                        horizon=3 * DT, checkpoints=[])
     good = replay(bag, cfg, predictor=ScipyPredictor(model, rtol=1e-10, atol=1e-10))
     bad = replay(bag, cfg, predictor=ShiftedInputs(model, rtol=1e-10, atol=1e-10))

@@ -170,7 +170,7 @@ def test_predictions_bag_readable_by_rosbags_and_mcap_ros2(tmp_path):
             w.write('/joint_states', ns, joint_state_msg(w.store, ns, names, q[7:], v[6:]))
     sink = PredictionBagSink(tmp_path / 'pred', solo)
     cfg = ReplayConfig(robot='solo12', method={'name': 'test-double'}, torque_source='zero',
-                       horizon=0.005, checkpoints=[0.002])
+                       horizon=0.005, checkpoints=[0.002], horizon_every=1)
     res = replay(bag, cfg, predictor=ExactTestDouble(solo, solo_motion), sink=sink)
     sink.close()
     assert res.complete and res.counts['samples'] == n
@@ -235,7 +235,7 @@ def test_summary_is_self_describing(tmp_path):
         return np.array([t, 0.0]), np.array([1.0, 0.0])
 
     res = replay(bag, ReplayConfig(robot='double_pendulum', method={'name': 'x'},
-                                   torque_source='zero', horizon=0.002),
+                                   torque_source='zero', horizon=0.002, horizon_every=1),
                  predictor=ExactTestDouble(model, fun))
     path = write_summary(tmp_path / 'summary.json', res, {'outputs': {}})
     d = json.loads(path.read_text())

@@ -68,7 +68,8 @@ class _Traj:
 def run(bag, out, every=1000, write=True):
     model = RobotModel.from_config('double_pendulum')
     cfg = ReplayConfig(robot='double_pendulum', method={'name': 'test-double'},
-                       torque_source='zero', horizon=0.05, every=every, trace_samples=100)
+                       torque_source='zero', horizon=0.05, every=every, horizon_every=every,
+                       trace_samples=100)
     sink = PredictionBagSink(out, model) if write else None
     try:
         res = replay(bag, cfg, predictor=ConstantVelocityTestDouble(model), sink=sink)

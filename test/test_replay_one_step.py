@@ -86,7 +86,7 @@ def _assert_same_results(a, b, records_a=None, records_b=None):
 def test_batch_and_step_paths_equal_the_predict_path(horizon, checkpoints):
     # two full batches and a partial one
     n = 2 * STEP_BATCH + 44
-    cfg = load_config(CONFIG, every=1, horizon=horizon, checkpoints=checkpoints,
+    cfg = load_config(CONFIG, every=1, horizon_every=1, horizon=horizon, checkpoints=checkpoints,
                       max_samples=n, trace_samples=50)
     model = load_robot(cfg)
     rec = {'batch': [], 'step': [], 'generic': []}
@@ -123,7 +123,8 @@ def test_batch_and_step_paths_equal_the_predict_path(horizon, checkpoints):
 def test_trajectory_returned_by_predict_step_is_used_like_predict():
     # predict_step returns predict()'s Trajectory when the step is not one fixed compiled
     # step (an input breakpoint inside it, a failed Newton solve): the replay takes it as is
-    cfg = load_config(CONFIG, every=1, horizon=0.001, checkpoints=[], max_samples=40)
+    cfg = load_config(CONFIG, every=1, horizon_every=1, horizon=0.001, checkpoints=[],
+                      max_samples=40)
     model = load_robot(cfg)
     pred = make_predictor(model, cfg.method)
     via_traj = StepOnly(pred)
@@ -160,7 +161,8 @@ class FailingRows:
 
 
 def test_failed_batch_rows_are_counted_and_the_horizon_is_predicted_alone():
-    cfg = load_config(CONFIG, every=1, horizon=0.001, checkpoints=[], max_samples=200)
+    cfg = load_config(CONFIG, every=1, horizon_every=1, horizon=0.001, checkpoints=[],
+                      max_samples=200)
     model = load_robot(cfg)
     ref = replay(BAG, cfg, predictor=make_predictor(model, cfg.method))
     pred = FailingRows(make_predictor(model, cfg.method), fail_every=7)
@@ -182,7 +184,8 @@ def test_failed_batch_rows_are_counted_and_the_horizon_is_predicted_alone():
 def test_a_raising_batch_falls_back_to_one_step_at_a_time():
     # (H = one sample: no horizon predictions, so the predictor sees the same sequence of
     # solves as one step at a time)
-    cfg = load_config(CONFIG, every=1, horizon=0.001, checkpoints=[], max_samples=150)
+    cfg = load_config(CONFIG, every=1, horizon_every=1, horizon=0.001, checkpoints=[],
+                      max_samples=150)
     model = load_robot(cfg)
     res = replay(BAG, cfg, predictor=FailingRows(make_predictor(model, cfg.method),
                                                  raise_error=True))
@@ -226,15 +229,17 @@ def _late_command_bag(path, n=60, late=(20, 41)):
 
 def test_batch_rows_whose_inputs_were_replaced_see_their_own_inputs(tmp_path):
     bag = _late_command_bag(tmp_path / 'late')
-    cfg = load_config(ROOT / 'config' / 'replay_ur5_stiff_pd.yaml', every=1, horizon=0.001,
-                      checkpoints=[])
+    # (no reorder window: the late commands arrive after the rows that used the points they
+    # replace were queued -- the case tested here)
+    cfg = load_config(ROOT / 'config' / 'replay_ur5_stiff_pd.yaml', every=1, horizon_every=1,
+                      horizon=0.001, checkpoints=[], reorder_window=0)
     model = load_robot(cfg)
     rec = {'batch': [], 'step': []}
     batch = replay(bag, cfg, predictor=make_predictor(model, cfg.method),
                    sink=rec['batch'].append)
     step = replay(bag, cfg, predictor=StepOnly(make_predictor(model, cfg.method)),
                   sink=rec['step'].append)
-    assert batch.counts['commands'] == 15 and not batch.warnings
+    assert batch.counts['commands'] == 15 and batch.warnings == ['late_commands: 1']
     assert _work(batch) == _work(step)
     # (rows 22 -> 23 and 42 -> 43 meet at an input replaced in between: without the second
     # stretch of the time axis, rows 22 and 42 would see the replacing command at their end)
@@ -249,7 +254,7 @@ def test_overlap_gives_the_same_results(horizon, checkpoints, fail_every):
     # the predictor is called in the same order as without the thread (horizon predictions
     # and the re-predictions of failed rows wait for the batch in flight), so every number
     # is the same -- bit for bit
-    base = load_config(CONFIG, every=1, horizon=horizon, checkpoints=checkpoints,
+    base = load_config(CONFIG, every=1, horizon_every=1, horizon=horizon, checkpoints=checkpoints,
                        max_samples=400, trace_samples=50)
     model = load_robot(base)
     out = {}

@@ -64,6 +64,7 @@ def cfg(**kw):
     base = dict(robot='double_pendulum', method={'name': 'test-double'}, torque_source='zero',
                 horizon=0.005, checkpoints=[0.001, 0.002])
     base.update(kw)
+    base.setdefault('horizon_every', base.get('every', 1))  # a horizon where a one step
     return ReplayConfig(**base)
 
 
@@ -242,8 +243,18 @@ def test_out_of_order_and_duplicate_stamps_are_skipped(tmp_path):
         for k in [0, 1, 2, 2, 1, 3, 4, 5, 6, 7, 8, 9]:
             ns = 10 ** 9 + k * 10 ** 6
             w.write('/joint_states', ns, joint_state_msg(w.store, ns, NAMES, k * DT * V, V))
+    # within the reorder window the late sample 1 takes its place: a duplicate then
     res = replay(path, cfg(), predictor=ConstantVelocityTestDouble(model()))
-    assert res.counts['out_of_order'] == 2 and res.counts['samples'] == 10
+    c = res.counts
+    assert (c['reordered'], c['duplicate_samples'], c['out_of_order']) == (1, 2, 0)
+    assert c['samples'] == 10 and c['joint_states'] == 12
+    assert max(res.one_step['position']['max_abs']) < 1e-12
+    assert 'reordered: 1' in res.warnings and 'duplicate_samples: 2' in res.warnings
+    # without a window: the second 2 is a duplicate, the late 1 out of order (dropped)
+    res = replay(path, cfg(reorder_window=0), predictor=ConstantVelocityTestDouble(model()))
+    c = res.counts
+    assert (c['reordered'], c['duplicate_samples'], c['out_of_order']) == (0, 1, 1)
+    assert c['samples'] == 10 and c['joint_states'] == 12
     assert max(res.one_step['position']['max_abs']) < 1e-12
 
 
@@ -392,5 +403,13 @@ def test_foreign_writer_and_crc_check(tmp_path):
     bad.write_bytes(bytes(data))
     res = replay(bad, cfg(every=10), predictor=ConstantVelocityTestDouble(model()))
     assert not res.complete and 'CRC' in res.error
-    n_first = chunks[1].message_start_time - 10 ** 9  # ns of the first chunk's messages
-    assert res.counts['samples'] == n_first // 10 ** 6  # exactly the first chunk was used
+    # the damaged chunk is skipped whole, the rest is read: every sample but the chunk's
+    n_chunk = (chunks[1].message_end_time - chunks[1].message_start_time) // 10 ** 6 + 1
+    assert res.counts['damaged_chunks'] == 1
+    assert res.counts['samples'] == 5000 - n_chunk
+    # no prediction across the hole (a gap), the others are exact
+    assert res.counts['gaps'] == 1
+    before = (chunks[1].message_start_time - 10 ** 9) // 10 ** 6  # samples before the hole
+    predicted = [i for i in range(5000 - n_chunk - 1) if i % 10 == 0 and i != before - 1]
+    assert res.counts['predictions_one_step'] == len(predicted)
+    assert max(res.one_step['position']['max_abs']) < 1e-12

@@ -10,8 +10,10 @@ returning a :class:`ReplayResult`. No rclpy here: bags are read and written with
 from .bagio import BagError, BagSource, BagWriter
 from .config import (PredictorUnavailable, ReplayConfig, load_config, load_robot,
                      make_predictor)
-from .core import PredictionRecord, ReplayInputError, ReplayResult, replay
+from .core import PredictionRecord, prepare, ReplayInputError, ReplayResult, replay
+from .stats import merge_counts, ReplayStatistics
 
 __all__ = ['BagError', 'BagSource', 'BagWriter', 'PredictionRecord', 'PredictorUnavailable',
-           'ReplayConfig', 'ReplayInputError', 'ReplayResult', 'load_config', 'load_robot',
-           'make_predictor', 'replay']
+           'ReplayConfig', 'ReplayInputError', 'ReplayResult', 'ReplayStatistics',
+           'load_config', 'load_robot', 'make_predictor', 'merge_counts', 'prepare',
+           'replay']

@@ -23,6 +23,7 @@ Writing
 """
 
 from pathlib import Path
+import re
 import struct
 import zlib
 
@@ -35,7 +36,8 @@ from dynamic_predictor.ros.conversions import (ODOM_TWIST_OFFSET, CdrHeader as _
                                                JointStateDecoder,
                                                odometry_cdr_layout)
 
-__all__ = ['BagError', 'BagSource', 'BagWriter', 'JOINT_COMMAND', 'make_typestore']
+__all__ = ['BagError', 'BagSource', 'BagWriter', 'JOINT_COMMAND', 'make_typestore',
+           'ros2_type_name']
 
 JOINT_COMMAND = 'dynamic_predictor_interfaces/msg/JointCommand'
 
@@ -75,7 +77,7 @@ def make_typestore():
 def _register_schema(store, name, encoding, text):
     """Register a bag's ``ros2msg`` schema (with its dependencies) unless already known."""
     if name in store.types or encoding != 'ros2msg' or not text:
-        return
+        return  # (a known type; other encodings: the typestore's own definition)
     sep = '=' * 80 + '\n'
     parts = text.split(sep)
     types = dict(get_types_from_msg(parts[0], name))
@@ -286,45 +288,269 @@ class JointTrajectoryDecoder:
         return msg
 
 
+class FastFloat64MultiArray:
+    """A decoded std_msgs/Float64MultiArray.
+
+    ``data`` (read-only array); ``layout`` holds ``dim`` (a list of ``(label, size,
+    stride)``) and ``data_offset``.
+    """
+
+    __slots__ = ('layout', 'data')
+
+
+class _Layout:
+    __slots__ = ('dim', 'data_offset')
+
+
+def _align(pos, n):
+    """CDR alignment of ``pos`` (after the 4-byte encapsulation header) to ``n`` bytes."""
+    return 4 + ((pos - 4 + n - 1) & ~(n - 1))
+
+
+class Float64MultiArrayDecoder:
+    """Decode little-endian CDR ``std_msgs/msg/Float64MultiArray`` (rosbags-free).
+
+    None for big-endian data. Equality with the typestore's result: test_replay_decoders.py.
+    """
+
+    def __call__(self, data):
+        if len(data) < 4 or data[1] != 1:
+            return None
+        unpack = struct.unpack_from
+        (count,) = unpack('<I', data, 4)
+        if count > len(data):
+            raise ValueError('implausible layout.dim length')
+        pos = 8
+        dims = []
+        for _ in range(count):
+            label, pos = _cdr_string(data, pos)
+            pos = _align(pos, 4)
+            size, stride = unpack('<II', data, pos)
+            pos += 8
+            dims.append((label, size, stride))
+        pos = _align(pos, 4)
+        (offset,) = unpack('<I', data, pos)
+        values, pos = _cdr_doubles(data, pos + 4)
+        _check_end(data, pos)
+        msg = FastFloat64MultiArray()
+        msg.layout = _Layout()
+        msg.layout.dim, msg.layout.data_offset = dims, offset
+        msg.data = values
+        return msg
+
+
+class FastTransformStamped:
+    """A decoded geometry_msgs/TransformStamped (``transform`` built when first read).
+
+    :meth:`pose` gives ``[x, y, z, qx, qy, qz, qw]`` without building it.
+    """
+
+    __slots__ = ('header', 'child_frame_id', '_data', '_pos', '_transform')
+
+    def pose(self):
+        """Return the translation and rotation as a read-only float64 array of 7."""
+        return np.frombuffer(self._data, dtype='<f8', count=7, offset=self._pos)
+
+    @property
+    def transform(self):
+        """geometry_msgs/Transform."""
+        if self._transform is None:
+            v = struct.unpack_from('<7d', self._data, self._pos)
+            self._transform = _Transform(_Xyz(v[0], v[1], v[2]), _Xyzw(v[3], v[4], v[5], v[6]))
+        return self._transform
+
+
+class _Transform:
+    __slots__ = ('translation', 'rotation')
+
+    def __init__(self, translation, rotation):
+        self.translation, self.rotation = translation, rotation
+
+
+class FastTFMessage:
+    """A decoded tf2_msgs/TFMessage: ``transforms``, a list of :class:`FastTransformStamped`."""
+
+    __slots__ = ('transforms',)
+
+
+class TFMessageDecoder:
+    """Decode little-endian CDR ``tf2_msgs/msg/TFMessage`` (rosbags-free).
+
+    None for big-endian data. Equality with the typestore's result: test_replay_decoders.py.
+    """
+
+    def __call__(self, data):
+        if len(data) < 4 or data[1] != 1:
+            return None
+        unpack = struct.unpack_from
+        (count,) = unpack('<I', data, 4)
+        if count > len(data):
+            raise ValueError('implausible transforms length')
+        pos = 8
+        out = []
+        for _ in range(count):
+            pos = _align(pos, 4)
+            sec, nanosec = unpack('<iI', data, pos)
+            frame_id, pos = _cdr_string(data, pos + 8)
+            child, pos = _cdr_string(data, _align(pos, 4))
+            pos = _align(pos, 8)
+            if pos + 56 > len(data):
+                raise ValueError('transform runs past the message')
+            tr = FastTransformStamped()
+            tr.header = _Header(_Stamp(sec, nanosec), frame_id)
+            tr.child_frame_id = child
+            tr._data, tr._pos, tr._transform = data, pos, None
+            out.append(tr)
+            pos += 56
+        _check_end(data, pos)
+        msg = FastTFMessage()
+        msg.transforms = out
+        return msg
+
+
 def fast_decoders():
     """Return the rosbags-free decoders by message type (each returns None to decline)."""
     return {'sensor_msgs/msg/JointState': JointStateDecoder(),
             'nav_msgs/msg/Odometry': OdometryDecoder(),
-            'trajectory_msgs/msg/JointTrajectory': JointTrajectoryDecoder()}
+            'trajectory_msgs/msg/JointTrajectory': JointTrajectoryDecoder(),
+            'std_msgs/msg/Float64MultiArray': Float64MultiArrayDecoder(),
+            'tf2_msgs/msg/TFMessage': TFMessageDecoder()}
 
 
 MCAP_MAGIC = b'\x89MCAP0\r\n'
 _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 0x03, 0x04, 0x05, 0x06
 _OP_FOOTER, _OP_DATA_END = 0x02, 0x0F
+_IN_CHUNK = (_OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE)  # the records a chunk may hold
+#: the first damages kept as text (the counters count all of them)
+MAX_DAMAGE_NOTES = 20
 
 
 class McapStreamError(RuntimeError):
-    """Damage found while streaming an MCAP file (truncation, bad CRC, bad record)."""
+    """Damage found while streaming an MCAP file that ends the read (truncation, bad magic)."""
 
 
-def _string(buf, pos):
+class _RecordError(ValueError):
+    """A record that does not parse (the stream may continue after it)."""
+
+
+def ros2_type_name(name):
+    """Return the ROS 2 name of a message type: ``pkg/Type`` (ROS 1 style) -> ``pkg/msg/Type``."""
+    if name and '/msg/' not in name and name.count('/') == 1:
+        return name.replace('/', '/msg/', 1)
+    return name
+
+
+def _string(buf, pos, end):
     (n,) = struct.unpack_from('<I', buf, pos)
     pos += 4
-    if pos + n > len(buf):
-        raise McapStreamError('string runs past its record')
+    if pos + n > end:
+        raise _RecordError('string runs past its record')
     return bytes(buf[pos:pos + n]).decode('utf-8'), pos + n
 
 
-def iter_mcap(fh):
+class McapDamage:
+    """What :func:`iter_mcap` skipped: counters and the first few notes.
+
+    ``damaged_chunks``: chunks whose CRC did not match or that did not decompress (skipped
+    whole); ``resyncs``: places inside an unchecked chunk (CRC 0: not computed, as rosbags
+    writes) or between records where a record did not parse and the reader searched forward
+    for the next plausible record; ``skipped_bytes``: bytes passed over doing so.
+    """
+
+    def __init__(self):
+        self.damaged_chunks = 0
+        self.resyncs = 0
+        self.skipped_bytes = 0
+        self.notes = []
+
+    def note(self, text):
+        if len(self.notes) < MAX_DAMAGE_NOTES:
+            self.notes.append(text)
+
+    def __bool__(self):
+        return bool(self.damaged_chunks or self.resyncs)
+
+
+def _plausible(data, pos, end, channels):
+    """Return True if a chunk record plausibly starts at ``pos``.
+
+    That is: a known opcode whose record fits, a message on a known channel, and after it
+    the chunk's end or another record header that fits.
+    """
+    if pos + 9 > end or data[pos] not in _IN_CHUNK:
+        return False
+    (length,) = struct.unpack_from('<Q', data, pos + 1)
+    nxt = pos + 9 + length
+    if nxt > end:
+        return False
+    if data[pos] == _OP_MESSAGE:
+        if length < 22 or struct.unpack_from('<H', data, pos + 9)[0] not in channels:
+            return False
+    if nxt == end:
+        return True
+    if nxt + 9 > end or data[nxt] not in _IN_CHUNK:
+        return False
+    return nxt + 9 + struct.unpack_from('<Q', data, nxt + 1)[0] <= end
+
+
+_CANDIDATE = re.compile(b'[\\x03\\x04\\x05]')  # the opcodes a chunk record may start with
+
+
+def _resync(data, pos, end, channels):
+    """Return the first position after ``pos`` where a plausible record starts (or ``end``)."""
+    find = _CANDIDATE.search
+    p = pos + 1
+    while p < end:
+        hit = find(data, p, end)
+        if hit is None:
+            return end
+        p = hit.start()
+        if _plausible(data, p, end, channels):
+            return p
+        p += 1
+    return end
+
+
+def iter_mcap(fh, damage=None, chunk_offsets=()):
     """Yield the schema, channel and message records of an MCAP stream, in file order.
 
     Records: ``('schema', id, name, encoding, text)``, ``('channel', id, schema_id, topic)``,
     ``('message', channel_id, log_time_ns, data)``. A lean streaming reader: one record (or
     one decompressed chunk) in memory at a time, chunk contents parsed lazily, index records
     skipped unparsed, chunk CRCs checked when the writer stored them (``rosbags`` stores 0:
-    not computed). Raises :class:`McapStreamError` at the first damage, after everything
-    before it has been yielded.
+    not computed).
+
+    Damage does not end the read where the rest can be found (counted in ``damage``, a
+    :class:`McapDamage`): a chunk whose CRC does not match or that does not decompress is
+    skipped whole; inside an unchecked chunk a record that does not parse is passed over to
+    the next plausible record (:func:`_plausible`); a record between chunks that does not
+    parse continues at the next chunk start of ``chunk_offsets`` (from the file's summary,
+    when it has one). Raises :class:`McapStreamError` at damage after which nothing can be
+    read (truncation; a broken top-level record with no chunk start after it), after
+    everything before it has been yielded.
     """
+    if damage is None:
+        damage = McapDamage()
     if fh.read(8) != MCAP_MAGIC:
         raise McapStreamError('bad MCAP magic')
     unpack = struct.unpack_from
     unpack_message = struct.Struct('<HIQ').unpack_from
+    channels = set()
+    size = _file_size(fh) if fh.seekable() else None
+    offsets = sorted(chunk_offsets)
+
+    def jump(where, why):
+        """Continue at the next chunk start after ``where``, or raise."""
+        nxt = next((o for o in offsets if o > where), None)
+        if nxt is None or not fh.seekable():
+            raise McapStreamError(f'{why} at byte {where}')
+        damage.resyncs += 1
+        damage.skipped_bytes += nxt - where
+        damage.note(f'{why} at byte {where}: continued at the next chunk (byte {nxt})')
+        fh.seek(nxt)
+
     while True:
+        here = fh.tell() if size is not None else None
         head = fh.read(9)
         if not head:
             raise McapStreamError('truncated: no footer')
@@ -334,13 +560,26 @@ def iter_mcap(fh):
         (length,) = unpack('<Q', head, 1)
         if op in (_OP_DATA_END, _OP_FOOTER):
             return
+        if size is not None and here + 9 + length > size:
+            if op in _IN_CHUNK + (_OP_CHUNK,) and length <= 1 << 34 and not any(
+                    o > here for o in offsets):
+                raise McapStreamError(f'truncated: record of {length} bytes at byte {here}')
+            jump(here, f'record of implausible length {length}')
+            continue
         if length > 1 << 34:
-            raise McapStreamError(f'implausible record length {length}')
-        if op not in (_OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK):
+            if size is None:
+                raise McapStreamError(f'implausible record length {length}')
+            jump(here, f'record of implausible length {length}')
+            continue
+        if op not in _IN_CHUNK + (_OP_CHUNK,):
+            if op == 0 or 0x0F < op < 0x80:  # not an MCAP opcode (0x80-0xFF: private
+                # records, skipped like the index records): the structure is damaged
+                if size is None:
+                    raise McapStreamError(f'unknown record opcode {op:#x}')
+                jump(here, f'unknown record opcode {op:#x}')
+                continue
             if fh.seekable():
                 fh.seek(length, 1)
-                if fh.tell() > _file_size(fh):
-                    raise McapStreamError('truncated inside a record')
             elif len(fh.read(length)) < length:
                 raise McapStreamError('truncated inside a record')
             continue
@@ -348,54 +587,87 @@ def iter_mcap(fh):
         if len(body) < length:
             raise McapStreamError(f'truncated: record of {length} bytes, {len(body)} read')
         if op != _OP_CHUNK:
-            yield from _records(body, op, 0, len(body))
+            try:
+                for rec in _records(body, op, 0, len(body)):
+                    if rec[0] == 'channel':
+                        channels.add(rec[1])
+                    yield rec
+            except (_RecordError, struct.error, UnicodeDecodeError) as err:
+                damage.resyncs += 1
+                damage.note(f'record at byte {here} skipped: {err}')
             continue
-        _, _, size, crc = unpack('<QQQI', body, 0)
-        comp, pos = _string(body, 28)
-        (clen,) = unpack('<Q', body, pos)
-        pos += 8
-        if pos + clen > len(body):
-            raise McapStreamError('chunk data runs past its record')
-        data = body[pos:pos + clen]
-        if comp == 'zstd':
-            import zstandard
-
-            try:
-                data = zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
-            except zstandard.ZstdError as err:
-                raise McapStreamError(f'chunk decompression failed: {err}') from None
-        elif comp == 'lz4':
-            import lz4.frame
-
-            try:
-                data = lz4.frame.decompress(data)
-            except RuntimeError as err:
-                raise McapStreamError(f'chunk decompression failed: {err}') from None
-        elif comp:
-            raise McapStreamError(f'unsupported chunk compression {comp!r}')
-        if len(data) != size:
-            raise McapStreamError(f'chunk: {len(data)} bytes, header says {size}')
-        if crc and zlib.crc32(data) != crc:
-            raise McapStreamError('chunk CRC mismatch')
+        try:
+            data, checked = _chunk_data(body)
+        except _RecordError as err:
+            damage.damaged_chunks += 1
+            damage.note(f'chunk at byte {here} skipped: {err}')
+            continue
         del body
         view = memoryview(data)
         pos, end = 0, len(data)
         while pos < end:
-            if pos + 9 > end:
-                raise McapStreamError('chunk: truncated record header')
-            op = data[pos]
-            (length,) = unpack('<Q', data, pos + 1)
             start = pos + 9
+            op = data[pos] if pos < end else None
+            length = unpack('<Q', data, pos + 1)[0] if start <= end else None
+            if length is None or start + length > end or op not in _IN_CHUNK or (
+                    op == _OP_MESSAGE and length < 22):
+                nxt = _resync(data, pos, end, channels)
+                damage.resyncs += 1
+                damage.skipped_bytes += nxt - pos
+                damage.note(f'chunk at byte {here}: no record at offset {pos} '
+                            f'({"CRC checked" if checked else "no CRC"}); '
+                            f'{nxt - pos} bytes skipped')
+                pos = nxt
+                continue
             pos = start + length
-            if pos > end:
-                raise McapStreamError('chunk: record runs past the chunk')
             if op == _OP_MESSAGE:  # (the common record, parsed here as _records does)
-                if length < 22:
-                    raise McapStreamError('message record too short')
                 channel_id, _, log_time = unpack_message(data, start)
                 yield ('message', channel_id, log_time, data[start + 22:pos])
-            elif op in (_OP_SCHEMA, _OP_CHANNEL):
-                yield from _records(view, op, start, pos)
+            else:
+                try:
+                    for rec in _records(view, op, start, pos):
+                        if rec[0] == 'channel':
+                            channels.add(rec[1])
+                        yield rec
+                except (_RecordError, struct.error, UnicodeDecodeError) as err:
+                    damage.resyncs += 1
+                    damage.note(f'chunk at byte {here}: record at offset {pos} skipped: '
+                                f'{err}')
+
+
+def _chunk_data(body):
+    """Return ``(decompressed records, CRC checked)`` of a chunk record's body."""
+    try:
+        _, _, size, crc = struct.unpack_from('<QQQI', body, 0)
+        comp, pos = _string(body, 28, len(body))
+        (clen,) = struct.unpack_from('<Q', body, pos)
+    except (struct.error, UnicodeDecodeError) as err:
+        raise _RecordError(f'chunk header: {err}') from None
+    pos += 8
+    if pos + clen > len(body):
+        raise _RecordError('chunk data runs past its record')
+    data = body[pos:pos + clen]
+    if comp == 'zstd':
+        import zstandard
+
+        try:
+            data = zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
+        except zstandard.ZstdError as err:
+            raise _RecordError(f'decompression failed: {err}') from None
+    elif comp == 'lz4':
+        import lz4.frame
+
+        try:
+            data = lz4.frame.decompress(data)
+        except RuntimeError as err:
+            raise _RecordError(f'decompression failed: {err}') from None
+    elif comp:
+        raise _RecordError(f'unsupported compression {comp!r}')
+    if len(data) != size:
+        raise _RecordError(f'{len(data)} bytes, the header says {size}')
+    if crc and zlib.crc32(data) != crc:
+        raise _RecordError('CRC mismatch')
+    return data, bool(crc)
 
 
 def _file_size(fh):
@@ -410,18 +682,20 @@ def _records(buf, op, start, end):
     unpack = struct.unpack_from
     if op == _OP_MESSAGE:
         if end - start < 22:
-            raise McapStreamError('message record too short')
+            raise _RecordError('message record too short')
         channel_id, _, log_time = unpack('<HIQ', buf, start)
         yield ('message', channel_id, log_time, bytes(buf[start + 22:end]))
     elif op == _OP_CHANNEL:
         cid, sid = unpack('<HH', buf, start)
-        topic, _ = _string(buf, start + 4)
+        topic, _ = _string(buf, start + 4, end)
         yield ('channel', cid, sid, topic)
     else:
         (sid,) = unpack('<H', buf, start)
-        name, pos = _string(buf, start + 2)
-        encoding, pos = _string(buf, pos)
+        name, pos = _string(buf, start + 2, end)
+        encoding, pos = _string(buf, pos, end)
         (n,) = unpack('<I', buf, pos)
+        if pos + 4 + n > end:
+            raise _RecordError('schema data runs past its record')
         text = bytes(buf[pos + 4:pos + 4 + n]).decode('utf-8', 'replace')
         yield ('schema', sid, name, encoding, text)
 
@@ -431,10 +705,15 @@ class BagSource:
 
     Attributes after construction: ``path``, ``files`` (MCAP files in order, or empty for a
     SQLite 3 bag), ``storage`` (``'mcap'``/``'sqlite3'``), ``topics`` (topic -> type from the
-    bag's summary/metadata; None when the bag has no readable summary, e.g. truncated),
-    ``start_ns``/``end_ns`` (None when unknown). After :meth:`messages` is exhausted:
-    ``complete`` (False when reading stopped at damage), ``error`` (the reason) and
-    ``topics_seen`` (topic -> type of every channel met while streaming).
+    bag's summary/metadata, ROS 2 names; None when the bag has no readable summary, e.g.
+    truncated), ``start_ns``/``end_ns`` (None when unknown). While and after :meth:`messages`
+    streams: ``complete`` (False when anything was lost to damage), ``error`` (why),
+    ``topics_seen`` (topic -> type of every channel met), ``damage`` (the
+    :class:`McapDamage` counters of all files), ``undecodable`` (topic -> messages that did
+    not decode, skipped) and ``decode_errors`` (the first few reasons).
+
+    Message type names are ROS 2 names: a schema named ``pkg/Type`` (ROS 1 style) is read as
+    ``pkg/msg/Type``.
 
     Raises
     ------
@@ -450,6 +729,11 @@ class BagSource:
         self.topics = None
         self.topics_seen = {}
         self.start_ns = self.end_ns = None
+        self.damage = McapDamage()
+        self.undecodable = {}
+        self.decode_errors = []
+        self.unknown_channel = 0
+        self._chunk_offsets = {}
         if not self.path.exists():
             raise BagError(f'{self.path}: no such file or directory')
         if self.path.is_dir():
@@ -461,7 +745,8 @@ class BagSource:
                     raise BagError(f'{meta}: unreadable rosbag2 metadata ({err})') from None
                 self.storage = info.get('storage_identifier', 'mcap')
                 self.files = [self.path / f for f in info.get('relative_file_paths', [])]
-                self.topics = {t['topic_metadata']['name']: t['topic_metadata']['type']
+                self.topics = {t['topic_metadata']['name']:
+                               ros2_type_name(t['topic_metadata']['type'])
                                for t in info.get('topics_with_message_count', [])}
                 if self.storage != 'mcap':
                     self.files = []
@@ -476,16 +761,17 @@ class BagSource:
             self.files = [self.path]
         for f in self.files:
             with open(f, 'rb') as fh:
-                if fh.read(8) != b'\x89MCAP0\r\n':
+                if fh.read(8) != MCAP_MAGIC:
                     raise BagError(f'{f}: not an MCAP file (bad magic)')
         if self.storage == 'mcap':
             self._read_summaries()
 
     def _read_summaries(self):
-        """Topics and time range from the MCAP summaries (None when a file has none)."""
+        """Topics, time range and chunk offsets from the MCAP summaries (when there are)."""
         from mcap.reader import SeekingReader
 
         topics, start, end = {}, None, None
+        complete = True
         for f in self.files:
             try:
                 with open(f, 'rb') as fh:
@@ -493,50 +779,78 @@ class BagSource:
             except Exception:
                 summary = None
             if summary is None:
-                self.topics = self.topics if self.topics else None
-                return
+                complete = False
+                continue
+            self._chunk_offsets[f] = [c.chunk_start_offset for c in summary.chunk_indexes]
             for ch in summary.channels.values():
                 schema = summary.schemas.get(ch.schema_id)
-                topics[ch.topic] = schema.name if schema is not None else ''
+                topics[ch.topic] = ros2_type_name(schema.name) if schema is not None else ''
             st = summary.statistics
             if st is not None and st.message_count:
                 start = st.message_start_time if start is None else min(start,
                                                                         st.message_start_time)
                 end = st.message_end_time if end is None else max(end, st.message_end_time)
+        if not complete:
+            self.topics = self.topics if self.topics else None
+            return
         self.topics = topics
         self.start_ns, self.end_ns = start, end
+
+    def _lost(self, where, text):
+        self.complete = False
+        if not self.error:
+            self.error = f'{where}: {text}'
+
+    def _undecodable(self, topic, name, err):
+        self.undecodable[topic] = self.undecodable.get(topic, 0) + 1
+        if len(self.decode_errors) < MAX_DAMAGE_NOTES:
+            self.decode_errors.append(f'{topic} [{name}]: {type(err).__name__}: {err}')
+        self._lost(topic, f'a message did not decode ({type(err).__name__}: {err})')
 
     def messages(self, topics):
         """Yield ``(topic, msgtype, log_time_ns, message)`` for ``topics``, in file order.
 
-        Stops at the first damage of the bag, setting ``complete = False`` and ``error``;
-        everything before the damage has been yielded.
+        Damage is skipped where the rest can be read (:func:`iter_mcap`): a message that
+        does not decode is skipped and counted (``undecodable``); reading stops only where
+        nothing after can be found (truncation), setting ``complete = False`` and ``error``;
+        everything before has been yielded.
         """
         topics = set(topics)
         if self.storage != 'mcap':
             yield from self._messages_anyreader(topics)
             return
         fast = fast_decoders()
+        deserialize = self.store.deserialize_cdr
         for f in self.files:
             schemas, channels, registered = {}, {}, set()
+            damage = McapDamage()
             try:
                 with open(f, 'rb') as fh:
-                    for rec in iter_mcap(fh):
+                    for rec in iter_mcap(fh, damage, self._chunk_offsets.get(f, ())):
                         kind = rec[0]
                         if kind == 'message':
                             _, cid, log_time, data = rec
-                            topic, name = channels[cid]
+                            ch = channels.get(cid)
+                            if ch is None:  # (a damaged channel id, or a missing record)
+                                self.unknown_channel += 1
+                                self._lost(f.name, f'message on unknown channel {cid}')
+                                continue
+                            topic, name = ch
                             if topic not in topics:
                                 continue
                             msg = None
                             decode = fast.get(name)
-                            if decode is not None:
-                                try:
-                                    msg = decode(data)
-                                except (struct.error, ValueError, UnicodeDecodeError):
-                                    msg = None
-                            if msg is None:
-                                msg = self.store.deserialize_cdr(data, name)
+                            try:
+                                if decode is not None:
+                                    try:
+                                        msg = decode(data)
+                                    except (struct.error, ValueError, UnicodeDecodeError):
+                                        msg = None  # (the typestore decides)
+                                if msg is None:
+                                    msg = deserialize(data, name)
+                            except Exception as err:  # a damaged message: skipped, counted
+                                self._undecodable(topic, name, err)
+                                continue
                             yield topic, name, log_time, msg
                         elif kind == 'channel':
                             _, cid, sid, topic = rec
@@ -544,35 +858,63 @@ class BagSource:
                             channels[cid] = (topic, name)
                             self.topics_seen.setdefault(topic, name)
                             if topic in topics and name not in registered:
-                                _register_schema(self.store, name, encoding, text)
+                                try:
+                                    _register_schema(self.store, name, encoding, text)
+                                except Exception as err:  # its messages will not decode
+                                    self._lost(topic, f'schema {name}: {err}')
                                 registered.add(name)
                         else:
                             _, sid, name, encoding, text = rec
-                            schemas[sid] = (name, encoding, text)
+                            schemas[sid] = (ros2_type_name(name), encoding, text)
             except GeneratorExit:
                 raise
-            except Exception as err:
+            except Exception as err:  # nothing after this can be read (e.g. truncated)
+                self._add_damage(damage, f)
                 self.complete = False
                 self.error = f'{f.name}: {type(err).__name__}: {err}'
                 return
+            self._add_damage(damage, f)
+
+    def _add_damage(self, damage, f):
+        d = self.damage
+        d.damaged_chunks += damage.damaged_chunks
+        d.resyncs += damage.resyncs
+        d.skipped_bytes += damage.skipped_bytes
+        for n in damage.notes:
+            d.note(f'{f.name}: {n}')
+        if damage:
+            self._lost(f.name, damage.notes[0] if damage.notes else 'damaged records skipped')
 
     def _messages_anyreader(self, topics):
         from rosbags.highlevel import AnyReader
 
         try:
             with AnyReader([self.path], default_typestore=self.store) as reader:
-                self.topics = {c.topic: c.msgtype for c in reader.connections}
+                self.topics = {c.topic: ros2_type_name(c.msgtype) for c in reader.connections}
                 self.topics_seen = dict(self.topics)
                 self.start_ns, self.end_ns = reader.start_time, reader.end_time
                 conns = [c for c in reader.connections if c.topic in topics]
                 for conn, stamp, raw in reader.messages(connections=conns):
-                    yield conn.topic, conn.msgtype, stamp, reader.deserialize(raw,
-                                                                              conn.msgtype)
+                    try:
+                        msg = reader.deserialize(raw, conn.msgtype)
+                    except Exception as err:  # a damaged message: skipped, counted
+                        self._undecodable(conn.topic, conn.msgtype, err)
+                        continue
+                    yield conn.topic, ros2_type_name(conn.msgtype), stamp, msg
         except GeneratorExit:
             raise
         except Exception as err:
             self.complete = False
             self.error = f'{type(err).__name__}: {err}'
+
+    def report(self):
+        """Return the damage counters (JSON-ready) of what has been streamed."""
+        return {'undecodable_messages': sum(self.undecodable.values()),
+                'undecodable_by_topic': dict(self.undecodable),
+                'unknown_channel_messages': self.unknown_channel,
+                'damaged_chunks': self.damage.damaged_chunks,
+                'resyncs': self.damage.resyncs,
+                'skipped_bytes': self.damage.skipped_bytes}
 
 
 class BagWriter:
@@ -703,3 +1045,40 @@ def joint_command_msg(store, t, names, position=(), velocity=(), kp=(), kd=(), e
     return store.types[JOINT_COMMAND](
         header=_header(store, t), name=list(names), position=arr(position),
         velocity=arr(velocity), kp=arr(kp), kd=arr(kd), effort_ff=arr(effort_ff))
+
+
+def float64_multi_array_msg(store, values, labels=()):
+    """Return a std_msgs/Float64MultiArray of ``values``.
+
+    One dimension per entry of ``labels`` (none: no layout dimension).
+    """
+    T = store.types
+    values = np.asarray(values, dtype=np.float64).reshape(-1)
+    dims = [T['std_msgs/msg/MultiArrayDimension'](label=str(lb), size=values.size,
+                                                  stride=values.size) for lb in labels]
+    return T['std_msgs/msg/Float64MultiArray'](
+        layout=T['std_msgs/msg/MultiArrayLayout'](dim=dims, data_offset=0), data=values)
+
+
+def transform_stamped(store, t, parent, child, q_base):
+    """Return a geometry_msgs/TransformStamped ``parent`` -> ``child`` stamped ``t``.
+
+    ``q_base``: a free-flyer pose ``[x, y, z, qx, qy, qz, qw]``.
+    """
+    T = store.types
+    q = [float(x) for x in q_base]
+    return T['geometry_msgs/msg/TransformStamped'](
+        header=_header(store, t, parent), child_frame_id=child,
+        transform=T['geometry_msgs/msg/Transform'](
+            translation=T['geometry_msgs/msg/Vector3'](x=q[0], y=q[1], z=q[2]),
+            rotation=T['geometry_msgs/msg/Quaternion'](x=q[3], y=q[4], z=q[5], w=q[6])))
+
+
+def tf_message_msg(store, transforms):
+    """Return a tf2_msgs/TFMessage of TransformStamped messages."""
+    return store.types['tf2_msgs/msg/TFMessage'](transforms=list(transforms))
+
+
+def string_msg(store, text):
+    """Return a std_msgs/String (e.g. the URDF of /robot_description)."""
+    return store.types['std_msgs/msg/String'](data=str(text))

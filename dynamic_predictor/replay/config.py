@@ -3,21 +3,39 @@
 
 Schema (all keys optional; defaults in :class:`ReplayConfig`)::
 
-    robot: ur5                        # bundled robot config, a robot YAML or a URDF path
-    floating_base: false              # only for a URDF path
+    robot: auto                       # auto: from the bag (/robot_description, else the
+                                      # bundled config whose joints the bag names; see
+                                      # replay/robot.py) | bundled name | robot YAML | URDF
+    floating_base: auto               # auto | true | false (a URDF path, /robot_description)
     model:                            # optional additions to the robot config, same schema
       springs: {joint: {stiffness:, damping:, rest_position:}}   # as config/robots/*.yaml
       actuators: {default: {kp:, kd:}, joint: {kp:, kd:}}
       armature: {joint: value}
     method: {name: hop, p: 2, q: 3, integrals: 0, step: 0.001}
                                       # or {name: dop853 | radau, rtol:, atol:, max_step:}
-    topics: {joint_states: /joint_states, command: /dynamic_predictor/command, odom: /odom}
+    topics: {joint_states: /joint_states, command: /dynamic_predictor/command, odom: /odom,
+             tf: /tf, robot_description: /robot_description}
     torque_source: command            # command | effort | zero
+    command_joints: null              # joint order of std_msgs/Float64MultiArray commands
+                                      # (ros2_control forward controllers); 'model': the
+                                      # model's joint order
+    controllers: null                 # ros2_control parameters YAML: the joints of the
+                                      # controller of topics.command (/<controller>/commands)
+    base_pose: auto                   # floating base pose: auto (odom topic if in the bag,
+                                      # else /tf) | odom | tf
+    tf_frames: {parent: odom, child: null}   # the /tf transform of the base (null: the
+                                      # model's root link)
+    hold: zero                        # recorded inputs between samples: zero (order) hold |
+                                      # first_order (linear between consecutive samples)
+    reorder_window: 5                 # joint-state samples a message may be logged late and
+                                      # still be put in stamp order
     horizon: 0.05                     # s, the long prediction
-    checkpoints: [0.001, 0.005, 0.01, 0.02, 0.05]   # s, leads at which errors are binned
-    every: 1                          # predict at every k-th sample
+    checkpoints: [0.001, 0.005, 0.01, 0.02, 0.05]   # s, the centres of the lead bins
+    every: 1                          # one-step prediction at every k-th sample
+    horizon_every: 50                 # horizon prediction at every m-th sample
+    min_bin_samples: 20               # lead bins with fewer comparisons are flagged
     time_source: header               # header (stamp; 0 -> log time) | log
-    odom_max_gap: 0.02                # s, longest odometry gap interpolated over
+    odom_max_gap: 0.02                # s, longest base-pose gap interpolated over
     trace_samples: 2000               # one-step traces kept for the plots
     max_samples: null                 # stop after this many joint-state samples
     overlap: true                     # one-step batches computed in a worker thread while
@@ -28,9 +46,11 @@ from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 
 __all__ = ['ReplayConfig', 'load_config', 'make_predictor', 'PredictorUnavailable',
-           'TORQUE_SOURCES']
+           'TORQUE_SOURCES', 'HOLDS', 'BASE_POSES']
 
 TORQUE_SOURCES = ('command', 'effort', 'zero')
+HOLDS = ('zero', 'first_order')
+BASE_POSES = ('auto', 'odom', 'tf')
 _SCIPY = {'dop853': 'DOP853', 'radau': 'Radau', 'rk45': 'RK45', 'bdf': 'BDF', 'lsoda': 'LSODA'}
 
 
@@ -40,23 +60,37 @@ class PredictorUnavailable(RuntimeError):
 
 def _default_topics():
     return {'joint_states': '/joint_states', 'command': '/dynamic_predictor/command',
-            'odom': '/odom'}
+            'odom': '/odom', 'tf': '/tf', 'robot_description': '/robot_description'}
+
+
+def _bool_or_auto(value, name):
+    if value == 'auto' or isinstance(value, bool):
+        return value
+    raise ValueError(f"{name} must be true, false or 'auto', got {value!r}")
 
 
 @dataclass
 class ReplayConfig:
     """Everything a replay needs besides the bag (see the module docstring)."""
 
-    robot: str = 'ur5'
-    floating_base: bool = False
+    robot: str = 'auto'
+    floating_base: bool | str = 'auto'
     model: dict = field(default_factory=dict)
     method: dict = field(default_factory=lambda: {'name': 'hop', 'p': 2, 'q': 3,
                                                   'integrals': 0, 'step': 0.001})
     topics: dict = field(default_factory=_default_topics)
     torque_source: str = 'command'
+    command_joints: list | str | None = None
+    controllers: str | None = None
+    base_pose: str = 'auto'
+    tf_frames: dict = field(default_factory=lambda: {'parent': 'odom', 'child': None})
+    hold: str = 'zero'
+    reorder_window: int = 5
     horizon: float = 0.05
     checkpoints: list = field(default_factory=lambda: [0.001, 0.005, 0.01, 0.02, 0.05])
     every: int = 1
+    horizon_every: int = 50
+    min_bin_samples: int = 20
     time_source: str = 'header'
     odom_max_gap: float = 0.02
     trace_samples: int = 2000
@@ -65,6 +99,9 @@ class ReplayConfig:
 
     def __post_init__(self):
         topics = _default_topics()
+        unknown = sorted(set(self.topics or {}) - set(topics))
+        if unknown:
+            raise ValueError(f'topics: unknown keys {unknown}; known: {sorted(topics)}')
         topics.update(self.topics or {})
         self.topics = topics
         if self.torque_source not in TORQUE_SOURCES:
@@ -72,12 +109,34 @@ class ReplayConfig:
                              f'got {self.torque_source!r}')
         if self.time_source not in ('header', 'log'):
             raise ValueError("time_source must be 'header' or 'log'")
+        if self.hold not in HOLDS:
+            raise ValueError(f'hold must be one of {HOLDS}, got {self.hold!r}')
+        if self.base_pose not in BASE_POSES:
+            raise ValueError(f'base_pose must be one of {BASE_POSES}, got {self.base_pose!r}')
+        self.floating_base = _bool_or_auto(self.floating_base, 'floating_base')
+        frames = {'parent': 'odom', 'child': None}
+        unknown = sorted(set(self.tf_frames or {}) - set(frames))
+        if unknown:
+            raise ValueError(f'tf_frames: unknown keys {unknown}; known: parent, child')
+        frames.update(self.tf_frames or {})
+        self.tf_frames = frames
+        if self.command_joints is not None and self.command_joints != 'model':
+            if isinstance(self.command_joints, str):  # (a comma-separated list)
+                self.command_joints = [j.strip() for j in self.command_joints.split(',')
+                                       if j.strip()]
+            self.command_joints = [str(j) for j in self.command_joints]
+        if self.controllers is not None:
+            self.controllers = str(self.controllers)
         self.horizon = float(self.horizon)
         if not self.horizon > 0:
             raise ValueError('horizon must be positive')
-        self.every = int(self.every)
-        if self.every < 1:
-            raise ValueError('every must be >= 1')
+        for name in ('every', 'horizon_every', 'min_bin_samples'):
+            setattr(self, name, int(getattr(self, name)))
+            if getattr(self, name) < 1:
+                raise ValueError(f'{name} must be >= 1')
+        self.reorder_window = int(self.reorder_window)
+        if self.reorder_window < 0:
+            raise ValueError('reorder_window must be >= 0')
         cps = sorted({float(c) for c in self.checkpoints if 0 < float(c) < self.horizon})
         self.checkpoints = cps + [self.horizon]
         if not isinstance(self.overlap, bool):
@@ -92,10 +151,11 @@ class ReplayConfig:
     def replace(self, **changes):
         """Return a copy with ``changes`` applied (None values are ignored)."""
         changes = {k: v for k, v in changes.items() if v is not None}
-        if 'topics' in changes:
-            topics = dict(self.topics)
-            topics.update(changes['topics'])
-            changes['topics'] = topics
+        for key in ('topics', 'tf_frames'):
+            if key in changes:
+                merged = dict(getattr(self, key))
+                merged.update(changes[key])
+                changes[key] = merged
         return replace(self, **changes)
 
 
@@ -120,11 +180,18 @@ def load_config(path=None, **overrides):
 
 
 def load_robot(config):
-    """Build the :class:`~dynamic_predictor.model.RobotModel` named by ``config.robot``."""
+    """Build the :class:`~dynamic_predictor.model.RobotModel` named by ``config.robot``.
+
+    ``robot: auto`` needs the bag: :func:`dynamic_predictor.replay.robot.resolve_robot`.
+    """
     from dynamic_predictor.model import RobotModel
 
     robot = str(config.robot)
+    if robot == 'auto':
+        raise ValueError('robot: auto is chosen from the bag (replay.robot.resolve_robot)')
     if robot.endswith('.urdf'):
+        if config.floating_base == 'auto':
+            raise ValueError(f'{robot}: say floating_base: true or false for a URDF path')
         model = RobotModel.from_urdf(robot, floating_base=config.floating_base)
     else:
         model = RobotModel.from_config(robot)

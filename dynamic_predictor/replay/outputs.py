@@ -112,7 +112,10 @@ def make_plots(result, out_dir, worst=3):
     """Write PNG figures of ``result`` into ``out_dir``; return their paths.
 
     ``error_vs_horizon.png``: RMS position and velocity error per coordinate against the lead
-    time (one step and every checkpoint). ``traces_one_step.png`` /
+    time (one step and the mean lead of every lead bin). ``calibration.png``: the actual
+    against the estimated error of every comparison (max-norms; log-log, with the line
+    ``actual = estimated``; below it the estimate bounds the error), per lead bin -- when the
+    predictions carried error estimates (:func:`calibration_figure`). ``traces_one_step.png`` /
     ``traces_horizon.png``: predicted vs recorded positions of the ``worst`` joints (largest
     one-step RMS error) over the traced samples.
     """
@@ -155,6 +158,10 @@ def make_plots(result, out_dir, worst=3):
     fig.savefig(p, dpi=110)
     plt.close(fig)
     paths.append(p)
+    if result.calibrated:
+        p = out_dir / 'calibration.png'
+        calibration_figure(result.statistics, p, title=f'{result.robot}: {result.predictor}')
+        paths.append(p)
     # traces of the worst joints
     tr = result.traces
     names = tr.get('joints', [])
@@ -188,6 +195,57 @@ def make_plots(result, out_dir, worst=3):
     return paths
 
 
+def calibration_figure(statistics, path, title=''):
+    """Write the calibration figure of :class:`~.stats.ReplayStatistics` to ``path``.
+
+    Two panels (position, velocity): every comparison of a prediction with the recording as
+    a point at (estimated error, actual error) -- the cells of the calibration statistics'
+    joint histogram, marker area growing with the count -- coloured by lead bin (the one
+    step in black), log-log, with the line ``actual = estimated``: points above it are
+    comparisons whose error the estimate did not bound.
+    """
+    import matplotlib
+
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    st = statistics
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.6))
+    cmap = plt.get_cmap('viridis')
+    lo, hi = math.inf, -math.inf
+    for ax, what, one, per_bin in ((axes[0], 'position', st.one_cal_q, st.cal_q),
+                                   (axes[1], 'velocity', st.one_cal_v, st.cal_v)):
+        series = [('one step', one, 0, 'black')]
+        for i, c in enumerate(st.checkpoints):
+            series.append((f'lead {c * 1e3:g} ms', per_bin, i,
+                           cmap(i / max(1, len(st.checkpoints) - 1))))
+        for label, cal, row, color in series:
+            e, a, n = cal.cells(row)
+            good = np.isfinite(e) & np.isfinite(a) & (e > 0) & (a > 0)
+            if not good.any():
+                continue
+            e, a, n = e[good], a[good], n[good]
+            s = cal.summary(row)
+            ax.scatter(e, a, s=8 + 12 * np.log10(n), color=color, alpha=0.6,
+                       label=f'{label}: p95 ratio {s["ratio_p95"]:.2g}, '
+                             f'under {100 * s["fraction_underestimated"]:.1f} %')
+            lo, hi = min(lo, e.min(), a.min()), max(hi, e.max(), a.max())
+        ax.set_xscale('log')
+        ax.set_yscale('log')
+        ax.set_xlabel(f'estimated {what} error (max-norm)')
+        ax.set_ylabel(f'actual {what} error (max-norm)')
+        ax.grid(True, which='both', alpha=0.3)
+    if lo < hi:
+        for ax in axes:
+            ax.plot([lo / 2, hi * 2], [lo / 2, hi * 2], 'r--', lw=1, label='actual = estimated')
+            ax.legend(fontsize=6)
+    fig.suptitle(textwrap.shorten(f'error estimate calibration: {title}', 150), fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 class ProgressBar:
     """A minimal progress bar on stderr (only when stderr is a TTY, unless ``force``)."""
 
@@ -202,8 +260,12 @@ class ProgressBar:
         self._start = time.perf_counter()
         self._done = False
 
-    def __call__(self, fraction, samples):
-        """Redraw (at most every ``min_interval`` seconds, and at 100 %)."""
+    def __call__(self, fraction, samples, bag_seconds=None):
+        """Redraw (at most every ``min_interval`` seconds, and at 100 %).
+
+        Shows the fraction of the bag, the samples replayed, their rate and (given the bag
+        time replayed, ``bag_seconds``) the rate as x real time.
+        """
         if not self.enabled or self._done:
             return
         now = time.perf_counter()
@@ -211,9 +273,11 @@ class ProgressBar:
             return
         self._last = now
         n = int(round(self.width * fraction))
-        rate = samples / max(now - self._start, 1e-9)
+        elapsed = max(now - self._start, 1e-9)
+        rate = samples / elapsed
+        xrt = '' if bag_seconds is None else f' {bag_seconds / elapsed:6.2f}x real time'
         self.stream.write(f'\r[{"#" * n}{"." * (self.width - n)}] {100 * fraction:5.1f}% '
-                          f'{samples} samples {rate:8.0f}/s')
+                          f'{samples} samples {rate:8.0f}/s{xrt}')
         if fraction >= 1.0:
             self.stream.write('\n')
             self._done = True
