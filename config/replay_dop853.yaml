@@ -1,5 +1,5 @@
 # Offline replay with the SciPy baseline (solve_ivp DOP853 on pin.aba): what a user would
-# compare the HOP predictor against. Same as replay.yaml otherwise.
+# compare the HOP predictor against (slow on stiff robots: a horizon at every 20th sample).
 robot: ur5
 method: {name: dop853, rtol: 1.0e-10, atol: 1.0e-10}
 topics: {joint_states: /joint_states, command: /dynamic_predictor/command, odom: /odom}
@@ -7,3 +7,4 @@ torque_source: command
 horizon: 0.05
 checkpoints: [0.001, 0.005, 0.01, 0.02, 0.05]
 every: 1
+horizon_every: 20

@@ -1,4 +1,4 @@
-# Replay of the contact bags bags/solo12_stand_pd/ and bags/solo12_trot_pd/ (issue 8; made by
+# Replay of the contact bags bags/solo12_stand_pd/ and bags/solo12_trot_pd/ (made by
 # scripts/make_bags.py, parameters in bags/<name>.json):
 #   dynamic-predictor replay bags/solo12_stand_pd --config config/replay_solo12_contact.yaml --out OUT
 #   dynamic-predictor replay bags/solo12_trot_pd --config config/replay_solo12_contact.yaml --out OUT
@@ -13,4 +13,5 @@ topics: {joint_states: /joint_states, command: /dynamic_predictor/command, odom:
 torque_source: command
 horizon: 0.02
 checkpoints: [0.001, 0.002, 0.005, 0.01, 0.02]
-every: 10
+every: 10                        # one-step prediction at every 10th sample
+horizon_every: 10                # and the horizon there

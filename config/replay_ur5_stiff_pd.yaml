@@ -1,8 +1,9 @@
 # Replay of the bundled bag bags/ur5_stiff_pd/ (made by scripts/make_bags.py; see bags/ur5_stiff_pd.json):
 #   dynamic-predictor replay bags/ur5_stiff_pd --config config/replay_ur5_stiff_pd.yaml --out OUT
 # The plant had joint springs and a PD actuator: they are added to the robot config here.
-# The bag's commands are samples (500 Hz) of continuous set points; the replay holds each
-# command until the next one (zero-order hold), so part of the error is that hold.
+# The bag's commands are samples (500 Hz) of smooth set points, and the simulated plant held
+# each one until the next (zero-order hold) -- what the replay does: the errors are the
+# predictor's own.
 robot: ur5
 method: {name: hop, p: 2, q: 3, integrals: 2, step: 0.001}   # multi-integral (g = p)
 model:
@@ -19,4 +20,5 @@ topics: {joint_states: /joint_states, command: /dynamic_predictor/command, odom:
 torque_source: command
 horizon: 0.02
 checkpoints: [0.001, 0.002, 0.005, 0.01, 0.02]
-every: 10
+every: 1                         # one-step prediction at every sample
+horizon_every: 10                # horizon prediction at every 10th sample

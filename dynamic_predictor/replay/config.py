@@ -30,9 +30,9 @@ Schema (all keys optional; defaults in :class:`ReplayConfig`)::
     reorder_window: 5                 # joint-state samples a message may be logged late and
                                       # still be put in stamp order
     horizon: 0.05                     # s, the long prediction
-    checkpoints: [0.001, 0.005, 0.01, 0.02, 0.05]   # s, the centres of the lead bins
+    checkpoints: [0.002, 0.005, 0.01, 0.02, 0.05]   # s, the centres of the lead bins
     every: 1                          # one-step prediction at every k-th sample
-    horizon_every: 50                 # horizon prediction at every m-th sample
+    horizon_every: 250                # horizon prediction at every m-th sample
     min_bin_samples: 20               # lead bins with fewer comparisons are flagged
     time_source: header               # header (stamp; 0 -> log time) | log
     odom_max_gap: 0.02                # s, longest base-pose gap interpolated over
@@ -87,9 +87,9 @@ class ReplayConfig:
     hold: str = 'zero'
     reorder_window: int = 5
     horizon: float = 0.05
-    checkpoints: list = field(default_factory=lambda: [0.001, 0.005, 0.01, 0.02, 0.05])
+    checkpoints: list = field(default_factory=lambda: [0.002, 0.005, 0.01, 0.02, 0.05])
     every: int = 1
-    horizon_every: int = 50
+    horizon_every: int = 250
     min_bin_samples: int = 20
     time_source: str = 'header'
     odom_max_gap: float = 0.02

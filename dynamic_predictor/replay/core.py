@@ -211,6 +211,15 @@ class _Pending:
         self.step = True  # a one step to predict (False: a horizon alone)
 
 
+class _Deferred:
+    """A horizon prediction submitted to the worker thread (resolved in sample order)."""
+
+    __slots__ = ('future', 't0')
+
+    def __init__(self, future, t0):
+        self.future, self.t0 = future, t0
+
+
 class _StepBatchJob:
     """One ``predict_steps`` call: run on ``worker`` (a one-thread executor) or at once.
 
@@ -625,6 +634,7 @@ class _Replayer:
         # a computed-or-computing batch whose rows are finished when the next one is submitted
         # (or at the end); with a worker thread it runs while the next samples are read
         self.in_flight = None
+        self.last_job = None  # the horizon last submitted to the worker
         self.worker = None
         self.zero_command = tuple(np.zeros(self.nj) for _ in range(5))
 
@@ -893,7 +903,7 @@ class _Replayer:
                 self.first_t = t
             elif self.window:
                 prev = self.window[-1]
-                if t - prev.t > self._gap_limit() + _EPS_T:
+                if t - prev.t > self.cfg.horizon + _EPS_T and t - prev.t > self._gap_limit():
                     prev.gap_after = True  # no prediction across it
                     self.counts['gaps'] += 1
                 else:
@@ -1026,18 +1036,42 @@ class _Replayer:
 
     def _call(self, kind, q0, v0, horizon, t0, torque, command):
         self._quiesce()
+        return self._accept(kind, t0, *self._timed_predict(q0, v0, horizon, t0, torque,
+                                                           command))
+
+    def _timed_predict(self, q0, v0, horizon, t0, torque, command):
+        """Run one ``predict`` call: ``(Trajectory or None, seconds, error text)``."""
         start = time.perf_counter()
         try:
             traj = self.pred.predict(q0, v0, horizon, t0=t0, torque=torque, command=command)
         except Exception as err:  # a predictor crash is a failed solve, counted and reported
-            self._fail(kind, t0, f'{type(err).__name__}: {err}')
+            return None, 0.0, f'{type(err).__name__}: {err}'
+        return traj, time.perf_counter() - start, ''
+
+    def _accept(self, kind, t0, traj, elapsed, error):
+        """Return the Trajectory of a ``predict`` call if it succeeded (accounted), else None."""
+        if traj is None:
+            self._fail(kind, t0, error)
             return None
-        elapsed = time.perf_counter() - start
         if not traj.success:
             self._fail(kind, t0, str(traj.message))
             return None
         self._account(kind, elapsed, traj.info)
         return traj
+
+    def _horizon(self, head, torque, command):
+        """Predict ``head``'s horizon; with the worker thread, in it (a :class:`_Deferred`).
+
+        The worker runs its jobs in the order they were submitted, batches and horizons
+        alike: the predictor sees the same calls in the same order as without it.
+        """
+        if self.worker is None:
+            return self._call('horizon', head.q, head.v, self.cfg.horizon, head.t, torque,
+                              command)
+        fut = self.worker.submit(self._timed_predict, head.q, head.v, self.cfg.horizon,
+                                 head.t, torque, command)
+        self.last_job = fut
+        return _Deferred(fut, head.t)
 
     def _one_step(self, q0, v0, dt, t0, torque, command):
         """Predict one step: ``(q1, v1, tau1, estimate)`` at ``t0 + dt``, or None (failed).
@@ -1111,9 +1145,9 @@ class _Replayer:
         return dq, V_pred - V_rec
 
     def _gap_limit(self):
-        iv = self.intervals
-        typical = float(np.median(iv)) if iv else 0.0
-        return max(self.cfg.horizon, GAP_FACTOR * typical)
+        iv = sorted(self.intervals)
+        typical = 0.5 * (iv[(len(iv) - 1) // 2] + iv[len(iv) // 2]) if iv else 0.0  # median
+        return max(self.cfg.horizon, GAP_FACTOR * typical) + _EPS_T
 
     def _predict_at(self, head, full_horizon):
         cfg = self.cfg
@@ -1145,17 +1179,18 @@ class _Replayer:
         row = _Pending(head, nxt, dt, full_horizon, targets, same, one, hz)
         if not (one or same):  # the horizon alone
             torque, command = self._inputs(t0, t0 + H)
-            row.horizon = self._call('horizon', head.q, head.v, H, t0, torque, command)
             if self._predict_steps is not None:  # (finished in sample order with the batch)
+                row.horizon = self._horizon(head, torque, command)
                 row.step = False
                 self.step_queue.append(row)
             else:
+                row.horizon = self._call('horizon', head.q, head.v, H, t0, torque, command)
                 self._finish(row, None)
             return
         if self._predict_steps is not None:  # the one step joins the batch
             if not same and targets:
                 torque, command = self._inputs(t0, max(t0 + H, nxt.t))
-                row.horizon = self._call('horizon', head.q, head.v, H, t0, torque, command)
+                row.horizon = self._horizon(head, torque, command)
             self._queue_step(row)
             return
         # the one step's inputs, up to and including one that starts at its end (the input
@@ -1253,9 +1288,12 @@ class _Replayer:
             self._finish_batch(previous)
 
     def _quiesce(self):
-        """Wait until the batch in flight (if any) is computed: the predictor is then free."""
+        """Wait until the worker's jobs (if any) are computed: the predictor is then free."""
         if self.in_flight is not None:
             self.in_flight.wait()
+        if self.last_job is not None:
+            self.last_job.result()
+            self.last_job = None
 
     def _drain(self):
         """Finish the batch in flight."""
@@ -1324,13 +1362,15 @@ class _Replayer:
         head, nxt, dt = row.head, row.nxt, row.dt
         t0 = head.t
         st = self.st
+        if isinstance(row.horizon, _Deferred):  # computed in the worker thread
+            row.horizon = self._accept('horizon', t0, *row.horizon.future.result())
         one_rec = None
         if res is not None:
             q1, v1, tau1, est1 = res
             dq1, dv1 = self._errors(nxt.q, nxt.v, q1, v1)
             if row.one:
                 self.counts['predictions_one_step'] += 1
-                st.one_lead.add([0], [dt])
+                st.one_lead.add_one(0, dt)
                 st.one_pos.push(dq1)
                 st.one_vel.push(dv1)
                 if est1 is not None:

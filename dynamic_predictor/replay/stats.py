@@ -398,6 +398,15 @@ class LeadStats:
         np.minimum.at(self.min, rows, leads)
         np.maximum.at(self.max, rows, leads)
 
+    def add_one(self, row, lead):
+        """Add one lead to bin ``row``."""
+        self.count[row] += 1
+        self.sum[row] += lead
+        if lead < self.min[row]:
+            self.min[row] = lead
+        if lead > self.max[row]:
+            self.max[row] = lead
+
     def merge(self, other):
         """Add the statistics of ``other`` (same shape); return self."""
         _check_same(self, other, 'nrows')
