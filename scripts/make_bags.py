@@ -1,27 +1,30 @@
 #!/usr/bin/env python3
 # SPDX-License-Identifier: Apache-2.0
-"""Generate the bundled MCAP bags in bags/ from MuJoCo simulations (issue 7 replay data).
+"""Generate the bundled MCAP bags in bags/ from MuJoCo simulations (replay data).
 
 Bags (ROS 2 Jazzy message types, rosbags pure-Python typestore, no rclpy):
   bags/ur5_stiff_pd/     fixed-base ur5, stiff joint springs + PD actuators, gravity on
   bags/solo12_float_pd/  solo12 free-floating in FREE FALL (gravity on, no contacts),
                          stiff joint springs + PD actuators
-  bags/solo12_stand_pd/  solo12 on compliant ground (issue 8, config/robots/solo12_ground.yaml):
+  bags/solo12_stand_pd/  solo12 on compliant ground (config/robots/solo12_ground.yaml):
                          released 2 mm above the ground, stands under PD for 2 s
   bags/solo12_trot_pd/   the same robot: stands, then trots in place (diagonal pairs, 1.1 s)
 Topics:
   /joint_states               sensor_msgs/JointState at JOINT_RATE: name, position, velocity,
                               effort = actuator torque tau_ff + kp (q_des - q) + kd (v_des - v)
-                              applied at that instant (springs are part of the plant, not effort)
+                              of the command in effect at that instant (springs are part of
+                              the plant, not effort)
   /dynamic_predictor/command  trajectory_msgs/JointTrajectory at COMMAND_RATE, one point:
                               positions = q_des(t), velocities = v_des(t), effort = tau_ff(t)
   /odom                       nav_msgs/Odometry at JOINT_RATE (solo12 only): pose of base_link in
                               frame 'odom', twist in child frame 'base_link' (REP 105)
-The free-space bags' plant follows the *continuous* command q_des(t), v_des(t), tau_ff(t) (the
-same smooth functions that are sampled into the command messages), with the joint force law of
-dynamic_predictor.reference.forces, integrated by MuJoCo RK4 at DT with the force law evaluated
-at every RK4 stage. Each bag is cross-checked against SciPy DOP853 on pin.aba (printed and
-written to bags/<name>.json with all parameters).
+The free-space bags' plant applies the command messages ZERO-ORDER HELD: the samples of smooth
+set points q_des(t), v_des(t), tau_ff(t) at COMMAND_RATE, each one from its stamp to the next
+-- exactly the replay's input model, so that a replay's error is the predictor's own. The
+joint force law of dynamic_predictor.reference.forces is integrated by MuJoCo RK4 at DT with
+the law evaluated at every RK4 stage, one run per command interval (from the state the last
+one ended in). Each bag is cross-checked against SciPy DOP853 on pin.aba, restarted at every
+command the same way (printed and written to bags/<name>.json with all parameters).
 
 The contact bags (CONTACT_BAGS) record a scenario of dynamic_predictor.reference.contact_cases:
 the plant applies the scenario's command samples ZERO-ORDER HELD (1 kHz; sample k on
@@ -39,6 +42,7 @@ import json
 import pathlib
 import shutil
 import sys
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -80,7 +84,7 @@ SOLO12 = dict(
 )
 # tau_ff = small smooth feed-forward (N m), seed cmd_seed + 100, amplitude TAU_FF_FRACTION * kp
 TAU_FF_FRACTION = 0.005
-# contact bags (issue 8): scenario of dynamic_predictor.reference.contact_cases; robot config
+# contact bags: scenario of dynamic_predictor.reference.contact_cases; robot config
 CONTACT_BAGS = (
     dict(name='solo12_stand_pd', case='solo12_stand', robot='solo12_ground', floating=True),
     dict(name='solo12_trot_pd', case='solo12_trot', robot='solo12_ground', floating=True),
@@ -99,6 +103,35 @@ def command_signals(cfg, n):
     return q_des, q_des.derivative(), tau_ff
 
 
+def _held(simulate, q0, v0, t, commands, **law):
+    """Run ``simulate`` (simulate_mujoco / simulate_aba) over the sample times ``t`` with the
+    ``commands`` (t_k, q_des, v_des, tau_ff) zero-order held: one run per command interval,
+    each from the state the previous one ended in. Returns (q, v, effort, wall time)."""
+    kp, kd = law.pop('kp'), law.pop('kd')
+    stamps = np.array([c[0] for c in commands])
+    q = np.empty((len(t), len(q0)))
+    v = np.empty((len(t), len(v0)))
+    eff = np.empty((len(t), len(commands[0][1])))
+    wall = 0.0
+    qk, vk = np.asarray(q0, float), np.asarray(v0, float)
+    for k, (tc, qd, vd, ff) in enumerate(commands):
+        t_next = stamps[k + 1] if k + 1 < len(stamps) else t[-1]
+        idx = np.flatnonzero((t >= tc - 1e-12) & (t <= t_next + 1e-12))
+        if len(idx) < 2:
+            continue
+        res = simulate(q0=qk, v0=vk, t_eval=t[idx], **law,
+                       actuator=dict(kp=kp, kd=kd, q_des=qd, v_des=vd, tau_ff=ff))
+        assert res.success, res.message
+        wall += res.wall_time
+        q[idx], v[idx], eff[idx[:-1]] = res.q, res.v, res.tau_actuator[:-1]
+        qk, vk = res.q[-1], res.v[-1]
+    # the last sample: the actuator torque of the command in effect there
+    tc, qd, vd, ff = commands[-1]
+    nb, nvb = len(q0) - eff.shape[1], len(v0) - eff.shape[1]  # (the base's coordinates)
+    eff[-1] = ff + kp * (qd - q[-1, nb:]) + kd * (vd - v[-1, nvb:])
+    return q, v, eff, wall
+
+
 def simulate(cfg):
     urdf = robot_urdf(cfg['robot'])
     model = load_pinocchio(urdf, cfg['floating'])
@@ -106,26 +139,29 @@ def simulate(cfg):
     robot = MujocoRobot(urdf, cfg['floating'], gravity=cfg['gravity'])
     n = len(robot.joint_names)
     qj0 = np.asarray(cfg['q0'], float)
-    q_des, v_des, tau_ff = command_signals(cfg, n)
+    signals = command_signals(cfg, n)
+    q_des, v_des, tau_ff = signals
     if cfg['floating']:
         q0 = np.concatenate([cfg['base_pose0'], qj0])
         v0 = np.concatenate([cfg['base_twist0'], v_des(0.0)])
     else:
         q0, v0 = qj0, v_des(0.0)
     springs = dict(k=cfg['spring_k'], d=cfg['spring_d'], q_rest=qj0)
-    actuator = dict(kp=cfg['kp'], kd=cfg['kd'], q_des=q_des, v_des=v_des, tau_ff=tau_ff)
     t = np.arange(int(round(DURATION * JOINT_RATE)) + 1) / JOINT_RATE
-    mj = simulate_mujoco(robot, q0, v0, t, dt=DT, springs=springs, actuator=actuator)
-    assert mj.success, mj.message
-    dop = simulate_aba(model, q0, v0, t, springs=springs, actuator=actuator)
-    assert dop.success, dop.message
+    commands = sampled_commands(signals, t)
+    mq, mv, meff, mwall = _held(lambda **kw: simulate_mujoco(robot, dt=DT, **kw), q0, v0, t,
+                                commands, springs=springs, kp=cfg['kp'], kd=cfg['kd'])
+    dq, dv, deff, dwall = _held(lambda **kw: simulate_aba(model, **kw), q0, v0, t, commands,
+                                springs=springs, kp=cfg['kp'], kd=cfg['kd'])
+    mj = SimpleNamespace(q=mq, v=mv, tau_actuator=meff, wall_time=mwall)
+    dop = SimpleNamespace(q=dq, v=dv, tau_actuator=deff, wall_time=dwall)
     check = dict(max_abs_q_vs_dop853=float(np.max(np.abs(mj.q - dop.q))),
                  max_abs_v_vs_dop853=float(np.max(np.abs(mj.v - dop.v))),
                  max_abs_effort_vs_dop853=float(np.max(np.abs(mj.tau_actuator
                                                               - dop.tau_actuator))),
                  mujoco_wall_time=mj.wall_time, dop853_wall_time=dop.wall_time,
                  joint_motion_range=float(np.max(np.ptp(mj.q[:, -n:], axis=0))))
-    return robot.joint_names, t, mj, (q_des, v_des, tau_ff), check
+    return robot.joint_names, t, mj, commands, check
 
 
 def simulate_contact(cfg):
@@ -299,9 +335,9 @@ def main():
             names, t, mj, commands, check, extra = simulate_contact(cfg)
             rates = dict(duration=extra.pop('duration'), command_rate=JOINT_RATE)
         else:
-            names, t, mj, signals, check = simulate(cfg)
-            commands = sampled_commands(signals, t)
-            extra = dict(tau_ff_fraction=TAU_FF_FRACTION)
+            names, t, mj, commands, check = simulate(cfg)
+            extra = dict(tau_ff_fraction=TAU_FF_FRACTION,
+                         command_hold='zero-order hold of each command sample until the next')
             rates = dict(duration=DURATION, command_rate=COMMAND_RATE)
         path = out / cfg['name']
         write_bag(cfg, names, t, mj, commands, path, args.noise, rng)

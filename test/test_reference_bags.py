@@ -85,12 +85,16 @@ def _arrays(msgs):
 def test_effort_is_pd_torque_of_command(bag):
     name, meta, msgs = bag
     q, v, e = _arrays(msgs)
-    stamps = [s for s, _ in msgs['/joint_states']]
-    index = {s: i for i, s in enumerate(stamps)}
+    stamps = np.array([s for s, _ in msgs['/joint_states']])
+    cmds = msgs['/dynamic_predictor/command']
+    cmd_stamps = np.array([s for s, _ in cmds])
+    # every sample: the actuator torque of the command in effect (the last one stamped at or
+    # before it; the plant held each command until the next)
+    k = np.searchsorted(cmd_stamps, stamps, side='right') - 1
+    assert k.min() == 0
     worst = 0.0
-    for s, cmd in msgs['/dynamic_predictor/command']:
-        i = index[s]
-        p = cmd.points[0]
+    for i, j in enumerate(k):
+        p = cmds[j][1].points[0]
         expect = (np.asarray(p.effort) + meta['kp'] * (np.asarray(p.positions) - q[i])
                   + meta['kd'] * (np.asarray(p.velocities) - v[i]))
         worst = max(worst, np.max(np.abs(expect - e[i])))
@@ -106,22 +110,28 @@ def _bag_script():
 
 
 def test_bag_replays_against_dop853(bag):
-    """Restart SciPy DOP853 from a recorded state; it must reproduce the recorded states."""
+    """Restart SciPy DOP853 from a recorded state, the recorded commands held; it must
+    reproduce the recorded states."""
     name, meta, msgs = bag
+    assert meta['command_hold'].startswith('zero-order hold')
     script = _bag_script()
     cfg = {c['name']: c for c in (script.UR5, script.SOLO12)}[name]
     model = load_pinocchio(robot_urdf(cfg['robot']), cfg['floating'])
     model.gravity.linear[:] = cfg['gravity']
     n = len(cfg['q0'])
     q_des, v_des, tau_ff = script.command_signals(cfg, n)
-    # commands are the continuous set points sampled at the message stamps
+    # commands are the smooth set points sampled at the message stamps
     start = msgs['/joint_states'][0][0]
-    for s, cmd in msgs['/dynamic_predictor/command'][::50]:
+    commands = []
+    for s, cmd in msgs['/dynamic_predictor/command']:
         t = ((s - start) // 1_000_000) / 1000.0  # the script's sample time k / rate
         p = cmd.points[0]
-        np.testing.assert_allclose(p.positions, q_des(t), rtol=0, atol=1e-15)  # same doubles
-        np.testing.assert_allclose(p.velocities, v_des(t), rtol=0, atol=1e-15)  # same doubles
-        np.testing.assert_allclose(p.effort, tau_ff(t), rtol=0, atol=1e-15)  # same doubles
+        commands.append((t, np.asarray(p.positions), np.asarray(p.velocities),
+                         np.asarray(p.effort)))
+    for t, qd, vd, ff in commands[::50]:
+        np.testing.assert_allclose(qd, q_des(t), rtol=0, atol=1e-15)  # same doubles
+        np.testing.assert_allclose(vd, v_des(t), rtol=0, atol=1e-15)  # same doubles
+        np.testing.assert_allclose(ff, tau_ff(t), rtol=0, atol=1e-15)  # same doubles
     q, v, _ = _arrays(msgs)
     i0, i1 = 1000, 1050  # t = 1.0 .. 1.05 s
     if cfg['floating']:
@@ -136,15 +146,18 @@ def test_bag_replays_against_dop853(bag):
         q = np.hstack([base_q, q])
         v = np.hstack([base_v, v])
     t = np.arange(i0, i1 + 1) * 1e-3
+    held = [c for c in commands if t[0] - 1e-12 <= c[0] < t[-1]]
+    assert held[0][0] == t[0]
     springs = dict(k=cfg['spring_k'], d=cfg['spring_d'], q_rest=np.asarray(cfg['q0']))
-    actuator = dict(kp=cfg['kp'], kd=cfg['kd'], q_des=q_des, v_des=v_des, tau_ff=tau_ff)
-    res = simulate_aba(model, q[i0], v[i0], t, springs=springs, actuator=actuator)
-    assert res.success
-    dq = np.max(np.abs(res.q - q[i0:i1 + 1]))
-    dv = np.max(np.abs(res.v - v[i0:i1 + 1]))
-    # the bag is MuJoCo RK4 at dt = 1e-5; over 2 s it agreed with DOP853 to 1.7e-14 / 2.3e-11
-    # (ur5) and 7.7e-13 / 1.6e-9 (solo12) (bags/*.json); this 50 ms restart from the recorded
-    # doubles measured 3.6e-15 / 3.9e-13 (ur5) and 2.2e-14 / 2.5e-12 (solo12)
+    rq, rv, _, _ = script._held(lambda **kw: simulate_aba(model, **kw), q[i0], v[i0], t, held,
+                                springs=springs, kp=cfg['kp'], kd=cfg['kd'])
+    dq = np.max(np.abs(rq - q[i0:i1 + 1]))
+    dv = np.max(np.abs(rv - v[i0:i1 + 1]))
+    print(f'{name}: 50 ms DOP853 restart, max |dq| {dq:.2e}, max |dv| {dv:.2e}')
+    # the bag is MuJoCo RK4 at dt = 1e-5 with each command held; over 2 s it agreed with
+    # DOP853 (restarted at every command) to 5.8e-13 / 8.8e-10 (ur5) and 8.7e-13 / 1.7e-9
+    # (solo12) (bags/*.json); this 50 ms restart from the recorded doubles measured
+    # 7.9e-15 / 9.2e-12 (ur5) and 1.7e-13 / 2.4e-10 (solo12): bounds with >= 40x margin
     assert dq < 1e-10, dq
     assert dv < 1e-8, dv
 
