@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 import yaml
 
-from dynamic_predictor.replay.bagio import BagWriter, joint_state_msg, joint_trajectory_msg
+from dynamic_predictor.replay.bagio import (BagWriter, float64_multi_array_msg, joint_state_msg,
+                                            joint_trajectory_msg)
 
 ROOT = Path(__file__).resolve().parents[1]
 EXE = Path(sys.executable).parent / 'dynamic-predictor'
@@ -168,3 +169,182 @@ def test_progress_bar_only_on_a_tty():
     text = tty.getvalue()
     assert '100.0%' in text and ' 50.0%' in text and text.count('\n') == 1
     assert pipe.getvalue() == ''
+
+
+# ------------------------------------------------------------------ robot, commands and base
+# pose the way real robots record them (MuJoCo recordings with held inputs, replay_cases.py);
+# the SciPy DOP853 baseline reproduces them to the reference level (~1e-14 rad, ~1e-11 rad/s
+# per step; bounds with >= 10x margin)
+POS_REF, VEL_REF = 1e-12, 2e-10
+
+
+@pytest.fixture
+def dop_config(tmp_path):
+    """The default configuration with DOP853 at rtol = atol = 1e-12 (the reference level)."""
+    cfg = yaml.safe_load((ROOT / 'config' / 'replay.yaml').read_text())
+    cfg['method'] = {'name': 'dop853', 'rtol': 1e-12, 'atol': 1e-12}
+    path = tmp_path / 'dop853_tight.yaml'
+    path.write_text(yaml.safe_dump(cfg))
+    return path
+
+
+def _summary(out):
+    return json.loads((out / 'summary.json').read_text())
+
+
+def test_robot_from_robot_description(tmp_path, dop_config):
+    """No --robot, no bundled robot with these joints: the URDF of /robot_description."""
+    from replay_cases import ns, TWO_LINK_URDF, two_link_run
+
+    from dynamic_predictor.replay.bagio import string_msg
+
+    urdf = tmp_path / 'arm.urdf'
+    urdf.write_text(TWO_LINK_URDF)
+    t, q, v, tau = two_link_run(urdf)
+    names = ['shoulder_hinge', 'elbow_hinge']
+    bag = tmp_path / 'arm_bag'
+    with BagWriter(bag, {'/robot_description': 'std_msgs/msg/String',
+                         '/joint_states': 'sensor_msgs/msg/JointState'}) as w:
+        w.write('/robot_description', ns(0.0), string_msg(w.store, TWO_LINK_URDF))
+        for k in range(len(t)):
+            w.write('/joint_states', ns(t[k]), joint_state_msg(w.store, ns(t[k]), names, q[k],
+                                                               v[k], tau[k]))
+    out = tmp_path / 'out'
+    r = run('replay', bag, '--config', dop_config, '--torque-source', 'effort', '--horizon',
+            '0.005', '--horizon-every', '10', '--out', out)
+    assert r.returncode == 0, r.stderr
+    assert 'two_link_test_arm from /robot_description' in r.stdout
+    d = _summary(out)
+    assert d['robot'] == 'two_link_test_arm' and d['robot_source']['source'] == 'robot_description'
+    assert d['coordinates'] == names and d['counts']['samples'] == len(t)
+    assert max(d['one_step']['position']['max_abs']) < POS_REF
+    assert max(d['one_step']['velocity']['max_abs']) < VEL_REF
+    # without /robot_description: no robot, and the message names the joints and the robots
+    plain = tmp_path / 'plain'
+    with BagWriter(plain, {'/joint_states': 'sensor_msgs/msg/JointState'}) as w:
+        for k in range(5):
+            w.write('/joint_states', ns(t[k]), joint_state_msg(w.store, ns(t[k]), names, q[k],
+                                                               v[k], tau[k]))
+    r = run('replay', plain, '--config', dop_config)
+    assert r.returncode == 1
+    assert "['shoulder_hinge', 'elbow_hinge']" in r.stderr and 'ur5:' in r.stderr
+    assert 'solo12:' in r.stderr and '--robot' in r.stderr
+
+
+def _effort_command_bag(path, run, names, order):
+    """UR5 joint states at 1 kHz; efforts as Float64MultiArray commands of a forward effort
+    controller (joint order ``order``) at 500 Hz, which the plant held for 2 ms."""
+    from replay_cases import ns
+
+    t, q, v, tau = run
+    with BagWriter(path, {'/joint_states': 'sensor_msgs/msg/JointState',
+                          '/effort_controller/commands': 'std_msgs/msg/Float64MultiArray'}
+                   ) as w:
+        idx = [names.index(j) for j in order]
+        for k in range(len(t)):
+            if k % 2 == 0:
+                w.write('/effort_controller/commands', ns(t[k]),
+                        float64_multi_array_msg(w.store, tau[k][idx]))
+            w.write('/joint_states', ns(t[k]), joint_state_msg(w.store, ns(t[k]), names, q[k],
+                                                               v[k]))
+    return path
+
+
+def test_float64_multi_array_effort_commands(tmp_path, dop_config):
+    from replay_cases import simulate_held, torque_at
+
+    from dynamic_predictor.model import RobotModel
+    from dynamic_predictor.reference import MujocoRobot, robot_urdf
+
+    model = RobotModel.from_config('ur5')
+    names = model.joint_names
+    robot = MujocoRobot(robot_urdf('ur5'), False, joint_names=names)
+    t = np.arange(61) * 1e-3
+    held = np.array([torque_at(t[k - k % 2], 6) for k in range(len(t))])  # 500 Hz, held
+    q, v = simulate_held(robot, np.full(6, 0.2), np.full(6, -0.1), t, held)
+    order = names[::-1]  # the controller's joint order: not the model's
+    bag = _effort_command_bag(tmp_path / 'fwd', (t, q, v, held), names, order)
+    params = tmp_path / 'controllers.yaml'
+    params.write_text(yaml.safe_dump({
+        'controller_manager': {'ros__parameters': {
+            'update_rate': 500,
+            'effort_controller': {'type': 'effort_controllers/JointGroupEffortController'}}},
+        'effort_controller': {'ros__parameters': {'joints': order}}}))
+    base = ('replay', bag, '--robot', 'ur5', '--config', dop_config, '--command-topic',
+            '/effort_controller/commands', '--horizon', '0.004', '--horizon-every', '5')
+    results = {}
+    for key, extra in (('joints', ('--command-joints', ','.join(order))),
+                       ('yaml', ('--controllers', params)),
+                       ('model order', ('--command-joints', 'model'))):
+        out = tmp_path / key.replace(' ', '_')
+        r = run(*base, *extra, '--out', out, '--quiet')
+        assert r.returncode == 0, r.stderr
+        results[key] = d = _summary(out)
+        assert d['counts']['commands'] == 31 and d['counts']['samples'] == 61
+    for key in ('joints', 'yaml'):
+        d = results[key]
+        assert d['inputs']['commands'] == 'joint torques (Float64MultiArray)'
+        assert d['inputs']['command_joints'] == order
+        assert max(d['one_step']['position']['max_abs']) < POS_REF
+        assert max(d['one_step']['velocity']['max_abs']) < VEL_REF
+        assert max(d['horizon'][-1]['velocity']['max_abs']) < 4 * VEL_REF  # 4 ms, 2 commands
+    assert results['joints']['one_step'] == results['yaml']['one_step']
+    # the efforts applied to the wrong joints: far off
+    wrong = max(results['model order']['one_step']['velocity']['max_abs'])
+    assert wrong > 1e3 * max(results['joints']['one_step']['velocity']['max_abs'])
+    # without the joint order: the clear error
+    r = run(*base)
+    assert r.returncode == 1 and '--command-joints' in r.stderr and '--controllers' in r.stderr
+
+
+def test_floating_base_from_tf(tmp_path, dop_config):
+    """/tf odom -> base_link as the floating base's pose, the twist derived from consecutive
+    transforms; the same recording with nav_msgs/Odometry (the exact twist) for comparison."""
+    from replay_cases import ns, solo12_run
+
+    from dynamic_predictor.model import RobotModel
+    from dynamic_predictor.replay.bagio import odometry_msg, tf_message_msg, transform_stamped
+
+    t, q, v, tau = solo12_run(80)
+    names = RobotModel.from_config('solo12').joint_names
+    bags = {}
+    for kind in ('tf', 'odom'):
+        path = bags[kind] = tmp_path / kind
+        base = {'tf': ('/tf', 'tf2_msgs/msg/TFMessage'), 'odom': ('/odom',
+                                                                 'nav_msgs/msg/Odometry')}
+        with BagWriter(path, {'/joint_states': 'sensor_msgs/msg/JointState',
+                              base[kind][0]: base[kind][1]}) as w:
+            for k in range(len(t)):
+                stamp = ns(t[k])
+                if kind == 'tf':
+                    others = transform_stamped(w.store, stamp, 'base_link', 'FL_SHOULDER',
+                                               [0.1, 0.1, 0, 0, 0, 0, 1])
+                    w.write('/tf', stamp, tf_message_msg(w.store, [
+                        others, transform_stamped(w.store, stamp, 'odom', 'base_link',
+                                                  q[k, :7])]))
+                else:
+                    w.write('/odom', stamp, odometry_msg(w.store, stamp, q[k, :7], v[k, :6]))
+                w.write('/joint_states', stamp, joint_state_msg(w.store, stamp, names,
+                                                                q[k, 7:], v[k, 6:], tau[k]))
+    out = {}
+    for kind, path in bags.items():
+        out[kind] = tmp_path / f'out_{kind}'
+        r = run('replay', path, '--config', dop_config, '--torque-source', 'effort',
+                '--horizon', '0.001', '--out', out[kind], '--quiet')
+        assert r.returncode == 0, r.stderr
+    d, ref = _summary(out['tf']), _summary(out['odom'])
+    assert d['robot_source']['name'] == 'solo12'  # the bundled robot with these joints
+    assert 'base_link' in d['inputs']['base_pose'] and 'SE(3)' in d['inputs']['base_pose']
+    assert d['counts']['tf_base_poses'] == len(t)
+    # the first and the last pose have no twist (a central difference needs both neighbours)
+    assert d['counts']['unsynced_samples'] == 2 and d['counts']['samples'] == len(t) - 2
+    assert max(ref['one_step']['position']['max_abs']) < POS_REF
+    # with the exact twist the velocities agree to the reference level; with the derived one
+    # to its O(h^2) error, which the recorded and the predicted twist both carry: at 1 kHz
+    # on this motion at most 4.3e-4 m/s (halving h: / 4, test_replay_inputs.py); measured
+    # one-step velocity errors 1.0e-4 (base) and 1.9e-5 (joints), position 4.3e-7 (the
+    # start twist's error times the 1 ms step)
+    vel = np.array(d['one_step']['velocity']['max_abs'])
+    assert vel[:6].max() < 5e-4 and vel[6:].max() < 1e-4
+    assert max(d['one_step']['position']['max_abs']) < 1e-3 * 5e-4 * 2
+    assert max(ref['one_step']['velocity']['max_abs']) < 5 * VEL_REF

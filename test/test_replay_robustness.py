@@ -143,24 +143,30 @@ def test_corrupt_compressed_bag_stops_with_error(tmp_path):
 
 
 def test_corrupt_message_bytes_in_an_uncompressed_bag_are_counted(tmp_path):
-    # rosbags writes chunk CRCs of 0 (not computed): damage inside message bytes of an
-    # uncompressed bag cannot be detected by the reader; the damaged messages must be
-    # counted as invalid, not stop the replay nor enter the statistics
+    # rosbags writes chunk CRCs of 0 (not computed): damage inside an uncompressed bag can
+    # be told only from the structure. 64 zero bytes over one message record (its header and
+    # the start of its data): that message is lost and counted, the read goes on past it
+    from dynamic_predictor.replay.bagio import make_typestore
+
     bag = write_bag(tmp_path / 'b', 30_000)
     data = bytearray(mcap_of(bag).read_bytes())
-    mid = int(0.5 * len(data))
-    data[mid:mid + 64] = bytes(64)
+    k = 15_000
+    store = make_typestore()
+    ns = int(round((1.0 + k * DT) * 1e9))
+    raw = bytes(store.serialize_cdr(joint_state_msg(store, ns, NAMES, k * DT * V, V),
+                                    'sensor_msgs/msg/JointState'))
+    pos = bytes(data).find(raw) - 31  # the record's opcode (header: 9 + 22 bytes)
+    assert pos > 0 and data[pos] == 0x05
+    data[pos:pos + 64] = bytes(64)
     bad = tmp_path / 'bad.mcap'
     bad.write_bytes(bytes(data))
     res = replay(bad, cfg(every=100), predictor=ConstantVelocityTestDouble(model()))
     c = res.counts
-    assert c['joint_states'] >= 29_999
-    damaged = c['invalid_samples'] + c['nan_samples'] + c['out_of_order']
-    assert damaged >= 1 and damaged <= 3
-    assert any('invalid_samples' in w or 'nan' in w or 'out_of_order' in w
-               for w in res.warnings)
-    # a zeroed position that survives decoding would show as an error of 1e-3 or more
-    assert max(res.one_step['position']['max_abs']) < 1e-12 or c['samples'] < 30_000
+    assert c['joint_states'] == c['samples'] == 29_999
+    assert c['resyncs'] == 1 and c['skipped_bytes'] > 0
+    assert not res.complete and any('damaged' in w for w in res.warnings)
+    # no damaged value entered the statistics (one would show as an error of 1e-3 or more)
+    assert max(res.one_step['position']['max_abs']) < 1e-12
 
 
 def test_not_a_bag(tmp_path):
