@@ -19,6 +19,10 @@ command_joints: null             # joint order of Float64MultiArray commands ('m
 base_pose: auto                  # auto | odom | tf
 tf_frames: {parent: odom, child: null}   # null: the model's root link
 hold: zero                       # zero | first_order (continuous set points sampled)
+trajectory:                      # JointTrajectory commands, as joint_trajectory_controller
+  mode: interpolate              # interpolate (its splines from the state at receipt) | hold
+  allow_partial_joints_goal: false                  # the controller's parameters (defaults)
+  allow_nonzero_velocity_at_trajectory_end: false
 reorder_window: 5                # joint-state samples a message may be logged late
 horizon: 0.05                    # s
 checkpoints: [0.002, 0.005, 0.01, 0.02, 0.05]   # s, centres of the lead bins

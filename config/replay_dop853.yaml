@@ -4,6 +4,7 @@ robot: ur5
 method: {name: dop853, rtol: 1.0e-10, atol: 1.0e-10}
 topics: {joint_states: /joint_states, command: /dynamic_predictor/command, odom: /odom}
 torque_source: command
+trajectory: {mode: hold, allow_nonzero_velocity_at_trajectory_end: true}   # as the bundled bags
 horizon: 0.05
 checkpoints: [0.001, 0.005, 0.01, 0.02, 0.05]
 every: 1

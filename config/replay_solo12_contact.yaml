@@ -11,6 +11,9 @@ robot: solo12_ground
 method: {name: hop, p: 3, q: 4, integrals: 3, step: 0.00025}   # 4 steps per command sample
 topics: {joint_states: /joint_states, command: /dynamic_predictor/command, odom: /odom}
 torque_source: command
+# the plant held each one-point JointTrajectory (positions, velocities, effort) until the next:
+# the points held, whose velocities need not be 0
+trajectory: {mode: hold, allow_nonzero_velocity_at_trajectory_end: true}
 horizon: 0.02
 checkpoints: [0.001, 0.002, 0.005, 0.01, 0.02]
 every: 10                        # one-step prediction at every 10th sample

@@ -18,6 +18,9 @@ model:
     default: {kp: 1000.0, kd: 20.0}
 topics: {joint_states: /joint_states, command: /dynamic_predictor/command, odom: /odom}
 torque_source: command
+# the plant held each one-point JointTrajectory (positions, velocities, effort) until the next:
+# the points held, whose velocities need not be 0
+trajectory: {mode: hold, allow_nonzero_velocity_at_trajectory_end: true}
 horizon: 0.02
 checkpoints: [0.001, 0.002, 0.005, 0.01, 0.02]
 every: 1                         # one-step prediction at every sample

@@ -24,6 +24,8 @@ from dynamic_predictor.replay.bagio import (BagWriter, joint_command_msg, joint_
 DT = 0.002          # s, sample period of the recorded bags (500 Hz)
 SIM_DT = 2.5e-5     # s, MuJoCo RK4 step (Richardson with 2 * SIM_DT)
 KP, KD = 200.0, 10.0
+# the plant held every trajectory point (with its velocities) until the next
+HELD = {'mode': 'hold', 'allow_nonzero_velocity_at_trajectory_end': True}
 
 
 def ur5_with_gains(tmp_path):
@@ -89,7 +91,7 @@ def test_ur5_pd_trajectory_commands_one_step_at_reference_accuracy(tmp_path):
     bag = record_ur5_pd(tmp_path, n_samples=50)
     model = RobotModel.from_config(str(ur5_with_gains(tmp_path)))
     pred = ScipyPredictor(model, rtol=1e-12, atol=1e-12)
-    cfg = ReplayConfig(horizon_every=1, min_bin_samples=1,
+    cfg = ReplayConfig(horizon_every=1, min_bin_samples=1, trajectory=HELD,
                        robot=str(ur5_with_gains(tmp_path)), method={'name': 'dop853'},
                        torque_source='command', horizon=0.01,
                        checkpoints=[0.002, 0.006, 0.01])
@@ -130,7 +132,7 @@ def test_multi_point_trajectories_equal_per_sample_commands(tmp_path):
     multi = record_ur5_pd(tmp_path, n_samples=24, points_per_message=4)
     model = RobotModel.from_config(str(ur5_with_gains(tmp_path)))
     pred = ScipyPredictor(model, rtol=1e-12, atol=1e-12)
-    cfg = ReplayConfig(horizon_every=1, min_bin_samples=1,
+    cfg = ReplayConfig(horizon_every=1, min_bin_samples=1, trajectory=HELD,
                        robot=str(ur5_with_gains(tmp_path)), method={'name': 'dop853'},
                        torque_source='command', horizon=0.01, checkpoints=[0.002, 0.01])
     r1, r4 = replay(single, cfg, predictor=pred), replay(multi, cfg, predictor=pred)
@@ -150,7 +152,7 @@ def test_ur5_joint_command_messages_with_own_gains(tmp_path):
     bag = record_ur5_pd(tmp_path, n_samples=40, message='joint_command', kp=150.0, kd=8.0)
     model = RobotModel.from_config('ur5')
     pred = ScipyPredictor(model, rtol=1e-12, atol=1e-12)
-    cfg = ReplayConfig(horizon_every=1, min_bin_samples=1,
+    cfg = ReplayConfig(horizon_every=1, min_bin_samples=1, trajectory=HELD,
                        robot='ur5', method={'name': 'dop853'}, horizon=DT)
     res = replay(bag, cfg, predictor=pred)
     assert res.complete and res.counts['commands'] == 40
@@ -196,7 +198,7 @@ def test_solo12_floating_base_effort_and_odometry(tmp_path):
     bag = record_solo12_effort(tmp_path, n_samples=30)
     model = RobotModel.from_config('solo12')
     pred = ScipyPredictor(model, rtol=1e-12, atol=1e-12)
-    cfg = ReplayConfig(horizon_every=1, min_bin_samples=1,
+    cfg = ReplayConfig(horizon_every=1, min_bin_samples=1, trajectory=HELD,
                        robot='solo12', method={'name': 'dop853'}, torque_source='effort',
                        horizon=0.006, checkpoints=[0.002, 0.006])
     res = replay(bag, cfg, predictor=pred)
@@ -229,7 +231,7 @@ def test_zero_order_hold_of_effort_matters(tmp_path):
                                    torque=lambda t: torque(t + DT))
 
     # the horizon prediction sees several held efforts (the one-step only one)
-    cfg = ReplayConfig(horizon_every=1, min_bin_samples=1,
+    cfg = ReplayConfig(horizon_every=1, min_bin_samples=1, trajectory=HELD,
                        robot='solo12', method={'name': 'dop853'}, torque_source='effort',
                        horizon=3 * DT, checkpoints=[])
     good = replay(bag, cfg, predictor=ScipyPredictor(model, rtol=1e-10, atol=1e-10))

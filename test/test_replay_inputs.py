@@ -271,3 +271,90 @@ def test_statistics_merge_exactly(tmp_path):
     assert merged.counts['samples'] == a.counts['samples'] + b.counts['samples']
     with pytest.raises(ValueError, match='cannot merge'):
         merged.merge(ReplayStatistics(['x'], [0.01], 0.01))
+
+
+# ------------------------------------------------------------------ JointTrajectory commands
+def _trajectory_plant_bag(path, mode):
+    """A UR5 whose PD actuator followed JointTrajectory commands as the trajectory controller
+    executes them -- the splines of dynamic_predictor.trajectory_command, started from the
+    plant's state at each receipt -- and the bag of its joint states and the messages.
+
+    Every 10 ms a message, stamped at its receipt (a sample time), with three points at
+    time_from_start 2, 6, 10 ms (positions and velocities: cubic pieces; the first 2 ms a
+    start segment from the current state), the last one at rest.
+    """
+    from dynamic_predictor.reference import MujocoRobot, robot_urdf, simulate_mujoco
+    from dynamic_predictor.replay.bagio import joint_trajectory_msg
+    from dynamic_predictor.trajectory_command import trajectory_command
+
+    model = RobotModel.from_config('ur5')
+    names = model.joint_names
+    robot = MujocoRobot(robot_urdf('ur5'), False, joint_names=names)
+    kp, kd = 300.0, 15.0
+    ph = np.arange(6)
+    t = np.arange(61) * 1e-3
+    q, v = np.empty((61, 6)), np.empty((61, 6))
+    q[0], v[0] = 0.1 * np.cos(ph), np.zeros(6)
+    msgs = []
+    for start in range(0, 60, 10):
+        t0 = t[start]
+        pts = [(int(round(dt * 1e9)), 0.3 * np.sin(9 * (t0 + dt) + ph),
+                (0 if dt == 0.010 else 0.5) * np.cos(9 * (t0 + dt) + ph), (), ())
+               for dt in (0.002, 0.006, 0.010)]
+        tc = trajectory_command(names, pts, ns(t0), ns(t0), names, q[start], v[start], kp, kd,
+                                mode=mode)
+        cmd = tc.relative_to(ns(0.0))  # seconds since the first sample, the run's axis
+        msgs.append((t0, pts))
+        for k in range(start, min(start + 10, 60)):
+            # one sample interval at a time (the knots are sample times), with the piece in
+            # effect on it as a polynomial in t - t_k: no RK4 stage sees the next piece
+            qc, vc = cmd.q_des_pp.taylor(t[k], 5), cmd.v_des_pp.taylor(t[k], 5)
+
+            def poly(c, tk=t[k]):
+                return lambda x: sum(cj * (x - tk) ** j for j, cj in enumerate(c))
+
+            # (the start segments accelerate hard: a finer step keeps the reference at
+            # 1e-12 rad/s -- at SIM_DT its Richardson estimate was 5e-8, at SIM_DT / 4 2e-10)
+            r = simulate_mujoco(robot, q[k], v[k], t[k:k + 2], dt=SIM_DT / 4, richardson=True,
+                                actuator=dict(kp=kp, kd=kd, q_des=poly(qc), v_des=poly(vc)))
+            assert r.success
+            q[k + 1], v[k + 1] = r.q[-1], r.v[-1]
+    with BagWriter(path, {'/joint_states': 'sensor_msgs/msg/JointState',
+                          '/cmd': 'trajectory_msgs/msg/JointTrajectory'}) as w:
+        for k in range(61):
+            w.write('/joint_states', ns(t[k]), joint_state_msg(w.store, ns(t[k]), names,
+                                                               q[k], v[k]))
+            for t0, pts in msgs:
+                if t0 == t[k]:  # (after the joint state of its stamp: the state it starts at)
+                    w.write('/cmd', ns(t0), joint_trajectory_msg(w.store, ns(t0), names, [
+                        (p[0] * 1e-9, p[1], p[2], p[3], p[4]) for p in pts]))
+    return path, kp, kd
+
+
+@pytest.mark.parametrize('mode', ['interpolate', 'hold'])
+def test_joint_trajectory_as_the_trajectory_controller_executes_it(tmp_path, mode):
+    from dynamic_predictor.baseline import ScipyPredictor
+
+    bag, kp, kd = _trajectory_plant_bag(tmp_path / mode, mode)
+    path = tmp_path / 'ur5_pd.yaml'
+    path.write_text('name: ur5_pd\nexample_robot_data: ur_description/urdf/ur5_robot.urdf\n'
+                    f'floating_base: false\nactuators:\n  default: {{kp: {kp}, kd: {kd}}}\n')
+    model = RobotModel.from_config(str(path))
+    pred = ScipyPredictor(model, rtol=1e-12, atol=1e-12)
+    cfg = ReplayConfig(robot=str(path), method={'name': 'dop853'}, topics={'command': '/cmd'},
+                       horizon=0.008, checkpoints=[0.002, 0.008], horizon_every=4,
+                       min_bin_samples=1, trajectory={'mode': mode})
+    res = replay(bag, cfg, predictor=pred)
+    assert res.usable and res.counts['commands'] == 6 and res.counts['invalid_commands'] == 0
+    assert f'mode {mode}' in res.inputs['commands']
+    one = max(res.one_step['velocity']['max_abs'])
+    hz = max(res.horizon[-1]['velocity']['max_abs'])
+    print(f'{mode}: max |dv| one step {one:.2e}, 8 ms ahead {hz:.2e}')
+    # the same set points as the plant's (one implementation): the reference level (the
+    # samples before the first receipt: the actuator was off, as the replay has it)
+    assert max(res.one_step['position']['max_abs']) < 1e-12
+    assert one < 2e-10 and hz < 1e-9
+    # the other mode's set points are not the plant's: far off
+    other = 'hold' if mode == 'interpolate' else 'interpolate'
+    wrong = replay(bag, cfg.replace(trajectory={'mode': other}), predictor=pred)
+    assert max(wrong.one_step['velocity']['max_abs']) > 1e4 * one

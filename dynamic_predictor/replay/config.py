@@ -26,7 +26,12 @@ Schema (all keys optional; defaults in :class:`ReplayConfig`)::
     tf_frames: {parent: odom, child: null}   # the /tf transform of the base (null: the
                                       # model's root link)
     hold: zero                        # recorded inputs between samples: zero (order) hold |
-                                      # first_order (linear between consecutive samples)
+                                      # first_order (linear between consecutive samples; not
+                                      # for JointTrajectory, which follows trajectory:)
+    trajectory:                       # JointTrajectory commands, as joint_trajectory_controller
+      mode: interpolate               # interpolate (its splines) | hold (each point held)
+      allow_partial_joints_goal: false               # the controller's parameters
+      allow_nonzero_velocity_at_trajectory_end: false
     reorder_window: 5                 # joint-state samples a message may be logged late and
                                       # still be put in stamp order
     horizon: 0.05                     # s, the long prediction
@@ -58,6 +63,10 @@ class PredictorUnavailable(RuntimeError):
     """The configured predictor cannot be built here."""
 
 
+_TRAJECTORY = {'mode': 'interpolate', 'allow_partial_joints_goal': False,
+               'allow_nonzero_velocity_at_trajectory_end': False}
+
+
 def _default_topics():
     return {'joint_states': '/joint_states', 'command': '/dynamic_predictor/command',
             'odom': '/odom', 'tf': '/tf', 'robot_description': '/robot_description'}
@@ -85,6 +94,7 @@ class ReplayConfig:
     base_pose: str = 'auto'
     tf_frames: dict = field(default_factory=lambda: {'parent': 'odom', 'child': None})
     hold: str = 'zero'
+    trajectory: dict = field(default_factory=lambda: dict(_TRAJECTORY))
     reorder_window: int = 5
     horizon: float = 0.05
     checkpoints: list = field(default_factory=lambda: [0.002, 0.005, 0.01, 0.02, 0.05])
@@ -114,6 +124,18 @@ class ReplayConfig:
         if self.base_pose not in BASE_POSES:
             raise ValueError(f'base_pose must be one of {BASE_POSES}, got {self.base_pose!r}')
         self.floating_base = _bool_or_auto(self.floating_base, 'floating_base')
+        traj = dict(_TRAJECTORY)
+        unknown = sorted(set(self.trajectory or {}) - set(traj))
+        if unknown:
+            raise ValueError(f'trajectory: unknown keys {unknown}; known: {sorted(traj)}')
+        traj.update(self.trajectory or {})
+        if traj['mode'] not in ('interpolate', 'hold'):
+            raise ValueError(f"trajectory.mode must be 'interpolate' or 'hold', got "
+                             f"{traj['mode']!r}")
+        for key in ('allow_partial_joints_goal', 'allow_nonzero_velocity_at_trajectory_end'):
+            if not isinstance(traj[key], bool):
+                raise ValueError(f'trajectory.{key} must be true or false')
+        self.trajectory = traj
         frames = {'parent': 'odom', 'child': None}
         unknown = sorted(set(self.tf_frames or {}) - set(frames))
         if unknown:
@@ -151,7 +173,7 @@ class ReplayConfig:
     def replace(self, **changes):
         """Return a copy with ``changes`` applied (None values are ignored)."""
         changes = {k: v for k, v in changes.items() if v is not None}
-        for key in ('topics', 'tf_frames'):
+        for key in ('topics', 'tf_frames', 'trajectory'):
             if key in changes:
                 merged = dict(getattr(self, key))
                 merged.update(changes[key])

@@ -16,11 +16,18 @@ consecutive samples (``hold: first_order``, for plants that followed continuous 
 
 * ``torque_source: command`` -- the command topic's messages:
 
-  - ``trajectory_msgs/JointTrajectory`` or ``JointCommand`` drive the actuator model
+  - ``dynamic_predictor_interfaces/JointCommand`` drives the actuator model
     ``tau = tau_ff + kp (q_des - q) + kd (v_des - v)``; each command is in effect from its
-    stamp until the next command; the points of a JointTrajectory take effect at ``stamp +
-    time_from_start`` each, and a later command replaces the points of an earlier one that
-    lie after its stamp;
+    stamp until the next one;
+  - ``trajectory_msgs/JointTrajectory`` is executed as ros2_control's
+    joint_trajectory_controller does, by the node's own implementation
+    (:mod:`dynamic_predictor.trajectory_command`, ``trajectory:`` its mode and the
+    controller's parameters): splines from the recorded state at its receipt (the last
+    joint-state sample at or before it; at equal stamps the sample comes first), through the
+    points, the last one held; it takes over at its receipt (its stamp on the replay's
+    clock). The model's gains are the controller's PD. Piecewise-constant set points (mode
+    ``hold``, or a single point already due) enter the zero-order hold of the one-step
+    batches; splines are polynomial and their one steps run one at a time;
   - ``std_msgs/Float64MultiArray`` (ros2_control's forward effort controllers,
     ``/<controller>/commands``): joint torques in the controller's joint order
     (``command_joints``, or the ``joints`` of the controller in the ``controllers``
@@ -109,6 +116,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 import heapq
 import math
+import re
 import time
 
 import numpy as np
@@ -118,7 +126,7 @@ from dynamic_predictor.inputs import (CommandSchedule, CommandSpline, PiecewiseP
                                       TorqueSchedule)
 from dynamic_predictor.ros.conversions import (
     base_state_from_arrays, ConfigurationMap, InvalidInput, joint_command_to_arrays,
-    JointStateMatcher, joint_trajectory_to_commands, odometry_to_base_state)
+    JointStateMatcher, odometry_to_base_state)
 
 from .bagio import JOINT_COMMAND, BagSource, FastOdometry, FastTransformStamped
 from .config import ReplayConfig, make_predictor
@@ -152,6 +160,10 @@ MAX_FAILURES = 20
 
 class ReplayInputError(ValueError):
     """The bag cannot be replayed with this configuration (missing topics, joints, ...)."""
+
+
+class _Unrepresentable(Exception):
+    """Inputs of one prediction that no input object describes (the prediction is skipped)."""
 
 
 # ------------------------------------------------------------------ error estimates
@@ -284,7 +296,8 @@ class PredictionRecord:
 COUNTERS = (
     'messages', 'joint_states', 'samples', 'nan_samples', 'invalid_samples', 'out_of_order',
     'duplicate_samples', 'reordered', 'unsynced_samples', 'gaps', 'commands',
-    'invalid_commands', 'late_commands', 'out_of_order_commands', 'odometry', 'tf_base_poses',
+    'invalid_commands', 'late_commands', 'out_of_order_commands', 'commands_before_state',
+    'unrepresentable_inputs', 'odometry', 'tf_base_poses',
     'tf_without_base', 'late_base_poses', 'predictions_one_step', 'predictions_horizon',
     'failed_one_step', 'failed_horizon', 'horizon_skipped_at_end', 'hold_fallbacks',
     'undecodable_messages', 'unknown_channel_messages', 'damaged_chunks', 'resyncs',
@@ -293,8 +306,9 @@ COUNTERS = (
 WARN_COUNTERS = (
     'nan_samples', 'invalid_samples', 'out_of_order', 'duplicate_samples', 'reordered',
     'unsynced_samples', 'gaps', 'invalid_commands', 'late_commands', 'out_of_order_commands',
-    'late_base_poses', 'failed_one_step', 'failed_horizon', 'hold_fallbacks',
-    'undecodable_messages', 'unknown_channel_messages', 'damaged_chunks', 'resyncs')
+    'commands_before_state', 'unrepresentable_inputs', 'late_base_poses', 'failed_one_step',
+    'failed_horizon', 'hold_fallbacks', 'undecodable_messages', 'unknown_channel_messages',
+    'damaged_chunks', 'resyncs')
 
 
 @dataclass
@@ -327,6 +341,7 @@ class ReplayResult:
     warnings: list = field(default_factory=list)
     counts: dict = field(default_factory=dict)
     invalid_reasons: dict = field(default_factory=dict)
+    invalid_command_reasons: dict = field(default_factory=dict)
     damage_notes: list = field(default_factory=list)
     one_step: dict = field(default_factory=dict)
     horizon: list = field(default_factory=list)
@@ -368,6 +383,7 @@ class ReplayResult:
             'coordinates': self.coordinates, 'usable': self.usable, 'reason': self.reason,
             'complete': self.complete, 'error': self.error, 'warnings': self.warnings,
             'counts': self.counts, 'invalid_reasons': self.invalid_reasons,
+            'invalid_command_reasons': self.invalid_command_reasons,
             'damage_notes': self.damage_notes, 'one_step': self.one_step,
             'horizon': self.horizon, 'solve_time': self.solve_time, 'work': self.work,
             'time_span': list(self.time_span), 'time_origin_ns': self.time_origin_ns,
@@ -427,9 +443,10 @@ class _Reorder:
     :meth:`push` takes ``(t, kind, payload)``; :meth:`ready` yields the events that can no
     longer be overtaken: the earliest while more than ``window`` joint states are held (or
     more than ``cap`` events, for streams without joint states), all of them at the end.
-    Ties keep the order of arrival. An event earlier than the last one released is *late*
-    (:meth:`push` returns ``'late'`` and keeps it out); one earlier than an event that
-    arrived before it but still in time is *reordered* (returns ``'reordered'``).
+    At equal stamps joint states come first, then the rest in the order of arrival. An event
+    earlier than the last one released is *late* (:meth:`push` returns ``'late'`` and keeps
+    it out); one earlier than an event that arrived before it but still in time is
+    *reordered* (returns ``'reordered'``).
     """
 
     def __init__(self, window):
@@ -448,7 +465,8 @@ class _Reorder:
         if t > self.newest:
             self.newest = t
         self.seq += 1
-        heapq.heappush(self.heap, (t, self.seq, kind, payload))
+        # (equal stamps: joint states first -- the state a command received then starts from)
+        heapq.heappush(self.heap, (t, kind != 'js', self.seq, kind, payload))
         if kind == 'js':
             self.n_js += 1
         return status
@@ -456,7 +474,7 @@ class _Reorder:
     def ready(self, final=False):
         heap = self.heap
         while heap and (final or self.n_js > self.window or len(heap) > self.cap):
-            t, _, kind, payload = heapq.heappop(heap)
+            t, _, _, kind, payload = heapq.heappop(heap)
             if kind == 'js':
                 self.n_js -= 1
             self.released = t
@@ -566,6 +584,80 @@ def _linear(times, values, after):
     return PiecewisePolynomial(breaks, np.stack([vals[:-1], slopes], axis=1))
 
 
+def _constant_pieces(spline):
+    """Return True when every set point of a CommandSpline is piecewise constant."""
+    for pp in spline.signals():
+        if pp is not None and pp.degree > 0 and np.any(pp.coeffs[:, 1:]):
+            return False
+    return True
+
+
+def _held_values(spline, t):
+    """Return the command tuple ``(q_des, v_des, tau_ff, kp, kd)`` of a spline at ``t``."""
+    q, v, tau, kp, kd = spline(t)
+    return (np.asarray(q, dtype=float), np.asarray(v, dtype=float),
+            np.asarray(tau, dtype=float), kp, kd)
+
+
+class _SplineInputs:
+    """Inputs over a prediction that include a spline.
+
+    ``parts``: the entries ``(t, spec)`` in effect, in time order (a spec is a command tuple
+    or a CommandSpline).
+    """
+
+    __slots__ = ('parts',)
+
+    def __init__(self, parts):
+        self.parts = parts
+
+
+def _splice(parts):
+    """One CommandSpline of command parts ``(t_from, spec)``, each in effect until the next.
+
+    A constant part is one constant piece; a spline part its pieces from ``t_from`` on
+    (Taylor coefficients at each piece's start: exact for polynomials). Returns None when
+    the parts' gains differ (a CommandSpline has fixed gains).
+    """
+    gains = [(p[1].kp, p[1].kd) if isinstance(p[1], CommandSpline) else (p[1][3], p[1][4])
+             for p in parts]
+    if any(not (np.array_equal(g[0], gains[0][0]) and np.array_equal(g[1], gains[0][1]))
+           for g in gains):
+        return None
+    degree = max((pp.degree for _, spec in parts if isinstance(spec, CommandSpline)
+                  for pp in spec.signals() if pp is not None), default=0)
+    n = len(np.atleast_1d(gains[0][0]))
+    signals = []
+    for i in range(3):
+        breaks, coeffs = [], []
+        for k, (a, spec) in enumerate(parts):
+            b = parts[k + 1][0] if k + 1 < len(parts) else math.inf
+            if b <= a + _EPS_T:
+                continue
+            if isinstance(spec, CommandSpline):
+                pp = spec.signals()[i]
+                if pp is None:
+                    pts = [a]
+                else:
+                    pts = [a] + [x for x in pp.breaks if a + _EPS_T < x < b - _EPS_T]
+                for x in pts:
+                    breaks.append(x)
+                    coeffs.append(np.zeros((degree + 1, n)) if pp is None
+                                  else pp.taylor(x, degree))
+            else:
+                breaks.append(a)
+                c = np.zeros((degree + 1, n))
+                c[0] = spec[i]
+                coeffs.append(c)
+        last = parts[-1][1]
+        end = breaks[-1] + 1.0
+        if isinstance(last, CommandSpline) and last.signals()[i] is not None:
+            end = max(end, float(last.signals()[i].breaks[-1]))
+        breaks.append(end)
+        signals.append(PiecewisePolynomial(np.array(breaks), np.array(coeffs)))
+    return CommandSpline(signals[0], signals[1], signals[2], gains[0][0], gains[0][1])
+
+
 # ------------------------------------------------------------------ the replay
 class _Replayer:
     def __init__(self, source, config, predictor, sink, progress, robot_choice=None):
@@ -599,6 +691,9 @@ class _Replayer:
         self.commands = deque()
         self.command_serial = 0
         self.command_kind = None      # 'actuator' | 'effort' (Float64MultiArray)
+        self.command_msgtype = None
+        self.invalid_command_reasons = {}
+        self.last_state = None        # (t, q, v, effort) of the last joint state, joint order
         self.command_index = None     # Float64MultiArray data -> velocity coordinates
         self.schedule_cache = {}  # (first, last serial, snap time, after) -> schedule
         self.last_command_t = -math.inf
@@ -742,6 +837,7 @@ class _Replayer:
             c['duplicate_samples' if t >= self.last_t - _EPS_T else 'out_of_order'] += 1
             return
         self.last_t = t
+        self.last_state = (t, qj, vj, eff)
         self.pending.append((t, qj, vj, eff, log_ns))
         self._resolve()
 
@@ -827,7 +923,9 @@ class _Replayer:
         return self.act_v[[order[j] for j in joints]]
 
     def on_command(self, t, msg, msgtype, log_ns):
-        offsets = None
+        if msgtype == JOINT_TRAJECTORY:
+            self.on_trajectory(t, msg, log_ns)
+            return
         if msgtype == FLOAT64_ARRAY:
             if self.command_index is None:
                 self.command_index = self._effort_command_joints()
@@ -841,13 +939,8 @@ class _Replayer:
         else:
             self.command_kind = 'actuator'
             try:
-                if msgtype == JOINT_COMMAND:
-                    cmd = joint_command_to_arrays(msg.name, msg.position, msg.velocity, msg.kp,
-                                                  msg.kd, msg.effort_ff, self.joints)
-                else:
-                    offsets, arrays = joint_trajectory_to_commands(msg.joint_names, msg.points,
-                                                                   self.joints, self.kp,
-                                                                   self.kd)
+                cmd = joint_command_to_arrays(msg.name, msg.position, msg.velocity, msg.kp,
+                                              msg.kd, msg.effort_ff, self.joints)
             except InvalidInput as err:
                 if 'not in the model' in str(err):
                     raise ReplayInputError(
@@ -860,18 +953,77 @@ class _Replayer:
             return
         self.last_command_t = t
         self.counts['commands'] += 1
-        # a new command replaces what is left of an earlier trajectory from its own stamp on
-        # (as ros2_control's trajectory controller does); every point is then held until the
-        # next one (time_from_start)
+        # a command is in effect from its stamp until the next one
         while self.commands and self.commands[-1][0] >= t:
             self.commands.pop()
-        if offsets is None:
-            self._add_command(t, cmd)
+        self._add_command(t, cmd)
+
+    def on_trajectory(self, t, msg, log_ns):
+        """Take a JointTrajectory as ros2_control's joint_trajectory_controller executes it.
+
+        :func:`dynamic_predictor.trajectory_command.trajectory_command` (the node's own
+        semantics) turns it into set points from the recorded state at its receipt -- the
+        last joint-state sample at or before it; the receipt is the message's time on the
+        replay's clock (its stamp, or the log time for a stamp of 0 or ``time_source:
+        log``, when the trajectory also starts at receipt). It takes over at its receipt:
+        the command entries from then on are replaced by its own -- the constant pieces of a
+        held trajectory as entries of the zero-order hold, a spline as one entry.
+        """
+        from dynamic_predictor.trajectory_command import (InvalidTrajectory,
+                                                          trajectory_command)
+
+        self.command_kind = 'actuator'
+        self.command_msgtype = JOINT_TRAJECTORY
+        c = self.counts
+        if t < self.last_command_t:
+            c['out_of_order_commands'] += 1
+            return
+        if self.last_state is None:
+            c['commands_before_state'] += 1  # (no state to start the trajectory from)
+            return
+        header = msg.header.stamp
+        stamp_ns = (0 if self.cfg.time_source == 'log'
+                    else header.sec * 1_000_000_000 + header.nanosec)
+        receipt_ns = self.origin_ns + int(round(t * 1e9))
+        points = [(p.time_from_start.sec * 1_000_000_000 + p.time_from_start.nanosec,
+                   p.positions, p.velocities, p.accelerations, p.effort) for p in msg.points]
+        _, qj, vj, eff = self.last_state
+        opts = self.cfg.trajectory
+        try:
+            tc = trajectory_command(
+                msg.joint_names, points, stamp_ns, receipt_ns, self.joints, qj, vj, self.kp,
+                self.kd, current_effort=eff, mode=opts['mode'],
+                allow_partial_joints_goal=opts['allow_partial_joints_goal'],
+                allow_nonzero_velocity_at_trajectory_end=opts[
+                    'allow_nonzero_velocity_at_trajectory_end'])
+        except InvalidTrajectory as err:
+            text = str(err)
+            if 'not in the model' in text:
+                raise ReplayInputError(f'{self.cfg.topics["command"]}: {text} (model '
+                                       f'{self.model.name!r})') from None
+            c['invalid_commands'] += 1
+            # counted by kind (the text without its numbers), the first ones kept in full
+            reason = re.sub(r'\s*\([^)]*\)|\s*\[[^\]]*\]', '', text.split(': ', 1)[-1])
+            self.invalid_command_reasons[reason] = (
+                self.invalid_command_reasons.get(reason, 0) + 1)
+            if len(self.failures) < MAX_FAILURES:
+                self.failures.append({'kind': 'command', 't0': t, 'message': text})
+            return
+        self.last_command_t = t
+        c['commands'] += 1
+        while self.commands and self.commands[-1][0] >= t:
+            self.commands.pop()
+        spline = tc.relative_to(self.origin_ns)  # seconds since the replay's origin
+        if _constant_pieces(spline):
+            q_pp = spline.q_des_pp
+            times = [t] + [b for b in q_pp.breaks if b > t + _EPS_T]
+            for x in times:
+                self._add_command(x, _held_values(spline, x))
         else:
-            for i, off in enumerate(offsets):
-                self._add_command(t + off, tuple(a[i] for a in arrays))
+            self._add_command(t, spline)
 
     def _add_command(self, t, cmd):
+        # (a constant command tuple, an effort vector, or a CommandSpline in effect from t)
         # entries carry a serial number: the schedule cache of _inputs is keyed by them
         self.command_serial += 1
         self.commands.append((t, cmd, self.command_serial))
@@ -919,7 +1071,10 @@ class _Replayer:
             head = w[0]
             if not final and w[-1].t <= head.t + H + _EPS_T:
                 return
-            self._predict_at(head, full_horizon=w[-1].t > head.t + H + _EPS_T)
+            try:
+                self._predict_at(head, full_horizon=w[-1].t > head.t + H + _EPS_T)
+            except _Unrepresentable:  # (counted where found)
+                pass
             w.popleft()
         if final and w:
             w.popleft()
@@ -972,11 +1127,13 @@ class _Replayer:
         zero = self.zero_command if self.command_kind == 'actuator' else np.zeros(self.nv)
         rows, times = [], []
         snapped = None
+        spline = False
         for t, cmd, serial in cmds:
             if serial > last:
                 break
             if serial < first:
                 continue
+            spline = spline or isinstance(cmd, CommandSpline)
             if t <= t0 + _EPS_T:
                 rows, times = [cmd], [t if foh else t0]
             else:
@@ -987,14 +1144,23 @@ class _Replayer:
                     t = snapped = t_at
                 rows.append(cmd)
                 times.append(t)
+        if spline:  # (a trajectory's spline among them: no zero-order hold)
+            return (first, last, None, 'spline'), times, rows, _SplineInputs(
+                list(zip([max(x, t0) for x in times], rows)))
         key = (first, last, snapped, None if after is None or not foh else after[0])
         return key, times, rows, after
 
     def _schedule(self, sel):
         """Return ``(torque, command)`` inputs of :meth:`_input_rows`' selection."""
         _, times, rows, after = sel
+        if isinstance(after, _SplineInputs):
+            command = _splice(after.parts)
+            if command is None:  # (actuator off, then a trajectory: gains change inside)
+                self.counts['unrepresentable_inputs'] += 1
+                raise _Unrepresentable
+            return None, command
         effort = self.cfg.torque_source == 'effort' or self.command_kind == 'effort'
-        if self.cfg.hold == 'first_order':
+        if self.cfg.hold == 'first_order' and self.command_msgtype != JOINT_TRAJECTORY:
             if effort:
                 return _linear(times, rows, after), None
             cols = list(zip(*rows))
@@ -1212,6 +1378,17 @@ class _Replayer:
             sel = None
         else:
             sel = self._input_rows(t0, row.nxt.t + 2 * _EPS_T, t_at=row.nxt.t)  # as above
+        if sel is not None and isinstance(sel[3], _SplineInputs):
+            # a trajectory's spline: not piecewise constant, no batch -- this row alone, in
+            # sample order after the rows before it
+            self._flush_steps()
+            self._drain()
+            row.step = False
+            torque, command = self._schedule(sel)
+            res = self._one_step(row.head.q, row.head.v, row.dt, t0, torque, command)
+            self._horizon_of_failed_step(row, res, torque, command)
+            self._finish(row, res)
+            return
         kind = sel is not None
         if self.step_queue_kind is not None and kind != self.step_queue_kind:
             self._flush_steps()
@@ -1573,6 +1750,8 @@ class _Replayer:
                 warnings.append(f'{key}: {self.counts[key]}')
         for reason, n in self.invalid_reasons.items():
             warnings.append(f'invalid samples, {reason}: {n}')
+        for reason, n in self.invalid_command_reasons.items():
+            warnings.append(f'invalid commands, {reason}: {n}')
         usable = self.counts['samples'] > 0
         reason = '' if usable else self._no_sample_reason()
         if not usable:
@@ -1582,10 +1761,14 @@ class _Replayer:
         last = self.last_t if self.counts['samples'] else math.nan
         inputs = {'hold': cfg.hold, 'torque_source': cfg.torque_source}
         if cfg.torque_source == 'command':
-            inputs['commands'] = {'actuator': 'actuator set points (JointTrajectory or '
-                                              'JointCommand)',
+            inputs['commands'] = {'actuator': 'actuator set points (JointCommand)',
                                   'effort': 'joint torques (Float64MultiArray)',
                                   None: 'none read'}[self.command_kind]
+            if self.command_msgtype == JOINT_TRAJECTORY:
+                opts = cfg.trajectory
+                inputs['commands'] = (f'actuator set points (JointTrajectory as '
+                                      f'joint_trajectory_controller, mode {opts["mode"]})')
+                inputs['trajectory'] = dict(opts)
             if self.command_index is not None:
                 inputs['command_joints'] = [self.coords[i] for i in self.command_index]
         if self.odom is not None:
@@ -1603,6 +1786,7 @@ class _Replayer:
             inputs=inputs, usable=usable, reason=reason,
             complete=src.complete, error=src.error, warnings=warnings,
             counts=dict(self.counts), invalid_reasons=dict(self.invalid_reasons),
+            invalid_command_reasons=dict(self.invalid_command_reasons),
             damage_notes=list(src.damage.notes) + list(src.decode_errors),
             one_step=summary['one_step'], horizon=summary['horizon'],
             solve_time=summary['solve_time'], work=summary['work'],
