@@ -10,7 +10,11 @@ and, in the same run:
   dynamics): the cost of the harness itself (inputs, dense-output lookups, statistics);
 * ``dop853`` -- the SciPy baseline ``ScipyPredictor`` (``solve_ivp`` DOP853 on ``pin.aba``,
   rtol = atol = 1e-10), what a user would compare against;
-* ``hop`` -- the HOP predictor of the bag's config, when ``dynamic_predictor.predictor`` exists.
+* ``hop`` -- the HOP predictor of the bag's config;
+* ``default config`` -- the HOP predictor with the prediction settings of the default
+  configuration ``config/replay.yaml`` (a one step at every sample, a 50 ms horizon at every
+  250th, its lead bins; the bag's robot model from its config): what a user gets without
+  options. Best of ``--repeat`` runs (the machine is shared), the median also reported.
 
 Each predictor runs with the one-step prediction only (horizon = one sample) and with a 20 ms
 horizon, at every ``--every``-th sample (default 20: DOP853 on the stiff bags is slow). Reported:
@@ -19,7 +23,11 @@ time), median solve time per prediction (one step, horizon), and the errors reac
 one-step position error; RMS position error at the horizon). Wall times on this shared 2-core
 machine are noisy (other jobs run); compare columns of the same run.
 
-Usage: python benchmarks/bench_replay.py [--quick] [--every K] [--out benchmarks/results]
+``--quick``: the first 300 samples for the predictor rows (DOP853's 20 ms horizon skipped);
+the default-config rows always replay the whole 2 s bags (the x-real-time target is theirs).
+
+Usage: python benchmarks/bench_replay.py [--quick] [--every K] [--repeat N]
+       [--out benchmarks/results]
 """
 
 import argparse
@@ -81,11 +89,15 @@ def git_commit():
         return 'unknown'
 
 
-def run_case(bag, cfg, predictor):
-    start = time.perf_counter()
-    res = replay(ROOT / 'bags' / bag, cfg, predictor=predictor)
-    total = time.perf_counter() - start
-    wall = res.wall_time  # streaming + predictions; opening the bag is `startup`
+def run_case(bag, cfg, predictor, repeat=1):
+    walls = []
+    for _ in range(repeat):
+        start = time.perf_counter()
+        res = replay(ROOT / 'bags' / bag, cfg, predictor=predictor)
+        total = time.perf_counter() - start
+        walls.append(res.wall_time)
+    median = sorted(walls)[len(walls) // 2]
+    wall = min(walls)  # streaming + predictions (best run); opening the bag is `startup`
     c = res.counts
     preds = c['predictions_one_step'] + c['predictions_horizon']
     span = res.time_span[1] - res.time_span[0]
@@ -96,11 +108,15 @@ def run_case(bag, cfg, predictor):
         'samples': c['samples'], 'predictions': preds, 'wall': wall, 'startup': total - wall,
         'samples_per_s': c['samples'] / wall, 'predictions_per_s': preds / wall,
         'x_real_time': span / wall if span > 0 else float('nan'),
+        'x_real_time_median': span / median if span > 0 else float('nan'),
+        'bins': [h['count'] for h in res.horizon],
         'one_ms': st['one_step'].get('median', float('nan')) * 1e3,
         'hz_ms': st['horizon'].get('median', float('nan')) * 1e3,
         'one_err': max(one_err) if c['predictions_one_step'] else float('nan'),
         'hz_err': max(hz[-1]['position']['rmse']) if hz else float('nan'),
         'failed': c['failed_one_step'] + c['failed_horizon'],
+        'one_step_predictions': c['predictions_one_step'],
+        'horizon_predictions': c['predictions_horizon'],
     }
 
 
@@ -108,6 +124,8 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--quick', action='store_true', help='first 300 samples only')
     parser.add_argument('--every', type=int, default=20)
+    parser.add_argument('--repeat', type=int, default=3,
+                        help='runs of each default-config case (best and median reported)')
     parser.add_argument('--out', type=pathlib.Path, default=ROOT / 'benchmarks' / 'results')
     args = parser.parse_args()
     max_samples = 300 if args.quick else None
@@ -122,31 +140,43 @@ def main():
         preds = [('read only', None), ('harness double', ConstantVelocityTestDouble(model)),
                  ('dop853', make_predictor(model, {'name': 'dop853', 'rtol': 1e-10,
                                                    'atol': 1e-10}))]
-        try:
-            m = base.method
-            label = (f'hop p={m.get("p")} q={m.get("q")} integrals={m.get("integrals")} '
-                     f'step={m.get("step")}')
-            preds.append((label, make_predictor(model, m)))
-        except Exception as err:  # before issue 5: no HOP row
-            print(f'no HOP predictor: {err}', file=sys.stderr)
+        m = base.method
+        label = (f'hop p={m.get("p")} q={m.get("q")} integrals={m.get("integrals")} '
+                 f'step={m.get("step")}')
+        preds.append((label, make_predictor(model, m)))
         if warm:  # one-time costs (lazy imports, typestore) out of the first measurement
             replay(ROOT / 'bags' / bag, base.replace(every=10 ** 9, max_samples=50),
                    predictor=ConstantVelocityTestDouble(model))
             warm = False
+        # the default configuration's prediction settings on the bag's robot (whole bag)
+        default = load_config(ROOT / 'config' / 'replay.yaml')
+        dcfg = load_config(ROOT / cfg_path).replace(
+            horizon=default.horizon, checkpoints=default.checkpoints, every=default.every,
+            horizon_every=default.horizon_every, min_bin_samples=default.min_bin_samples,
+            method=default.method)
+        r = run_case(bag, dcfg, make_predictor(model, dcfg.method), repeat=args.repeat)
+        r.update(bag=bag, label='default config (replay.yaml)', horizon=dcfg.horizon,
+                 every=dcfg.every, horizon_every=dcfg.horizon_every)
+        rows.append(r)
+        print(f'{bag:16} default config: {r["x_real_time"]:.2f} x rt (median '
+              f'{r["x_real_time_median"]:.2f}), bins {r["bins"]}', flush=True)
         for label, pred in preds:
             if pred is None:
                 runs = [(0.001, 10 ** 9)]
-            elif label.startswith('hop'):   # the issue's target: one step at every sample
+            elif label.startswith('hop'):   # one step at every sample
                 runs = [(0.001, 1), (0.001, args.every), (0.02, args.every)]
+            elif args.quick:  # (DOP853's 20 ms horizons on the stiff bags take minutes)
+                runs = [(0.001, args.every)]
             else:
                 runs = [(0.001, args.every), (0.02, args.every)]
             for horizon, every in runs:
-                cfg = base.replace(horizon=horizon, every=every, trace_samples=1,
-                                   checkpoints=[0.001, 0.005, 0.01],
+                cfg = base.replace(horizon=horizon, every=every, horizon_every=every,
+                                   trace_samples=1, checkpoints=[0.001, 0.005, 0.01],
                                    max_samples=None if pred is None else max_samples)
                 p = pred if pred is not None else ConstantVelocityTestDouble(model)
                 r = run_case(bag, cfg, p)
-                r.update(bag=bag, label=label, horizon=horizon, every=every)
+                r.update(bag=bag, label=label, horizon=horizon, every=every,
+                         horizon_every=every)
                 rows.append(r)
                 print(f'{bag:16} {label:36.36} H={horizon * 1e3:4.0f} ms: '
                       f'{r["samples_per_s"]:9.0f} samples/s, {r["x_real_time"]:7.3f} x rt, '
@@ -167,10 +197,11 @@ def write_md(args, rows):
         'machine (other jobs ran: wall times are noisy).',
         '',
         'Bundled bags (1 kHz joint states, 500 Hz JointTrajectory commands, '
-        f'{"first 300 samples" if args.quick else "2 s"}), torque source `command` (recorded '
-        'commands, zero-order hold, through the actuator model). Predictions at every k-th '
-        f'sample (column *every*; {args.every} by default, and every sample for the HOP '
-        'one-step row the target refers to): one step (to the next sample, 1 ms) and a '
+        f'{"first 300 samples" if args.quick else "2 s"}; in quick mode DOP853 without its '
+        '20 ms horizon), torque source `command` (recorded '
+        'commands, held, through the actuator model). Predictions at every k-th '
+        f'sample (column *every*; {args.every} by default, and every sample for a HOP '
+        'one-step row): one step (to the next sample, 1 ms) and a '
         'horizon (H); with '
         'H = 1 ms the one-step prediction serves as the horizon prediction. *read only*: stream '
         'and decode, no prediction. *harness double*: a constant-velocity HARNESS TEST DOUBLE '
@@ -189,6 +220,8 @@ def write_md(args, rows):
         '|---|---|---|---|---|---|---|---|---|---|---|---|---|',
     ]
     for r in rows:
+        if r['label'].startswith('default'):
+            continue
         if r['label'] == 'read only':  # its single prediction (sample 0) is not a result
             lines.append(f'| {r["bag"]} | read only | - | - | {r["samples_per_s"]:.0f} | - | '
                          f'{r["x_real_time"]:.3g} | - | - | - | - | - | {r["startup"]:.2f} |')
@@ -198,19 +231,41 @@ def write_md(args, rows):
             f'{r["samples_per_s"]:.0f} | {r["predictions_per_s"]:.1f} | '
             f'{r["x_real_time"]:.3g} | {r["one_ms"]:.3g} | {r["hz_ms"]:.3g} | '
             f'{r["one_err"]:.2e} | {r["hz_err"]:.2e} | {r["failed"]} | {r["startup"]:.2f} |')
-    target = [r for r in rows if r['bag'].startswith('solo12') and r['label'].startswith('hop')
-              and r['every'] == 1 and r['horizon'] == 0.001]
-    if target:
-        xrt = target[0]['x_real_time']
-        lines += ['', f'Target (issue 7): >= 5x real time on solo12 with one-step predictions '
-                  f'(at every sample): {xrt:.2f}x, **{"met" if xrt >= 5 else "missed"}**.']
+    defaults = [r for r in rows if r['label'].startswith('default')]
+    if defaults:
+        d0 = defaults[0]
+        lines += [
+            '',
+            '## The default configuration',
+            '',
+            f'`config/replay.yaml`\'s prediction settings (HOP, a one step at every sample, a '
+            f'{d0["horizon"] * 1e3:.0f} ms horizon at every {d0["horizon_every"]}th, lead '
+            'bins centred on 2, 5, 10, 20, 50 ms) on the whole 2 s bag at 1 kHz, the robot '
+            f'model of the bag\'s config; best and median of {args.repeat} runs. '
+            '*comparisons per lead bin*: every recorded sample within a horizon is compared.',
+            '',
+            '| bag | x real time (best) | x real time (median) | one-step predictions | '
+            'horizon predictions | comparisons per lead bin | max one-step pos. error | '
+            'RMS pos. error at H |',
+            '|---|---|---|---|---|---|---|---|',
+        ]
+        for r in defaults:
+            lines.append(
+                f'| {r["bag"]} | {r["x_real_time"]:.2f} | {r["x_real_time_median"]:.2f} | '
+                f'{r["one_step_predictions"]} | {r["horizon_predictions"]} | '
+                f'{", ".join(str(b) for b in r["bins"])} | {r["one_err"]:.2e} | '
+                f'{r["hz_err"]:.2e} |')
+        met = all(r['x_real_time'] >= 5 for r in defaults)
+        lines += ['', 'Target: >= 5x real time with the default configuration on a 2 s 1 kHz '
+                  'ur5 and solo12 bag: ' + ', '.join(f'{r["bag"]} {r["x_real_time"]:.2f}x'
+                                                     for r in defaults)
+                  + f' (best run): **{"met" if met else "missed"}**.']
     lines += [
         '',
-        'The errors are against the recording, whose plant followed the *continuous* set points '
-        'while the replay holds each 500 Hz command for 2 ms: they include that hold and are '
-        'not the predictors\' integration error (see `test/test_replay_correctness.py` for '
-        'bags recorded with held inputs, where DOP853 agrees with the MuJoCo recording to '
-        '2e-14 rad / 2e-11 rad/s per 2 ms step).',
+        'The bundled bags\' plant held each 500 Hz command for 2 ms, as the replay does: the '
+        'errors are the predictors\' own (DOP853 at rtol = atol = 1e-10 here; at 1e-12 it '
+        'agrees with such recordings to ~1e-14 rad / 1e-11 rad/s per step, '
+        '`test/test_replay_correctness.py`).',
         '',
     ]
     args.out.mkdir(parents=True, exist_ok=True)

@@ -71,6 +71,9 @@ def build_parser():
                    help='recorded inputs between their samples: held (zero) or linear to the '
                         'next sample (first_order: for plants that followed continuous set '
                         'points)')
+    g.add_argument('--trajectory-mode', choices=('interpolate', 'hold'), default=None,
+                   help='JointTrajectory commands as joint_trajectory_controller executes '
+                        'them: its splines (interpolate) or each point held')
     g.add_argument('--command-joints', default=None, metavar='J1,J2,...',
                    help='joint order of std_msgs/Float64MultiArray effort commands '
                         '(ros2_control forward controllers), or "model"')
@@ -141,6 +144,7 @@ def _load(args):
         frames = {'parent': parts[0]}
         if len(parts) > 1 and parts[1]:
             frames['child'] = parts[1]
+    trajectory = None if args.trajectory_mode is None else {'mode': args.trajectory_mode}
     floating = None if args.floating_base is None else (
         args.floating_base if args.floating_base == 'auto' else args.floating_base == 'true')
     return cfg.replace(robot=args.robot, method=method, horizon=args.horizon,
@@ -149,7 +153,7 @@ def _load(args):
                        topics=topics or None, hold=args.hold, floating_base=floating,
                        command_joints=args.command_joints, controllers=args.controllers,
                        base_pose=args.base_pose, tf_frames=frames,
-                       reorder_window=args.reorder_window,
+                       reorder_window=args.reorder_window, trajectory=trajectory,
                        min_bin_samples=args.min_bin_samples)
 
 

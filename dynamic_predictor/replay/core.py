@@ -111,6 +111,7 @@ queued, one in flight); statistics are streaming accumulators (:mod:`.stats`, ad
 blocks); the plot traces are a fixed-size buffer (``trace_samples``).
 """
 
+from bisect import bisect_right
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -586,17 +587,46 @@ def _linear(times, values, after):
 
 def _constant_pieces(spline):
     """Return True when every set point of a CommandSpline is piecewise constant."""
-    for pp in spline.signals():
-        if pp is not None and pp.degree > 0 and np.any(pp.coeffs[:, 1:]):
-            return False
-    return True
+    return all(pp is None or pp.degree == 0 for pp in spline.signals())
 
 
-def _held_values(spline, t):
-    """Return the command tuple ``(q_des, v_des, tau_ff, kp, kd)`` of a spline at ``t``."""
-    q, v, tau, kp, kd = spline(t)
-    return (np.asarray(q, dtype=float), np.asarray(v, dtype=float),
-            np.asarray(tau, dtype=float), kp, kd)
+def _held_entries(tc, origin_ns, t, n):
+    """Return the pieces of a piecewise-constant TrajectoryCommand from ``t`` on.
+
+    Command entries ``(time, (q_des, v_des, tau_ff, kp, kd))`` on the replay's axis (seconds
+    since ``origin_ns``): the piece in effect at ``t``, then one entry per later break.
+    """
+    cmd = tc.command
+    pps = cmd.signals()
+    offset = (tc.start_ns - origin_ns) * 1e-9
+    breaks = pps[0].breaks
+    if not all(pp is None or pp.breaks is breaks or np.array_equal(pp.breaks, breaks)
+               for pp in pps[1:]):  # (the pieces of all set points at the union of breaks)
+        breaks = np.unique(np.concatenate([pp.breaks for pp in pps if pp is not None]))
+    edges = breaks.tolist()
+    zero = np.zeros(n)
+    local = t - offset
+    first = bisect_right(edges, local) - 1
+    out = []
+    for i in range(first, len(edges)):
+        if i == first:
+            x, when = local, t
+        else:
+            x = edges[i]
+            if x <= local + _EPS_T:
+                continue
+            when = x + offset
+        vals = []
+        for pp in pps:
+            if pp is None:
+                vals.append(zero)
+            elif pp.breaks is breaks:
+                vals.append(pp.outside[0] if i < 0 else pp.outside[1]
+                            if i >= len(edges) - 1 else pp.coeffs[i, 0])
+            else:
+                vals.append(pp(x))
+        out.append((when, (vals[0], vals[1], vals[2], cmd.kp, cmd.kd)))
+    return out
 
 
 class _SplineInputs:
@@ -1013,14 +1043,11 @@ class _Replayer:
         c['commands'] += 1
         while self.commands and self.commands[-1][0] >= t:
             self.commands.pop()
-        spline = tc.relative_to(self.origin_ns)  # seconds since the replay's origin
-        if _constant_pieces(spline):
-            q_pp = spline.q_des_pp
-            times = [t] + [b for b in q_pp.breaks if b > t + _EPS_T]
-            for x in times:
-                self._add_command(x, _held_values(spline, x))
+        if _constant_pieces(tc.command):
+            for x, cmd in _held_entries(tc, self.origin_ns, t, self.nj):
+                self._add_command(x, cmd)
         else:
-            self._add_command(t, spline)
+            self._add_command(t, tc.relative_to(self.origin_ns))  # seconds since the origin
 
     def _add_command(self, t, cmd):
         # (a constant command tuple, an effort vector, or a CommandSpline in effect from t)
