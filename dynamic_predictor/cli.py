@@ -170,7 +170,7 @@ def _report(result, stream):
     def out(text):
         print(text, file=stream)
 
-    inputs = ', '.join(f'{k}: {v}' for k, v in result.inputs.items())
+    inputs = ', '.join(f'{k}: {v}' for k, v in result.inputs.items() if k != 'trajectory')
     out(f'{result.robot_source.get("note", result.robot)} | {result.predictor}')
     out(f'inputs: {inputs}')
     out(f'samples {c["samples"]} of {c["joint_states"]} joint states, one-step predictions '
