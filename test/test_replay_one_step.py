@@ -285,3 +285,36 @@ def test_overlap_gives_the_same_results(horizon, checkpoints, fail_every):
 def test_overlap_must_be_a_boolean():
     with pytest.raises(ValueError, match='overlap'):
         load_config(CONFIG, overlap='no')
+
+
+class StepResultOnly(PredictOnly):
+    """``predict_step`` returning a result object (``t, q, v, a, tau, success, message, info,
+    error_q, error_v``) instead of the tuple -- the announced single result type; the error
+    estimate here is a made-up constant (the calibration statistics must carry it)."""
+
+    def __init__(self, pred):
+        super().__init__(pred)
+        self._step = pred.predict_step
+
+    def predict_step(self, *args, **kw):
+        from types import SimpleNamespace
+
+        out = self._step(*args, **kw)
+        assert isinstance(out, tuple)  # (the compiled fixed step on this bag)
+        t, q, v, a, tau, info = out
+        return SimpleNamespace(t=t, q=q, v=v, a=a, tau=tau, success=True, message='',
+                               info=info, error_q=1e-3, error_v=1e-1)
+
+
+def test_a_step_result_object_is_read_like_the_tuple():
+    cfg = load_config(CONFIG, every=1, horizon_every=1, horizon=0.001, checkpoints=[],
+                      max_samples=60)
+    model = load_robot(cfg)
+    a = replay(BAG, cfg, predictor=StepResultOnly(make_predictor(model, cfg.method)))
+    b = replay(BAG, cfg, predictor=StepOnly(make_predictor(model, cfg.method)))
+    assert a.work == b.work
+    _assert_same_results(a, b)
+    cal = a.one_step['calibration']['position']
+    assert cal['count'] == a.counts['predictions_one_step'] == 59
+    assert cal['ratio_max'] == pytest.approx(max(a.one_step['position']['max_abs']) / 1e-3)
+    assert not b.calibrated and a.calibrated

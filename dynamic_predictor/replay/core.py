@@ -1286,15 +1286,20 @@ class _Replayer:
             self._fail('one_step', t0, f'{type(err).__name__}: {err}')
             return None
         elapsed = time.perf_counter() - start
-        if not isinstance(out, tuple):  # not a single fixed step: predict()'s Trajectory
-            if not out.success:
-                self._fail('one_step', t0, str(out.message))
-                return None
-            self._account('one_step', elapsed, out.info)
+        if isinstance(out, tuple):  # (t1, q, v, a, tau, info): one compiled fixed step
+            _, q1, v1, _, tau, info = out
+            self._account('one_step', elapsed, info)
+            return q1, v1, (None if tau is None else tau[self.act_v]), None
+        if not out.success:
+            self._fail('one_step', t0, str(out.message))
+            return None
+        self._account('one_step', elapsed, out.info)
+        if hasattr(out, 'at'):  # not a single fixed step: predict()'s Trajectory
             return self._end_state(out, t0 + dt)
-        _, q1, v1, _, tau, info = out
-        self._account('one_step', elapsed, info)
-        return q1, v1, (None if tau is None else tau[self.act_v]), step_estimate(out)
+        # a step result (t, q, v, a, tau, success, message, info, error_q, error_v)
+        tau = getattr(out, 'tau', None)
+        return (out.q, out.v, None if tau is None else np.asarray(tau)[self.act_v],
+                step_estimate(out))
 
     def _end_state(self, traj, t1):
         q1, v1 = traj.at([t1])
