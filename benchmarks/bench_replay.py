@@ -5,7 +5,9 @@
 Replays the bundled bags (``bags/``, 1 kHz joint states, 2 s) with ``dynamic_predictor.replay``
 and, in the same run:
 
-* ``read only`` -- streaming and decoding, no prediction (``every`` larger than the bag);
+* ``read only`` -- streaming and decoding, the commands made set points (JointTrajectory:
+  ``trajectory_command`` per message), no prediction (``every`` larger than the bag);
+  ``read only, commands not read`` the same without the command topic;
 * ``harness double`` -- a HARNESS TEST DOUBLE predictor (constant-velocity extrapolation, no
   dynamics): the cost of the harness itself (inputs, dense-output lookups, statistics);
 * ``dop853`` -- the SciPy baseline ``ScipyPredictor`` (``solve_ivp`` DOP853 on ``pin.aba``,
@@ -31,6 +33,7 @@ Usage: python benchmarks/bench_replay.py [--quick] [--every K] [--repeat N]
 """
 
 import argparse
+import dataclasses
 import datetime
 import pathlib
 import platform
@@ -115,7 +118,8 @@ def run_case(bag, cfg, predictor, repeat=1):
         'one_err': max(one_err) if c['predictions_one_step'] else float('nan'),
         'hz_err': max(hz[-1]['position']['rmse']) if hz else float('nan'),
         'failed': c['failed_one_step'] + c['failed_horizon'],
-        'one_step_predictions': c['predictions_one_step'],
+        'one_step_predictions': c['predictions_one_step'], 'commands': c['commands'],
+        'span': span,
         'horizon_predictions': c['predictions_horizon'],
     }
 
@@ -137,7 +141,8 @@ def main():
             continue
         base = load_config(ROOT / cfg_path, max_samples=max_samples)
         model = load_robot(base)
-        preds = [('read only', None), ('harness double', ConstantVelocityTestDouble(model)),
+        preds = [('read only', None), ('read only, commands not read', None),
+                 ('harness double', ConstantVelocityTestDouble(model)),
                  ('dop853', make_predictor(model, {'name': 'dop853', 'rtol': 1e-10,
                                                    'atol': 1e-10}))]
         m = base.method
@@ -171,8 +176,11 @@ def main():
                 runs = [(0.001, args.every), (0.02, args.every)]
             for horizon, every in runs:
                 cfg = base.replace(horizon=horizon, every=every, horizon_every=every,
-                                   trace_samples=1, checkpoints=[0.001, 0.005, 0.01],
-                                   max_samples=None if pred is None else max_samples)
+                                   trace_samples=1, checkpoints=[0.001, 0.005, 0.01])
+                if pred is None:  # the whole bag (replace() ignores None: set it)
+                    cfg = dataclasses.replace(cfg, max_samples=None)
+                if label == 'read only, commands not read':
+                    cfg = cfg.replace(torque_source='zero')
                 p = pred if pred is not None else ConstantVelocityTestDouble(model)
                 r = run_case(bag, cfg, p)
                 r.update(bag=bag, label=label, horizon=horizon, every=every,
@@ -204,10 +212,14 @@ def write_md(args, rows):
         'one-step row): one step (to the next sample, 1 ms) and a '
         'horizon (H); with '
         'H = 1 ms the one-step prediction serves as the horizon prediction. *read only*: stream '
-        'and decode, no prediction. *harness double*: a constant-velocity HARNESS TEST DOUBLE '
-        '(no dynamics) -- the harness\'s own cost, not a prediction result. *samples/s* counts '
-        'every streamed sample; *x real time* = bag time / wall time (both without *startup*: '
-        'opening the bag, building the typestore); solve times are medians per prediction '
+        'and decode, and make every command message set points (JointTrajectory: '
+        '`trajectory_command`, the trajectory controller\'s semantics, per message), no '
+        'prediction; *read only, commands not read*: without the command topic -- the '
+        'difference is the cost of the commands. *harness double*: a constant-velocity '
+        'HARNESS TEST DOUBLE (no dynamics) -- the harness\'s own cost, not a prediction '
+        'result. *samples/s* counts every streamed sample; *x real time* = bag time / wall '
+        'time (both without *startup*: opening the bag, building the typestore); solve '
+        'times are medians per prediction '
         f'(histogram, 2.3 % resolution; HOP one steps run in batches of up to {STEP_BATCH} '
         'through `Predictor.predict_steps`, one call into C++: a one step\'s time is its '
         'row\'s C++ time plus its share of the batch\'s Python set-up; with the replay\'s '
@@ -222,8 +234,8 @@ def write_md(args, rows):
     for r in rows:
         if r['label'].startswith('default'):
             continue
-        if r['label'] == 'read only':  # its single prediction (sample 0) is not a result
-            lines.append(f'| {r["bag"]} | read only | - | - | {r["samples_per_s"]:.0f} | - | '
+        if r['label'].startswith('read only'):  # (its prediction at sample 0: no result)
+            lines.append(f'| {r["bag"]} | {r["label"]} | - | - | {r["samples_per_s"]:.0f} | - | '
                          f'{r["x_real_time"]:.3g} | - | - | - | - | - | {r["startup"]:.2f} |')
             continue
         lines.append(
@@ -260,6 +272,19 @@ def write_md(args, rows):
                   'ur5 and solo12 bag: ' + ', '.join(f'{r["bag"]} {r["x_real_time"]:.2f}x'
                                                      for r in defaults)
                   + f' (best run): **{"met" if met else "missed"}**.']
+        reads = {r['bag']: r for r in rows if r['label'] == 'read only'}
+        bare = {r['bag']: r for r in rows if r['label'] == 'read only, commands not read'}
+        parts = []
+        for r in defaults:
+            if r['bag'] in reads and r['bag'] in bare:
+                cmd = reads[r['bag']]['wall'] - bare[r['bag']]['wall']
+                n = reads[r['bag']]['commands']
+                parts.append(f'{r["bag"]} {r["wall"]:.2f} s, of which turning the {n} '
+                             f'JointTrajectory messages into set points {cmd:.2f} s '
+                             f'({1e3 * cmd / n:.2f} ms per message)')
+        if parts:
+            lines += ['', 'Where the time goes (wall time of the default-configuration replay, '
+                      'from the read-only rows of the same run): ' + '; '.join(parts) + '.']
     lines += [
         '',
         'The bundled bags\' plant held each 500 Hz command for 2 ms, as the replay does: the '
