@@ -348,3 +348,23 @@ def test_floating_base_from_tf(tmp_path, dop_config):
     assert vel[:6].max() < 5e-4 and vel[6:].max() < 1e-4
     assert max(d['one_step']['position']['max_abs']) < 1e-3 * 5e-4 * 2
     assert max(ref['one_step']['velocity']['max_abs']) < 5 * VEL_REF
+
+
+def test_no_usable_sample_exits_1_with_the_reason(tmp_path):
+    """Joint states without velocities: nothing to predict from -- said, summary written."""
+    from dynamic_predictor.model import RobotModel
+
+    names = RobotModel.from_config('ur5').joint_names
+    bag = tmp_path / 'no_velocity'
+    with BagWriter(bag, {'/joint_states': 'sensor_msgs/msg/JointState'}) as w:
+        for k in range(50):
+            t = 10 ** 9 + k * 1_000_000
+            w.write('/joint_states', t, joint_state_msg(w.store, t, names, np.zeros(6)))
+    out = tmp_path / 'out'
+    r = run('replay', bag, '--torque-source', 'zero', '--out', out)
+    assert r.returncode == 1
+    assert 'no usable joint-state sample' in r.stderr and '50 no velocities' in r.stderr
+    assert 'NOT USABLE' in r.stdout and 'robot ur5' in r.stdout  # (the robot: from the names)
+    d = _summary(out)
+    assert d['usable'] is False and d['counts']['invalid_samples'] == 50
+    assert d['reason'] in d['warnings']
