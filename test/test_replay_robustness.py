@@ -64,6 +64,7 @@ def cfg(**kw):
     base = dict(robot='double_pendulum', method={'name': 'test-double'}, torque_source='zero',
                 horizon=0.005, checkpoints=[0.001, 0.002])
     base.update(kw)
+    base.setdefault('horizon_every', base.get('every', 1))  # a horizon where a one step
     return ReplayConfig(**base)
 
 
@@ -142,24 +143,30 @@ def test_corrupt_compressed_bag_stops_with_error(tmp_path):
 
 
 def test_corrupt_message_bytes_in_an_uncompressed_bag_are_counted(tmp_path):
-    # rosbags writes chunk CRCs of 0 (not computed): damage inside message bytes of an
-    # uncompressed bag cannot be detected by the reader; the damaged messages must be
-    # counted as invalid, not stop the replay nor enter the statistics
+    # rosbags writes chunk CRCs of 0 (not computed): damage inside an uncompressed bag can
+    # be told only from the structure. 64 zero bytes over one message record (its header and
+    # the start of its data): that message is lost and counted, the read goes on past it
+    from dynamic_predictor.replay.bagio import make_typestore
+
     bag = write_bag(tmp_path / 'b', 30_000)
     data = bytearray(mcap_of(bag).read_bytes())
-    mid = int(0.5 * len(data))
-    data[mid:mid + 64] = bytes(64)
+    k = 15_000
+    store = make_typestore()
+    ns = int(round((1.0 + k * DT) * 1e9))
+    raw = bytes(store.serialize_cdr(joint_state_msg(store, ns, NAMES, k * DT * V, V),
+                                    'sensor_msgs/msg/JointState'))
+    pos = bytes(data).find(raw) - 31  # the record's opcode (header: 9 + 22 bytes)
+    assert pos > 0 and data[pos] == 0x05
+    data[pos:pos + 64] = bytes(64)
     bad = tmp_path / 'bad.mcap'
     bad.write_bytes(bytes(data))
     res = replay(bad, cfg(every=100), predictor=ConstantVelocityTestDouble(model()))
     c = res.counts
-    assert c['joint_states'] >= 29_999
-    damaged = c['invalid_samples'] + c['nan_samples'] + c['out_of_order']
-    assert damaged >= 1 and damaged <= 3
-    assert any('invalid_samples' in w or 'nan' in w or 'out_of_order' in w
-               for w in res.warnings)
-    # a zeroed position that survives decoding would show as an error of 1e-3 or more
-    assert max(res.one_step['position']['max_abs']) < 1e-12 or c['samples'] < 30_000
+    assert c['joint_states'] == c['samples'] == 29_999
+    assert c['resyncs'] == 1 and c['skipped_bytes'] > 0
+    assert not res.complete and any('damaged' in w for w in res.warnings)
+    # no damaged value entered the statistics (one would show as an error of 1e-3 or more)
+    assert max(res.one_step['position']['max_abs']) < 1e-12
 
 
 def test_not_a_bag(tmp_path):
@@ -242,8 +249,18 @@ def test_out_of_order_and_duplicate_stamps_are_skipped(tmp_path):
         for k in [0, 1, 2, 2, 1, 3, 4, 5, 6, 7, 8, 9]:
             ns = 10 ** 9 + k * 10 ** 6
             w.write('/joint_states', ns, joint_state_msg(w.store, ns, NAMES, k * DT * V, V))
+    # within the reorder window the late sample 1 takes its place: a duplicate then
     res = replay(path, cfg(), predictor=ConstantVelocityTestDouble(model()))
-    assert res.counts['out_of_order'] == 2 and res.counts['samples'] == 10
+    c = res.counts
+    assert (c['reordered'], c['duplicate_samples'], c['out_of_order']) == (1, 2, 0)
+    assert c['samples'] == 10 and c['joint_states'] == 12
+    assert max(res.one_step['position']['max_abs']) < 1e-12
+    assert 'reordered: 1' in res.warnings and 'duplicate_samples: 2' in res.warnings
+    # without a window: the second 2 is a duplicate, the late 1 out of order (dropped)
+    res = replay(path, cfg(reorder_window=0), predictor=ConstantVelocityTestDouble(model()))
+    c = res.counts
+    assert (c['reordered'], c['duplicate_samples'], c['out_of_order']) == (0, 1, 1)
+    assert c['samples'] == 10 and c['joint_states'] == 12
     assert max(res.one_step['position']['max_abs']) < 1e-12
 
 
@@ -293,13 +310,30 @@ def test_method_selection():
         make_predictor(m, {'name': 'euler'})
     with pytest.raises(ValueError, match='unknown dop853 parameters'):
         make_predictor(m, {'name': 'dop853', 'p': 2})
-    try:
-        hop = make_predictor(m, {'name': 'hop', 'p': 2, 'q': 3, 'integrals': 0,
-                                 'step': 0.001})
-    except PredictorUnavailable as err:  # before issue 5 lands: the clear error
-        assert 'HOP predictor not available yet' in str(err)
-    else:
-        assert hop.model is m and callable(hop.predict)
+    from dynamic_predictor.predictor import Predictor
+
+    hop = make_predictor(m, {'name': 'hop', 'p': 2, 'q': 3, 'integrals': 0, 'step': 0.001})
+    assert isinstance(hop, Predictor) and hop.model is m
+    assert (hop.config.p, hop.config.q, hop.config.step) == (2, 3, 0.001)
+    with pytest.raises(ValueError, match='unknown hop parameters'):
+        make_predictor(m, {'name': 'hop', 'rtol': 1e-8})
+
+
+def test_hop_unavailable_only_when_the_predictor_module_is_missing(monkeypatch):
+    import sys
+    import types
+
+    m = model()
+    # the module itself missing (a partial install): the clear error naming the baseline
+    monkeypatch.setitem(sys.modules, 'dynamic_predictor.predictor', None)
+    with pytest.raises(PredictorUnavailable, match='not installed.*dop853'):
+        make_predictor(m, {'name': 'hop'})
+    # the module present but broken (here: no Predictor in it): that import error, unchanged
+    monkeypatch.setitem(sys.modules, 'dynamic_predictor.predictor',
+                        types.ModuleType('dynamic_predictor.predictor'))
+    with pytest.raises(ImportError, match="cannot import name 'Predictor'") as err:
+        make_predictor(m, {'name': 'hop'})
+    assert not isinstance(err.value, PredictorUnavailable)
 
 
 def test_config_rejects_unknown_keys(tmp_path):
@@ -375,5 +409,13 @@ def test_foreign_writer_and_crc_check(tmp_path):
     bad.write_bytes(bytes(data))
     res = replay(bad, cfg(every=10), predictor=ConstantVelocityTestDouble(model()))
     assert not res.complete and 'CRC' in res.error
-    n_first = chunks[1].message_start_time - 10 ** 9  # ns of the first chunk's messages
-    assert res.counts['samples'] == n_first // 10 ** 6  # exactly the first chunk was used
+    # the damaged chunk is skipped whole, the rest is read: every sample but the chunk's
+    n_chunk = (chunks[1].message_end_time - chunks[1].message_start_time) // 10 ** 6 + 1
+    assert res.counts['damaged_chunks'] == 1
+    assert res.counts['samples'] == 5000 - n_chunk
+    # no prediction across the hole (a gap), the others are exact
+    assert res.counts['gaps'] == 1
+    before = (chunks[1].message_start_time - 10 ** 9) // 10 ** 6  # samples before the hole
+    predicted = [i for i in range(5000 - n_chunk - 1) if i % 10 == 0 and i != before - 1]
+    assert res.counts['predictions_one_step'] == len(predicted)
+    assert max(res.one_step['position']['max_abs']) < 1e-12
