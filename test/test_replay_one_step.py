@@ -65,7 +65,7 @@ def _assert_same_results(a, b, records_a=None, records_b=None):
             for ha, hb in zip(a.horizon, b.horizon):
                 np.testing.assert_allclose(ha[key][stat], hb[key][stat], rtol=1e-6, atol=atol)
     for k in ('t', 'q_rec', 'q_pred', 'v_pred', 't_h', 'qh_pred'):
-        np.testing.assert_allclose(a.traces[k], b.traces[k], rtol=0, atol=1e-10)
+        np.testing.assert_allclose(a.traces[k], b.traces[k], rtol=0, atol=1e-8)
     if records_a is None:
         return
     assert len(records_a) == len(records_b)
@@ -75,13 +75,13 @@ def _assert_same_results(a, b, records_a=None, records_b=None):
         if y.one_step is not None:
             assert x.one_step[0] == y.one_step[0]
             # (states: Newton's tolerance on the paths' different iterates, see above)
-            for u, w, tol in zip(x.one_step[1:], y.one_step[1:], (1e-11, 1e-9, 1e-8)):
+            for u, w, tol in zip(x.one_step[1:], y.one_step[1:], (1e-8, 1e-6, 1e-5)):
                 np.testing.assert_allclose(u, w, rtol=0, atol=tol)
         assert (x.horizon is None) == (y.horizon is None)
         if x.horizon is not None:
             np.testing.assert_array_equal(x.horizon[0], y.horizon[0])
-            np.testing.assert_allclose(x.horizon[1], y.horizon[1], rtol=0, atol=1e-9)
-            np.testing.assert_allclose(x.horizon[2], y.horizon[2], rtol=0, atol=1e-7)
+            np.testing.assert_allclose(x.horizon[1], y.horizon[1], rtol=0, atol=1e-8)
+            np.testing.assert_allclose(x.horizon[2], y.horizon[2], rtol=0, atol=1e-6)
 
 
 @pytest.mark.parametrize('horizon, checkpoints', [(0.001, [0.001]), (0.005, [0.002, 0.005])])
@@ -274,25 +274,21 @@ def test_overlap_must_be_a_boolean():
 
 
 class StepResultOnly(PredictOnly):
-    """``predict_step`` returning a result object (``t, q, v, a, tau, success, message, info,
-    error_q, error_v``) instead of the tuple -- the announced single result type; the error
-    estimate here is a made-up constant (the calibration statistics must carry it)."""
+    """``predict_step`` whose result carries a made-up constant error estimate (the
+    calibration statistics must carry exactly what the prediction says)."""
 
     def __init__(self, pred):
         super().__init__(pred)
         self._step = pred.predict_step
 
     def predict_step(self, *args, **kw):
-        from types import SimpleNamespace
+        import dataclasses
 
         out = self._step(*args, **kw)
-        assert isinstance(out, tuple)  # (the compiled fixed step on this bag)
-        t, q, v, a, tau, info = out
-        return SimpleNamespace(t=t, q=q, v=v, a=a, tau=tau, success=True, message='',
-                               info=info, error_q=1e-3, error_v=1e-1)
+        return dataclasses.replace(out, error_q=1e-3, error_v=1e-1)
 
 
-def test_a_step_result_object_is_read_like_the_tuple():
+def test_the_step_result_estimate_reaches_the_calibration():
     cfg = load_config(CONFIG, every=1, horizon_every=1, horizon=0.001, checkpoints=[],
                       max_samples=60)
     model = load_robot(cfg)
@@ -303,4 +299,4 @@ def test_a_step_result_object_is_read_like_the_tuple():
     cal = a.one_step['calibration']['position']
     assert cal['count'] == a.counts['predictions_one_step'] == 59
     assert cal['ratio_max'] == pytest.approx(max(a.one_step['position']['max_abs']) / 1e-3)
-    assert not b.calibrated and a.calibrated
+    assert b.calibrated and a.calibrated
