@@ -1,9 +1,9 @@
 # SPDX-License-Identifier: Apache-2.0
 #
 # Build of dynamic_predictor.model._kernel, the compiled Taylor-mode RNEA.
-# Driven by scripts/build_kernel.sh; the kernel is self-contained C++17 (no Pinocchio
-# template instantiation on a new scalar type, see kernel/README.md), so only pybind11 is
-# required. Plain -O3: -march=native / -mavx2 are deliberately NOT used (they segfaulted
+# Driven by scripts/build_kernel.sh (which setup.py's build_ext runs for pip and colcon); the
+# kernel is self-contained C++17 (no Pinocchio template instantiation on a new scalar type,
+# see kernel/README.md), so only pybind11 is required. Plain -O3: -march=native / -mavx2 are deliberately NOT used (they segfaulted
 # next to the prebuilt pin wheel, see the team's dynamics-kernel note).
 cmake_minimum_required(VERSION 3.18)
 project(dynamic_predictor_kernel LANGUAGES CXX)
@@ -18,14 +18,10 @@ set(CMAKE_CXX_FLAGS_RELEASE "-O3 -DNDEBUG")
 find_package(Python3 REQUIRED COMPONENTS Interpreter Development.Module)
 find_package(pybind11 CONFIG REQUIRED)
 
-pybind11_add_module(_kernel MODULE bindings.cpp taylor_rnea.cpp hop_stepper.cpp stepper_bindings.cpp
-                   chart_map.cpp step_inputs.cpp)
+# every kernel/*.cpp is a source of the module: the one source list is this directory
+file(GLOB KERNEL_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/*.cpp)
+pybind11_add_module(_kernel MODULE ${KERNEL_SOURCES})
 target_compile_options(_kernel PRIVATE -Wall -Wextra)
 # the one-step inputs repeat numpy's element-wise operations bitwise: never fuse them
 set_source_files_properties(step_inputs.cpp PROPERTIES COMPILE_OPTIONS -ffp-contract=off)
 
-if(DEFINED KERNEL_INSTALL_DIR)
-  add_custom_command(TARGET _kernel POST_BUILD
-    COMMAND ${CMAKE_COMMAND} -E copy_if_different $<TARGET_FILE:_kernel> ${KERNEL_INSTALL_DIR}/
-    COMMENT "Installing _kernel into ${KERNEL_INSTALL_DIR}")
-endif()

@@ -61,19 +61,31 @@ def _site_packages_candidates():
 
 
 def example_robot_data_dir():
-    """Return ``<site-packages>/cmeel.prefix/share/example-robot-data/robots``.
+    """Return the ``robots`` directory of example-robot-data.
 
-    The ``example-robot-data`` wheel ships only the data; its Python loader module is a
-    separate package that pins an older data release, so robots are loaded by path.
+    Looked up, in order, in ``$EXAMPLE_ROBOT_DATA_DIR``; under every prefix of
+    ``$AMENT_PREFIX_PATH`` and ``$CMAKE_PREFIX_PATH`` (``<prefix>/share/example-robot-data/
+    robots``: where the ROS package ``ros-<distro>-example-robot-data`` and a CMake install put
+    it); in pip's ``<site-packages>/cmeel.prefix/share/example-robot-data/robots`` (the
+    ``example-robot-data`` wheel, which ships only the data: its Python loader module is a
+    separate package that pins an older data release, so robots are loaded by path).
     """
     env = os.environ.get("EXAMPLE_ROBOT_DATA_DIR")
     if env:
         return Path(env)
-    for sp in _site_packages_candidates():
-        d = sp / "cmeel.prefix" / "share" / "example-robot-data" / "robots"
+    share = Path("share") / "example-robot-data" / "robots"
+    prefixes = [Path(p) for var in ("AMENT_PREFIX_PATH", "CMAKE_PREFIX_PATH")
+                for p in os.environ.get(var, "").split(os.pathsep) if p]
+    candidates = [p / share for p in prefixes]
+    candidates += [sp / "cmeel.prefix" / share for sp in _site_packages_candidates()]
+    for d in candidates:
         if d.is_dir():
             return d
-    raise FileNotFoundError("example-robot-data robots directory not found in site-packages")
+    raise FileNotFoundError(
+        "example-robot-data robots directory not found: looked in "
+        + ", ".join(str(d) for d in candidates)
+        + " (install ros-<distro>-example-robot-data or the example-robot-data wheel, or set "
+        "EXAMPLE_ROBOT_DATA_DIR)")
 
 
 CONFIG_DIR_ENV = "DYNAMIC_PREDICTOR_ROBOTS_DIR"

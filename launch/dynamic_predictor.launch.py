@@ -1,0 +1,37 @@
+# SPDX-License-Identifier: Apache-2.0
+"""Launch dynamic_predictor_node with a parameters file (a full ROS 2 install: launch_ros).
+
+    ros2 launch dynamic_predictor dynamic_predictor.launch.py \
+        params_file:=/path/to/params.yaml [namespace:=robot1] [use_sim_time:=true]
+
+``params_file`` defaults to the installed ``config/dynamic_predictor.yaml``.
+"""
+
+import os
+
+from ament_index_python.packages import get_package_share_directory
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument
+from launch.substitutions import LaunchConfiguration
+from launch_ros.actions import Node
+
+
+def generate_launch_description():
+    """Return the launch description: the node with the parameters file and arguments."""
+    default_params = os.path.join(get_package_share_directory('dynamic_predictor'), 'config',
+                                  'dynamic_predictor.yaml')
+    params_file = LaunchConfiguration('params_file')
+    namespace = LaunchConfiguration('namespace')
+    use_sim_time = LaunchConfiguration('use_sim_time')
+    parameters = [params_file, {'use_sim_time': use_sim_time}]
+    return LaunchDescription([
+        DeclareLaunchArgument('params_file', default_value=default_params,
+                              description='parameters file of dynamic_predictor_node'),
+        DeclareLaunchArgument('namespace', default_value='',
+                              description='namespace of the node'),
+        DeclareLaunchArgument('use_sim_time', default_value='false',
+                              description='follow /clock (simulation, bag replay)'),
+        Node(package='dynamic_predictor', executable='dynamic_predictor_node',
+             name='dynamic_predictor', namespace=namespace, parameters=parameters,
+             output='screen'),
+    ])
