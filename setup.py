@@ -61,6 +61,7 @@ setup(
     entry_points={
         'console_scripts': [
             'dynamic_predictor_node = dynamic_predictor.ros.node:main',
+            'dynamic_predictor_managed_node = dynamic_predictor.ros.node:main_managed',
             'dynamic-predictor = dynamic_predictor.cli:main',
         ],
     },

@@ -1,23 +1,33 @@
 # SPDX-License-Identifier: Apache-2.0
-"""The predictor beside a controller, without ROS: validation, torque source, counters.
+"""The predictor beside a controller, without ROS: validation, commands, time, counters.
 
 :class:`OnlinePredictor` is what the ROS node runs for every joint-state message, written as
 plain Python on arrays so that it is testable without DDS and reusable by other front ends.
 For each measured state it
 
-1. validates the input (finite, time stamps moving forward and not far in the future, a
-   valid base state for a floating base),
+1. validates the input: finite, plausible (:class:`StateLimits`: the URDF's joint limits
+   with a margin, a velocity bound), a valid base state for a floating base; its stamp must
+   continue the time line (:meth:`OnlinePredictor._check_stamp`: not far in the future, not
+   going backwards; a jump is taken only when the next state confirms it, otherwise it is an
+   outlier),
 2. picks the torque the model applies (``torque_source``): ``command`` -- the actuator model
-   driven by the latest valid command (held over the horizon); ``effort`` -- the joint
-   efforts of the latest joint state held constant (real robots log measured or estimated
-   torque there); ``zero``; ``auto`` -- command if a valid one is present, else effort if
-   the message carries it, else zero,
-3. predicts over the horizon and, when a command with a target is present, computes the
+   driven by the newest stored command stamped at or before the state (up to
+   ``command_tolerance`` after it), as long as it is fresh; ``effort`` -- the joint efforts of
+   the state held constant (real robots log measured or estimated torque there); ``zero``;
+   ``auto`` -- command if one applies, else effort if the message carries it, else zero,
+3. predicts the first output step (and the horizon) and, for a command with a target, the
    feed-forward torque that reaches the target one step ahead,
 4. returns the result, or ``None`` with the reason in :attr:`last_error`; counters in
    :attr:`counters` say what happened. A failed or non-finite prediction is never returned.
+
+Time. Stamps are integer nanoseconds (``builtin_interfaces/Time`` as one int) end to end:
+predicted stamps are ``stamp + k output_step`` exactly. The predictor's own time axis is float
+seconds relative to a reference instant near the state (the stamp of the command in effect,
+else the state's own stamp), never epoch seconds, whose rounding (~2e-7 s today) would move
+input breakpoints and stamps.
 """
 
+import bisect
 import collections
 from dataclasses import dataclass, field
 import math
@@ -29,9 +39,30 @@ import pinocchio as pin
 from dynamic_predictor.inputs import CommandSchedule, TorqueSchedule
 from dynamic_predictor.predictor import PredictionError, Predictor, PredictorConfig
 
+NS_PER_S = 1_000_000_000
 TORQUE_SOURCES = ('auto', 'command', 'effort', 'zero')
-QUATERNION_NORM_TOL = 1e-3   # |q| of an odometry quaternion must be within this of 1
+# tau_ff: the solved feed-forward on top of the command's PD term (a controller adds it);
+# total: that plus the PD term at the measured state (what an effort controller applies)
+FEEDFORWARD_MODES = ('tau_ff', 'total')
+QUATERNION_NORM_TOL = 1e-3   # |q| of a base quaternion must be within this of 1
 SOLVE_TIME_WINDOW = 1000     # predictions kept for solve-time statistics
+COMMAND_HISTORY = 32         # commands kept for the states that follow (newest at or before)
+# bound on |q| (rad or m) of joints without finite URDF limits (continuous joints) and on the
+# base position: an angle of 1e4 rad still has ~1e-12 rad resolution in a double
+PLAUSIBLE_POSITION = 1.0e4
+
+COUNTERS = (
+    'joint_states', 'invalid_joint_states', 'implausible_joint_states', 'stamp_backwards',
+    'stamp_future', 'stamp_jumps', 'stamp_outliers', 'time_resets', 'clock_jumps',
+    'commands', 'invalid_commands', 'stale_commands', 'commands_ahead', 'odometry',
+    'invalid_odometry', 'missing_odometry', 'predictions', 'failed_predictions',
+    'non_finite_predictions', 'implausible_predictions', 'feedforwards',
+    'feedforward_failures', 'stale_feedforwards', 'dropped_joint_states')
+
+
+def to_ns(seconds):
+    """Integer nanoseconds of float seconds (rounded to the nearest)."""
+    return int(round(seconds * NS_PER_S))
 
 
 def all_finite(*arrays):
@@ -50,38 +81,144 @@ def all_finite(*arrays):
 class OnlineConfig:
     """Settings of the online predictor (validated on construction).
 
-    ``horizon`` and ``output_step`` in seconds (output points at ``t0 + k output_step``);
-    ``command_timeout``: a command older than this (relative to the state's stamp) is not
-    used; ``max_future``: states stamped further than this ahead of the receiver's clock are
-    rejected; ``odom_timeout``: the base state may be at most this old for a floating base.
+    Seconds unless said. ``horizon``, ``output_step``: output points at ``stamp + k
+    output_step`` (``output_step`` taken to the nanosecond), ``k = 1 .. round(horizon /
+    output_step)``. ``command_timeout``: a command older than this (a trajectory: after its
+    last point) is stale; ``command_tolerance``: a command stamped up to this after a state
+    still applies to it (a controller stamps the command it computed from a state a little
+    after that state). ``max_future``: states stamped further than this ahead of the
+    receiver's clock are rejected; ``max_stamp_jump``: a stamp further than this from the
+    previous one (either way) is held until the next state confirms it; ``odom_timeout``:
+    largest distance of the base state's stamp from the joint state's. ``position_margin``
+    (rad or m) widens the URDF joint limits; the velocity bound is ``velocity_scale`` times
+    the URDF velocity limit, or ``max_velocity`` (also the bound of the base twist) where the
+    URDF gives none. ``feedforward_mode``: one of :data:`FEEDFORWARD_MODES`.
     """
 
     horizon: float = 0.05
     output_step: float = 0.005
     torque_source: str = 'auto'
     command_timeout: float = 0.1
+    command_tolerance: float = 0.001
     max_future: float = 1.0
+    max_stamp_jump: float = 0.5
     odom_timeout: float = 0.1
     feedforward: bool = True
+    feedforward_mode: str = 'tau_ff'
     trajectory: bool = True
+    position_margin: float = 0.2
+    velocity_scale: float = 2.0
+    max_velocity: float = 100.0
 
     def __post_init__(self):
-        for name in ('horizon', 'output_step', 'command_timeout', 'max_future', 'odom_timeout'):
+        for name in ('horizon', 'output_step', 'command_timeout', 'max_future',
+                     'max_stamp_jump', 'odom_timeout', 'velocity_scale', 'max_velocity'):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ValueError(f'{name} must be a positive number, got {value!r}')
-        if self.output_step > self.horizon:
+        for name in ('command_tolerance', 'position_margin'):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                raise ValueError(f'{name} must be a non-negative number, got {value!r}')
+        if to_ns(self.output_step) < 1:
+            raise ValueError('output_step must be at least 1 ns')
+        if self.output_step > self.horizon * (1.0 + 1e-9):
             raise ValueError('output_step must not exceed the horizon')
         if self.torque_source not in TORQUE_SOURCES:
             raise ValueError(f'torque_source must be one of {TORQUE_SOURCES}')
+        if self.feedforward_mode not in FEEDFORWARD_MODES:
+            raise ValueError(f'feedforward_mode must be one of {FEEDFORWARD_MODES}')
+
+
+class StateLimits:
+    """Plausibility bounds of a measured joint state (and base state) of a model.
+
+    Positions: the URDF's joint limits (Pinocchio's ``lowerPositionLimit`` /
+    ``upperPositionLimit``) widened by ``position_margin``; joints without finite limits
+    (continuous joints) within ``+-PLAUSIBLE_POSITION``. Velocities: ``velocity_scale`` times
+    the URDF velocity limit, or ``max_velocity`` where the URDF has none. The base: position
+    within ``PLAUSIBLE_POSITION``, twist components within ``max_velocity``, a unit
+    quaternion. The same checks serve the topic and the service.
+    """
+
+    def __init__(self, model, position_margin, velocity_scale, max_velocity):
+        pm = model.pin_model
+        joints = model.joints
+        self.names = list(model.joint_names)
+        iq = np.array([j.idx_q for j in joints], dtype=int)
+        iv = np.array([j.idx_v for j in joints], dtype=int)
+        cont = np.array([j.kind == 'continuous' for j in joints], dtype=bool)
+        lo, hi = pm.lowerPositionLimit[iq], pm.upperPositionLimit[iq]
+        finite = (~cont & np.isfinite(lo) & np.isfinite(hi) & (hi > lo)
+                  & (np.abs(lo) < PLAUSIBLE_POSITION) & (np.abs(hi) < PLAUSIBLE_POSITION))
+        self.lower = np.where(finite, lo - position_margin, -PLAUSIBLE_POSITION)
+        self.upper = np.where(finite, hi + position_margin, PLAUSIBLE_POSITION)
+        vl = pm.velocityLimit[iv]
+        has_v = np.isfinite(vl) & (vl > 0)
+        self.velocity = np.where(has_v, velocity_scale * vl, max_velocity)
+        self.max_velocity = float(max_velocity)
+
+    def check(self, q, v):
+        """Return '' for a plausible joint state (finite arrays, joint order), else the reason."""
+        if np.all(q >= self.lower) and np.all(q <= self.upper) and np.all(
+                np.abs(v) <= self.velocity):
+            return ''
+        bad = np.flatnonzero((q < self.lower) | (q > self.upper))
+        if bad.size:
+            i = int(bad[0])
+            return (f'position of {self.names[i]} {q[i]:.6g} outside '
+                    f'[{self.lower[i]:.6g}, {self.upper[i]:.6g}] (joint limits with margin)')
+        i = int(np.flatnonzero(np.abs(v) > self.velocity)[0])
+        return f'velocity of {self.names[i]} {v[i]:.6g} beyond {self.velocity[i]:.6g}'
+
+    def check_predicted(self, joint_q):
+        """Return '' when predicted joint positions (rows) stay within the bounds, else why.
+
+        A prediction that leaves the joint range by more than the margin within its horizon
+        is not the robot's motion (a diverged solve that Newton still called converged).
+        """
+        if np.all(joint_q >= self.lower) and np.all(joint_q <= self.upper):
+            return ''
+        k, i = (int(x[0]) for x in np.nonzero((joint_q < self.lower) | (joint_q > self.upper)))
+        return (f'predicted position of {self.names[i]} {joint_q[k, i]:.6g} (point {k + 1}) '
+                f'outside [{self.lower[i]:.6g}, {self.upper[i]:.6g}]: the solve diverged')
+
+    def base_state(self, pose, twist):
+        """Return ``(q_base (7), v_base (6), "")`` of a pose and twist, or ``(None, None, why)``.
+
+        ``pose = [x, y, z, qx, qy, qz, qw]`` (the base in the world frame), ``twist = [vx,
+        vy, vz, wx, wy, wz]`` (in the base frame, REP 105 / nav_msgs/Odometry), as Pinocchio's
+        free-flyer ``q`` and ``v``. The quaternion must have norm 1 within
+        ``QUATERNION_NORM_TOL``; it is normalized.
+        """
+        q = np.array(pose, dtype=float).reshape(-1)
+        v = np.array(twist, dtype=float).reshape(-1)
+        if q.shape != (7,) or v.shape != (6,):
+            return None, None, 'base state: need a pose of 7 and a twist of 6 values'
+        if not all_finite(q, v):
+            return None, None, 'base state: non-finite pose or twist'
+        norm = math.sqrt(float(q[3:].dot(q[3:])))
+        if not abs(norm - 1.0) <= QUATERNION_NORM_TOL:
+            return None, None, f'base state: quaternion norm {norm:.6g} is not 1'
+        if np.any(np.abs(q[:3]) > PLAUSIBLE_POSITION) or np.any(np.abs(v) > self.max_velocity):
+            return None, None, (f'base state: position beyond {PLAUSIBLE_POSITION:g} m or '
+                                f'twist beyond {self.max_velocity:g}')
+        q[3:] /= norm
+        return q, v, ''
 
 
 @dataclass
 class OnlineResult:
-    """One prediction: output points and what produced them."""
+    """One prediction: output points and what produced them.
 
-    t0: float
-    times: np.ndarray          # (m,) absolute times of the output points
+    ``stamp_ns``: the input's stamp; ``stamps_ns`` (m,) the output points' stamps
+    (``stamp_ns + k output_step``, exact integers); ``times`` the same instants on the
+    predictor's time axis (seconds relative to the job's reference, :class:`PredictionJob`).
+    """
+
+    stamp_ns: int
+    stamps_ns: np.ndarray      # (m,) int64
+    times: np.ndarray          # (m,) float, predictor time axis
     q: np.ndarray              # (m, nq) Pinocchio positions
     v: np.ndarray              # (m, nv)
     a: np.ndarray              # (m, nv) accelerations at the output points
@@ -99,15 +236,53 @@ class OnlineResult:
 
 @dataclass
 class PredictionJob:
-    """A validated state and the inputs to predict with (:meth:`OnlinePredictor.prepare`)."""
+    """A validated state and the inputs to predict with (:meth:`OnlinePredictor.prepare`).
 
-    stamp: float
+    ``stamp_ns``: the state's stamp; ``t0``: the same instant on the predictor's time axis,
+    seconds after ``ref_ns`` (the stamp of the command in effect, else ``stamp_ns``: then 0).
+    ``commanded``: a command is stored (applying or not: stale or stamped ahead); what the
+    feed-forward output publishes for a state without one applying depends on it.
+    """
+
+    stamp_ns: int
+    ref_ns: int
+    t0: float
     q: np.ndarray              # Pinocchio configuration (nq)
     v: np.ndarray              # Pinocchio velocity (nv)
+    q_joints: np.ndarray       # measured joint positions and rates (model joint order)
+    v_joints: np.ndarray
     source: str                # torque source: 'command', 'effort' or 'zero'
-    data: object               # the command tuple or the efforts behind the source
     torque: object             # TorqueSchedule or None
     command: object            # CommandSchedule or None
+    commanded: bool = False
+
+
+@dataclass
+class StoredCommand:
+    """A validated command: set points taking effect ``offsets_ns`` after ``stamp_ns``.
+
+    ``schedule``: the :class:`CommandSchedule` on the time axis of the command itself (seconds
+    after ``stamp_ns``), built once for every state it serves.
+    """
+
+    stamp_ns: int
+    duration_ns: int           # offset of the last set point
+    schedule: CommandSchedule
+
+
+@dataclass
+class RequestResult:
+    """A prediction over a horizon for one request (:meth:`OnlinePredictor.predict_request`)."""
+
+    stamps_ns: np.ndarray      # (m,) int64 stamps of the points
+    q: np.ndarray              # (m, nq) Pinocchio positions (the base first for a free flyer)
+    v: np.ndarray              # (m, nv)
+    joint_q: np.ndarray        # (m, n_joints)
+    joint_v: np.ndarray
+    joint_a: np.ndarray
+    joint_tau: np.ndarray
+    error: np.ndarray          # (m,) error estimate per point (see predict_request)
+    message: str
 
 
 class OnlinePredictor:
@@ -115,12 +290,12 @@ class OnlinePredictor:
 
     def __init__(self, model, predictor_config=None, config=None):
         self.model = model
-        self.config = config or OnlineConfig()
+        self.config = cfg = config or OnlineConfig()
         self.predictor = Predictor(model, predictor_config or PredictorConfig())
         # The horizon after the first step (run_rest, RestOfHorizon) and the feed-forward run
         # on predictors of their own: the one-step predictor's Jacobian/LU caches stay those
         # of the previous first step. (A front end that runs the feed-forward beside the
-        # predictions uses FeedforwardProcess: a prediction sets its model's PD gains to its
+        # predictions uses ModelProcess: a prediction sets its model's PD gains to its
         # command's while it runs.)
         self._rest_predictor = None
         self._rest_pin_data = None
@@ -129,22 +304,38 @@ class OnlinePredictor:
         self.iv = np.array([j.idx_v for j in model.joints], dtype=int)
         self._cont = np.array([j.kind == 'continuous' for j in model.joints], dtype=bool)
         self._any_cont = bool(self._cont.any())
-        self._n_out = int(round(self.config.horizon / self.config.output_step))
+        self.step_ns = to_ns(cfg.output_step)
+        self.dt = self.step_ns / NS_PER_S          # the output step the predictor takes
+        self._n_out = max(1, int(round(cfg.horizon / cfg.output_step)))
+        self._horizon = self._n_out * self.dt
+        self._timeout_ns = to_ns(cfg.command_timeout)
+        self._tolerance_ns = to_ns(cfg.command_tolerance)
+        self._future_ns = to_ns(cfg.max_future)
+        self._jump_ns = to_ns(cfg.max_stamp_jump)
+        self._odom_ns = to_ns(cfg.odom_timeout)
         self._iq_lin = self.iq[~self._cont]          # joints stored as one coordinate
         self._iq_cont = self.iq[self._cont]          # continuous joints: (cos, sin) at c, c+1
-        self.counters = dict.fromkeys((
-            'joint_states', 'invalid_joint_states', 'stamp_backwards', 'stamp_future',
-            'commands', 'invalid_commands', 'stale_commands', 'odometry', 'invalid_odometry',
-            'missing_odometry', 'predictions', 'failed_predictions', 'non_finite_predictions',
-            'feedforward_failures', 'dropped_joint_states'), 0)
+        self.limits = StateLimits(model, cfg.position_margin, cfg.velocity_scale,
+                                  cfg.max_velocity)
+        self.counters = dict.fromkeys(COUNTERS, 0)
         self.last_error = ''
-        self._last_stamp = -math.inf
-        self._command = None        # (stamp, offsets, q_des, v_des, tau_ff, kp, kd), (P, n)
-        self._odom = None           # (stamp, q_base, v_base)
-        self._schedule = None       # (the _command tuple, its CommandSchedule)
+        self._last_ns = None        # stamp of the last state on the time line
+        self._jump_ns_pending = None  # a state's stamp that jumped, awaiting confirmation
+        self._commands = []         # StoredCommand, sorted by stamp
+        self._odom = None           # (stamp_ns, q_base, v_base)
         self._solve_times = collections.deque(maxlen=SOLVE_TIME_WINDOW)
         self._newton = 0
         self._rejected = 0
+
+    def adopt_inputs(self, other):
+        """Take over the counters, stored inputs and time line of another online predictor.
+
+        For a reconfiguration (new parameters): the new predictor continues where ``other``
+        stopped.
+        """
+        self.counters = other.counters
+        self._commands, self._odom = other._commands, other._odom
+        self._last_ns, self._jump_ns_pending = other._last_ns, other._jump_ns_pending
 
     # ------------------------------------------------------------------ inputs
     def _fail(self, counter, message):
@@ -152,29 +343,36 @@ class OnlinePredictor:
         self.last_error = message
         return None
 
-    def set_command(self, stamp, q_des, v_des, tau_ff, kp, kd, offsets=None):
+    def set_command(self, stamp_ns, q_des, v_des, tau_ff, kp, kd, offsets_ns=None):
         """Store a validated command (arrays in ``model.joint_names`` order).
 
-        One set-point (arrays of the number of joints), or a trajectory of ``P`` set-points
-        (arrays (P, n)) taking effect ``offsets`` (P,) seconds after ``stamp``, each held until
-        the next (JointTrajectory ``time_from_start``). The latest command replaces any
-        earlier one.
+        One set point (arrays of the number of joints), or a trajectory of ``P`` set points
+        (arrays (P, n)) taking effect ``offsets_ns`` (P,) nanoseconds after ``stamp_ns``, each
+        held until the next (JointTrajectory ``time_from_start``). Commands are kept in stamp
+        order (:data:`COMMAND_HISTORY` of them); a state is predicted with the newest one
+        stamped at or before it (see :class:`OnlineConfig`: ``command_tolerance``).
         """
         self.counters['commands'] += 1
         n = len(self.iv)
         arrays = [np.asarray(x, dtype=float) for x in (q_des, v_des, tau_ff, kp, kd)]
-        if offsets is None:
-            offsets = np.zeros(1)
+        if offsets_ns is None:
+            offsets_ns = [0]
             arrays = [a.reshape(1, -1) if a.ndim == 1 else a for a in arrays]
-        offsets = np.asarray(offsets, dtype=float).reshape(-1)
-        P = offsets.size
+        offsets_ns = np.asarray(offsets_ns, dtype=np.int64).reshape(-1)
+        P = offsets_ns.size
         if P == 0 or any(a.shape != (P, n) for a in arrays) or not all(
                 np.all(np.isfinite(a)) for a in arrays):
             return self._fail('invalid_commands', 'command: wrong lengths or non-finite values')
-        if not (math.isfinite(stamp) and np.all(np.isfinite(offsets)) and offsets[0] >= 0.0
-                and np.all(np.diff(offsets) >= 0.0)):
-            return self._fail('invalid_commands', 'command: non-finite stamp or offsets')
-        self._command = (float(stamp), offsets, *arrays)
+        if offsets_ns[0] < 0 or np.any(np.diff(offsets_ns) < 0):
+            return self._fail('invalid_commands',
+                              'command: offsets must be non-negative and non-decreasing')
+        cmd = StoredCommand(int(stamp_ns), int(offsets_ns[-1]),
+                            CommandSchedule(offsets_ns / NS_PER_S, *arrays))
+        stamps = [c.stamp_ns for c in self._commands]
+        i = bisect.bisect_right(stamps, cmd.stamp_ns)
+        self._commands.insert(i, cmd)
+        if len(self._commands) > COMMAND_HISTORY:
+            del self._commands[0]
         return True
 
     def invalid_command(self, message):
@@ -182,17 +380,13 @@ class OnlinePredictor:
         self.counters['commands'] += 1
         return self._fail('invalid_commands', message)
 
-    def set_odometry(self, stamp, q_base, v_base, raw_quaternion_norm=1.0):
-        """Store the base state (Pinocchio free-flyer q (7) and v (6), base frame)."""
+    def set_odometry(self, stamp_ns, pose, twist):
+        """Validate and store the base state (:meth:`StateLimits.base_state`)."""
         self.counters['odometry'] += 1
-        q_base = np.asarray(q_base, dtype=float)
-        v_base = np.asarray(v_base, dtype=float)
-        if not all_finite(q_base, v_base):
-            return self._fail('invalid_odometry', 'odometry: non-finite pose or twist')
-        if not abs(raw_quaternion_norm - 1.0) <= QUATERNION_NORM_TOL:
-            return self._fail('invalid_odometry',
-                              f'odometry: quaternion norm {raw_quaternion_norm:.6g} is not 1')
-        self._odom = (float(stamp), q_base, v_base)
+        q_base, v_base, reason = self.limits.base_state(pose, twist)
+        if q_base is None:
+            return self._fail('invalid_odometry', f'odometry: {reason}')
+        self._odom = (int(stamp_ns), q_base, v_base)
         return True
 
     def invalid_odometry(self, message):
@@ -205,8 +399,59 @@ class OnlinePredictor:
         self.counters['joint_states'] += 1
         return self._fail('invalid_joint_states', message)
 
+    # ------------------------------------------------------------------ time
+    def reset_time(self, counter='clock_jumps', keep=None):
+        """Start a new time line: forget the last stamp and the inputs of the old one.
+
+        ``keep``: ``(lo_ns, hi_ns)``: commands and odometry stamped inside it are kept (they
+        belong to the new line); default none. Counted in ``counter``.
+        """
+        self.counters[counter] += 1
+        self._last_ns = self._jump_ns_pending = None
+        lo, hi = keep if keep is not None else (1, 0)
+        self._commands = [c for c in self._commands if lo <= c.stamp_ns <= hi]
+        if self._odom is not None and not lo <= self._odom[0] <= hi:
+            self._odom = None
+
+    def _check_stamp(self, stamp_ns, now_ns):
+        """Place a state's stamp on the time line: None if it continues it, else a failure.
+
+        Further than ``max_future`` ahead of the receiver's clock: rejected. Within
+        ``max_stamp_jump`` of the previous stamp: accepted going forward, rejected going
+        backwards (out of order). Beyond it, either way: held (``stamp_jumps``, not predicted)
+        until the next state says what it was -- one that continues from it confirms a new
+        time line (a bag loop, a simulation reset: ``time_resets``, the inputs of the old line
+        are dropped), one that continues the old line makes it an isolated outlier
+        (``stamp_outliers``).
+        """
+        if stamp_ns > now_ns + self._future_ns:
+            return 'stamp_future', (f'joint state stamp {(stamp_ns - now_ns) / NS_PER_S:.3f} s '
+                                    'in the future')
+        last = self._last_ns
+        if last is None:
+            return None
+        jump = self._jump_ns
+        d = stamp_ns - last
+        pending = self._jump_ns_pending
+        if -jump <= d <= jump:
+            if d < 0:
+                return 'stamp_backwards', (f'joint state stamp {d / NS_PER_S:.6f} s before the '
+                                           'last one')
+            if pending is not None:
+                self._jump_ns_pending = None
+                self.counters['stamp_outliers'] += 1
+            return None
+        if pending is not None and 0 <= stamp_ns - pending <= jump:
+            self.reset_time('time_resets', keep=(pending - jump, stamp_ns + jump))
+            return None
+        if pending is not None:
+            self.counters['stamp_outliers'] += 1
+        self._jump_ns_pending = stamp_ns
+        return 'stamp_jumps', (f'joint state stamp {d / NS_PER_S:+.3f} s from the last one: '
+                               'held until the next state confirms it')
+
     # ------------------------------------------------------------------ state
-    def configuration(self, stamp, q_joints, v_joints):
+    def configuration(self, stamp_ns, q_joints, v_joints):
         """Pinocchio ``(q, v, '')`` from joint arrays (+ the stored base state), or a reason."""
         m = self.model
         q = np.zeros(m.nq)
@@ -223,19 +468,49 @@ class OnlinePredictor:
             if self._odom is None:
                 return None, None, 'no odometry received (floating-base robot)'
             t_odom, q_base, v_base = self._odom
-            if abs(stamp - t_odom) > self.config.odom_timeout:
-                return None, None, f'odometry is {stamp - t_odom:.3f} s from the joint state'
+            if abs(stamp_ns - t_odom) > self._odom_ns:
+                return None, None, (f'odometry is {(stamp_ns - t_odom) / NS_PER_S:.3f} s from '
+                                    'the joint state')
             q[:7], v[:6] = q_base, v_base
         return q, v, ''
 
-    def _torque_source(self, stamp, effort):
+    def check_joint_state(self, q_joints, v_joints, effort=None):
+        """Return '' for a usable measured state (finite, plausible), else (counter, reason)."""
+        if not (all_finite(q_joints, v_joints) and (effort is None or all_finite(effort))):
+            return 'invalid_joint_states', 'joint state: non-finite values'
+        reason = self.limits.check(q_joints, v_joints)
+        if reason:
+            return 'implausible_joint_states', f'joint state: {reason}'
+        return ''
+
+    def _command_for(self, stamp_ns):
+        """Return the stored command for a state: ``(command or None, why none applies)``.
+
+        The newest command stamped at or before ``stamp_ns + command_tolerance``; it applies
+        while ``stamp_ns - its stamp <= command_timeout + its last offset``. Older commands
+        are dropped (states move forward).
+        """
+        cmds = self._commands
+        if not cmds:
+            return None, ''
+        limit = stamp_ns + self._tolerance_ns
+        for i in range(len(cmds) - 1, -1, -1):
+            cmd = cmds[i]
+            if cmd.stamp_ns <= limit:
+                if i:
+                    del cmds[:i]
+                if stamp_ns - cmd.stamp_ns <= self._timeout_ns + cmd.duration_ns:
+                    return cmd, ''
+                return None, 'stale_commands'
+        return None, 'commands_ahead'
+
+    def _torque_source(self, stamp_ns, effort):
         cfg = self.config
-        cmd = self._command
-        # a trajectory stays valid for the timeout after its last point takes effect
-        fresh = cmd is not None and 0.0 <= stamp - cmd[0] <= cfg.command_timeout + cmd[1][-1]
-        if cmd is not None and not fresh and cfg.torque_source in ('auto', 'command'):
-            self.counters['stale_commands'] += 1
-        if cfg.torque_source in ('auto', 'command') and fresh:
+        use_cmd = cfg.torque_source in ('auto', 'command')
+        cmd, why = self._command_for(stamp_ns) if use_cmd else (None, '')
+        if why:
+            self.counters[why] += 1
+        if cmd is not None:
             return 'command', cmd
         if cfg.torque_source == 'command':
             return 'zero', None
@@ -244,67 +519,58 @@ class OnlinePredictor:
         return 'zero', None
 
     # ------------------------------------------------------------------ prediction
-    def step(self, stamp, q_joints, v_joints, effort=None, now=None):
+    def step(self, stamp_ns, q_joints, v_joints, effort=None, now_ns=None):
         """Predict from one measured state (arrays in ``model.joint_names`` order).
 
-        ``stamp``: the state's time stamp (s); ``now``: the receiver's clock (s), for the
-        future-stamp check (defaults to ``stamp``). Returns :class:`OnlineResult` or None.
+        ``stamp_ns``: the state's stamp; ``now_ns``: the receiver's clock, for the
+        future-stamp check (defaults to ``stamp_ns``). Returns :class:`OnlineResult` or None.
         Equivalent to :meth:`prepare`, :meth:`run`, :meth:`finish` and, for a command,
         :meth:`feedforward`; a threaded front end calls these separately so that only
         :meth:`prepare` and :meth:`finish` need its lock.
         """
-        job = self.prepare(stamp, q_joints, v_joints, effort, now)
+        job = self.prepare(stamp_ns, q_joints, v_joints, effort, now_ns)
         if job is None:
             return None
         result = self.finish(job, self.run(job))
         if result is not None and job.source == 'command' and self.config.feedforward:
-            ff = self.finish_feedforward(self.feedforward(job))
-            result.feedforward = ff
+            result.feedforward = self.finish_feedforward(self.feedforward(job))
         return result
 
-    def prepare(self, stamp, q_joints, v_joints, effort=None, now=None):
+    def prepare(self, stamp_ns, q_joints, v_joints, effort=None, now_ns=None):
         """Validate one measured state against the stored inputs; a :class:`PredictionJob`.
 
-        Reads and updates the stored command/odometry/stamp state and the counters (hold
+        Reads and updates the stored command/odometry/time-line state and the counters (hold
         the front end's lock). Returns None, with the reason in :attr:`last_error`, for an
         invalid input.
         """
-        cfg = self.config
         self.counters['joint_states'] += 1
-        now = stamp if now is None else now
+        stamp_ns = int(stamp_ns)
+        now_ns = stamp_ns if now_ns is None else int(now_ns)
         q_joints = np.asarray(q_joints, dtype=float)
         v_joints = np.zeros_like(q_joints) if v_joints is None else np.asarray(v_joints, float)
         if effort is not None:
             effort = np.asarray(effort, dtype=float)
-        if not (all_finite(q_joints, v_joints) and (effort is None or all_finite(effort))):
-            return self._fail('invalid_joint_states', 'joint state: non-finite values')
-        if not math.isfinite(stamp):
-            return self._fail('invalid_joint_states', 'joint state: non-finite stamp')
-        if stamp < self._last_stamp:
-            return self._fail('stamp_backwards',
-                              f'joint state stamp {stamp:.6f} before the last one '
-                              f'{self._last_stamp:.6f}')
-        if stamp > now + cfg.max_future:
-            return self._fail('stamp_future',
-                              f'joint state stamp {stamp - now:.3f} s in the future')
-        q, v, err = self.configuration(stamp, q_joints, v_joints)
+        bad = self.check_joint_state(q_joints, v_joints, effort)
+        if bad:
+            return self._fail(*bad)
+        bad = self._check_stamp(stamp_ns, now_ns)
+        if bad:
+            return self._fail(*bad)
+        self._last_ns = stamp_ns
+        q, v, err = self.configuration(stamp_ns, q_joints, v_joints)
         if q is None:
             return self._fail('missing_odometry', err)
-        self._last_stamp = stamp
-        source, data = self._torque_source(stamp, effort)
+        source, data = self._torque_source(stamp_ns, effort)
         torque = command = None
+        ref_ns = stamp_ns
         if source == 'command':
-            if self._schedule is None or self._schedule[0] is not data:
-                # one schedule per stored command (it serves every state until the next one)
-                t_cmd, offsets, q_des, v_des, tau_ff, kp, kd = data
-                self._schedule = (data, CommandSchedule(t_cmd + offsets, q_des, v_des, tau_ff,
-                                                        kp, kd))
-            command = self._schedule[1]
+            command, ref_ns = data.schedule, data.stamp_ns
         elif source == 'effort':
             full = np.zeros(self.model.nv)
             full[self.iv] = data
-            torque = TorqueSchedule.constant(full, t0=stamp)
-        return PredictionJob(stamp, q, v, source, data, torque, command)
+            torque = TorqueSchedule.constant(full)
+        return PredictionJob(stamp_ns, ref_ns, (stamp_ns - ref_ns) / NS_PER_S, q, v, q_joints,
+                             v_joints, source, torque, command, bool(self._commands))
 
     def run(self, job):
         """Predict for a prepared job; an :class:`OnlineResult` or a ``(counter, reason)`` pair.
@@ -332,10 +598,10 @@ class OnlinePredictor:
         cfg = self.config
         step = self.predictor.config.step
         if not (cfg.trajectory and self._n_out > 1 and step is not None
-                and abs(cfg.output_step - step) <= 1e-9 * step and self.model.contact is None):
+                and abs(self.dt - step) <= 1e-9 * step and self.model.contact is None):
             return False
-        t1 = job.stamp + cfg.output_step
-        return not any(len(s.breakpoints(job.stamp, t1)) for s in (job.torque, job.command)
+        t1 = job.t0 + self.dt
+        return not any(len(s.breakpoints(job.t0, t1)) for s in (job.torque, job.command)
                        if s is not None)
 
     def run_first(self, job):
@@ -348,20 +614,19 @@ class OnlinePredictor:
         otherwise the whole horizon in one solve.
         """
         cfg = self.config
-        stamp = job.stamp
         start = time.perf_counter()
         partial = cfg.trajectory and self._continues(job)
         one_step = partial or not cfg.trajectory
         try:
             if one_step:
-                traj = self.predictor.predict_step(job.q, job.v, cfg.output_step, t0=stamp,
+                traj = self.predictor.predict_step(job.q, job.v, self.dt, t0=job.t0,
                                                    torque=job.torque, command=job.command)
             else:
-                traj = self.predictor.predict(job.q, job.v, cfg.horizon, t0=stamp,
+                traj = self.predictor.predict(job.q, job.v, self._horizon, t0=job.t0,
                                               torque=job.torque, command=job.command)
         except (ValueError, np.linalg.LinAlgError, PredictionError) as exc:
             return 'failed_predictions', f'prediction: {exc}'
-        outcome = self._points(stamp, traj, 1 if one_step else self._n_out, start, job.source)
+        outcome = self._points(job, traj, 1 if one_step else self._n_out, start)
         if partial and isinstance(outcome, OnlineResult):
             outcome.complete = False
         return outcome
@@ -390,30 +655,36 @@ class OnlinePredictor:
             self._rest_pin_data = self.model.pin_model.createData()
         return self._rest_pin_data
 
-    def _points(self, stamp, traj, n_out, start, source, skip=0):
-        """Output points ``skip`` .. ``n_out - 1`` of a prediction; a result or a failure."""
-        cfg = self.config
+    def output_grid(self, job, n_out=None):
+        """``(stamps_ns, times)`` of output points 1 .. ``n_out`` (default: the horizon's)."""
+        k = np.arange(1, (self._n_out if n_out is None else n_out) + 1, dtype=np.int64)
+        return job.stamp_ns + k * self.step_ns, job.t0 + k * self.dt
+
+    def _points(self, job, traj, n_out, start):
+        """Output points 1 .. ``n_out`` of a prediction; a result or a failure."""
+        stamps, times = self.output_grid(job, n_out)
         if isinstance(traj, tuple):
-            t1, q1, v1, a1, tau1, info = traj
-            times = np.array([t1])
+            _, q1, v1, a1, tau1, info = traj
             q_out, v_out, a_out, tau_out = q1[None], v1[None], a1[None], tau1[None]
         else:
             if not traj.success:
                 return 'failed_predictions', f'prediction failed: {traj.message}'
             info = traj.info
-            times = stamp + cfg.output_step * np.arange(1, n_out + 1)
             times[-1] = min(times[-1], traj.t_end)
-            times = times[skip:]
             q_out, v_out, a_out = traj.at(times, acceleration=True)
             tau_out = np.array([traj.applied_torque(t, qq, vv)
                                 for t, qq, vv in zip(times, q_out, v_out)])
         elapsed = time.perf_counter() - start
         if not all_finite(q_out, v_out, a_out, tau_out):
             return 'non_finite_predictions', 'prediction produced non-finite values'
+        joint_q = self.joint_positions(q_out)
+        reason = self.limits.check_predicted(joint_q)
+        if reason:
+            return 'implausible_predictions', reason
         return OnlineResult(
-            t0=stamp, times=times, q=q_out, v=v_out, a=a_out, tau=tau_out,
-            joint_q=self.joint_positions(q_out), joint_v=v_out[:, self.iv],
-            joint_a=a_out[:, self.iv], joint_tau=tau_out[:, self.iv], source=source,
+            stamp_ns=job.stamp_ns, stamps_ns=stamps, times=times, q=q_out, v=v_out, a=a_out,
+            tau=tau_out, joint_q=joint_q, joint_v=v_out[:, self.iv],
+            joint_a=a_out[:, self.iv], joint_tau=tau_out[:, self.iv], source=job.source,
             feedforward=None, solve_time=elapsed, info=info)
 
     def finish(self, job, outcome):
@@ -440,37 +711,138 @@ class OnlinePredictor:
         self._rejected += outcome.info['rejected_steps'] - first.info['rejected_steps']
         return outcome
 
+    # ------------------------------------------------------------------ feed-forward
     def feedforward(self, job):
-        """Feed-forward on top of the job's PD command reaching its target one step ahead.
+        """Feed-forward torque of a commanded job, in joint order, as ``feedforward_mode`` says.
 
-        Returns the torque (joint order) or a ``(counter, reason)`` pair; like :meth:`run`
-        it touches no shared state (record with :meth:`finish_feedforward`).
+        The solve: the τ_ff on top of the job's PD command that takes the joints to the set
+        point in effect one output step ahead (:meth:`Predictor.feedforward`, jointly with the
+        HOP step). ``tau_ff`` mode returns it; ``total`` adds the PD term at the measured
+        state (``kp (q_des - q) + kd (v_des - v)`` at the state's time): the whole torque an
+        effort controller applies. Returns the torque or a ``(counter, reason)`` pair; like
+        :meth:`run` it touches no shared state (record with :meth:`finish_feedforward`).
         """
         if job.source != 'command':
             raise ValueError('feed-forward needs a job with a command')
         cmd = job.command
-        dt = self.config.output_step
+        dt = self.dt
         # target: the set-point in effect one output step ahead; the PD part of the command
         # (without its feed-forward) acts over the step
-        q_des, v_des, _, _, _ = cmd(job.stamp + dt)
+        q_des, v_des, _, _, _ = cmd(job.t0 + dt)
         pd_only = CommandSchedule(cmd.times, cmd.q_des, cmd.v_des, np.zeros_like(cmd.tau_ff),
                                   cmd.kp, cmd.kd)
         if self._ff_predictor is None:     # of its own, as run_rest's
             self._ff_predictor = Predictor(self.model, self.predictor.config)
-        ff = self._ff_predictor.feedforward(job.q, job.v, q_des, v_des, dt, t0=job.stamp,
-                                            command=pd_only)
+        try:
+            ff = self._ff_predictor.feedforward(job.q, job.v, q_des, v_des, dt, t0=job.t0,
+                                                command=pd_only)
+        except (ValueError, np.linalg.LinAlgError, PredictionError) as exc:
+            return 'feedforward_failures', f'feed-forward: {exc}'
         if not ff.success:
             return 'feedforward_failures', f'feed-forward: {ff.message}'
-        tau0 = np.asarray(ff.tau0, dtype=float)
-        if not np.all(np.isfinite(tau0)):
+        tau = np.asarray(ff.tau0, dtype=float)
+        if self.config.feedforward_mode == 'total':
+            q_now, v_now, _, kp, kd = pd_only(job.t0)
+            tau = tau + kp * (q_now - job.q_joints) + kd * (v_now - job.v_joints)
+        if not np.all(np.isfinite(tau)):
             return 'non_finite_predictions', 'feed-forward produced non-finite values'
-        return tau0
+        return tau
 
     def finish_feedforward(self, outcome):
         """Record the outcome of :meth:`feedforward`; the torque or None."""
         if isinstance(outcome, tuple):
             return self._fail(*outcome)
+        self.counters['feedforwards'] += 1
         return outcome
+
+    def stale_feedforward(self):
+        """Return the feed-forward of a state whose command is stale or ahead: zero, counted.
+
+        In either mode: an effort controller then applies no torque rather than the last one
+        it received (a forward-command controller holds its last value otherwise).
+        """
+        self.counters['stale_feedforwards'] += 1
+        return np.zeros(len(self.iv))
+
+    # ------------------------------------------------------------------ requests
+    def request_job(self, stamp_ns, q_joints, v_joints, pose=None, twist=None, command=None):
+        """Validate a prediction request: a :class:`PredictionJob` or ``(None, reason)``.
+
+        The state checks of the topic (:meth:`check_joint_state`, the base state of
+        :meth:`StateLimits.base_state`, required for a floating base); not the time line's
+        (a request stands alone). ``command``: a :class:`StoredCommand` or None (then no
+        actuator torque). Touches neither the counters nor the stored inputs.
+        """
+        q_joints = np.asarray(q_joints, dtype=float)
+        v_joints = np.zeros_like(q_joints) if v_joints is None else np.asarray(v_joints, float)
+        bad = self.check_joint_state(q_joints, v_joints)
+        if bad:
+            return None, bad[1]
+        m = self.model
+        q = np.zeros(m.nq)
+        v = np.zeros(m.nv)
+        if m.floating_base:
+            if pose is None:
+                return None, 'a floating-base robot needs the initial base state'
+            q_base, v_base, reason = self.limits.base_state(pose, twist)
+            if q_base is None:
+                return None, reason
+            q[:7], v[:6] = q_base, v_base
+        if self._any_cont:
+            cont = self._cont
+            q[self._iq_lin] = q_joints[~cont]
+            c = self._iq_cont
+            q[c], q[c + 1] = np.cos(q_joints[cont]), np.sin(q_joints[cont])
+        else:
+            q[self.iq] = q_joints
+        v[self.iv] = v_joints
+        ref_ns = stamp_ns if command is None else command.stamp_ns
+        return PredictionJob(int(stamp_ns), int(ref_ns), (stamp_ns - ref_ns) / NS_PER_S, q, v,
+                             q_joints, v_joints, 'command' if command else 'zero', None,
+                             None if command is None else command.schedule), ''
+
+    def predict_request(self, job):
+        """Predict a request's horizon (``config.horizon``, points every ``output_step``).
+
+        The error estimate per point is the max-norm difference, over the positions
+        (``pinocchio.difference``) and velocities, of the returned prediction (at half the
+        method's step) and one at the method's step: conservative for the returned one.
+        Returns :class:`RequestResult` or ``(counter, reason)``.
+        """
+        import dataclasses
+        cfg = self.predictor.config
+        half = Predictor(self.model, dataclasses.replace(
+            cfg, step=None if cfg.step is None else 0.5 * cfg.step))
+        try:
+            trajs = [pr.predict(job.q, job.v, self._horizon, t0=job.t0, command=job.command)
+                     for pr in (self.predictor, half)]
+        except (ValueError, np.linalg.LinAlgError, PredictionError) as exc:
+            return 'failed_predictions', f'prediction: {exc}'
+        failed = [tr for tr in trajs if not tr.success]
+        if failed:
+            return 'failed_predictions', f'prediction failed: {failed[0].message}'
+        traj = trajs[1]
+        stamps, times = self.output_grid(job)
+        times[-1] = min(times[-1], traj.t_end, trajs[0].t_end)
+        q_out, v_out, a_out = traj.at(times, acceleration=True)
+        q_coarse, v_coarse = trajs[0].at(times)
+        if not all_finite(q_out, v_out, a_out):
+            return 'non_finite_predictions', 'prediction produced non-finite values'
+        joint_q = self.joint_positions(q_out)
+        reason = self.limits.check_predicted(joint_q)
+        if reason:
+            return 'implausible_predictions', reason
+        tau = np.array([traj.applied_torque(t, a, b) for t, a, b in zip(times, q_out, v_out)])
+        pm = self.model.pin_model
+        diff = np.array([np.abs(pin.difference(pm, a, b)).max()
+                         for a, b in zip(q_coarse, q_out)])
+        error = np.maximum(diff, np.abs(v_coarse - v_out).max(axis=1))
+        iv = self.iv
+        return RequestResult(
+            stamps_ns=stamps, q=q_out, v=v_out, joint_q=joint_q,
+            joint_v=v_out[:, iv], joint_a=a_out[:, iv], joint_tau=tau[:, iv], error=error,
+            message=(f'{traj.info["steps"]} steps, {traj.info["newton_iterations"]} Newton '
+                     f'iterations, {traj.info["solve_time"] * 1e3:.2f} ms'))
 
     def joint_positions(self, q):
         """Joint positions of the rows of ``q`` (model joint order; continuous: angles)."""
@@ -497,7 +869,7 @@ class RestOfHorizon:
     """The horizon after the first output point, one output step per :meth:`step`.
 
     Each step is a one-step prediction (:meth:`Predictor.predict_step`, the compiled fast
-    path) from the previous point, on the grid ``stamp + k output_step`` -- the step grid of
+    path) from the previous point, on the grid ``t0 + k output_step`` -- the step grid of
     the first point, whose result starts it (:meth:`OnlinePredictor._continues`). Positions
     and velocities equal those of one solve over the horizon to the Newton tolerance (each
     step starts its Newton iteration afresh). The acceleration at a point is the dynamics
@@ -513,8 +885,7 @@ class RestOfHorizon:
 
     def __init__(self, online, predictor, job, first):
         self.online, self.predictor, self.job, self.first = online, predictor, job, first
-        cfg = online.config
-        self.times = job.stamp + cfg.output_step * np.arange(1, online._n_out + 1)
+        self.stamps_ns, self.times = online.output_grid(job)
         self.times[0] = first.times[0]
         self._rows = []
         self._append(first.q[0], first.v[0], first.tau[0])
@@ -533,10 +904,8 @@ class RestOfHorizon:
         k = len(self._rows)
         q0, v0 = self._rows[-1][0], self._rows[-1][1]
         job = self.job
-        # the step is output_step itself: times[k] - times[k-1] carries the rounding of
-        # absolute stamps (~2e-7 s near 1.8e9 s), beyond the fast path's step tolerance
         try:
-            out = self.predictor.predict_step(q0, v0, self.online.config.output_step,
+            out = self.predictor.predict_step(q0, v0, self.online.dt,
                                               t0=float(self.times[k - 1]), torque=job.torque,
                                               command=job.command)
         except (ValueError, np.linalg.LinAlgError, PredictionError) as exc:
@@ -576,57 +945,146 @@ class RestOfHorizon:
         q, v, a, tau = (np.array(x) for x in zip(*self._rows))
         info = dict(first.info)
         info.update(self._info)
+        joint_q = online.joint_positions(q)
+        reason = online.limits.check_predicted(joint_q)
+        if reason:
+            return 'implausible_predictions', reason
         return OnlineResult(
-            t0=self.job.stamp, times=self.times.copy(), q=q, v=v, a=a, tau=tau,
-            joint_q=online.joint_positions(q), joint_v=v[:, online.iv],
+            stamp_ns=self.job.stamp_ns, stamps_ns=self.stamps_ns.copy(),
+            times=self.times.copy(), q=q, v=v, a=a, tau=tau,
+            joint_q=joint_q, joint_v=v[:, online.iv],
             joint_a=a[:, online.iv], joint_tau=tau[:, online.iv], source=self.job.source,
             feedforward=None, solve_time=first.solve_time + self._elapsed, info=info)
 
 
-FEEDFORWARD_POLL = 0.1   # s between checks that the feed-forward process is alive
-FEEDFORWARD_NICE = 10    # niceness of the feed-forward process
+# ----------------------------------------------------------------------------------------
+# Diagnostics over a sliding window
+# ----------------------------------------------------------------------------------------
+OK, WARN, ERROR, STALE = 0, 1, 2, 3      # the levels of diagnostic_msgs/DiagnosticStatus
+LEVEL_NAMES = {OK: 'OK', WARN: 'WARN', ERROR: 'ERROR', STALE: 'STALE'}
+# counters whose rate (per joint state arriving) makes the level WARN, by what they say
+PROBLEMS = {
+    'dropped': ('dropped_joint_states',),
+    'invalid': ('invalid_joint_states', 'implausible_joint_states', 'stamp_backwards',
+                'stamp_future', 'stamp_jumps', 'missing_odometry'),
+    'stale commands': ('stale_commands', 'commands_ahead'),
+    'failed': ('failed_predictions', 'non_finite_predictions', 'implausible_predictions'),
+}
 
 
-class FeedforwardProcess:
-    """:meth:`OnlinePredictor.feedforward` in a process of its own.
+class DiagnosticsWindow:
+    """The level of the node's health from its counters over the last ``window`` seconds.
 
-    The feed-forward is a Python-heavy solve (milliseconds); in a thread beside a
-    latency-critical one (the node's receiver) it holds the GIL for most of that time and
-    every hand-over of the GIL delays the other thread. In a process of its own it shares
-    nothing but the CPUs. The process (``multiprocessing`` spawn context: no fork of a
-    process running DDS threads) is started at the first :meth:`solve`, with a copy of the
-    model; each request carries the configurations, so parameter changes apply. One
-    request at a time (the caller's thread waits, GIL released, for the answer).
+    :meth:`update` takes the (cumulative) counters at an instant; the level is computed from
+    their increase since the snapshot ``window`` seconds earlier -- what happens now, not what
+    happened once:
+
+    * ``STALE``: no joint state arrived in the window;
+    * ``ERROR``: joint states arrived and none was predicted (published);
+    * ``WARN``: the share of arriving joint states that were dropped, invalid, predicted with
+      a stale command or failed (each kind of :data:`PROBLEMS` on its own) is above
+      ``warn_ratio``, or feed-forwards failed;
+    * ``OK`` otherwise.
+
+    The message says why, with the counts of the window.
     """
 
-    def __init__(self, model):
+    def __init__(self, window, warn_ratio):
+        if not (window > 0 and 0 < warn_ratio <= 1):
+            raise ValueError('window must be positive and warn_ratio in (0, 1]')
+        self.window = float(window)
+        self.warn_ratio = float(warn_ratio)
+        self._snapshots = collections.deque()
+
+    def update(self, now, counters):
+        """Return ``(level, message, window_counts)`` with the counters at ``now`` (seconds)."""
+        snaps = self._snapshots
+        snaps.append((now, dict(counters)))
+        # the baseline: the newest snapshot at least `window` old (else the oldest one)
+        while len(snaps) > 1 and snaps[1][0] <= now - self.window:
+            snaps.popleft()
+        t_base, base = snaps[0]
+        span = max(now - t_base, 0.0)
+        d = {k: counters.get(k, 0) - base.get(k, 0) for k in counters}
+        arrived = d.get('joint_states', 0) + d.get('dropped_joint_states', 0)
+        published = d.get('predictions', 0)
+        if span <= 0.0:      # the first update: nothing to compare with yet
+            return OK, 'starting', d
+        if arrived == 0:
+            return STALE, f'no joint state in the last {span:.1f} s', d
+        if published == 0:
+            reasons = sorted(((v, k) for k, v in d.items() if v > 0 and k not in (
+                'joint_states', 'commands', 'odometry')), reverse=True)[:3]
+            why = ', '.join(f'{k} {v}' for v, k in reasons) or 'no reason counted'
+            return ERROR, (f'{arrived} joint states in the last {span:.1f} s, none predicted '
+                           f'({why})'), d
+        warnings = []
+        for name, keys in PROBLEMS.items():
+            n = sum(d.get(k, 0) for k in keys)
+            if n > self.warn_ratio * arrived:
+                warnings.append(f'{name} {n}/{arrived}')
+        if d.get('feedforward_failures', 0) > 0:
+            warnings.append(f'feed-forward failures {d["feedforward_failures"]}')
+        rate = published / span
+        if warnings:
+            return WARN, (f'in the last {span:.1f} s: ' + ', '.join(warnings)
+                          + f' (predicting {rate:.0f}/s)'), d
+        return OK, f'predicting {rate:.0f} joint states/s', d
+
+
+# ----------------------------------------------------------------------------------------
+# Work in a process of its own
+# ----------------------------------------------------------------------------------------
+PROCESS_POLL = 0.1     # s between checks that the worker process is alive
+PROCESS_NICE = 10      # niceness of the worker processes
+PROCESS_CACHE = 8      # online predictors (one per configuration) kept by a worker process
+
+
+class ModelProcess:
+    """Solves of :class:`OnlinePredictor` in a process of its own.
+
+    :meth:`OnlinePredictor.feedforward` or :meth:`OnlinePredictor.predict_request`.
+
+    These are Python-heavy solves (milliseconds to seconds); in a thread beside a
+    latency-critical one (the node's receiver) they hold the GIL for most of that time and
+    every hand-over of the GIL delays the other thread. In a process of their own they share
+    nothing but the CPUs. The process (``multiprocessing`` spawn context: no fork of a process
+    running DDS threads) is started at the first :meth:`solve`, with a copy of the model, at
+    niceness ``PROCESS_NICE`` (below the predictions and the controller); each request
+    carries the configurations, so parameter changes apply. One request at a time (the
+    caller's thread waits, GIL released, for the answer). ``failure``: the counter a failure
+    of the process itself is reported in.
+    """
+
+    def __init__(self, model, failure='feedforward_failures'):
         self.model = model
+        self.failure = failure
         self._proc = self._conn = None
 
-    def solve(self, predictor_config, config, job):
-        """Return what :meth:`OnlinePredictor.feedforward` returns for ``job``.
+    def solve(self, kind, predictor_config, config, job):
+        """Return what ``OnlinePredictor.<kind>(job)`` returns (``kind`` in :data:`SOLVES`).
 
         A failure of the process itself (it ended, or cannot be started) is returned as a
-        ``('feedforward_failures', reason)`` pair; the next call starts a new process.
+        ``(failure, reason)`` pair; the next call starts a new process.
         """
         try:
             if self._proc is None or not self._proc.is_alive():
                 self._start()
-            self._conn.send((predictor_config, config, job))
-            while not self._conn.poll(FEEDFORWARD_POLL):      # GIL released while it waits
+            self._conn.send((kind, predictor_config, config, job))
+            while not self._conn.poll(PROCESS_POLL):      # GIL released while it waits
                 if not self._proc.is_alive():
                     raise EOFError(f'ended with exit code {self._proc.exitcode}')
             return self._conn.recv()
         except (EOFError, OSError) as exc:
             self.close()
-            return 'feedforward_failures', f'feed-forward process: {exc!r}'
+            return self.failure, f'{kind} process: {exc!r}'
 
     def _start(self):
         import multiprocessing
         ctx = multiprocessing.get_context('spawn')
         self._conn, child = ctx.Pipe()
-        self._proc = ctx.Process(target=_feedforward_server, args=(child, self.model),
-                                 name='dynamic_predictor_feedforward', daemon=True)
+        self._proc = ctx.Process(target=_model_server, args=(child, self.model, self.failure),
+                                 name='dynamic_predictor_worker', daemon=True)
         self._proc.start()
         child.close()
 
@@ -646,16 +1104,19 @@ class FeedforwardProcess:
         conn.close()
 
 
-def _feedforward_server(conn, model):
-    """Serve :class:`FeedforwardProcess` requests in its process: requests in, outcomes out."""
+SOLVES = ('feedforward', 'predict_request')
+
+
+def _model_server(conn, model, failure):
+    """Serve :class:`ModelProcess` requests in its process: requests in, outcomes out."""
     import os
     import signal
     signal.signal(signal.SIGINT, signal.SIG_IGN)      # the parent ends it (close, or exit)
-    try:        # below the predictions beside it (and the controller) for the CPU
-        os.nice(FEEDFORWARD_NICE)
+    try:
+        os.nice(PROCESS_NICE)
     except OSError:
         pass
-    online = {}
+    online = collections.OrderedDict()
     while True:
         try:
             item = conn.recv()
@@ -663,13 +1124,18 @@ def _feedforward_server(conn, model):
             return
         if item is None:
             return
-        predictor_config, config, job = item
+        kind, predictor_config, config, job = item
         key = repr((predictor_config, config))
-        op = online.get(key)
+        op = online.pop(key, None)
         if op is None:
-            op = online[key] = OnlinePredictor(model, predictor_config, config)
+            op = OnlinePredictor(model, predictor_config, config)
+        online[key] = op
+        while len(online) > PROCESS_CACHE:
+            online.popitem(last=False)
         try:
-            out = op.feedforward(job)
+            if kind not in SOLVES:
+                raise ValueError(f'unknown request {kind!r}')
+            out = getattr(op, kind)(job)
         except Exception as exc:        # reported to the caller, the process keeps serving
-            out = ('feedforward_failures', f'feed-forward: {exc!r}')
+            out = (failure, f'{kind}: {exc!r}')
         conn.send(out)

@@ -277,7 +277,7 @@ def test_bad_inputs_are_counted_and_never_published(ur5_node):
     # a good state, then one going backwards and one far in the future
     peer.js.publish(joint_state(names, t, q, z))
     peer.spin(0.2)
-    peer.js.publish(joint_state(names, t - 1.0, q, z))
+    peer.js.publish(joint_state(names, t - 0.1, q, z))     # within max_stamp_jump: out of order
     peer.spin(0.05)
     peer.js.publish(joint_state(names, time.time() + 3600.0, q, z))
     peer.wait_counter('stamp_backwards', 1)
@@ -290,10 +290,10 @@ def test_bad_inputs_are_counted_and_never_published(ur5_node):
     peer.cmd.publish(nan_cmd)
     peer.wait_counter('invalid_commands', 2)
     good = JointTrajectory(joint_names=names, points=[JointTrajectoryPoint(positions=q)])
-    good.header.stamp = stamp(t + 1.0)
+    good.header.stamp = stamp(t + 0.1)
     peer.cmd.publish(good)
     peer.spin(0.2)
-    peer.js.publish(joint_state(names, t + 2.0, q, z))     # 1 s after the command: stale
+    peer.js.publish(joint_state(names, t + 0.3, q, z))     # 0.2 s after the command: stale
     peer.wait_counter('stale_commands', 1)
     peer.wait_counter('predictions', 2)
     peer.spin(0.3)
@@ -341,13 +341,20 @@ def test_floating_base_needs_valid_odometry(tmp_path, ros_context, ros_domain_id
         assert node.stop() == 0
 
 
-# k = 1e6 springs with the multi-derivative p = 3, q = 4 at 5 ms: the first step converges,
-# Newton diverges in the second (see test_predictor_api.test_failed_solve_is_reported_and_
+# k = 1e6 springs with the multi-derivative p = 3, q = 4 at 5 ms: Newton "converges" in the
+# first step to -1.8e5 rad (beyond the joint limits of +-6.28 rad: a diverged solve) and
+# diverges in the second (see test_predictor_api.test_failed_solve_is_reported_and_
 # truncated); at k = 1e8 the first step fails already (singular Newton matrix; both checked
 # with Predictor.predict_step on this state).
 @pytest.mark.parametrize('stiffness,first_step_converges', [(1.0e8, False), (1.0e6, True)])
 def test_diverging_solve_is_reported_not_published(tmp_path, ros_context, ros_domain_id,
                                                    stiffness, first_step_converges):
+    """A diverged solve is never published: failed in Newton, or "converged" out of range.
+
+    The second case reproduces a state published at -1.8e5 rad (the first step's Newton
+    solve converged to it): predictions outside the joint limits (with the margin) are
+    counted as implausible, not published.
+    """
     robot = tmp_path / 'stiff_rr.yaml'
     robot.write_text(textwrap.dedent(f'''\
         name: stiff_rr
@@ -370,25 +377,17 @@ def test_diverging_solve_is_reported_not_published(tmp_path, ros_context, ros_do
         names = model.joint_names
         q0, v0 = np.array([0.3, -0.2]), np.array([5.0, -5.0])
         peer.js.publish(joint_state(names, 1.0, q0, v0))
-        peer.wait_counter('failed_predictions', 1)
+        key = 'implausible_predictions' if first_step_converges else 'failed_predictions'
+        peer.wait_counter(key, 1)
         peer.spin(0.3)
-        # the diverging horizon is never published
-        assert peer.got['traj'] == []
-        if not first_step_converges:
-            assert peer.got['state'] == []
-            assert peer.counters()['predictions'] == '0'
-        else:
-            # the predicted state comes from the converged first step, published before the
-            # rest of the horizon is solved: the same state the node publishes without the
-            # trajectory (one step of the same method from the same state)
-            assert len(peer.got['state']) == 1 and peer.counters()['predictions'] == '1'
+        assert peer.got['traj'] == [] and peer.got['state'] == []
+        assert peer.counters()['predictions'] == '0'
+        if first_step_converges:
             one = Predictor(model, PredictorConfig(p=3, q=4, integrals=0, step=0.005)).predict(
-                q0, v0, 0.005, t0=1.0)
-            assert one.success
-            q_ref, _ = one.at([1.005])
-            got = np.array(peer.got['state'][0].position)
-            # same computation in another process: round-off of a converged Newton solve
-            assert np.all(np.isfinite(got)) and np.abs(got - q_ref[0]).max() < 1e-9, got
+                q0, v0, 0.005)
+            q_ref, _ = one.at([0.005])
+            # the solver reports success for a state far outside the joint range
+            assert one.success and np.abs(q_ref[0]).max() > 1e4, q_ref
     finally:
         peer.close()
         assert node.stop() == 0
@@ -396,7 +395,12 @@ def test_diverging_solve_is_reported_not_published(tmp_path, ros_context, ros_do
 
 @pytest.mark.parametrize('params,expected', [
     ({'robot': 'no_such_robot'}, 'no_such_robot'),
-    ({'robot_description': '<robot name="x"><link name="a"/><joint name="j"'}, 'error'),
+    ({'model_source': 'robot_description',
+      'robot_description': '<robot name="x"><link name="a"/><joint name="j"'}, 'error'),
+    ({'robot_description': '<robot name="x"/>'}, 'model_source:=robot_description'),
+    ({'robot': 'ur5', 'floating_base': True}, 'fixed-base'),
+    ({'robot': 'ur5', 'qos.depth': 0}, 'qos.depth'),
+    ({'robot': 'ur5', 'feedforward.joints': ['elbow_joint', 'nope']}, 'feedforward.joints'),
     ({'robot': 'ur5', 'method.integrals': 7}, 'integrals'),
 ])
 def test_start_up_errors_exit_nonzero_with_a_message(tmp_path, ros_domain_id, params,
@@ -548,23 +552,26 @@ def test_inline_predicts_the_newest_queued_state_and_counts_the_others(ros_conte
         node.destroy_node()
 
 
-def test_service_predicts_on_a_model_of_its_own(ros_context):
-    # a prediction sets its model's gains to those of its command while it runs; with
-    # prediction_thread:=worker a service call runs beside a joint-state prediction, so the
-    # two must not share the model (equal parameters, distinct objects)
+def test_service_and_feedforward_solve_on_models_of_their_own(ros_context):
+    """The service's and the feed-forward's processes get copies of the model.
+
+    A prediction sets its model's gains to those of its command while it runs; the service
+    and the feed-forward run beside the predictions, so none may share the model (equal
+    parameters, distinct objects; each process receives its copy by pickling).
+    """
     import rclpy
     from dynamic_predictor.ros.node import DynamicPredictorNode
     node = DynamicPredictorNode(context=ros_context, parameter_overrides=[
-        rclpy.parameter.Parameter('robot', value='ur5'),
-        rclpy.parameter.Parameter('prediction_thread', value='worker')])
+        rclpy.parameter.Parameter('robot', value='ur5')])
     try:
-        service_model = node._service_predictor.model
-        assert service_model is not node.model and node.online.predictor.model is node.model
-        assert service_model.pin_model is not node.model.pin_model
-        for attr in ('kp', 'kd', 'stiffness', 'damping', 'rest_position'):
-            got, want = getattr(service_model, attr), getattr(node.model, attr)
-            assert got is not want
-            np.testing.assert_array_equal(got, want)
+        assert node.online.predictor.model is node.model
+        for proc in (node._request_process, node._ff_process):
+            model = proc.model
+            assert model is not node.model and model.pin_model is not node.model.pin_model
+            for attr in ('kp', 'kd', 'stiffness', 'damping', 'rest_position'):
+                got, want = getattr(model, attr), getattr(node.model, attr)
+                assert got is not want
+                np.testing.assert_array_equal(got, want)
     finally:
         node.destroy_node()
 

@@ -32,10 +32,11 @@ def test_odometry_fields_from_cdr_equal_the_deserialized_message():
             msg = _odometry(rng, 'f' * a, 'c' * b)
             data = serialize_message(msg)
             back = deserialize_message(data, Odometry)
-            sec, nanosec, pose, twist = odometry_fields_from_cdr(data)
+            sec, nanosec, frame_id, child, pose, twist = odometry_fields_from_cdr(data)
             p, o = back.pose.pose.position, back.pose.pose.orientation
             lin, ang = back.twist.twist.linear, back.twist.twist.angular
             assert (sec, nanosec) == (back.header.stamp.sec, back.header.stamp.nanosec)
+            assert (frame_id, child) == ('f' * a, 'c' * b)
             # the same bytes read as doubles: bit-equal
             assert pose == (p.x, p.y, p.z, o.x, o.y, o.z, o.w), (a, b)
             assert twist == (lin.x, lin.y, lin.z, ang.x, ang.y, ang.z), (a, b)
@@ -75,7 +76,7 @@ def test_node_odometry_callback_reads_raw_messages_like_deserialized_ones(ros_co
         node._on_odometry(data)
         slow = node.online._odom
         assert slow is not fast and node.online.counters['invalid_odometry'] == 1
-        assert slow[0] == fast[0] == msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+        assert slow[0] == fast[0] == msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
         np.testing.assert_array_equal(slow[1], fast[1])
         np.testing.assert_array_equal(slow[2], fast[2])
         lin = msg.twist.twist.linear
@@ -84,6 +85,35 @@ def test_node_odometry_callback_reads_raw_messages_like_deserialized_ones(ros_co
         assert node.online.counters['invalid_odometry'] == 2
     finally:
         node.destroy_node()
+
+
+def test_odometry_encoder_round_trips_through_rclpy():
+    """The node's serialized predicted odometry reads back as the message it stands for."""
+    from rclpy.serialization import deserialize_message
+    from nav_msgs.msg import Odometry
+    from dynamic_predictor.ros.conversions import OdometryEncoder
+    rng = np.random.default_rng(14)
+    for a in range(9):            # every alignment of the doubles after the two strings
+        for b in (0, 1, 4, 9):
+            encode = OdometryEncoder('o' * a, 'b' * b)
+            pose, twist = rng.normal(size=7), rng.normal(size=6)
+            sec, nanosec = int(rng.integers(0, 2**31 - 1)), int(rng.integers(0, 10**9))
+            msg = deserialize_message(encode(sec, nanosec, pose, twist), Odometry)
+            assert (msg.header.stamp.sec, msg.header.stamp.nanosec) == (sec, nanosec)
+            assert (msg.header.frame_id, msg.child_frame_id) == ('o' * a, 'b' * b)
+            p, o = msg.pose.pose.position, msg.pose.pose.orientation
+            lin, ang = msg.twist.twist.linear, msg.twist.twist.angular
+            assert [p.x, p.y, p.z, o.x, o.y, o.z, o.w] == pose.tolist()      # bit-exact
+            assert [lin.x, lin.y, lin.z, ang.x, ang.y, ang.z] == twist.tolist()
+            assert not any(msg.pose.covariance) and not any(msg.twist.covariance)
+
+
+def test_stamp_conversions_are_exact():
+    from builtin_interfaces.msg import Time
+    from dynamic_predictor.ros.conversions import ns_to_stamp_fields, stamp_to_ns
+    for ns in (0, 1, 999_999_999, 1_000_000_000, 1_797_598_144_651_462_655):
+        sec, nanosec = ns_to_stamp_fields(ns)
+        assert stamp_to_ns(Time(sec=sec, nanosec=nanosec)) == ns and 0 <= nanosec < 10**9
 
 
 @pytest.mark.parametrize('names', [[], ['a'], ['j1', 'joint_two', 'x' * 7],

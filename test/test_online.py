@@ -1,5 +1,10 @@
 # SPDX-License-Identifier: Apache-2.0
-"""OnlinePredictor without ROS: the split prepare/run/finish equals step(), counters move."""
+"""OnlinePredictor without ROS: the split prepare/run/finish equals step(), counters move.
+
+Stamps are integer nanoseconds (``S`` = one second).
+"""
+
+import dataclasses
 
 import numpy as np
 import pytest
@@ -9,6 +14,8 @@ from dynamic_predictor.online import OnlineConfig, OnlinePredictor, PredictionJo
 from dynamic_predictor.predictor import PredictorConfig
 
 PCFG = PredictorConfig(p=2, q=3, step=0.005)
+S = 1_000_000_000      # ns
+MS = 1_000_000
 
 
 @pytest.fixture(scope='module')
@@ -32,9 +39,9 @@ def test_split_calls_equal_step(ur5):
     a = OnlinePredictor(ur5, PCFG, OnlineConfig(horizon=0.02))
     b = OnlinePredictor(ur5, PCFG, OnlineConfig(horizon=0.02))
     for op in (a, b):
-        assert op.set_command(0.0, *cmd)
-    ra = a.step(0.001, qj, vj)
-    job = b.prepare(0.001, qj, vj)
+        assert op.set_command(0, *cmd)
+    ra = a.step(1 * MS, qj, vj)
+    job = b.prepare(1 * MS, qj, vj)
     assert isinstance(job, PredictionJob) and job.source == 'command'
     rb = b.finish(job, b.run(job))
     ffb = b.finish_feedforward(b.feedforward(job))
@@ -50,9 +57,8 @@ def test_run_reports_failure_as_counter(ur5):
     rng = np.random.default_rng(4)
     qj, vj = _state(ur5, rng)
     op = OnlinePredictor(ur5, PCFG, OnlineConfig(horizon=0.02))
-    job = op.prepare(0.0, qj, vj)
-    bad = PredictionJob(job.stamp, job.q, np.full_like(job.v, np.nan), job.source, job.data,
-                        job.torque, job.command)
+    job = op.prepare(0, qj, vj)
+    bad = dataclasses.replace(job, v=np.full_like(job.v, np.nan))
     outcome = op.run(bad)
     assert isinstance(outcome, tuple) and outcome[0] == 'failed_predictions'
     assert op.finish(bad, outcome) is None
@@ -66,15 +72,15 @@ def test_prepare_rejects_bad_inputs(ur5):
     op = OnlinePredictor(ur5, PCFG, OnlineConfig(horizon=0.02))
     bad = qj.copy()
     bad[2] = np.inf
-    assert op.prepare(1.0, bad, vj) is None
+    assert op.prepare(1 * S, bad, vj) is None
     assert op.counters['invalid_joint_states'] == 1
-    assert op.prepare(1.0, qj, vj) is not None
-    assert op.prepare(0.5, qj, vj) is None
+    assert op.prepare(1 * S, qj, vj) is not None
+    assert op.prepare(S - 100 * MS, qj, vj) is None
     assert op.counters['stamp_backwards'] == 1
-    assert op.prepare(10.0, qj, vj, now=1.0) is None
+    assert op.prepare(10 * S, qj, vj, now_ns=1 * S) is None
     assert op.counters['stamp_future'] == 1
     with pytest.raises(ValueError, match='command'):
-        op.feedforward(op.prepare(1.5, qj, vj))
+        op.feedforward(op.prepare(S + 200 * MS, qj, vj))
 
 
 def test_state_only_predicts_one_output_step(ur5):
@@ -83,7 +89,7 @@ def test_state_only_predicts_one_output_step(ur5):
     full = OnlinePredictor(ur5, PCFG, OnlineConfig(horizon=0.05, output_step=0.005))
     short = OnlinePredictor(ur5, PCFG, OnlineConfig(horizon=0.05, output_step=0.005,
                                                     trajectory=False))
-    rf, rs = full.step(0.0, qj, vj), short.step(0.0, qj, vj)
+    rf, rs = full.step(0, qj, vj), short.step(0, qj, vj)
     assert rf.times.shape == (10,) and rs.times.shape == (1,)
     assert rs.info['steps'] == 1 and rf.info['steps'] == 10
     # the first output point is the same step of the same solver (fixed 5 ms steps)
@@ -98,27 +104,122 @@ def test_trajectory_command_points_take_effect_at_their_times(ur5):
     n = len(qj)
     gains = (np.full((3, n), 200.0), np.full((3, n), 5.0))
     q_des = qj + np.array([[0.0], [0.05], [-0.05]])
-    offsets = np.array([0.0, 0.004, 0.012])
+    offsets = np.array([0, 4 * MS, 12 * MS])
     op = OnlinePredictor(ur5, PCFG, OnlineConfig(horizon=0.02, command_timeout=0.01))
-    assert op.set_command(1.0, q_des, np.zeros((3, n)), np.zeros((3, n)), *gains,
-                          offsets=offsets)
-    res = op.step(1.001, qj, vj)
+    assert op.set_command(1 * S, q_des, np.zeros((3, n)), np.zeros((3, n)), *gains,
+                          offsets_ns=offsets)
+    res = op.step(S + 1 * MS, qj, vj)
     assert res.source == 'command'
-    sched = CommandSchedule(1.0 + offsets, q_des, np.zeros((3, n)), np.zeros((3, n)), *gains)
+    # the predictor's time axis: seconds after the command's stamp
+    np.testing.assert_array_equal(res.stamps_ns, S + 1 * MS + 5 * MS * np.arange(1, 5))
+    np.testing.assert_allclose(res.times, 0.001 + 0.005 * np.arange(1, 5), rtol=0, atol=1e-15)
+    sched = CommandSchedule(offsets / S, q_des, np.zeros((3, n)), np.zeros((3, n)), *gains)
     q, v = res.q[0], res.v[0]
-    ref = Predictor(ur5, PCFG).predict(*op.configuration(1.001, qj, vj)[:2], 0.02, t0=1.001,
+    ref = Predictor(ur5, PCFG).predict(*op.configuration(S + MS, qj, vj)[:2], 0.02, t0=0.001,
                                        command=sched)
     # same schedule, same solver: equal to rounding
     np.testing.assert_allclose(ref.at(res.times)[0], res.q, rtol=0, atol=1e-12)
     assert np.all(np.isfinite(q)) and np.all(np.isfinite(v))
     # valid until the timeout after its last point (1.012 + 0.01), stale afterwards
-    assert op.step(1.02, qj, vj).source == 'command'
-    assert op.step(1.03, qj, vj).source == 'zero'
+    assert op.step(S + 20 * MS, qj, vj).source == 'command'
+    assert op.step(S + 30 * MS, qj, vj).source == 'zero'
     assert op.counters['stale_commands'] == 1
     # decreasing offsets are refused and counted
-    assert op.set_command(2.0, q_des, np.zeros((3, n)), np.zeros((3, n)), *gains,
-                          offsets=offsets[::-1]) is None
+    assert op.set_command(2 * S, q_des, np.zeros((3, n)), np.zeros((3, n)), *gains,
+                          offsets_ns=offsets[::-1]) is None
     assert op.counters['invalid_commands'] == 1
+
+
+def test_the_newest_command_stamped_at_or_before_the_state_applies(ur5):
+    """Commands newer than the state (a controller's next one) do not make it stale.
+
+    Reproduces: with one command per joint state, a command stamped after the state it was
+    predicted with counted as stale and the prediction fell back to the measured effort.
+    Now the newest command stamped at or before ``stamp + command_tolerance`` applies;
+    commands only stamped later leave the state without one (``commands_ahead``).
+    """
+    rng = np.random.default_rng(21)
+    qj, vj = _state(ur5, rng)
+    n = len(qj)
+    gains = (np.full(n, 200.0), np.full(n, 5.0))
+    op = OnlinePredictor(ur5, PCFG, OnlineConfig(horizon=0.005, command_tolerance=0.0005,
+                                                 trajectory=False))
+    z = np.zeros(n)
+    for k, offset in enumerate((0.01, 0.02, 0.03)):       # three set points, 1 ms apart
+        assert op.set_command(10 * S + k * MS, qj + offset, z, z, *gains)
+    effort = np.full(n, 1.0)
+    job = op.prepare(10 * S + 1 * MS + 200_000, qj, vj, effort)   # between the 2nd and 3rd
+    assert job.source == 'command'
+    np.testing.assert_array_equal(job.command.q_des[0], qj + 0.02)
+    assert abs(job.t0 - 0.0002) < 1e-15
+    job = op.prepare(10 * S + 2 * MS - 300_000, qj, vj, effort)  # 3rd within the tolerance
+    np.testing.assert_array_equal(job.command.q_des[0], qj + 0.03)
+    assert op.counters['stale_commands'] == op.counters['commands_ahead'] == 0
+    # a command stamped later than every state so far, beyond the tolerance
+    op2 = OnlinePredictor(ur5, PCFG, OnlineConfig(horizon=0.005, command_tolerance=0.0005))
+    assert op2.set_command(10 * S + 5 * MS, qj, z, z, *gains)
+    assert op2.prepare(10 * S, qj, vj, effort).source == 'effort'
+    assert op2.counters['commands_ahead'] == 1
+    assert op2.prepare(10 * S + 5 * MS, qj, vj, effort).source == 'command'
+
+
+def test_isolated_stamp_jumps_are_outliers_and_confirmed_ones_reset(ur5):
+    """The time line: a jump is taken when the next state confirms it, else it is an outlier.
+
+    Reproduces: stamps were checked against the largest ever seen, so one stamp 0.9 s ahead
+    blanked the following ones and a jump 10 s back (a bag loop) rejected everything after it.
+    """
+    rng = np.random.default_rng(22)
+    qj, vj = _state(ur5, rng)
+    n = len(qj)
+    z = np.zeros(n)
+    op = OnlinePredictor(ur5, PCFG, OnlineConfig(horizon=0.005, max_stamp_jump=0.5,
+                                                 max_future=10.0, trajectory=False))
+    t = 100 * S
+    now = 200 * S
+    assert op.prepare(t, qj, vj, now_ns=now) is not None
+    assert op.prepare(t + 900 * MS, qj, vj, now_ns=now) is None          # an outlier
+    assert op.counters['stamp_jumps'] == 1
+    for k in range(1, 4):          # the stream goes on: predicted, the outlier counted
+        assert op.prepare(t + k * MS, qj, vj, now_ns=now) is not None
+    assert op.counters['stamp_outliers'] == 1 and op.counters['time_resets'] == 0
+    # a command of the old line, then a jump 10 s back confirmed by the next state (a loop)
+    assert op.set_command(t + 3 * MS, qj, z, z, z, z)
+    assert op.prepare(t - 10 * S, qj, vj, now_ns=now) is None
+    assert op.prepare(t - 10 * S + MS, qj, vj, now_ns=now) is not None
+    assert op.counters['time_resets'] == 1 and op.counters['stamp_jumps'] == 2
+    assert op._commands == []           # the old line's command is gone
+    for k in range(2, 5):
+        assert op.prepare(t - 10 * S + k * MS, qj, vj, now_ns=now) is not None
+    # states going back a little (out of order) stay rejected
+    assert op.prepare(t - 10 * S + 2 * MS, qj, vj, now_ns=now) is None
+    assert op.counters['stamp_backwards'] == 1
+    # a clock jump (the front end's callback) starts a new line at once
+    op.reset_time('clock_jumps')
+    assert op.prepare(t - 50 * S, qj, vj, now_ns=now) is not None
+    assert op.counters['clock_jumps'] == 1
+
+
+def test_plausibility_of_states_requests_and_predictions(ur5):
+    """URDF limits with a margin and a velocity bound, on states, requests and predictions."""
+    from dynamic_predictor.online import PLAUSIBLE_POSITION
+    op = OnlinePredictor(ur5, PCFG, OnlineConfig(horizon=0.005, trajectory=False,
+                                                 position_margin=0.2, velocity_scale=2.0))
+    n = 6
+    q = np.array([0.2, -1.2, 1.0, -0.4, 0.3, 0.1])
+    for bad_q, bad_v, reason in (
+            (np.r_[1e300, q[1:]], np.zeros(n), 'position of shoulder_pan_joint'),
+            (np.r_[q[:2], np.pi + 0.21, q[3:]], np.zeros(n), 'elbow_joint'),
+            (q, np.r_[0.0, 6.31, np.zeros(4)], 'velocity of shoulder_lift_joint')):
+        assert op.prepare(0, bad_q, bad_v) is None and reason in op.last_error, op.last_error
+        job, why = op.request_job(0, bad_q, bad_v)
+        assert job is None and reason in why
+    assert op.counters['implausible_joint_states'] == 3
+    assert op.prepare(0, np.r_[q[:2], np.pi + 0.19, q[3:]], np.zeros(n)) is not None
+    assert op.limits.upper.max() < PLAUSIBLE_POSITION
+    # a prediction beyond the limits (with the margin) is never returned
+    assert op.limits.check_predicted(np.array([q, np.r_[10.0, q[1:]]])).startswith(
+        'predicted position of shoulder_pan_joint 10 (point 2)')
 
 
 def test_contact_robot_config_through_the_online_predictor():
@@ -135,11 +236,12 @@ def test_contact_robot_config_through_the_online_predictor():
     op = OnlinePredictor(model, PredictorConfig(p=3, q=4, integrals=3, step=2.5e-4),
                          OnlineConfig(horizon=0.01, output_step=0.01))
     q_des, v_des, tau_ff, kp, kd = case.command(t0)   # constant over the stand case
-    assert op.set_command(t0, q_des, v_des, tau_ff, kp, kd)
-    assert op.set_odometry(t0, q0[:7], v0[:6])
+    stamp = int(round(t0 * S))
+    assert op.set_command(stamp, q_des, v_des, tau_ff, kp, kd)
+    assert op.set_odometry(stamp, q0[:7], v0[:6])
     iq = [j.idx_q for j in model.joints]
     iv = [j.idx_v for j in model.joints]
-    res = op.step(t0, q0[iq], v0[iv])
+    res = op.step(stamp, q0[iq], v0[iv])
     assert res is not None and res.source == 'command', op.last_error
     err = np.max(np.abs(res.q[0] - ref['dop_q'][i + 1]))
     # settled stance, no touch-down in the window: measured 1.1e-15 (1.8e-14 vs MuJoCo); bound
@@ -155,15 +257,15 @@ def test_first_point_then_the_rest_equals_one_solve_over_the_horizon(ur5):
     qj, vj = _state(ur5, rng)
     effort = rng.uniform(-2.0, 2.0, len(qj))
     op = OnlinePredictor(ur5, PCFG, OnlineConfig(horizon=0.05, output_step=0.005))
-    job = op.prepare(2.0, qj, vj, effort)
-    assert job.source == 'effort'
+    job = op.prepare(2 * S, qj, vj, effort)
+    assert job.source == 'effort' and job.t0 == 0.0     # the time axis starts at the state
     first = op.run_first(job)
     assert not first.complete and first.times.shape == (1,) and first.info['steps'] == 1
     assert op.finish(job, first) is first
     full = op.finish_rest(first, op.run_rest(job, first))
     assert full.complete and full.times.shape == (10,) and full.info['steps'] == 10
     np.testing.assert_array_equal(full.q[0], first.q[0])      # the published state
-    ref = Predictor(ur5, PCFG).predict(job.q, job.v, 0.05, t0=2.0, torque=job.torque)
+    ref = Predictor(ur5, PCFG).predict(job.q, job.v, 0.05, torque=job.torque)
     assert ref.info['split_steps'] == 0
     q_ref, v_ref = ref.at(full.times)
     # the same fixed 5 ms steps, each restarted at the previous step's end (a one-step
@@ -180,13 +282,13 @@ def test_first_point_then_the_rest_equals_one_solve_over_the_horizon(ur5):
     from scipy.integrate import solve_ivp
     n = len(qj)
     data = ur5.pin_model.createData()
-    tau_ext = np.asarray(job.torque(2.0), dtype=float)
+    tau_ext = np.asarray(job.torque(0.0), dtype=float)
 
     def f(t, y):
         q, v = y[:n], y[n:]
         tau = ur5.actuator_torque(q, v) + tau_ext + ur5.passive_torque(q, v)
         return np.concatenate([v, pin.aba(ur5.pin_model, data, q, v, tau)])
-    sol = solve_ivp(f, (2.0, 2.05), np.concatenate([job.q, job.v]), method='DOP853',
+    sol = solve_ivp(f, (0.0, 0.05), np.concatenate([job.q, job.v]), method='DOP853',
                     rtol=1e-13, atol=1e-13, dense_output=True)
     a_ref = np.array([f(t, sol.sol(t))[n:] for t in full.times])
     np.testing.assert_allclose(full.a, a_ref, rtol=0, atol=1.0)
@@ -198,7 +300,7 @@ def test_first_point_then_the_rest_equals_one_solve_over_the_horizon(ur5):
     assert op.statistics()['newton_iterations'] == full.info['newton_iterations']
     # run() does the same in one call
     op2 = OnlinePredictor(ur5, PCFG, OnlineConfig(horizon=0.05, output_step=0.005))
-    both = op2.run(op2.prepare(2.0, qj, vj, effort))
+    both = op2.run(op2.prepare(2 * S, qj, vj, effort))
     assert both.complete
     np.testing.assert_allclose(both.q, full.q, rtol=0, atol=1e-13)
 
@@ -209,59 +311,66 @@ def test_horizon_is_one_solve_when_it_cannot_continue_the_first_step(ur5):
     n = len(qj)
     # output step shorter than the method step: the first step is not the horizon's first
     op = OnlinePredictor(ur5, PCFG, OnlineConfig(horizon=0.02, output_step=0.0025))
-    res = op.run_first(op.prepare(1.0, qj, vj))
+    res = op.run_first(op.prepare(1 * S, qj, vj))
     assert res.complete and res.times.shape == (8,)
     # a command sample inside the first step: the horizon restarts there
     op = OnlinePredictor(ur5, PCFG, OnlineConfig(horizon=0.02, command_timeout=0.05))
     zeros = np.zeros((2, n))
-    assert op.set_command(1.0, np.vstack([qj, qj + 0.01]), zeros, zeros, np.full((2, n), 200.0),
-                          np.full((2, n), 5.0), offsets=np.array([0.0, 0.002]))
-    res = op.run_first(op.prepare(1.001, qj, vj))
+    assert op.set_command(1 * S, np.vstack([qj, qj + 0.01]), zeros, zeros,
+                          np.full((2, n), 200.0), np.full((2, n), 5.0),
+                          offsets_ns=np.array([0, 2 * MS]))
+    res = op.run_first(op.prepare(S + MS, qj, vj))
     assert res.source == 'command' and res.complete and res.times.shape == (4,)
     # without the trajectory: always the one step
     op = OnlinePredictor(ur5, PCFG, OnlineConfig(horizon=0.02, output_step=0.0025,
                                                  trajectory=False))
-    res = op.run_first(op.prepare(1.0, qj, vj))
+    res = op.run_first(op.prepare(1 * S, qj, vj))
     assert res.complete and res.times.shape == (1,)
 
 
-def test_feedforward_process_equals_the_in_process_solve(ur5):
-    """FeedforwardProcess: the same feed-forward, computed in a process of its own.
+def test_model_process_equals_the_in_process_solve(ur5):
+    """ModelProcess: the same feed-forward and request, computed in a process of its own.
 
     The model travels to the process by pickling: equal parameters, so the solve is the same
     deterministic computation (bit-identical). A request that fails there comes back as the
     counted failure; a process that ended is replaced at the next request.
     """
-    from dynamic_predictor.online import FeedforwardProcess
+    from dynamic_predictor.online import ModelProcess
     rng = np.random.default_rng(7)
     qj, vj = _state(ur5, rng)
     n = len(qj)
     cmd = (qj + 0.01, np.zeros(n), np.zeros(n), np.full(n, 300.0), np.full(n, 6.0))
     cfg = OnlineConfig(horizon=0.02)
     op = OnlinePredictor(ur5, PCFG, cfg)
-    assert op.set_command(0.0, *cmd)
-    job = op.prepare(0.001, qj, vj)
+    assert op.set_command(0, *cmd)
+    job = op.prepare(1 * MS, qj, vj)
     want = op.feedforward(job)
-    proc = FeedforwardProcess(ur5)
+    request, why = op.request_job(5 * S, qj, vj)
+    assert why == ''
+    want_request = op.predict_request(request)
+    proc = ModelProcess(ur5)
     try:
-        np.testing.assert_array_equal(proc.solve(PCFG, cfg, job), want)
-        bad = PredictionJob(job.stamp, job.q, job.v, 'effort', None, None, None)
-        counter, reason = proc.solve(PCFG, cfg, bad)
+        np.testing.assert_array_equal(proc.solve('feedforward', PCFG, cfg, job), want)
+        got = proc.solve('predict_request', PCFG, cfg, request)
+        np.testing.assert_array_equal(got.joint_q, want_request.joint_q)
+        np.testing.assert_array_equal(got.stamps_ns, 5 * S + 5 * MS * np.arange(1, 5))
+        bad = dataclasses.replace(job, source='effort', command=None)
+        counter, reason = proc.solve('feedforward', PCFG, cfg, bad)
         assert counter == 'feedforward_failures' and 'needs a job with a command' in reason
         proc._proc.terminate()          # an ended process is replaced at the next request
         proc._proc.join()
-        np.testing.assert_array_equal(proc.solve(PCFG, cfg, job), want)
+        np.testing.assert_array_equal(proc.solve('feedforward', PCFG, cfg, job), want)
     finally:
         proc.close()
     assert proc._proc is None
 
 
-def test_feedforward_process_that_dies_is_reported(ur5, monkeypatch):
-    """A feed-forward process that ends before answering: a counted failure, no hang."""
+def test_model_process_that_dies_is_reported(ur5, monkeypatch):
+    """A worker process that ends before answering: a counted failure, no hang."""
     import multiprocessing
     import os
-    from dynamic_predictor.online import FeedforwardProcess
-    proc = FeedforwardProcess(ur5)
+    from dynamic_predictor.online import ModelProcess
+    proc = ModelProcess(ur5, failure='failed_requests')
 
     def start_dying():      # a process that exits at once instead of serving
         ctx = multiprocessing.get_context('spawn')
@@ -270,24 +379,27 @@ def test_feedforward_process_that_dies_is_reported(ur5, monkeypatch):
         proc._proc.start()
         child.close()
     monkeypatch.setattr(proc, '_start', start_dying)
-    counter, reason = proc.solve(PCFG, OnlineConfig(), None)
+    counter, reason = proc.solve('predict_request', PCFG, OnlineConfig(), None)
     # (the request meets a closed pipe or a process that ended: either is reported)
-    assert counter == 'feedforward_failures' and 'feed-forward process' in reason, reason
+    assert counter == 'failed_requests' and 'predict_request process' in reason, reason
     assert proc._proc is None
 
 
-def test_rest_of_horizon_stays_on_the_fast_path_at_epoch_stamps(ur5, monkeypatch):
-    """Each step of the rest is one fast one-step prediction, also at stamps near 1.8e9 s.
+def test_stamps_are_exact_integers_and_the_time_axis_is_relative(ur5, monkeypatch):
+    """Predicted stamps are input + k output_step exactly; the solver sees small times.
 
-    The grid times there are spaced by 5 ms +- 2.4e-7 s (float rounding); steps taken as
-    their differences fell off the fast path (tolerance 1e-9 relative) into predict().
+    Reproduces: stamps went through float epoch seconds (~1.8e9 s): predicted stamps were
+    off the exact input + 5 ms by up to 119 ns, and the grid's steps (5 ms +- 2.4e-7 s) fell
+    off the compiled fast path into predict(). Now each rest-of-horizon step is one fast
+    one-step prediction.
     """
     from dynamic_predictor.predictor import Predictor
     rng = np.random.default_rng(12)
     qj, vj = _state(ur5, rng)
     op = OnlinePredictor(ur5, PCFG, OnlineConfig(horizon=0.05, output_step=0.005))
-    stamp = 1.797e9 + 0.123456
-    job = op.prepare(stamp, qj, vj, now=stamp)
+    stamp = 1_797_000_000 * S + 123_456_789
+    job = op.prepare(stamp, qj, vj, now_ns=stamp)
+    assert job.t0 == 0.0
     first = op.finish(job, op.run_first(job))
     calls = []
     predict = Predictor.predict
@@ -295,4 +407,33 @@ def test_rest_of_horizon_stays_on_the_fast_path_at_epoch_stamps(ur5, monkeypatch
                         predict(self, *a, **k))
     full = op.finish_rest(first, op.run_rest(job, first))
     assert not calls and full.info['steps'] == 10 and full.times.shape == (10,)
-    np.testing.assert_allclose(np.diff(full.times), 0.005, rtol=0, atol=5e-7)
+    assert full.stamps_ns.dtype == np.int64
+    assert list(full.stamps_ns - stamp) == [5 * MS * k for k in range(1, 11)]
+    np.testing.assert_allclose(np.diff(full.times), 0.005, rtol=0, atol=1e-15)
+
+
+def test_diagnostics_levels_over_the_window():
+    """OK, WARN on rates, ERROR when nothing is predicted, STALE without input; recovers."""
+    from dynamic_predictor.online import COUNTERS, DiagnosticsWindow, ERROR, OK, STALE, WARN
+    w = DiagnosticsWindow(window=1.0, warn_ratio=0.05)
+    c = dict.fromkeys(COUNTERS, 0)
+    assert w.update(0.0, c)[0] == OK            # the first snapshot: nothing to compare
+    assert w.update(0.5, c)[:2] == (STALE, 'no joint state in the last 0.5 s')
+    c['joint_states'] = c['predictions'] = 100
+    assert w.update(1.0, c)[0] == OK
+    c['joint_states'] += 100
+    c['predictions'] += 90
+    c['dropped_joint_states'] = 20              # since t = 0.5: 20 of 220 arriving, > 5 %
+    level, message, _ = w.update(1.5, c)
+    assert level == WARN and 'dropped 20/220' in message, message
+    c['joint_states'] += 50
+    c['invalid_joint_states'] = 50              # arriving, none predicted
+    level, message, _ = w.update(2.6, c)
+    assert level == ERROR and 'none predicted' in message and 'invalid_joint_states 50' in \
+        message, message
+    for t in (3.0, 3.7):                         # no input any more: STALE, not ERROR
+        level, message, _ = w.update(t, c)
+    assert level == STALE, message
+    c['joint_states'] += 100
+    c['predictions'] += 100
+    assert w.update(4.8, c)[0] == OK             # recovers: the window forgets

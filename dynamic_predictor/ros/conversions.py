@@ -65,9 +65,39 @@ def joint_state_to_arrays(names, positions, velocities, efforts, model_joints):
     return pick(positions, 'position'), pick(velocities, 'velocity'), pick(efforts, 'effort')
 
 
+NS_PER_S = 1_000_000_000
+
+
 def stamp_to_seconds(stamp):
     """Return a builtin_interfaces/Time as float seconds."""
     return stamp.sec + 1e-9 * stamp.nanosec
+
+
+def stamp_to_ns(stamp):
+    """Return a builtin_interfaces/Time (or Duration) as integer nanoseconds (exact)."""
+    return stamp.sec * NS_PER_S + stamp.nanosec
+
+
+def ns_to_stamp_fields(ns):
+    """Split integer nanoseconds into (sec, nanosec) for builtin_interfaces/Time (exact)."""
+    sec, nanosec = divmod(int(ns), NS_PER_S)
+    return sec, nanosec
+
+
+def time_from_start_ns(points):
+    """``time_from_start`` of JointTrajectory points as integer nanoseconds, (P,) int64.
+
+    Raises
+    ------
+    InvalidInput
+        When the offsets are negative or decrease.
+    """
+    out = np.fromiter((p.time_from_start.sec * NS_PER_S + p.time_from_start.nanosec
+                       for p in points), dtype=np.int64, count=len(points))
+    if out.size and (out[0] < 0 or np.any(np.diff(out) < 0)):
+        raise InvalidInput('JointTrajectory: time_from_start must be non-negative and '
+                           'non-decreasing')
+    return out
 
 
 def seconds_to_stamp_fields(t):
@@ -299,10 +329,10 @@ def odometry_cdr_layout(data):
 def odometry_fields_from_cdr(data):
     """Read the fields a base state needs from a serialized nav_msgs/Odometry (no rclpy).
 
-    Returns ``(sec, nanosec, pose, twist)`` -- the header stamp, ``pose.pose`` as
-    ``(px, py, pz, qx, qy, qz, qw)`` and ``twist.twist`` as ``(vx, vy, vz, wx, wy, wz)`` -- or
-    None for an encoding :func:`odometry_cdr_layout` does not read. Building the nested rclpy
-    message costs ~55 us; this a few.
+    Returns ``(sec, nanosec, frame_id, child_frame_id, pose, twist)`` -- the header, ``pose.
+    pose`` as ``(px, py, pz, qx, qy, qz, qw)`` and ``twist.twist`` as ``(vx, vy, vz, wx, wy,
+    wz)`` -- or None for an encoding :func:`odometry_cdr_layout` does not read. Building the
+    nested rclpy message costs ~55 us; this a few.
 
     Raises
     ------
@@ -312,13 +342,13 @@ def odometry_fields_from_cdr(data):
     layout = odometry_cdr_layout(data)
     if layout is None:
         return None
-    sec, nanosec, _, _, pos = layout
+    sec, nanosec, frame_id, child, pos = layout
     try:
         pose = struct.unpack_from('<7d', data, pos)
         twist = struct.unpack_from('<6d', data, pos + ODOM_TWIST_OFFSET)
     except struct.error as exc:
         raise InvalidInput(f'Odometry: truncated message ({len(data)} bytes)') from exc
-    return sec, nanosec, pose, twist
+    return sec, nanosec, frame_id, child, pose, twist
 
 
 class CdrStamp:
@@ -456,6 +486,38 @@ class JointStateEncoder:
             if arr.size:
                 _cdr_pad(out, 8)
                 out += arr.tobytes()
+        return bytes(out)
+
+
+class OdometryEncoder:
+    """Serialize ``nav_msgs/msg/Odometry`` (little-endian CDR) of fixed frame ids.
+
+    ``OdometryEncoder(frame_id, child_frame_id)(sec, nanosec, pose, twist)`` returns the bytes
+    of the message with ``pose.pose = pose`` (``x, y, z, qx, qy, qz, qw``), ``twist.twist =
+    twist`` (``vx, vy, vz, wx, wy, wz``) and zero covariances, for ``Publisher.publish(bytes)``
+    (tested against rclpy's deserialization in test_node_conversions.py): building the nested
+    Python message costs more than the rest of a prediction's publishing.
+    """
+
+    def __init__(self, frame_id, child_frame_id):
+        self.frame_id, self.child_frame_id = frame_id, child_frame_id
+        head = bytearray(b'\0\1\0\0') + bytes(8)          # header.stamp filled per call
+        for text in (frame_id, child_frame_id):
+            _cdr_pad(head, 4)
+            raw = text.encode()
+            head += struct.pack('<I', len(raw) + 1) + raw + b'\0'
+        _cdr_pad(head, 8)
+        self._head = bytes(head)
+        self._zeros36 = bytes(8 * 36)
+
+    def __call__(self, sec, nanosec, pose, twist):
+        """Return the serialized message (bytes)."""
+        out = bytearray(self._head)
+        struct.pack_into('<iI', out, 4, sec, nanosec)
+        out += np.asarray(pose, dtype='<f8').tobytes()
+        out += self._zeros36
+        out += np.asarray(twist, dtype='<f8').tobytes()
+        out += self._zeros36
         return bytes(out)
 
 

@@ -6,42 +6,43 @@ not hold its rate on a loaded machine). Where it runs is ``prediction_thread``:
 
 * ``receiver`` (default): a thread of its own waits on the joint_states and JointCommand
   readers (and, for a floating base, the odometry reader) directly, outside the executor, and
-  predicts. Joint
-  states that queued up while it predicted are taken at once: the newest is predicted, the
-  older ones are dropped and counted (``dropped_joint_states``). The executor keeps
-  trajectory commands, the service, parameters and diagnostics; no executor wake-up stands
-  between a joint state
-  and its prediction. The rest of the trajectory's horizon is computed by the same thread
-  one step at a time (:class:`~dynamic_predictor.online.RestOfHorizon`), looking for new
-  inputs between the steps: a joint state waits at most one step of another input's
-  horizon, and the predicted state is published for every input even when the horizon takes
-  longer than the input period. The trajectory in progress is finished; of the inputs that
-  arrive meanwhile the newest is next, the others' trajectories are skipped and counted
+  predicts. Joint states that queued up while it predicted are taken at once: the newest is
+  predicted, the older ones are dropped and counted (``dropped_joint_states``). The executor
+  keeps trajectory commands, parameters, the lifecycle services and diagnostics; no executor
+  wake-up stands between a joint state and its prediction. The rest of the trajectory's
+  horizon is computed by the same thread one step at a time
+  (:class:`~dynamic_predictor.online.RestOfHorizon`), looking for new inputs between the
+  steps: a joint state waits at most one step of another input's horizon, and the predicted
+  state is published for every input even when the horizon takes longer than the input
+  period. The trajectory in progress is finished; of the inputs that arrive meanwhile the
+  newest is next, the others' trajectories are skipped and counted
   (``skipped_trajectories``). The feed-forward (commands only) is solved in a process of its
-  own (:class:`~dynamic_predictor.online.FeedforwardProcess`, on a copy of the robot model:
-  no GIL shared with the receiver), fed by a second thread with the newest commanded job
-  (ones overwritten before they started: ``skipped_feedforwards``).
+  own (:class:`~dynamic_predictor.online.ModelProcess`, on a copy of the robot model: no GIL
+  shared with the receiver), fed by a second thread with the newest commanded job (ones
+  overwritten before they started: ``skipped_feedforwards``).
 * ``inline``: the prediction runs in the executor's joint_states callback (queued states as
   above), the slower outputs after it in the same callback.
 * ``worker``: the callback hands each message to a worker thread through a one-slot mailbox
   (the older one dropped and counted), which predicts and publishes all outputs.
 
+In every mode the ``~/predict`` service is served by a thread of its own (outside the
+executor), its predictions solved in a process of their own: a long request blocks neither
+the commands nor the predictions.
+
+Time is integer nanoseconds end to end: a predicted state is stamped exactly ``input stamp +
+output_step``. Stamps follow one time line (:meth:`OnlinePredictor._check_stamp`): a jump is
+taken when the next state confirms it (a bag loop, a simulation reset), an isolated one is an
+outlier; a jump of the node's clock (``use_sim_time`` with a looping ``/clock``) starts a new
+time line at once. Commands: the newest one stamped at or before the state (up to
+``command_tolerance`` after it) applies while it is fresh.
+
 The numerics live in :class:`dynamic_predictor.online.OnlinePredictor`; this node only
-converts messages (:mod:`dynamic_predictor.ros.conversions`), publishes and reports.
+converts messages (:mod:`dynamic_predictor.ros.conversions`), publishes and reports. The
+managed variant :class:`ManagedDynamicPredictorNode` (``dynamic_predictor_managed_node``) is
+the same node under the ROS 2 lifecycle: configure loads the model and creates the topics,
+activate starts predicting, deactivate stops, cleanup releases everything.
 
-Topics (names are parameters; ``~/`` is the node's private namespace):
-
-* in: ``joint_states`` (sensor_msgs/JointState, sensor-data QoS), ``~/command``
-  (trajectory_msgs/JointTrajectory: each point's positions, velocities, effort = q_des, v_des,
-  tau_ff from ``stamp + time_from_start``, held to the next point; gains from parameters),
-  ``~/joint_command`` (dynamic_predictor_interfaces/JointCommand), ``odom`` (nav_msgs/Odometry,
-  floating base: pose of the base in the world frame, twist in the base frame -- REP 105).
-* out: ``~/predicted_joint_states`` (JointState at ``t0 + output_step``),
-  ``~/predicted_trajectory`` (JointTrajectory over the horizon; effort = torque the model
-  applied; with ``publish.predicted_trajectory`` false the node predicts only the first
-  output step, not the horizon), ``~/feedforward`` (std_msgs/Float64MultiArray, joint order
-  of the model) when a command with a target is present, ``/diagnostics``.
-* service: ``~/predict`` (dynamic_predictor_interfaces/srv/Predict).
+Topics, parameters and semantics: README.md ("The ROS 2 node") and docs/node.md.
 
 Run: ``dynamic_predictor_node --ros-args --params-file config/dynamic_predictor.yaml``
 (or ``python -m dynamic_predictor.ros.node``).
@@ -49,161 +50,238 @@ Run: ``dynamic_predictor_node --ros-args --params-file config/dynamic_predictor.
 
 import contextlib
 import copy
-import dataclasses
 import math
+import signal
 import sys
 import threading
+import time
 
-from builtin_interfaces.msg import Duration
+from builtin_interfaces.msg import Duration as DurationMsg
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from dynamic_predictor_interfaces.msg import JointCommand
 from dynamic_predictor_interfaces.srv import Predict
 from nav_msgs.msg import Odometry
 import numpy as np
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                SetParametersResult)
 import rclpy
-from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.clock import JumpThreshold
+from rclpy.duration import Duration
+from rclpy.event_handler import (PublisherEventCallbacks, qos_policy_name_from_kind,
+                                 QoSSubscriptionEventType, SubscriptionEventCallbacks)
+from rclpy.exceptions import ParameterUninitializedException
 from rclpy.executors import ExternalShutdownException
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
                        qos_profile_sensor_data)
 from rclpy.serialization import deserialize_message
+from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from dynamic_predictor.inputs import CommandSchedule
 from dynamic_predictor.model import RobotModel
-from dynamic_predictor.online import (FeedforwardProcess, OnlineConfig, OnlinePredictor,
-                                      TORQUE_SOURCES)
-from dynamic_predictor.predictor import Predictor, PredictorConfig
+from dynamic_predictor.online import (DiagnosticsWindow, FEEDFORWARD_MODES, LEVEL_NAMES,
+                                      ModelProcess, NS_PER_S, OnlineConfig, OnlinePredictor,
+                                      StoredCommand, to_ns, TORQUE_SOURCES)
+from dynamic_predictor.predictor import PredictorConfig
 from dynamic_predictor.ros.conversions import (
-    base_state_from_arrays, InvalidInput, joint_command_to_arrays, joint_state_to_arrays,
-    FastJointCommand, joint_trajectory_to_commands, JointStateDecoder, JointStateEncoder,
-    JointStateMatcher,
-    odometry_fields_from_cdr, odometry_to_base_state, seconds_to_stamp_fields,
-    stamp_to_seconds)
+    FastJointCommand, InvalidInput, joint_command_to_arrays, joint_state_to_arrays,
+    joint_trajectory_to_commands, JointStateDecoder, JointStateEncoder, JointStateMatcher,
+    ns_to_stamp_fields, odometry_fields_from_cdr, OdometryEncoder, stamp_to_ns,
+    time_from_start_ns)
 
 PREDICTION_THREADS = ('receiver', 'inline', 'worker')
-RECEIVE_TIMEOUT_NS = 100_000_000   # the receiver thread checks for shutdown every 0.1 s
+MODEL_SOURCES = ('robot', 'robot_description', 'topic')
+RECEIVE_TIMEOUT_NS = 100_000_000   # the node's threads check for shutdown every 0.1 s
 # GIL switch interval of the node process (console script): a thread that wants the GIL waits
 # at most about this long for one computing in Python (default 5 ms). The receiver thread
 # re-takes the GIL after every call that releases it (the wait, the compiled step, publish);
 # with a second Python thread computing beside it each such hand-over costs up to the
 # interval (measured with the whole horizon in a second thread, solo12 at 1 kHz: 2e-4 s gave
 # 1.9 ms at p50 from joint state to predicted state, 2e-5 s 0.8-1.8 ms). Now the threads
-# beside the receiver only wait (the feed-forward's solve runs in a process of its own).
+# beside the receiver only wait (the feed-forward's and the service's solves run in
+# processes of their own).
 SWITCH_INTERVAL = 2e-5             # s
-MIN_DIAGNOSTICS_PERIOD = 0.1   # s; /diagnostics at 1-10 Hz
-MAX_DIAGNOSTICS_PERIOD = 1.0
-# Reader history of joint_states (sensor-data QoS otherwise): the inline path takes every
-# queued message at once and counts all but the newest as dropped, so the depth bounds what
-# can be counted while a prediction (or the service) holds the executor, not the latency.
-JOINT_STATE_DEPTH = 100
-JOINT_STATE_QOS = QoSProfile(depth=JOINT_STATE_DEPTH, history=HistoryPolicy.KEEP_LAST,
-                             reliability=ReliabilityPolicy.BEST_EFFORT,
-                             durability=DurabilityPolicy.VOLATILE)
+# Reader history of joint_states and JointCommand (best effort: accepts best-effort and
+# reliable publishers): the receiver takes every queued message at once (commands all, in
+# order; of the joint states the newest), so the depth bounds what can be counted while a
+# prediction holds the thread, not the latency.
+INPUT_DEPTH = 100
+INPUT_QOS = QoSProfile(depth=INPUT_DEPTH, history=HistoryPolicy.KEEP_LAST,
+                       reliability=ReliabilityPolicy.BEST_EFFORT,
+                       durability=DurabilityPolicy.VOLATILE)
+# ~/command as joint_trajectory_controller subscribes its trajectories (reliable, volatile)
+TRAJECTORY_QOS = QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST,
+                            reliability=ReliabilityPolicy.RELIABLE,
+                            durability=DurabilityPolicy.VOLATILE)
+# /robot_description as robot_state_publisher publishes it (reliable, transient local)
+DESCRIPTION_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
+                             reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+INF = float('inf')
 
-# name: (default, description, read_only)
+
+def _floats(lo, hi):
+    return FloatingPointRange(from_value=float(lo), to_value=float(hi), step=0.0)
+
+
+def _ints(lo, hi):
+    return IntegerRange(from_value=int(lo), to_value=int(hi), step=1)
+
+
+# Empty-array defaults need their type (rclpy cannot tell it from []): declared typed and
+# set to [] unless overridden. An empty list means what each description says.
+EMPTY_DOUBLES = Parameter.Type.DOUBLE_ARRAY
+EMPTY_STRINGS = Parameter.Type.STRING_ARRAY
+
+# name: (default, description, read_only, range)
 PARAMETERS = {
+    'model_source': ('robot', f'where the robot model comes from: one of {MODEL_SOURCES} '
+                     '(`robot`; the `robot_description` parameter; the robot_description '
+                     'topic, transient local, as robot_state_publisher publishes it)', True,
+                     None),
     'robot': ('ur5', 'bundled robot config name (config/robots/NAME.yaml), a robot YAML or a '
-              'URDF path', True),
-    'robot_description': ('', 'URDF XML of the robot; when set it is used instead of `robot`',
-                          True),
-    'floating_base': (False, 'add a free-flyer base to a URDF given by robot_description or '
-                      'path', True),
-    'method.p': (2, 'Hermite/Pade order p (>= 0)', False),
-    'method.q': (3, 'free parameters q (>= 1; q = p+1 or p+2 is L-stable)', False),
+              'URDF path (model_source robot)', True, None),
+    'robot_description': ('', 'URDF XML of the robot (model_source robot_description)', True,
+                          None),
+    'floating_base': (False, 'add a free-flyer base to a URDF (robot_description, the topic or '
+                      'a .urdf path); a robot config says it itself (true for a fixed-base '
+                      'config is refused)', True, None),
+    'method.p': (2, 'Hermite/Pade order p', False, _ints(0, 12)),
+    'method.q': (3, 'free parameters q (q = p+1 or p+2 is L-stable)', False, _ints(1, 12)),
     'method.integrals': (2, 'integrations g, 0 <= g <= p (0: multi-derivative, p: '
-                         'multi-integral)', False),
-    'method.step': (0.005, 'step size in seconds (> 0)', False),
+                         'multi-integral)', False, _ints(0, 12)),
+    'method.step': (0.005, 'step size (s)', False, _floats(1e-6, 1.0)),
     'method.recompute_rate': (1e-2, 'simplified Newton re-evaluates its matrix after a solve '
-                              'slower than this rate (> 0; SciPy Radau: 1e-3, which '
-                              're-factors nearly every commanded one-step prediction for no '
-                              'fewer iterations)', False),
-    'horizon': (0.05, 'prediction horizon in seconds (see horizon_steps)', False),
-    'horizon_steps': (0, 'prediction horizon in steps of method.step; 0: use `horizon`',
-                      False),
-    'output_step': (0.005, 'seconds between predicted trajectory points (<= horizon)', False),
-    'torque_source': ('auto', f'torque the model applies: one of {TORQUE_SOURCES}', False),
-    'command_timeout': (0.1, 'seconds after which a command is no longer applied', False),
-    'max_future': (1.0, 'joint states stamped more than this many seconds ahead are rejected',
-                   False),
-    'odom_timeout': (0.1, 'maximum age (s) of the base state for a floating-base robot', False),
-    'springs.stiffness': ([-1.0], 'joint spring stiffness per joint (N m/rad; one value: all '
-                          'joints; [-1.0]: the robot config)', True),
-    'springs.damping': ([-1.0], 'joint damper per joint (N m s/rad; as springs.stiffness)',
-                        True),
-    'springs.rest_position': ([-1.0e9], 'spring rest position per joint (rad; [-1e9]: the '
-                              'robot config)', True),
-    'gains.kp': ([0.0], 'PD position gain per joint for ~/command (one value: all joints; '
-                 '[] or [0.0]: the robot config)', False),
-    'gains.kd': ([0.0], 'PD velocity gain per joint for ~/command (as gains.kp)', False),
-    'publish.predicted_joint_states': (True, 'publish ~/predicted_joint_states', False),
+                              'slower than this rate (SciPy Radau: 1e-3, which re-factors '
+                              'nearly every commanded one-step prediction for no fewer '
+                              'iterations)', False, _floats(1e-9, 1.0)),
+    'horizon': (0.05, 'prediction horizon (s; see horizon_steps)', False, _floats(1e-6, 60.0)),
+    'horizon_steps': (0, 'prediction horizon in steps of method.step; 0: use `horizon`', False,
+                      _ints(0, 1_000_000)),
+    'output_step': (0.005, 'seconds between predicted points (<= horizon, taken to the ns); '
+                    '~/predicted_joint_states is the first', False, _floats(1e-6, 1.0)),
+    'torque_source': ('auto', f'torque the model applies: one of {TORQUE_SOURCES}', False, None),
+    'command_timeout': (0.1, 'a command older than this (a trajectory: after its last point) '
+                        'is stale (s)', False, _floats(1e-6, 3600.0)),
+    'command_tolerance': (0.001, 'a command stamped up to this after a joint state still '
+                          'applies to it (s)', False, _floats(0.0, 1.0)),
+    'max_future': (1.0, 'joint states stamped more than this ahead of the node clock are '
+                   'rejected (s)', False, _floats(1e-6, 3600.0)),
+    'max_stamp_jump': (0.5, 'a joint-state stamp further than this from the previous one '
+                       '(either way) is held until the next state confirms the jump (s)',
+                       False, _floats(1e-6, 3600.0)),
+    'odom_timeout': (0.1, 'largest distance of the base odometry stamp from the joint '
+                     "state's (s, floating base)", False, _floats(1e-6, 60.0)),
+    'limits.position_margin': (0.2, 'joint positions beyond the URDF limits by more than this '
+                               '(rad or m) are implausible', False, _floats(0.0, 1e3)),
+    'limits.velocity_scale': (2.0, 'joint velocities beyond this times the URDF velocity limit '
+                              'are implausible', False, _floats(1e-3, 1e3)),
+    'limits.max_velocity': (100.0, 'velocity bound where the URDF has none, and of the base '
+                            'twist (rad/s or m/s)', False, _floats(1e-3, 1e6)),
+    'springs.stiffness': (EMPTY_DOUBLES, 'joint spring stiffness (N m/rad): one value for all '
+                          'joints or one per joint; []: the robot config', True, None),
+    'springs.damping': (EMPTY_DOUBLES, 'joint damper (N m s/rad; as springs.stiffness)', True,
+                        None),
+    'springs.rest_position': (EMPTY_DOUBLES, 'spring rest position (rad; as springs.stiffness)',
+                              True, None),
+    'gains.kp': (EMPTY_DOUBLES, 'PD position gain for ~/command: one value for all joints or '
+                 'one per joint; []: the robot config', False, None),
+    'gains.kd': (EMPTY_DOUBLES, 'PD velocity gain for ~/command (as gains.kp)', False, None),
+    'feedforward.mode': ('tau_ff', f'what ~/feedforward carries: one of {FEEDFORWARD_MODES} '
+                         '(tau_ff: the torque on top of the command\'s PD term; total: with '
+                         'the PD term at the measured state, for an effort controller)', False,
+                         None),
+    'feedforward.joints': (EMPTY_STRINGS, 'joint order of ~/feedforward (a controller\'s '
+                           '`joints`, any subset of the model\'s); []: the model\'s order',
+                           True, None),
+    'publish.predicted_joint_states': (True, 'publish ~/predicted_joint_states', False, None),
     'publish.predicted_trajectory': (True, 'publish ~/predicted_trajectory (false: predict '
-                                     'only output_step ahead, not the horizon)', False),
-    'publish.feedforward': (True, 'compute and publish ~/feedforward for commands', False),
-    'topics.joint_states': ('joint_states', 'joint state input topic', True),
-    'topics.command': ('~/command', 'JointTrajectory command topic', True),
-    'topics.joint_command': ('~/joint_command', 'JointCommand command topic', True),
-    'topics.odom': ('odom', 'base odometry topic (floating base)', True),
-    'qos.depth': (10, 'history depth of the output publishers', True),
-    'qos.reliable_outputs': (True, 'reliable (true) or best-effort output publishers', True),
-    'service.max_horizon': (2.0, 'longest horizon (s) ~/predict serves', False),
-    'service.max_points': (2000, 'most trajectory points ~/predict returns', False),
+                                     'only output_step ahead, not the horizon)', False, None),
+    'publish.feedforward': (True, 'compute and publish ~/feedforward for commands', False,
+                            None),
+    'publish.predicted_odometry': (True, 'publish ~/predicted_odometry (floating base)', False,
+                                   None),
+    'topics.joint_states': ('joint_states', 'joint state input topic', True, None),
+    'topics.command': ('~/command', 'JointTrajectory command topic', True, None),
+    'topics.joint_command': ('~/joint_command', 'JointCommand command topic', True, None),
+    'topics.odom': ('odom', 'base odometry topic (floating base)', True, None),
+    'topics.robot_description': ('/robot_description', 'URDF topic (model_source topic)',
+                                 True, None),
+    'qos.depth': (10, 'history depth of the output publishers', True, _ints(1, 10000)),
+    'qos.reliable_outputs': (True, 'reliable (true) or best-effort output publishers', True,
+                             None),
+    'service.max_horizon': (2.0, 'longest horizon (s) ~/predict serves', False,
+                            _floats(1e-6, 600.0)),
+    'service.max_points': (2000, 'most trajectory points ~/predict returns', False,
+                           _ints(1, 1_000_000)),
     'executor': ('single', "executor of the node's callbacks: 'single' (SingleThreadedExecutor) "
-                 "or 'events' (rclpy.experimental.EventsExecutor)", True),
+                 "or 'events' (rclpy.experimental.EventsExecutor)", True, None),
     'prediction_thread': ('receiver', "where predictions run: 'receiver' (a thread of its own "
                           "reads joint_states, ~/joint_command and odometry outside the "
                           "executor and computes the horizon step by step between inputs; "
                           "the feed-forward in a process of its own; lowest latency), "
                           "'inline' (in the executor's joint_states callback) or 'worker' "
-                          "(the callback hands each message to a worker thread)", True),
-    'diagnostics_period': (1.0, f'seconds between /diagnostics messages '
-                           f'[{MIN_DIAGNOSTICS_PERIOD}, {MAX_DIAGNOSTICS_PERIOD}]', False),
+                          "(the callback hands each message to a worker thread)", True, None),
+    'diagnostics_period': (1.0, 'seconds between /diagnostics messages', False,
+                           _floats(0.1, 1.0)),
+    'diagnostics_window': (5.0, 'the diagnostics level reflects the inputs of this many last '
+                           'seconds', False, _floats(0.1, 600.0)),
+    'diagnostics_warn_ratio': (0.05, 'WARN when more than this share of the joint states in '
+                               'the window were dropped, invalid, had a stale command or '
+                               'failed', False, _floats(1e-6, 1.0)),
 }
 
 
-def load_robot(robot, robot_description, floating_base):
-    """Build the RobotModel named by the node's parameters (URDF string wins over a name)."""
-    if robot_description:
-        return RobotModel.from_urdf(robot_description, floating_base=floating_base)
+def load_robot(values, description=None):
+    """Build the RobotModel the parameters name (``description``: URDF of the topic)."""
+    source, floating = values['model_source'], values['floating_base']
+    if source == 'robot_description':
+        if not values['robot_description']:
+            raise ValueError('model_source is robot_description but the robot_description '
+                             'parameter is empty')
+        return RobotModel.from_urdf(values['robot_description'], floating_base=floating)
+    if source == 'topic':
+        return RobotModel.from_urdf(description, floating_base=floating)
+    if values['robot_description']:
+        raise ValueError('the robot_description parameter is set but model_source is robot: '
+                         'set model_source:=robot_description to use it')
+    robot = values['robot']
     if robot.endswith('.urdf'):
-        return RobotModel.from_urdf(robot, floating_base=floating_base)
-    return RobotModel.from_config(robot)
+        return RobotModel.from_urdf(robot, floating_base=floating)
+    model = RobotModel.from_config(robot)
+    if floating and not model.floating_base:
+        raise ValueError(f'floating_base is true but the robot config {robot!r} is fixed-base '
+                         '(its floating_base decides for a robot config; give a URDF to add a '
+                         'free-flyer)')
+    return model
 
 
-def pin_difference(model, q_a, q_b):
-    """Tangent-space difference of two configurations (``pinocchio.difference``)."""
-    import pinocchio as pin
-    return pin.difference(model.pin_model, q_a, q_b)
-
-
-def _positive(value):
-    return isinstance(value, (int, float)) and math.isfinite(value) and value > 0
-
-
-def trajectory_msg(t0, times, names, q, v, a, tau, frame_id):
-    """JointTrajectory of predicted points (rows of q, v, a, tau) at absolute ``times``."""
+def trajectory_msg(stamp_ns, stamps_ns, names, q, v, a, tau, frame_id):
+    """JointTrajectory of predicted points (rows of q, v, a, tau) at ``stamps_ns``."""
     traj = JointTrajectory()
-    traj.header.stamp.sec, traj.header.stamp.nanosec = seconds_to_stamp_fields(t0)
+    traj.header.stamp.sec, traj.header.stamp.nanosec = ns_to_stamp_fields(stamp_ns)
     traj.header.frame_id = frame_id
     traj.joint_names = list(names)
-    for k, t in enumerate(times):
+    for k, t in enumerate(stamps_ns):
         point = JointTrajectoryPoint()
         point.positions = q[k].tolist()
         point.velocities = v[k].tolist()
         point.accelerations = a[k].tolist()
         point.effort = tau[k].tolist()
-        sec, nanosec = seconds_to_stamp_fields(float(t - t0))
-        point.time_from_start = Duration(sec=sec, nanosec=nanosec)
+        sec, nanosec = ns_to_stamp_fields(int(t) - stamp_ns)
+        point.time_from_start = DurationMsg(sec=sec, nanosec=nanosec)
         traj.points.append(point)
     return traj
 
 
 class _Mailbox:
-    """One-slot hand-over from the subscription to the worker; counts what it overwrites."""
+    """One-slot hand-over between threads; counts what it overwrites."""
 
     def __init__(self):
         self._cond = threading.Condition()
@@ -234,91 +312,142 @@ class _Mailbox:
             self._cond.notify_all()
 
 
-class DynamicPredictorNode(Node):
-    """Predicts joint states and feed-forward torques for every joint-state message."""
+class _PredictorNodeCore:
+    """What the plain and the managed node share (mixed into a ``Node`` class).
 
-    _readers = ()     # the receiver thread's subscriptions (no executor serves them)
+    ``_init_core`` declares and checks the parameters; ``_configure`` loads the model and
+    creates the topics, the service, the threads and processes; ``_activate`` /
+    ``_deactivate`` start and stop predicting (inputs arriving while inactive are discarded,
+    the service refuses); ``_cleanup`` releases what ``_configure`` created.
+    """
 
-    def __init__(self, **kwargs):
-        super().__init__('dynamic_predictor', **kwargs)
-        for name, (default, description, read_only) in PARAMETERS.items():
-            self.declare_parameter(name, default, ParameterDescriptor(
-                description=description, read_only=read_only))
+    _readers = ()            # the receiver thread's subscriptions (no executor serves them)
+    _hidden_services = ()    # the service thread's service (no executor serves it)
+
+    # ------------------------------------------------------------------ set-up
+    def _init_core(self):
+        for name, (default, description, read_only, rng) in PARAMETERS.items():
+            typed_empty = isinstance(default, Parameter.Type)
+            descriptor = ParameterDescriptor(description=description,
+                                             read_only=read_only and not typed_empty)
+            if isinstance(rng, FloatingPointRange):
+                descriptor.floating_point_range = [rng]
+            elif isinstance(rng, IntegerRange):
+                descriptor.integer_range = [rng]
+            self.declare_parameter(name, default, descriptor)
+            if typed_empty:
+                try:
+                    self.get_parameter(name)
+                except ParameterUninitializedException:
+                    # not overridden, or overridden with [] (which rcl reads as no value):
+                    # the typed empty array, then read-only as declared
+                    self.set_parameters([Parameter(name, default, [])])
+                self._descriptors[name].read_only = read_only
         values = {name: self.get_parameter(name).value for name in PARAMETERS}
         reason = self._check(values)
         if reason:
             raise ValueError(f'invalid parameters: {reason}')
-        self.model = load_robot(values['robot'], values['robot_description'],
-                                values['floating_base'])
-        self._apply_springs(values)
-        thread = values['prediction_thread']
-        # the receiver mode's feed-forward runs in a process of its own (FeedforwardProcess,
-        # started at the first command), on a copy of the model taken now: a prediction sets
-        # its model's gains to its command's while it runs
-        self._ff_process = (FeedforwardProcess(copy.deepcopy(self.model))
-                            if thread == 'receiver' else None)
-        self._lock = threading.Lock()
         self._values = values
-        self.online = self._make_online(values)
-        # the service predicts on a model of its own: a prediction sets the model's gains to
-        # its command's (apply_gains), and a service call runs beside the prediction threads
-        self._service_model = copy.deepcopy(self.model)
-        self._service_predictor = Predictor(self._service_model, self.online.predictor.config)
+        self._lock = threading.Lock()
+        self._configured = self._active = False
+        self.model = self.online = None
+        self._threads = []
+        self._stop = threading.Event()
+        self._description = None
+        self._sub_description = None
+        self._jump_handle = None
+        self._make_jump_handler(values)
+        self.context.on_shutdown(self._stop_threads)
         self.add_on_set_parameters_callback(self._on_set_parameters)
+        if values['model_source'] == 'topic':
+            self._sub_description = self.create_subscription(
+                String, values['topics.robot_description'], self._on_robot_description,
+                DESCRIPTION_QOS)
 
-        depth = values['qos.depth']
-        out_qos = QoSProfile(
-            depth=depth, history=HistoryPolicy.KEEP_LAST,
-            reliability=ReliabilityPolicy.RELIABLE if values['qos.reliable_outputs']
-            else ReliabilityPolicy.BEST_EFFORT)
-        # No QoS event handlers on the outputs: a subscriber with incompatible QoS or type is
-        # reported on its side too, and each handler is a waitable the single-threaded
-        # executor polls on every wake-up (8 of them: ~15 us per wake-up here).
-        events = PublisherEventCallbacks(use_default_callbacks=False)
-        self._pub_state = self.create_publisher(JointState, '~/predicted_joint_states', out_qos,
-                                                event_callbacks=events)
-        self._pub_traj = self.create_publisher(JointTrajectory, '~/predicted_trajectory',
-                                               out_qos, event_callbacks=events)
-        self._pub_ff = self.create_publisher(Float64MultiArray, '~/feedforward', out_qos,
-                                             event_callbacks=events)
-        self._pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10,
-                                               event_callbacks=events)
-        self._match_joints = JointStateMatcher(self.model.joint_names)
+    def _make_jump_handler(self, values):
+        """Reset the time line when the node's clock jumps (ROS time: /clock)."""
+        threshold = JumpThreshold(
+            min_forward=Duration(nanoseconds=to_ns(values['max_stamp_jump'])),
+            min_backward=Duration(nanoseconds=-1), on_clock_change=True)
+        self._jump_handle = self.get_clock().create_jump_callback(
+            threshold, post_callback=self._on_clock_jump)
+
+    def _on_clock_jump(self, jump):
+        with self._lock:
+            if self.online is None:
+                return
+            self.online.reset_time('clock_jumps')
+        self.get_logger().info(
+            f'clock jumped {jump.delta.nanoseconds / NS_PER_S:+.3f} s'
+            + (' (time source changed)' if jump.clock_change else '')
+            + ': a new time line starts, stored commands and odometry dropped')
+
+    def _on_robot_description(self, msg):
+        xml = msg.data
+        if self._configured:
+            if xml != self._description:
+                self.get_logger().warn('robot_description changed: the model loaded at '
+                                       'configuration is kept (reconfigure to load it)')
+            return
+        self._description = xml
+        if isinstance(self, LifecycleNode):
+            self.get_logger().info('robot_description received: configure to load it')
+            return
+        reason = self._configure()
+        if reason:
+            self._description = None
+            self.get_logger().error(f'robot_description: {reason}; waiting for another')
+            return
+        self._activate()
+
+    def _configure(self):
+        """Load the model and create everything; '' or the reason it cannot."""
+        values = self._values
+        if values['model_source'] == 'topic' and self._description is None:
+            return f'no robot_description received on {values["topics.robot_description"]} yet'
+        try:
+            self.model = load_robot(values, self._description)
+            self._apply_springs(values)
+            self._ff_index, self._ff_names = self._feedforward_joints(values)
+            self._kp, self._kd = self._gains(values)
+        except (ValueError, RuntimeError, OSError) as exc:
+            self.model = None
+            return str(exc)
+        model = self.model
+        thread = values['prediction_thread']
+        self.online = self._make_online(values)
+        # The feed-forward (receiver mode) and the service's solves run in processes of their
+        # own, each on a copy of the model taken now (a prediction sets its model's gains to
+        # its command's while it runs).
+        self._ff_process = (ModelProcess(copy.deepcopy(model)) if thread == 'receiver'
+                            else None)
+        self._request_process = ModelProcess(copy.deepcopy(model), failure='failed_requests')
+        self._requests = dict.fromkeys(('requests', 'invalid_requests', 'failed_requests'), 0)
+        self._window = DiagnosticsWindow(values['diagnostics_window'],
+                                         values['diagnostics_warn_ratio'])
+        self._level = None
+        self._create_publishers(values)
+        self._match_joints = JointStateMatcher(model.joint_names)
         # joint states in and predicted states out as serialized bytes (raw subscription,
         # Publisher.publish(bytes)): decoding only the newest of the queued messages, and no
         # Python message built and converted to C for either
         self._decode_js = JointStateDecoder()
         self._decode_jcmd = JointStateDecoder(FastJointCommand)
-        self._encode_state = JointStateEncoder(self.model.joint_names)
+        self._encode_state = JointStateEncoder(model.joint_names)
+        self._encode_ff = JointStateEncoder(self._ff_names)
+        self._encode_odom = None
+        self._odom_frames = ('', '')
         self._dropped = 0                          # inline/receiver: queued states not predicted
-        self._mailbox = self._worker = self._outputs_box = None
+        self._mailbox = self._outputs_box = None
         self._rest_current = self._rest_next = None   # receiver: trajectory in progress, next
         self._skipped_trajectories = 0
-        self._threads = []
         self._stop = threading.Event()
+        self._threads = []
         if thread == 'worker':
             self._mailbox = _Mailbox()
             self._threads.append(threading.Thread(target=self._work, daemon=False,
                                                   name='dynamic_predictor_worker'))
-        # best-effort volatile sensor inputs accept any publisher's QoS: no QoS event handlers
-        # (waitables polled on every wake-up, see above); the trajectory command keeps them
-        sensor_events = SubscriptionEventCallbacks(use_default_callbacks=False)
-        self._sub_js = self.create_subscription(JointState, values['topics.joint_states'],
-                                                self._on_joint_state, JOINT_STATE_QOS,
-                                                raw=True, event_callbacks=sensor_events)
-        self._sub_cmd = self.create_subscription(JointTrajectory, values['topics.command'],
-                                                 self._on_trajectory_command, 10)
-        # JointCommand: no QoS event handlers either. Measured with a command per joint state
-        # (solo12, 250 Hz): with them the executor thread woke at the input rate (11-14 % of a
-        # core, GIL taken from the receiver: 1.1-1.3 ms at p50), without it stays idle (0.87).
-        self._sub_jcmd = self.create_subscription(JointCommand, values['topics.joint_command'],
-                                                  self._on_joint_command, 10, raw=True,
-                                                  event_callbacks=sensor_events)
-        self._sub_odom = None
-        if self.model.floating_base:
-            self._sub_odom = self.create_subscription(Odometry, values['topics.odom'],
-                                                      self._on_odometry, qos_profile_sensor_data,
-                                                      raw=True, event_callbacks=sensor_events)
+        self._create_subscriptions(values)
         self._input_readers = ()
         if thread == 'receiver':
             # the receiver thread reads joint states, odometry and JointCommands itself:
@@ -336,28 +465,144 @@ class DynamicPredictorNode(Node):
                                  name='dynamic_predictor_receiver'),
                 threading.Thread(target=self._outputs_worker, daemon=False,
                                  name='dynamic_predictor_outputs')]
+        # ~/predict: a thread of its own takes the requests (hidden from executors)
         self._srv = self.create_service(Predict, '~/predict', self._on_predict)
+        self._hidden_services = (self._srv,)
+        self._threads.append(threading.Thread(target=self._serve_requests, daemon=False,
+                                              name='dynamic_predictor_service'))
         self._diag_timer = self.create_timer(values['diagnostics_period'],
                                              self._publish_diagnostics)
-        if self._threads:
-            # Not daemons (a daemon thread inside rcl_wait when the interpreter exits aborts
-            # the process): they end on destroy_node() or when the context shuts down (the
-            # SIGINT handler's shutdown, e.g. before the constructor returned to main()).
-            self.context.on_shutdown(self._stop_threads)
+        # Not daemons (a daemon thread inside rcl_wait when the interpreter exits aborts the
+        # process): they end on cleanup/destroy_node() or when the context shuts down.
         for t in self._threads:
             t.start()
+        self._configured = True
         self.get_logger().info(
-            f'robot {self.model.name!r}: nq={self.model.nq} nv={self.model.nv}, '
-            f'{len(self.model.joint_names)} joints, floating_base={self.model.floating_base}; '
+            f'robot {model.name!r}: nq={model.nq} nv={model.nv}, '
+            f'{len(model.joint_names)} joints, floating_base={model.floating_base}; '
             f'method p={values["method.p"]} q={values["method.q"]} '
             f'g={values["method.integrals"]} h={values["method.step"]}; '
-            f'predictions {thread}; '
-            f'listening on {self._sub_js.topic_name}')
+            f'predictions {thread}; listening on {self._sub_js.topic_name}')
+        return ''
+
+    def _create_publishers(self, values):
+        out_qos = QoSProfile(
+            depth=values['qos.depth'], history=HistoryPolicy.KEEP_LAST,
+            reliability=ReliabilityPolicy.RELIABLE if values['qos.reliable_outputs']
+            else ReliabilityPolicy.BEST_EFFORT)
+        # No QoS event handlers on the outputs: a subscriber with incompatible QoS or type is
+        # reported on its side too, and each handler is a waitable the single-threaded
+        # executor polls on every wake-up (8 of them: ~15 us per wake-up here).
+        events = PublisherEventCallbacks(use_default_callbacks=False)
+        pubs = {
+            '_pub_state': (JointState, '~/predicted_joint_states'),
+            '_pub_traj': (JointTrajectory, '~/predicted_trajectory'),
+            '_pub_ff': (Float64MultiArray, '~/feedforward'),
+            '_pub_ff_stamped': (JointState, '~/feedforward_stamped'),
+        }
+        if self.model.floating_base:
+            pubs['_pub_odom'] = (Odometry, '~/predicted_odometry')
+        self._pub_odom = None
+        for attr, (msg_type, topic) in pubs.items():
+            setattr(self, attr, self.create_publisher(msg_type, topic, out_qos,
+                                                      event_callbacks=events))
+        self._pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10,
+                                               event_callbacks=events)
+        self._publishers_own = [getattr(self, a) for a in pubs] + [self._pub_diag]
+
+    def _create_subscriptions(self, values):
+        """Create the inputs, without QoS event handlers on the executor.
+
+        Their incompatible-QoS events are polled by the diagnostics timer instead
+        (:meth:`_poll_qos_events`).
+
+        An event handler is a waitable the executor waits on: measured with a command per
+        joint state (solo12, 250 Hz), handlers on the JointCommand reader woke the executor at
+        the input rate (11-14 % of a core, the GIL taken from the receiver: 1.1-1.3 ms at p50
+        instead of 0.87). Polled, an incompatible publisher is logged within one diagnostics
+        period and costs nothing per message.
+        """
+        no_events = SubscriptionEventCallbacks(use_default_callbacks=False)
+        self._sub_js = self.create_subscription(JointState, values['topics.joint_states'],
+                                                self._on_joint_state, INPUT_QOS, raw=True,
+                                                event_callbacks=no_events)
+        self._sub_cmd = self.create_subscription(JointTrajectory, values['topics.command'],
+                                                 self._on_trajectory_command, TRAJECTORY_QOS,
+                                                 event_callbacks=no_events)
+        self._sub_jcmd = self.create_subscription(JointCommand, values['topics.joint_command'],
+                                                  self._on_joint_command, INPUT_QOS, raw=True,
+                                                  event_callbacks=no_events)
+        self._sub_odom = None
+        if self.model.floating_base:
+            self._sub_odom = self.create_subscription(Odometry, values['topics.odom'],
+                                                      self._on_odometry, qos_profile_sensor_data,
+                                                      raw=True, event_callbacks=no_events)
+        self._inputs = [s for s in (self._sub_js, self._sub_cmd, self._sub_jcmd, self._sub_odom,
+                                    self._sub_description) if s is not None]
+        self._qos_events = []
+        for sub in self._inputs:
+            with sub.handle:
+                ev = _rclpy.EventHandle(
+                    sub.handle,
+                    QoSSubscriptionEventType.RCL_SUBSCRIPTION_REQUESTED_INCOMPATIBLE_QOS)
+            self._qos_events.append((sub.topic_name, ev))
+        self._incompatible_qos = 0
+
+    def _poll_qos_events(self):
+        """Log publishers whose QoS an input cannot match (every new one, once)."""
+        for topic, ev in self._qos_events:
+            with ev:
+                status = ev.take_event()
+            if status is not None and status.total_count_change > 0:
+                self._incompatible_qos += status.total_count_change
+                self.get_logger().warn(
+                    f"{status.total_count_change} publisher(s) on '{topic}' offer QoS this "
+                    f'input cannot match (last incompatible policy: '
+                    f'{qos_policy_name_from_kind(status.last_policy_kind)}): no messages '
+                    'from them are received')
+
+    def _activate(self):
+        self._active = True
+
+    def _deactivate(self):
+        self._active = False
+
+    def _cleanup(self):
+        """Release what :meth:`_configure` created (threads, processes, entities)."""
+        if not self._configured:
+            return
+        self._active = False
+        self._stop_threads()
+        for t in self._threads:
+            if t.is_alive():
+                t.join(timeout=5.0)
+        self._threads = []
+        for proc in (self._ff_process, self._request_process):
+            if proc is not None:
+                proc.close()
+        for _, ev in self._qos_events:
+            ev.destroy_when_not_in_use()
+        self._qos_events = []
+        for sub in (self._sub_js, self._sub_cmd, self._sub_jcmd, self._sub_odom):
+            if sub is not None:
+                self.destroy_subscription(sub)
+        self._readers = self._hidden_services = ()
+        for pub in self._publishers_own:
+            self.destroy_publisher(pub)
+        self.destroy_service(self._srv)
+        self.destroy_timer(self._diag_timer)
+        self._configured = False
+        self.model = self.online = None
 
     @property
     def subscriptions(self):
         """The subscriptions an executor serves: all but the receiver thread's readers."""
         return (s for s in super().subscriptions if s not in self._readers)
+
+    @property
+    def services(self):
+        """The services an executor serves: all but the service thread's own."""
+        return (s for s in super().services if s not in self._hidden_services)
 
     # ------------------------------------------------------------------ parameters
     @staticmethod
@@ -366,41 +611,48 @@ class DynamicPredictorNode(Node):
         try:
             PredictorConfig(p=v['method.p'], q=v['method.q'], integrals=v['method.integrals'],
                             step=v['method.step'], recompute_rate=v['method.recompute_rate'])
-            if v['horizon_steps'] < 0:
-                raise ValueError('horizon_steps must be >= 0')
-            OnlineConfig(horizon=DynamicPredictorNode._horizon(v), output_step=v['output_step'],
-                         torque_source=v['torque_source'],
-                         command_timeout=v['command_timeout'], max_future=v['max_future'],
-                         odom_timeout=v['odom_timeout'])
+            _PredictorNodeCore._online_config(v)
         except (ValueError, TypeError) as exc:
             return str(exc)
-        if not MIN_DIAGNOSTICS_PERIOD <= v['diagnostics_period'] <= MAX_DIAGNOSTICS_PERIOD:
-            return (f'diagnostics_period {v["diagnostics_period"]} outside '
-                    f'[{MIN_DIAGNOSTICS_PERIOD}, {MAX_DIAGNOSTICS_PERIOD}]')
-        if v['executor'] not in ('single', 'events'):
-            return "executor must be 'single' or 'events'"
-        if v['prediction_thread'] not in PREDICTION_THREADS:
-            return f"prediction_thread must be one of {PREDICTION_THREADS}"
-        if not _positive(v['service.max_horizon']) or v['service.max_points'] < 1:
-            return 'service limits must be positive'
-        for key in ('gains.kp', 'gains.kd'):
+        for key, allowed in (('model_source', MODEL_SOURCES), ('executor', ('single', 'events')),
+                             ('prediction_thread', PREDICTION_THREADS)):
+            if v[key] not in allowed:
+                return f'{key} must be one of {allowed}'
+        for key in ('gains.kp', 'gains.kd', 'springs.stiffness', 'springs.damping'):
             arr = np.asarray(v[key], dtype=float)
             if not np.all(np.isfinite(arr)) or np.any(arr < 0):
                 return f'{key} must be finite and non-negative'
+        if not np.all(np.isfinite(np.asarray(v['springs.rest_position'], dtype=float))):
+            return 'springs.rest_position must be finite'
         return ''
+
+    @staticmethod
+    def _horizon(v):
+        return v['horizon_steps'] * v['method.step'] if v['horizon_steps'] > 0 else v['horizon']
+
+    @staticmethod
+    def _online_config(v):
+        return OnlineConfig(
+            horizon=_PredictorNodeCore._horizon(v), output_step=v['output_step'],
+            torque_source=v['torque_source'], command_timeout=v['command_timeout'],
+            command_tolerance=v['command_tolerance'], max_future=v['max_future'],
+            max_stamp_jump=v['max_stamp_jump'], odom_timeout=v['odom_timeout'],
+            feedforward=v['publish.feedforward'], feedforward_mode=v['feedforward.mode'],
+            trajectory=v['publish.predicted_trajectory'],
+            position_margin=v['limits.position_margin'],
+            velocity_scale=v['limits.velocity_scale'], max_velocity=v['limits.max_velocity'])
 
     def _apply_springs(self, values):
         """Override the robot config's joint springs/dampers with the parameters given."""
         joints = self.model.joints
         n = len(joints)
         arrays = {}
-        for key, unset in (('springs.stiffness', -1.0), ('springs.damping', -1.0),
-                           ('springs.rest_position', -1.0e9)):
+        for key in ('springs.stiffness', 'springs.damping', 'springs.rest_position'):
             arr = np.asarray(values[key], dtype=float)
-            if arr.size == 0 or (arr.size == 1 and arr[0] == unset):
+            if arr.size == 0:                       # []: the robot config's
                 continue
-            if arr.size not in (1, n) or not np.all(np.isfinite(arr)):
-                raise ValueError(f'{key}: need 1 or {n} finite values, got {arr.size}')
+            if arr.size not in (1, n):
+                raise ValueError(f'{key}: need 1 or {n} values, got {arr.size}')
             arrays[key] = np.broadcast_to(arr, (n,))
         iv = [j.idx_v for j in joints]
         k = arrays.get('springs.stiffness', self.model.stiffness[iv])
@@ -410,44 +662,38 @@ class DynamicPredictorNode(Node):
             self.model.set_joint_spring(j.name, stiffness=float(k[i]), damping=float(d[i]),
                                         rest_position=float(r[i]))
 
-    @staticmethod
-    def _horizon(v):
-        return v['horizon_steps'] * v['method.step'] if v['horizon_steps'] > 0 else v['horizon']
-
     def _gains(self, values):
         n = len(self.model.joint_names)
         out = []
         for key, config_value in (('gains.kp', self.model.kp), ('gains.kd', self.model.kd)):
             arr = np.asarray(values[key], dtype=float)
-            cfg = config_value[[j.idx_v for j in self.model.joints]]
-            if arr.size == 0 or (arr.size == 1 and arr[0] == 0.0):
-                out.append(cfg.copy())
+            if arr.size == 0:                       # []: the robot config's
+                out.append(config_value[[j.idx_v for j in self.model.joints]].copy())
             elif arr.size in (1, n):
                 out.append(np.broadcast_to(arr, (n,)).copy())
             else:
                 raise ValueError(f'{key}: {arr.size} values for {n} joints')
         return out
 
+    def _feedforward_joints(self, values):
+        """``(index into model joint order, names)`` of ~/feedforward's joint order."""
+        names = list(values['feedforward.joints']) or list(self.model.joint_names)
+        index = {j: i for i, j in enumerate(self.model.joint_names)}
+        unknown = [j for j in names if j not in index]
+        if unknown or len(set(names)) != len(names):
+            raise ValueError(f'feedforward.joints must be distinct joints of the model '
+                             f'(unknown: {unknown})')
+        return np.array([index[j] for j in names], dtype=int), names
+
     def _make_online(self, v):
         pcfg = PredictorConfig(p=v['method.p'], q=v['method.q'],
                                integrals=v['method.integrals'], step=v['method.step'],
                                recompute_rate=v['method.recompute_rate'])
-        ocfg = OnlineConfig(horizon=self._horizon(v), output_step=v['output_step'],
-                            torque_source=v['torque_source'],
-                            command_timeout=v['command_timeout'], max_future=v['max_future'],
-                            odom_timeout=v['odom_timeout'],
-                            feedforward=v['publish.feedforward'],
-                            trajectory=v['publish.predicted_trajectory'])
-        self._kp, self._kd = self._gains(v)
         self._outputs = (v['publish.predicted_joint_states'], v['publish.predicted_trajectory'],
-                         v['publish.feedforward'])
-        online = OnlinePredictor(self.model, pcfg, ocfg)
-        old = getattr(self, 'online', None)
-        if old is not None:   # keep counters and the latest inputs across a reconfiguration
-            online.counters = old.counters
-            online._command, online._odom = old._command, old._odom
-            online._schedule = old._schedule
-            online._last_stamp = old._last_stamp
+                         v['publish.feedforward'], v['publish.predicted_odometry'])
+        online = OnlinePredictor(self.model, pcfg, self._online_config(v))
+        if self.online is not None:   # keep counters, the latest inputs and the time line
+            online.adopt_inputs(self.online)
         return online
 
     def _on_set_parameters(self, params):
@@ -455,7 +701,7 @@ class DynamicPredictorNode(Node):
         for p in params:
             values[p.name] = p.value
         reason = self._check(values)
-        if not reason:
+        if not reason and self.model is not None:
             try:
                 self._gains(values)
             except ValueError as exc:
@@ -464,17 +710,25 @@ class DynamicPredictorNode(Node):
             return SetParametersResult(successful=False, reason=reason)
         with self._lock:
             self._values = values
-            self.online = self._make_online(values)
-            self._service_predictor = Predictor(self._service_model,
-                                                self.online.predictor.config)
-        if any(p.name == 'diagnostics_period' for p in params):
+            if self.model is not None:
+                self._kp, self._kd = self._gains(values)
+                self.online = self._make_online(values)
+                self._window = DiagnosticsWindow(values['diagnostics_window'],
+                                                 values['diagnostics_warn_ratio'])
+        names = {p.name for p in params}
+        if 'diagnostics_period' in names and self._configured:
             self._diag_timer.timer_period_ns = int(values['diagnostics_period'] * 1e9)
             self._diag_timer.reset()
+        if 'max_stamp_jump' in names:
+            self._make_jump_handler(values)
         return SetParametersResult(successful=True)
 
     # ------------------------------------------------------------------ inputs
     def _log_error(self):
         self.get_logger().warn(self.online.last_error, throttle_duration_sec=1.0)
+
+    def _now_ns(self):
+        return self.get_clock().now().nanoseconds
 
     def _on_joint_state(self, msg):
         if self._mailbox is not None:
@@ -501,9 +755,10 @@ class DynamicPredictorNode(Node):
 
     def _on_trajectory_command(self, msg):
         def convert():
-            offsets, arrays = joint_trajectory_to_commands(
+            offsets_ns = time_from_start_ns(msg.points)
+            _, arrays = joint_trajectory_to_commands(
                 msg.joint_names, msg.points, self.model.joint_names, self._kp, self._kd)
-            return arrays, offsets
+            return arrays, offsets_ns
         self._store_command(msg.header.stamp, convert)
 
     def _on_joint_command(self, data):
@@ -514,8 +769,9 @@ class DynamicPredictorNode(Node):
                 msg = deserialize_message(data, JointCommand)
         except Exception as exc:         # struct.error, ValueError, rclpy's RMWError
             with self._lock:
-                self.online.invalid_command(f'JointCommand: cannot deserialize: {exc}')
-            self._log_error()
+                if self._active:
+                    self.online.invalid_command(f'JointCommand: cannot deserialize: {exc}')
+                    self._log_error()
             return
         self._store_command(msg.header.stamp, lambda: (joint_command_to_arrays(
             msg.name, msg.position, msg.velocity, msg.kp, msg.kd, msg.effort_ff,
@@ -524,19 +780,24 @@ class DynamicPredictorNode(Node):
     def _store_command(self, stamp, convert):
         """Convert a command message (``convert()``) and hand it to the online predictor."""
         with self._lock:
+            if not self._active:
+                return
             try:
-                arrays, offsets = convert()
+                arrays, offsets_ns = convert()
             except InvalidInput as exc:
                 self.online.invalid_command(str(exc))
                 self._log_error()
                 return
-            if not self.online.set_command(self._stamp(stamp), *arrays, offsets=offsets):
+            if not self.online.set_command(stamp_to_ns(stamp) or self._now_ns(), *arrays,
+                                           offsets_ns=offsets_ns):
                 self._log_error()
 
     def _on_odometry(self, data):
         # a raw subscription: the few fields needed are read from the serialized message
         # (building the nested rclpy message costs more than the rest of this callback)
         with self._lock:
+            if not self._active:
+                return
             try:
                 fields = odometry_fields_from_cdr(data)
                 if fields is None:       # an encoding the reader does not handle
@@ -547,23 +808,20 @@ class DynamicPredictorNode(Node):
                     p, o = msg.pose.pose.position, msg.pose.pose.orientation
                     lin, ang = msg.twist.twist.linear, msg.twist.twist.angular
                     fields = (msg.header.stamp.sec, msg.header.stamp.nanosec,
+                              msg.header.frame_id, msg.child_frame_id,
                               (p.x, p.y, p.z, o.x, o.y, o.z, o.w),
                               (lin.x, lin.y, lin.z, ang.x, ang.y, ang.z))
-                sec, nanosec, pose, twist = fields
-                raw_norm = math.sqrt(sum(x * x for x in pose[3:]))
-                q_base, v_base = base_state_from_arrays(pose, twist)
             except InvalidInput as exc:
                 self.online.invalid_odometry(str(exc))
                 self._log_error()
                 return
-            if not self.online.set_odometry(sec + 1e-9 * nanosec, q_base, v_base,
-                                            raw_quaternion_norm=raw_norm):
+            sec, nanosec, frame_id, child, pose, twist = fields
+            stamp_ns = sec * NS_PER_S + nanosec or self._now_ns()     # 0: now
+            if not self.online.set_odometry(stamp_ns, pose, twist):
                 self._log_error()
-
-    def _stamp(self, stamp):
-        """Message stamp in seconds; a zero stamp means 'now'."""
-        t = stamp_to_seconds(stamp)
-        return t if t > 0.0 else self.get_clock().now().nanoseconds * 1e-9
+            elif (frame_id, child) != self._odom_frames:
+                self._odom_frames = (frame_id, child)
+                self._encode_odom = None
 
     # ------------------------------------------------------------------ prediction
     def _dropped_total(self):
@@ -585,10 +843,9 @@ class DynamicPredictorNode(Node):
 
         Odometry and JointCommands first, every message in order (each is validated and
         counted), then the joint states: the newest is predicted, the others are dropped and
-        counted. While a
-        trajectory is being computed the thread does not wait: it looks for new inputs
-        between the steps of the horizon (:meth:`_trajectory_slice`), so a joint state waits
-        at most one step for its prediction.
+        counted. While a trajectory is being computed the thread does not wait: it looks for
+        new inputs between the steps of the horizon (:meth:`_trajectory_slice`), so a joint
+        state waits at most one step for its prediction.
         """
         readers = self._readers
         with self.context.handle:
@@ -657,7 +914,7 @@ class DynamicPredictorNode(Node):
             self._publish_trajectory(result, frame_id)
 
     def _outputs_worker(self):
-        """Run the receiver mode's second thread: the feed-forward of the newest command.
+        """Run the receiver mode's second thread: the feed-forward of the newest input.
 
         The solve itself runs in the feed-forward process; this thread waits for it with the
         GIL released, then records and publishes.
@@ -668,17 +925,25 @@ class DynamicPredictorNode(Node):
                 return
             online, job = item
             try:
-                outcome = self._ff_process.solve(online.predictor.config, online.config, job)
-                self._publish_feedforward(online, job, outcome)
+                if job.source == 'command':
+                    outcome = self._ff_process.solve('feedforward', online.predictor.config,
+                                                     online.config, job)
+                    self._publish_feedforward(online, job, outcome)
+                else:
+                    self._publish_stale_feedforward(job)
             except Exception as exc:    # never let the thread die: count and report
+                if self._stop.is_set():
+                    return
                 with self._lock:
-                    self.online._fail('failed_predictions', f'internal error: {exc!r}')
+                    self.online._fail('feedforward_failures', f'internal error: {exc!r}')
                 self._log_error()
 
     def _predict_safely(self, msg):
         try:
             self._predict_and_publish(msg)
         except Exception as exc:   # never let a callback or the worker die: count and report
+            if self._stop.is_set():
+                return
             with self._lock:
                 self.online._fail('failed_predictions', f'internal error: {exc!r}')
             self._log_error()
@@ -699,6 +964,8 @@ class DynamicPredictorNode(Node):
         # Only validation and bookkeeping hold the lock: the prediction itself runs outside
         # it, so command/odometry callbacks and the service are never blocked by a solve.
         with self._lock:
+            if not self._active:
+                return
             online = self.online
             online.counters['dropped_joint_states'] = self._dropped_total()
             try:
@@ -709,12 +976,14 @@ class DynamicPredictorNode(Node):
                 online.invalid_joint_state(f'joint_states: {exc}')
                 self._log_error()
                 return
-            now = self.get_clock().now().nanoseconds * 1e-9
-            job = online.prepare(self._stamp(msg.header.stamp), qj, vj, eff, now=now)
+            now_ns = self._now_ns()
+            stamp = msg.header.stamp
+            stamp_ns = stamp.sec * NS_PER_S + stamp.nanosec or now_ns     # 0: now
+            job = online.prepare(stamp_ns, qj, vj, eff, now_ns=now_ns)
             if job is None:
                 self._log_error()
                 return
-            publish_state, publish_traj, publish_ff = self._outputs
+            publish_state, publish_traj, publish_ff, publish_odom = self._outputs
         # the first output point first: with the trajectory on, the rest of the horizon is
         # solved after the predicted state is out (where it continues the same step grid)
         outcome = online.run_first(job)
@@ -724,19 +993,25 @@ class DynamicPredictorNode(Node):
                 self._log_error()
                 return
         frame_id = msg.header.frame_id
+        sec, nanosec = divmod(int(result.stamps_ns[0]), NS_PER_S)
         if publish_state:
-            sec, nanosec = seconds_to_stamp_fields(float(result.times[0]))
             self._pub_state.publish(self._encode_state(
                 sec, nanosec, frame_id, result.joint_q[0], result.joint_v[0],
                 result.joint_tau[0]))
-        feedforward = (job.source == 'command' and publish_ff and online.config.feedforward)
+        if publish_odom and self._pub_odom is not None:
+            self._publish_odometry(sec, nanosec, result.q[0], result.v[0])
+        # the feed-forward: solved for a command, zero for a stale one (no command: none)
+        feedforward = (publish_ff and online.config.feedforward
+                       and (job.source == 'command' or job.commanded))
         if self._outputs_box is None:        # inline and worker: the rest here, in order
             if not result.complete:
                 result = self._finish_horizon(online, job, result)
             if publish_traj and result is not None:
                 self._publish_trajectory(result, frame_id)
-            if feedforward:
+            if feedforward and job.source == 'command':
                 self._publish_feedforward(online, job)
+            elif feedforward:
+                self._publish_stale_feedforward(job)
             return
         # receiver: the rest of the horizon between the next inputs (_trajectory_slice),
         # the feed-forward through the second thread to the feed-forward process
@@ -749,6 +1024,12 @@ class DynamicPredictorNode(Node):
         if feedforward:
             self._outputs_box.put((online, job))
 
+    def _publish_odometry(self, sec, nanosec, q, v):
+        """~/predicted_odometry: the predicted base pose (world frame) and twist (base frame)."""
+        if self._encode_odom is None:
+            self._encode_odom = OdometryEncoder(*self._odom_frames)
+        self._pub_odom.publish(self._encode_odom(sec, nanosec, q[:7], v[:6]))
+
     def _finish_horizon(self, online, job, first):
         """Return the complete result of an incomplete first one, recorded; None on failure."""
         rest = online.run_rest(job, first)
@@ -760,138 +1041,179 @@ class DynamicPredictorNode(Node):
 
     def _publish_trajectory(self, result, frame_id):
         self._pub_traj.publish(trajectory_msg(
-            result.t0, result.times, self.model.joint_names, result.joint_q, result.joint_v,
-            result.joint_a, result.joint_tau, frame_id))
+            result.stamp_ns, result.stamps_ns, self.model.joint_names, result.joint_q,
+            result.joint_v, result.joint_a, result.joint_tau, frame_id))
 
-    def _publish_feedforward(self, online, job, ff_outcome=None):
+    def _publish_feedforward(self, online, job, outcome=None):
         """Solve (unless solved) and publish the feed-forward of a commanded job."""
-        if ff_outcome is None:
-            ff_outcome = online.feedforward(job)
+        if outcome is None:
+            outcome = online.feedforward(job)
         with self._lock:
-            tau0 = self.online.finish_feedforward(ff_outcome)
-            if tau0 is None:
+            tau = self.online.finish_feedforward(outcome)
+            if tau is None:
                 self._log_error()
                 return
+        self._send_feedforward(job, tau)
+
+    def _publish_stale_feedforward(self, job):
+        """Publish the feed-forward of a state whose command is stale: zero torque (counted)."""
+        with self._lock:
+            tau = self.online.stale_feedforward()
+        self._send_feedforward(job, tau)
+
+    def _send_feedforward(self, job, tau):
+        """~/feedforward (Float64MultiArray, feedforward.joints order) and its stamped twin."""
+        tau = np.asarray(tau, dtype=float)[self._ff_index]
         ff = Float64MultiArray()
-        n = len(self.model.joint_names)
+        n = len(self._ff_names)
         ff.layout.dim = [MultiArrayDimension(label='joints', size=n, stride=n)]
-        ff.data = tau0.tolist()
+        ff.data = tau.tolist()
         self._pub_ff.publish(ff)
+        sec, nanosec = divmod(job.stamp_ns, NS_PER_S)
+        self._pub_ff_stamped.publish(self._encode_ff(sec, nanosec, '', (), (), tau))
 
     # ------------------------------------------------------------------ service
+    def _serve_requests(self):
+        """Run the service thread: wait on ~/predict (GIL released), answer each request."""
+        srv = self._srv
+        with self.context.handle:
+            wait_set = _rclpy.WaitSet(0, 0, 0, 0, 1, 0, self.context.handle)
+        while self._alive():
+            try:
+                with self.context.handle, srv.handle:
+                    wait_set.clear_entities()
+                    wait_set.add_service(srv.handle)
+                    wait_set.wait(RECEIVE_TIMEOUT_NS)
+                if self._stop.is_set():
+                    return
+                while True:
+                    with srv.handle:
+                        item = srv.handle.service_take_request(srv.srv_type.Request)
+                    request, header = item if item is not None else (None, None)
+                    if request is None:
+                        break
+                    srv.send_response(self._on_predict(request, Predict.Response()), header)
+            except Exception as exc:    # a shut-down context ends the thread; else report
+                if self._stop.is_set() or not self.context.ok():
+                    return
+                self.get_logger().error(f'~/predict: {exc!r}', throttle_duration_sec=1.0)
+                self._stop.wait(0.01)
+
     def _on_predict(self, request, response):
         with self._lock:
+            active = self._active
             values = dict(self._values)
-            predictor = self._service_predictor
+            online = self.online
             kp, kd = self._kp, self._kd
+            self._requests['requests'] += 1
+        if not active:
+            response.success = False
+            response.message = 'refused: the node is not active'
+            return response
         try:
-            response = self._serve(request, response, values, predictor, kp, kd)
-        except InvalidInput as exc:
+            response = self._serve(request, response, values, online, kp, kd)
+            counter = None if response.success else 'failed_requests'
+        except (InvalidInput, ValueError) as exc:
             response.success = False
             response.message = f'invalid request: {exc}'
-        except ValueError as exc:
-            response.success = False
-            response.message = f'refused: {exc}'
-        if not response.success:
-            self.get_logger().warn(f'~/predict: {response.message}',
-                                   throttle_duration_sec=1.0)
+            counter = 'invalid_requests'
+        if counter:
+            with self._lock:
+                self._requests[counter] += 1
+            self.get_logger().warn(f'~/predict: {response.message}', throttle_duration_sec=1.0)
         return response
 
-    def _serve(self, request, response, values, predictor, kp, kd):
+    def _serve(self, request, response, values, online, kp, kd):
         horizon = float(request.horizon)
         step = float(request.step) if request.step > 0 else values['output_step']
-        if not _positive(horizon) or horizon > values['service.max_horizon']:
+        if not (math.isfinite(horizon) and 0 < horizon <= values['service.max_horizon']):
             raise ValueError(f'horizon {horizon} not in (0, {values["service.max_horizon"]}]')
-        n_points = int(math.ceil(horizon / step - 1e-9))
+        n_points = int(round(horizon / step))
         if n_points > values['service.max_points']:
             raise ValueError(f'{n_points} points requested, limit '
                              f'{values["service.max_points"]}')
+        # a request's own configuration: its horizon and step, the node's limits
+        import dataclasses
+        config = dataclasses.replace(online.config, horizon=horizon, output_step=step)
         js = request.initial_state
         qj, vj, _ = joint_state_to_arrays(js.name, js.position, js.velocity, js.effort,
                                           self.model.joint_names)
-        vj = np.zeros_like(qj) if vj is None else vj
-        t0 = stamp_to_seconds(js.header.stamp)
-        model = predictor.model   # the service's own (see __init__)
-        online = OnlinePredictor(model, predictor.config, OnlineConfig(
-            horizon=horizon, output_step=step))
-        if model.floating_base:
-            b = request.initial_base_state
-            q_base, v_base = odometry_to_base_state(b.pose.pose.position, b.pose.pose.orientation,
-                                                    b.twist.twist.linear, b.twist.twist.angular)
-            online.set_odometry(t0, q_base, v_base)
-        q, v, err = online.configuration(t0, qj, vj)
-        if q is None:
-            raise InvalidInput(err)
+        stamp_ns = stamp_to_ns(js.header.stamp) or self._now_ns()      # 0: now
         command = None
         cmd = request.command
         if cmd.points:
-            offsets, arrays = joint_trajectory_to_commands(cmd.joint_names, cmd.points,
-                                                           self.model.joint_names, kp, kd)
-            command = CommandSchedule(t0 + offsets, *arrays)
-        # Prediction at the configured step and at half of it: the half-step one is returned,
-        # their difference is the per-point error estimate (conservative for the result).
-        half = Predictor(model, dataclasses.replace(
-            predictor.config, step=None if predictor.config.step is None
-            else 0.5 * predictor.config.step))
-        trajs = [pr.predict(q, v, horizon, t0=t0, command=command) for pr in (predictor, half)]
-        failed = [tr for tr in trajs if not tr.success]
-        if failed:
+            offsets_ns = time_from_start_ns(cmd.points)
+            _, arrays = joint_trajectory_to_commands(cmd.joint_names, cmd.points,
+                                                     self.model.joint_names, kp, kd)
+            command = StoredCommand(stamp_to_ns(cmd.header.stamp) or stamp_ns,
+                                    int(offsets_ns[-1]),
+                                    CommandSchedule(offsets_ns / NS_PER_S, *arrays))
+        pose = twist = None
+        base = request.initial_base_state
+        if self.model.floating_base and base.header.frame_id:
+            p, o = base.pose.pose.position, base.pose.pose.orientation
+            lin, ang = base.twist.twist.linear, base.twist.twist.angular
+            pose = (p.x, p.y, p.z, o.x, o.y, o.z, o.w)
+            twist = (lin.x, lin.y, lin.z, ang.x, ang.y, ang.z)
+        job, reason = online.request_job(stamp_ns, qj, vj, pose, twist, command)
+        if job is None:
+            if self.model.floating_base and pose is None:
+                reason += (' (initial_base_state.header.frame_id is empty: a floating-base '
+                           'request carries the base state in the odometry frame)')
+            raise InvalidInput(reason)
+        outcome = self._request_process.solve('predict_request', online.predictor.config,
+                                              config, job)
+        if isinstance(outcome, tuple):
             response.success = False
-            response.message = f'prediction failed: {failed[0].message}'
+            response.message = outcome[1]
             return response
-        traj = trajs[1]
-        times = t0 + step * np.arange(1, n_points + 1)
-        times[-1] = min(times[-1], traj.t_end, trajs[0].t_end)
-        q_out, v_out, a_out = traj.at(times, acceleration=True)
-        q_coarse, v_coarse = trajs[0].at(times)
-        if not (np.all(np.isfinite(q_out)) and np.all(np.isfinite(v_out))):
-            response.success = False
-            response.message = 'prediction produced non-finite values'
-            return response
-        tau = np.array([traj.applied_torque(t, a, b) for t, a, b in zip(times, q_out, v_out)])
-        iv = online.iv
-        response.trajectory = trajectory_msg(t0, times, self.model.joint_names,
-                                             online.joint_positions(q_out), v_out[:, iv],
-                                             a_out[:, iv], tau[:, iv], js.header.frame_id)
+        response.trajectory = trajectory_msg(
+            stamp_ns, outcome.stamps_ns, self.model.joint_names, outcome.joint_q,
+            outcome.joint_v, outcome.joint_a, outcome.joint_tau, js.header.frame_id)
         if self.model.floating_base:
-            for k, t in enumerate(times):
+            for k, t in enumerate(outcome.stamps_ns):
                 odom = Odometry()
-                odom.header.stamp.sec, odom.header.stamp.nanosec = seconds_to_stamp_fields(t)
-                odom.header.frame_id = request.initial_base_state.header.frame_id
-                odom.child_frame_id = request.initial_base_state.child_frame_id
+                odom.header.stamp.sec, odom.header.stamp.nanosec = ns_to_stamp_fields(int(t))
+                odom.header.frame_id = base.header.frame_id
+                odom.child_frame_id = base.child_frame_id
                 p, o = odom.pose.pose.position, odom.pose.pose.orientation
-                p.x, p.y, p.z = (float(x) for x in q_out[k, :3])
-                o.x, o.y, o.z, o.w = (float(x) for x in q_out[k, 3:7])
+                p.x, p.y, p.z = (float(x) for x in outcome.q[k, :3])
+                o.x, o.y, o.z, o.w = (float(x) for x in outcome.q[k, 3:7])
                 lin, ang = odom.twist.twist.linear, odom.twist.twist.angular
-                lin.x, lin.y, lin.z = (float(x) for x in v_out[k, :3])
-                ang.x, ang.y, ang.z = (float(x) for x in v_out[k, 3:6])
+                lin.x, lin.y, lin.z = (float(x) for x in outcome.v[k, :3])
+                ang.x, ang.y, ang.z = (float(x) for x in outcome.v[k, 3:6])
                 response.base_trajectory.append(odom)
-        diff = np.array([np.abs(pin_difference(self.model, a, b)).max()
-                         for a, b in zip(q_coarse, q_out)])
-        response.error_estimate = [float(x) for x in np.maximum(
-            diff, np.abs(v_coarse - v_out).max(axis=1))]
+        response.error_estimate = outcome.error.tolist()
         response.success = True
-        response.message = (f'{traj.info["steps"]} steps, {traj.info["newton_iterations"]} '
-                            f'Newton iterations, {traj.info["solve_time"] * 1e3:.2f} ms')
+        response.message = outcome.message
         return response
 
     # ------------------------------------------------------------------ diagnostics
     def _publish_diagnostics(self):
+        if not self._active:
+            return
+        self._poll_qos_events()
         with self._lock:
             self.online.counters['dropped_joint_states'] = self._dropped_total()
+            counters = dict(self.online.counters)
             stats = self.online.statistics()
-            if self._outputs_box is not None:
-                stats['skipped_trajectories'] = self._skipped_trajectories
-                stats['skipped_feedforwards'] = self._outputs_box.dropped
-            last_error = self.online.last_error
+            level, message, _ = self._window.update(time.monotonic(), counters)
+        if self._outputs_box is not None:
+            stats['skipped_trajectories'] = self._skipped_trajectories
+            stats['skipped_feedforwards'] = self._outputs_box.dropped
+        stats.update(self._requests)
+        stats['incompatible_qos'] = self._incompatible_qos
+        if level != self._level:        # a change of level is logged once
+            if level == 0:
+                self.get_logger().info(f'diagnostics OK: {message}')
+            else:
+                self.get_logger().warn(f'diagnostics {LEVEL_NAMES[level]}: {message}')
+            self._level = level
         status = DiagnosticStatus()
         status.name = f'{self.get_name()}: prediction'
         status.hardware_id = self.model.name
-        bad = sum(stats[k] for k in stats if k.startswith(('invalid', 'failed', 'stale',
-                                                            'missing', 'non_finite', 'stamp_',
-                                                            'dropped', 'feedforward_f')))
-        status.level = DiagnosticStatus.WARN if bad else DiagnosticStatus.OK
-        status.message = last_error or 'ok'
+        status.level = bytes([level])
+        status.message = message
         status.values = [KeyValue(key=k, value=f'{v:.6g}' if isinstance(v, float) else str(v))
                          for k, v in stats.items()]
         msg = DiagnosticArray()
@@ -900,56 +1222,145 @@ class DynamicPredictorNode(Node):
         self._pub_diag.publish(msg)
 
     def _stop_threads(self):
-        """Ask the node's threads to end (the receiver within RECEIVE_TIMEOUT_NS)."""
+        """Ask the node's threads to end (within RECEIVE_TIMEOUT_NS)."""
         self._stop.set()
-        for box in (self._mailbox, self._outputs_box):
+        for box in (getattr(self, '_mailbox', None), getattr(self, '_outputs_box', None)):
             if box is not None:
                 box.close()
 
+
+class DynamicPredictorNode(_PredictorNodeCore, Node):
+    """Predicts joint states and feed-forward torques for every joint-state message.
+
+    Configured and active from construction (with ``model_source:=topic``: from the first
+    robot_description received).
+    """
+
+    def __init__(self, **kwargs):
+        Node.__init__(self, 'dynamic_predictor', **kwargs)
+        self._init_core()
+        if self._values['model_source'] != 'topic':
+            reason = self._configure()
+            if reason:
+                raise ValueError(reason)
+            self._activate()
+        else:
+            self.get_logger().info(f'waiting for the robot model on '
+                                   f'{self._sub_description.topic_name}')
+
     def destroy_node(self):
-        """Stop the node's threads (if any), then destroy the node."""
+        """Stop the node's threads and processes, then destroy the node."""
         self._stop_threads()
-        for t in self._threads:
-            if t.is_alive():
-                t.join(timeout=5.0)
-        if self._ff_process is not None:
-            self._ff_process.close()
+        self._cleanup()
         super().destroy_node()
 
 
-def main(args=None):
-    """Entry point of ``dynamic_predictor_node``; returns the exit status."""
-    rclpy.init(args=args)
+class ManagedDynamicPredictorNode(_PredictorNodeCore, LifecycleNode):
+    """The node under the ROS 2 lifecycle (``rclpy.lifecycle``).
+
+    configure: load the model (``model_source``; with ``topic`` the robot_description received
+    so far, else the transition fails and can be retried) and create the topics, the service,
+    threads and processes; activate: predict; deactivate: stop predicting (inputs are
+    discarded, the service refuses, no diagnostics); cleanup / shutdown: release everything.
+    """
+
+    def __init__(self, **kwargs):
+        LifecycleNode.__init__(self, 'dynamic_predictor', **kwargs)
+        self._init_core()
+
+    def on_configure(self, state):
+        """Load the model and create the topics (the ``configure`` transition)."""
+        reason = self._configure()
+        if reason:
+            self.get_logger().error(f'configure: {reason}')
+            return TransitionCallbackReturn.FAILURE
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_activate(self, state):
+        """Start predicting (``activate``)."""
+        self._activate()
+        return super().on_activate(state)
+
+    def on_deactivate(self, state):
+        """Stop predicting (``deactivate``)."""
+        self._deactivate()
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state):
+        """Release what configure created (``cleanup``)."""
+        self._cleanup()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state):
+        """Release everything (``shutdown``)."""
+        self._cleanup()
+        return TransitionCallbackReturn.SUCCESS
+
+    def destroy_node(self):
+        """Stop the node's threads and processes, then destroy the node."""
+        self._stop_threads()
+        self._cleanup()
+        super().destroy_node()
+
+
+def _run(node_class, args=None):
+    """Run one node until SIGINT/SIGTERM; returns the exit status.
+
+    rclpy's own signal handlers are off: a signal only asks the loop to stop, then the node's
+    threads are joined and the node destroyed while the context is still valid (nothing
+    publishes on a shut-down context) and the context is shut down last.
+    """
+    name = 'dynamic_predictor_node'
+    try:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    except _rclpy.RCLError as exc:
+        text = str(exc)
+        print(f'{name}: error: cannot read the command line: '
+              f'{text[:200]}{"..." if len(text) > 200 else ""}\n'
+              f'{name}: a URDF cannot be given as -p robot_description:=...; put it in a '
+              'parameters file, give a path with robot:=FILE.urdf, or publish it on '
+              '/robot_description with model_source:=topic', file=sys.stderr)
+        return 2
+    stop = threading.Event()
+    previous = {sig: signal.signal(sig, lambda *_: stop.set())
+                for sig in (signal.SIGINT, signal.SIGTERM)}
     node = None
     status = 0
     sys.setswitchinterval(SWITCH_INTERVAL)     # this process runs the node alone
     try:
-        node = DynamicPredictorNode()
+        node = node_class()
         if node.get_parameter('executor').value == 'events':
             from rclpy.experimental import EventsExecutor
             executor = EventsExecutor()
         else:
             executor = rclpy.executors.SingleThreadedExecutor()
         executor.add_node(node)
-        # spin_once with a timeout: EventsExecutor.spin() without one ignores SIGINT here
+        # spin_once with a timeout: EventsExecutor.spin() without one ignores signals here
         # (ros2-wheels.md).
-        while rclpy.ok():
+        while not stop.is_set() and rclpy.ok():
             executor.spin_once(timeout_sec=0.1)
-    except (KeyboardInterrupt, ExternalShutdownException):
+    except ExternalShutdownException:
         pass
     except Exception as err:   # start-up errors: clear message, non-zero exit status
-        print(f'dynamic_predictor_node: error: {err}', file=sys.stderr)
+        print(f'{name}: error: {err}', file=sys.stderr)
         status = 1
     finally:
         if node is not None:
             node.destroy_node()
-        try:
-            rclpy.try_shutdown()
-        except _rclpy.RCLError:
-            # SIGINT's handler shut the context down between try_shutdown's check and its
-            # call ("rcl_shutdown already called"): shut down is what was asked
-            pass
+        rclpy.try_shutdown()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     return status
+
+
+def main(args=None):
+    """Entry point of ``dynamic_predictor_node``; returns the exit status."""
+    return _run(DynamicPredictorNode, args)
+
+
+def main_managed(args=None):
+    """Entry point of ``dynamic_predictor_managed_node`` (the lifecycle variant)."""
+    return _run(ManagedDynamicPredictorNode, args)
 
 
 if __name__ == '__main__':
