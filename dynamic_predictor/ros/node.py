@@ -65,7 +65,7 @@ import numpy as np
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
 import rclpy
-from rclpy.clock import JumpThreshold
+from rclpy.clock import Clock, ClockType, JumpThreshold
 from rclpy.duration import Duration
 from rclpy.event_handler import (PublisherEventCallbacks, qos_policy_name_from_kind,
                                  QoSSubscriptionEventType, SubscriptionEventCallbacks)
@@ -470,8 +470,11 @@ class _PredictorNodeCore:
         self._hidden_services = (self._srv,)
         self._threads.append(threading.Thread(target=self._serve_requests, daemon=False,
                                               name='dynamic_predictor_service'))
+        # on the steady clock: diagnostics (STALE included) go on while a simulated /clock
+        # stands still
         self._diag_timer = self.create_timer(values['diagnostics_period'],
-                                             self._publish_diagnostics)
+                                             self._publish_diagnostics,
+                                             clock=Clock(clock_type=ClockType.STEADY_TIME))
         # Not daemons (a daemon thread inside rcl_wait when the interpreter exits aborts the
         # process): they end on cleanup/destroy_node() or when the context shuts down.
         for t in self._threads:

@@ -1,0 +1,499 @@
+# SPDX-License-Identifier: Apache-2.0
+"""The node beside a controller over real Fast DDS: commands, time, concurrency, QoS,
+feed-forward, diagnostics, floating base, lifecycle.
+
+Each test drives the node (its own process, its own domain) with exactly the inputs it needs
+and asserts what those inputs determine (counters, stamps, values), never timing outcomes.
+The docstring of each says which shortcoming of an earlier node it reproduces.
+"""
+
+import math
+import signal
+import subprocess
+import time
+
+import numpy as np
+import pytest
+
+from conftest import child_env, PYTHON, ROOT
+from test_node import DISCOVERY_TIMEOUT, joint_state, NodeProcess, Peer, STARTUP_TIMEOUT
+
+S = 1_000_000_000
+MS = 1_000_000
+UR5 = ['shoulder_pan_joint', 'shoulder_lift_joint', 'elbow_joint', 'wrist_1_joint',
+       'wrist_2_joint', 'wrist_3_joint']
+Q_UR5 = [0.2, -1.2, 1.0, -0.4, 0.3, 0.1]
+
+
+def stamp_ns(ns):
+    from builtin_interfaces.msg import Time
+    return Time(sec=ns // S, nanosec=ns % S)
+
+
+def ns_of(stamp):
+    return stamp.sec * S + stamp.nanosec
+
+
+def state_ns(names, t_ns, q, v, effort=None, frame_id=''):
+    msg = joint_state(names, 0.0, q, v, effort)
+    msg.header.stamp = stamp_ns(t_ns)
+    msg.header.frame_id = frame_id
+    return msg
+
+
+def joint_command(names, t_ns, q_des, kp, kd):
+    from dynamic_predictor_interfaces.msg import JointCommand
+    n = len(names)
+    msg = JointCommand(name=list(names), position=[float(x) for x in q_des],
+                       velocity=[0.0] * n, kp=[float(kp)] * n, kd=[float(kd)] * n,
+                       effort_ff=[0.0] * n)
+    msg.header.stamp = stamp_ns(t_ns)
+    return msg
+
+
+def level_of(peer):
+    """Level (int) and message of the node's latest /diagnostics status."""
+    status = peer.got['diag'][-1].status[0]
+    return status.level[0], status.message
+
+
+def start(tmp_path, domain, ros_context, params, floating=False, **peer_kw):
+    node = NodeProcess(tmp_path, domain, params)
+    node.wait_ready()
+    peer = Peer(ros_context, **peer_kw)
+    peer.wait_connected(floating=floating)
+    return node, peer
+
+
+def stop(node, peer):
+    peer.close()
+    code = node.stop()
+    assert code == 0, node.log.read_text()[-3000:]
+
+
+def test_a_command_stamped_after_its_state_still_applies(tmp_path, ros_context,
+                                                         ros_domain_id):
+    """Problem 2: a command newer than the joint state is not stale.
+
+    Reproduces: with a JointCommand per joint state stamped a little after it (a controller
+    stamps the command it computed when it sends it), freshness required state stamp >=
+    command stamp, so those predictions silently fell back to the joint-state effort. Here
+    every command arrives before its state and is stamped 0.3 ms after it: each predicted
+    state must carry the PD torque of the command (the states' own effort is zero), and no
+    command may count as stale.
+    """
+    node, peer = start(tmp_path, ros_domain_id, ros_context, {
+        'robot': 'ur5', 'publish.predicted_trajectory': False, 'publish.feedforward': False,
+        'diagnostics_period': 0.1, 'command_timeout': 0.05})
+    try:
+        t0 = 500 * S
+        n = 20
+        for k in range(n):
+            t = t0 + k * 10 * MS
+            peer.jcmd.publish(joint_command(UR5, t + 300_000, np.add(Q_UR5, 0.05), 200.0, 5.0))
+            peer.spin(0.005)             # the command is taken before its state
+            peer.js.publish(state_ns(UR5, t, Q_UR5, [0.0] * 6, [0.0] * 6))
+            peer.spin(0.02)
+        assert peer.spin_until(lambda: len(peer.got['state']) >= n - 2, 10.0), peer.counters()
+        peer.wait_counter('predictions', len(peer.got['state']))
+        c = peer.counters()
+        assert c['stale_commands'] == '0' and c['commands_ahead'] == '0', c
+        # every prediction applied the command: its PD torque (2-10 N m here), never the
+        # zero effort of the states
+        for msg in peer.got['state']:
+            assert min(abs(e) for e in msg.effort) > 1.0, msg.effort
+    finally:
+        stop(node, peer)
+
+
+def test_stamp_outliers_and_loops_keep_the_stream_predicted(tmp_path, ros_context,
+                                                            ros_domain_id):
+    """Problem 3: an isolated future stamp is an outlier; a jump back (a bag loop) resets.
+
+    Reproduces: a backward stamp was rejected against the largest ever seen, so one stamp
+    0.9 s ahead blanked the following states, and after a 10 s jump back every later
+    message was rejected. Now exactly the two jump candidates go unpredicted: the outlier
+    (the stream goes on past it) and the first state of the loop (the next confirms it).
+    """
+    node, peer = start(tmp_path, ros_domain_id, ros_context, {
+        'robot': 'ur5', 'publish.predicted_trajectory': False, 'diagnostics_period': 0.1,
+        'max_future': 3600.0})
+    sent = []
+    try:
+        base = time.time_ns() - 60 * S
+        stamps = [base + k * 5 * MS for k in range(5)]
+        stamps.append(base + 900 * MS)                          # isolated, 0.9 s ahead
+        stamps += [base + k * 5 * MS for k in range(5, 10)]
+        stamps += [base - 10 * S + k * 5 * MS for k in range(6)]   # loop: 10 s back
+        for k, t in enumerate(stamps):
+            peer.js.publish(state_ns(UR5, t, Q_UR5, [0.0] * 6, frame_id=str(k)))
+            sent.append(t)
+            peer.spin(0.03)
+        peer.wait_counter('joint_states', len(stamps))
+        peer.wait_counter('predictions', len(stamps) - 2)
+        c = peer.counters()
+        assert (c['stamp_jumps'], c['stamp_outliers'], c['time_resets']) == ('2', '1', '1'), c
+        assert c['stamp_backwards'] == '0' and c['stamp_future'] == '0', c
+        peer.spin(0.3)
+        predicted = sorted(int(m.header.frame_id) for m in peer.got['state'])
+        assert predicted == [k for k in range(len(stamps)) if k not in (5, 11)], predicted
+    finally:
+        stop(node, peer)
+
+
+def test_use_sim_time_with_a_looping_clock(tmp_path, ros_context, ros_domain_id):
+    """Problem 3: ``use_sim_time`` with ``/clock`` looping back starts a new time line.
+
+    Reproduces: after the simulated clock looped back, every joint state was rejected as
+    going backwards. Here the node follows /clock; a jump of the clock back resets the time
+    line at once (``clock_jumps``), so the states of the new loop are all predicted.
+    """
+    from rosgraph_msgs.msg import Clock
+    node = NodeProcess(tmp_path, ros_domain_id, {
+        'robot': 'ur5', 'use_sim_time': True, 'publish.predicted_trajectory': False,
+        'diagnostics_period': 0.1})
+    node.wait_ready()
+    peer = Peer(ros_context)
+    clock = peer.node.create_publisher(Clock, '/clock', 10)
+    try:
+        # the node's timers run on the simulated clock: it must tick for diagnostics
+        deadline = time.monotonic() + DISCOVERY_TIMEOUT
+        k = 0
+        while not peer.got['diag'] and time.monotonic() < deadline:
+            clock.publish(Clock(clock=stamp_ns(S + k * 50 * MS)))
+            peer.spin(0.05)
+            k += 1
+        peer.wait_connected()
+        def run_loop(t_start):
+            # the clock first, until the node's diagnostics are stamped by it
+            for _ in range(200):
+                clock.publish(Clock(clock=stamp_ns(t_start)))
+                peer.spin(0.02)
+                if peer.got['diag'] and ns_of(peer.got['diag'][-1].header.stamp) == t_start:
+                    break
+            else:
+                raise AssertionError('the node does not follow /clock')
+            for k in range(10):
+                t = t_start + k * 10 * MS
+                clock.publish(Clock(clock=stamp_ns(t)))
+                peer.js.publish(state_ns(UR5, t, Q_UR5, [0.0] * 6))
+                peer.spin(0.03)
+        run_loop(20 * S)
+        peer.wait_counter('predictions', 10)
+        jumps = int(peer.counters()['clock_jumps'])      # the switch to /clock, its start
+        run_loop(5 * S)                   # the simulation restarts: /clock 15 s back
+        peer.wait_counter('predictions', 20)
+        c = peer.counters()
+        assert int(c['clock_jumps']) == jumps + 1 and c['stamp_jumps'] == '0', c
+        assert c['stamp_backwards'] == '0' and c['stamp_future'] == '0', c
+        # predicted stamps follow the simulated time: input + 5 ms
+        assert ns_of(peer.got['state'][-1].header.stamp) == 5 * S + 90 * MS + 5 * MS
+    finally:
+        stop(node, peer)
+
+
+def test_long_service_calls_do_not_starve_the_commands(tmp_path, ros_context, ros_domain_id):
+    """Problem 4: ~/predict has a thread (and a process) of its own.
+
+    Reproduces: the service ran in the node's single-threaded executor beside ~/command:
+    concurrent long requests were served one after another while the trajectory commands
+    waited, and the predictions meanwhile used stale commands. Here three 2 s requests are
+    in flight while joint states stream with a fresh JointTrajectory command before each:
+    no prediction may see a stale command, and every request is answered.
+    """
+    from dynamic_predictor_interfaces.srv import Predict
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+    node, peer = start(tmp_path, ros_domain_id, ros_context, {
+        'robot': 'ur5', 'publish.predicted_trajectory': False, 'publish.feedforward': False,
+        'command_timeout': 0.05, 'diagnostics_period': 0.1, 'service.max_horizon': 2.0,
+        'method.step': 0.001, 'output_step': 0.001, 'gains.kp': [300.0], 'gains.kd': [20.0]})
+    client = peer.node.create_client(Predict, '/dynamic_predictor/predict')
+    try:
+        assert client.wait_for_service(timeout_sec=DISCOVERY_TIMEOUT)
+        request = Predict.Request(horizon=2.0, step=0.001)
+        request.initial_state = joint_state(UR5, 0.0, Q_UR5, [0.0] * 6)
+        # the arm held where it is (PD, the node's gains): it stays within its limits
+        request.command = JointTrajectory(joint_names=UR5, points=[JointTrajectoryPoint(
+            positions=Q_UR5)])
+        futures = [client.call_async(request) for _ in range(3)]
+        t0 = time.time_ns()
+        n = 0
+        while not all(f.done() for f in futures) or n < 50:
+            t = t0 + n * 20 * MS
+            cmd = JointTrajectory(joint_names=UR5, points=[JointTrajectoryPoint(
+                positions=[float(x) + 0.01 for x in Q_UR5])])
+            cmd.header.stamp = stamp_ns(t)
+            peer.cmd.publish(cmd)
+            peer.spin(0.01)
+            peer.js.publish(state_ns(UR5, t + 1 * MS, Q_UR5, [0.0] * 6))
+            peer.spin(0.01)
+            n += 1
+            assert n < 3000, 'requests not answered'
+        responses = [f.result() for f in futures]
+        assert all(r.success for r in responses), [r.message for r in responses]
+        assert all(len(r.trajectory.points) == 2000 for r in responses)
+        peer.spin_until(lambda: int(peer.counters().get('joint_states', 0)) >= n - 5, 10.0)
+        c = peer.counters()
+        assert c['stale_commands'] == '0', c
+        peer.wait_counter('requests', 3)
+        c = peer.counters()
+        assert int(c['predictions']) >= n - 5 and c['failed_requests'] == '0', c
+    finally:
+        stop(node, peer)
+
+
+def test_best_effort_commands_are_accepted_and_incompatible_publishers_logged(
+        tmp_path, ros_context, ros_domain_id):
+    """Problem 5: ~/joint_command accepts best-effort publishers; QoS mismatches are logged.
+
+    Reproduces: ~/joint_command was subscribed reliable with QoS events off, so a
+    best-effort publisher (what a 1 kHz controller uses) never matched and nothing said so.
+    Here a best-effort JointCommand publisher drives the predictions, and a best-effort
+    publisher on the reliable ~/command is reported (log and ``incompatible_qos``).
+    """
+    from rclpy.qos import qos_profile_sensor_data
+    from dynamic_predictor_interfaces.msg import JointCommand
+    from trajectory_msgs.msg import JointTrajectory
+    node, peer = start(tmp_path, ros_domain_id, ros_context, {
+        'robot': 'ur5', 'publish.predicted_trajectory': False, 'publish.feedforward': False,
+        'diagnostics_period': 0.1})
+    try:
+        be_cmd = peer.node.create_publisher(JointCommand, '/dynamic_predictor/joint_command',
+                                            qos_profile_sensor_data)
+        be_traj = peer.node.create_publisher(JointTrajectory, '/dynamic_predictor/command',
+                                             qos_profile_sensor_data)
+        assert peer.spin_until(lambda: be_cmd.get_subscription_count() > 0, DISCOVERY_TIMEOUT)
+        peer.wait_counter('incompatible_qos', 1)
+        assert be_traj.get_subscription_count() == 0
+        log = node.log.read_text()
+        assert "on '/dynamic_predictor/command' offer QoS" in log and 'RELIABILITY' in log, log
+        t = time.time_ns()
+        be_cmd.publish(joint_command(UR5, t, np.add(Q_UR5, 0.05), 200.0, 5.0))
+        peer.spin(0.1)
+        peer.js.publish(state_ns(UR5, t + 1 * MS, Q_UR5, [0.0] * 6, [0.0] * 6))
+        peer.wait_counter('predictions', 1)
+        assert peer.counters()['commands'] == '1'
+        assert min(abs(e) for e in peer.got['state'][-1].effort) > 1.0   # the PD torque
+    finally:
+        stop(node, peer)
+
+
+def test_feedforward_for_an_effort_controller(tmp_path, ros_context, ros_domain_id):
+    """Problem 6: ~/feedforward per commanded input, in the controller's joint order.
+
+    Reproduces: the feed-forward was an unstamped array in URDF order (a controller's joint
+    order could not be chosen), only the torque on top of the PD term (an effort controller
+    applies what it gets as the whole torque), and it stopped when the command went stale (a
+    forward-command controller then holds the last value). Here, in ``total`` mode with the
+    joints reversed: one message per commanded input, stamped with the input (the stamped
+    twin), equal to the solved tau_ff plus the PD term at the state; a stale command gives
+    zeros, counted.
+    """
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+    from dynamic_predictor.inputs import CommandSchedule
+    from dynamic_predictor.model import RobotModel
+    from dynamic_predictor.predictor import Predictor, PredictorConfig
+    order = list(reversed(UR5))
+    node, peer = start(tmp_path, ros_domain_id, ros_context, {
+        'robot': 'ur5', 'feedforward.mode': 'total', 'feedforward.joints': order,
+        'publish.predicted_trajectory': False, 'command_timeout': 0.05,
+        'diagnostics_period': 0.1})
+    stamped, arrays = [], []
+    peer.node.create_subscription(JointState, '/dynamic_predictor/feedforward_stamped',
+                                  stamped.append, 100)
+    peer.node.create_subscription(Float64MultiArray, '/dynamic_predictor/feedforward',
+                                  arrays.append, 100)
+    try:
+        q = np.array(Q_UR5)
+        q_des = q + 0.01
+        kp, kd = 300.0, 20.0
+        t0 = time.time_ns()
+        n = 4
+        for k in range(n):            # slow inputs: the feed-forward of each one is solved
+            t = t0 + k * 20 * MS
+            peer.jcmd.publish(joint_command(UR5, t, q_des, kp, kd))
+            peer.spin(0.05)
+            peer.js.publish(state_ns(UR5, t + 1 * MS, q, [0.0] * 6))
+            assert peer.spin_until(lambda: len(stamped) == k + 1, 20.0), peer.counters()
+        # stale: 0.2 s after the last command (timeout 0.05 s)
+        t_stale = t0 + (n - 1) * 20 * MS + 200 * MS
+        peer.js.publish(state_ns(UR5, t_stale, q, [0.0] * 6))
+        assert peer.spin_until(lambda: len(stamped) == n + 1, 20.0), peer.counters()
+        assert peer.spin_until(lambda: len(arrays) == n + 1, 5.0)
+        peer.wait_counter('stale_feedforwards', 1)
+        c = peer.counters()
+        assert c['feedforwards'] == str(n) and c['stale_commands'] == '1', c
+        assert [ns_of(m.header.stamp) for m in stamped] == \
+            [t0 + k * 20 * MS + 1 * MS for k in range(n)] + [t_stale]
+        assert all(list(m.name) == order for m in stamped)
+        assert [a.layout.dim[0].label for a in arrays] == ['joints'] * (n + 1)
+        # the value: the same solve through the API, plus the PD term, in reversed order
+        model = RobotModel.from_config('ur5')
+        pd = CommandSchedule.hold(q_des, np.zeros(6), np.zeros(6), np.full(6, kp),
+                                  np.full(6, kd))
+        ff = Predictor(model, PredictorConfig(p=2, q=3, integrals=2, step=0.005)).feedforward(
+            q, np.zeros(6), q_des, np.zeros(6), 0.005, command=pd)
+        total = ff.tau0 + kp * (q_des - q)
+        # another process, the same deterministic solve: round-off of a Newton solve
+        np.testing.assert_allclose(stamped[0].effort, total[::-1], rtol=1e-9, atol=1e-9)
+        np.testing.assert_array_equal(arrays[0].data, stamped[0].effort)
+        assert list(stamped[-1].effort) == [0.0] * 6 and list(arrays[-1].data) == [0.0] * 6
+    finally:
+        stop(node, peer)
+
+
+def test_diagnostics_levels_say_what_happens_now(tmp_path, ros_context, ros_domain_id):
+    """Problem 8: OK, WARN, ERROR and STALE from the last window, and back to OK.
+
+    Reproduces: diagnostics stayed WARN for ever after one bad message, said OK when no input
+    arrived and WARN when nothing could be published, with the last error ever seen as the
+    message. Driven here: good states (OK), then a share of invalid ones (WARN), then only
+    invalid ones (ERROR: inputs, nothing published), then nothing (STALE), then good ones
+    again (OK).
+    """
+    from diagnostic_msgs.msg import DiagnosticStatus
+    node, peer = start(tmp_path, ros_domain_id, ros_context, {
+        'robot': 'ur5', 'publish.predicted_trajectory': False, 'diagnostics_period': 0.1,
+        'diagnostics_window': 0.5, 'diagnostics_warn_ratio': 0.2})
+    t = [time.time_ns()]
+
+    def feed(seconds, bad_every=0, only_bad=False):
+        deadline = time.monotonic() + seconds
+        k = 0
+        while time.monotonic() < deadline:
+            t[0] += 10 * MS
+            bad = only_bad or (bad_every and k % bad_every == 0)
+            q = [float('nan')] + Q_UR5[1:] if bad else Q_UR5
+            peer.js.publish(state_ns(UR5, t[0], q, [0.0] * 6))
+            peer.spin(0.01)
+            k += 1
+
+    def wait_level(level, feed_kw=None, timeout=10.0):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if feed_kw is None:
+                peer.spin(0.1)
+            else:
+                feed(0.1, **feed_kw)
+            if peer.got['diag'] and level_of(peer)[0] == level[0]:
+                return level_of(peer)[1]
+        raise AssertionError(f'level {level} not reached: {level_of(peer)}')
+    try:
+        assert 'no joint state' in wait_level(DiagnosticStatus.STALE)
+        assert 'predicting' in wait_level(DiagnosticStatus.OK, {})
+        assert 'invalid' in wait_level(DiagnosticStatus.WARN, {'bad_every': 2})
+        assert 'none predicted' in wait_level(DiagnosticStatus.ERROR, {'only_bad': True})
+        assert 'no joint state' in wait_level(DiagnosticStatus.STALE)
+        assert 'predicting' in wait_level(DiagnosticStatus.OK, {})
+        log = node.log.read_text()
+        for name in ('STALE', 'WARN', 'ERROR', 'OK'):
+            assert f'diagnostics {name}' in log, log
+    finally:
+        stop(node, peer)
+
+
+def test_predicted_stamps_are_exact(tmp_path, ros_context, ros_domain_id):
+    """Problem 9: predicted stamps are the input's plus output_step, to the nanosecond.
+
+    Reproduces: stamps went through float seconds, so most predicted stamps differed from
+    input + 5 ms by up to 119 ns and ExactTime synchronisers could not match them. Here
+    inputs carry epoch stamps with arbitrary nanoseconds; every predicted state is stamped
+    exactly input + 5 000 000 ns, every trajectory header exactly the input and its points
+    exactly k * 5 ms after it.
+    """
+    node, peer = start(tmp_path, ros_domain_id, ros_context, {
+        'robot': 'ur5', 'horizon': 0.02, 'diagnostics_period': 0.1})
+    try:
+        rng = np.random.default_rng(9)
+        base = time.time_ns() // S * S
+        sent = {}
+        for k in range(30):
+            t = base + k * 7 * MS + int(rng.integers(0, 10**6))
+            sent[str(k)] = t
+            peer.js.publish(state_ns(UR5, t, Q_UR5, [0.0] * 6, frame_id=str(k)))
+            peer.spin(0.03)
+        assert peer.spin_until(lambda: len(peer.got['traj']) >= 25, 10.0), peer.counters()
+        for msg in peer.got['state']:
+            assert ns_of(msg.header.stamp) == sent[msg.header.frame_id] + 5 * MS
+        for traj in peer.got['traj']:
+            assert ns_of(traj.header.stamp) == sent[traj.header.frame_id]
+            assert [ns_of(p.time_from_start) for p in traj.points] == [5 * MS * k
+                                                                       for k in range(1, 5)]
+    finally:
+        stop(node, peer)
+
+
+def _odometry(t_ns, quat=(0.0, 0.0, 0.0, 1.0), z=0.5, frame='odom', child='base_link'):
+    from nav_msgs.msg import Odometry
+    msg = Odometry()
+    msg.header.stamp = stamp_ns(t_ns)
+    msg.header.frame_id, msg.child_frame_id = frame, child
+    o = msg.pose.pose.orientation
+    o.x, o.y, o.z, o.w = quat
+    msg.pose.pose.position.z = z
+    msg.twist.twist.linear.x = 0.1
+    return msg
+
+
+def test_floating_base_is_served_on_topics_and_service(tmp_path, ros_context, ros_domain_id):
+    """Problem 10: predicted base pose, odometry stamp 0, one validation for topic and service.
+
+    Reproduces: no predicted base pose on any topic, an odometry stamp 0 was not read as
+    "now" (the base state was then 'seconds from the joint state'), and the service silently
+    normalized a quaternion of norm 2 that the topic rejects and took a missing base state as
+    the identity at the origin. Here: ~/predicted_odometry carries the predicted base state
+    (REP 105 frames from the input); stamps 0 are now; the service refuses what the topic
+    refuses, and a request without its base state.
+    """
+    from dynamic_predictor_interfaces.srv import Predict
+    from nav_msgs.msg import Odometry
+    from dynamic_predictor.model import RobotModel
+    names = RobotModel.from_config('solo12').joint_names
+    node, peer = start(tmp_path, ros_domain_id, ros_context, {
+        'robot': 'solo12', 'horizon': 0.01, 'output_step': 0.005, 'diagnostics_period': 0.1,
+        'odom_timeout': 1.0}, floating=True)
+    odoms = []
+    peer.node.create_subscription(Odometry, '/dynamic_predictor/predicted_odometry',
+                                  odoms.append, 10)
+    client = peer.node.create_client(Predict, '/dynamic_predictor/predict')
+    try:
+        peer.odom.publish(_odometry(0))                  # stamp 0: now
+        peer.spin(0.02)
+        peer.js.publish(state_ns(names, 0, np.zeros(12), np.zeros(12)))
+        peer.wait_counter('predictions', 1)
+        assert peer.counters()['missing_odometry'] == '0'
+        assert peer.spin_until(lambda: odoms, 5.0)
+        odom = odoms[-1]
+        assert (odom.header.frame_id, odom.child_frame_id) == ('odom', 'base_link')
+        assert ns_of(odom.header.stamp) == ns_of(peer.got['state'][-1].header.stamp)
+        p = odom.pose.pose.position
+        # 5 ms of free fall and 0.1 m/s forward from z = 0.5: z = 0.5 - g h^2 / 2
+        assert abs(p.z - (0.5 - 0.5 * 9.81 * 0.005 ** 2)) < 1e-6, p
+        assert abs(p.x - 0.1 * 0.005) < 1e-9, p
+        assert abs(odom.twist.twist.linear.z + 9.81 * 0.005) < 1e-6
+        # the topic rejects a quaternion of norm 2; so does the service
+        peer.odom.publish(_odometry(time.time_ns(), quat=(0.0, 0.0, 0.0, 2.0)))
+        peer.wait_counter('invalid_odometry', 1)
+        assert client.wait_for_service(timeout_sec=DISCOVERY_TIMEOUT)
+
+        def call(base):
+            request = Predict.Request(horizon=0.02, step=0.01)
+            request.initial_state = joint_state(names, 0.0, np.zeros(12), np.zeros(12))
+            if base is not None:
+                request.initial_base_state = base
+            future = client.call_async(request)
+            assert peer.spin_until(future.done, 30.0)
+            return future.result()
+        bad = call(_odometry(0, quat=(0.0, 0.0, 0.0, 2.0)))
+        assert not bad.success and 'quaternion norm 2' in bad.message, bad.message
+        missing = call(None)
+        assert not missing.success and 'base state' in missing.message, missing.message
+        good = call(_odometry(0))
+        assert good.success, good.message
+        assert len(good.base_trajectory) == 2 and good.base_trajectory[0].header.frame_id == \
+            'odom'
+        assert abs(good.base_trajectory[0].pose.pose.position.z
+                   - (0.5 - 0.5 * 9.81 * 0.01 ** 2)) < 1e-6
+    finally:
+        stop(node, peer)
