@@ -7,16 +7,11 @@ and asserts what those inputs determine (counters, stamps, values), never timing
 The docstring of each says which shortcoming of an earlier node it reproduces.
 """
 
-import math
-import signal
-import subprocess
 import time
 
 import numpy as np
-import pytest
 
-from conftest import child_env, PYTHON, ROOT
-from test_node import DISCOVERY_TIMEOUT, joint_state, NodeProcess, Peer, STARTUP_TIMEOUT
+from test_node import DISCOVERY_TIMEOUT, joint_state, NodeProcess, Peer
 
 S = 1_000_000_000
 MS = 1_000_000
@@ -315,7 +310,7 @@ def test_feedforward_for_an_effort_controller(tmp_path, ros_context, ros_domain_
             peer.jcmd.publish(joint_command(UR5, t, q_des, kp, kd))
             peer.spin(0.05)
             peer.js.publish(state_ns(UR5, t + 1 * MS, q, [0.0] * 6))
-            assert peer.spin_until(lambda: len(stamped) == k + 1, 20.0), peer.counters()
+            assert peer.spin_until(lambda k=k: len(stamped) == k + 1, 20.0), peer.counters()
         # stale: 0.2 s after the last command (timeout 0.05 s)
         t_stale = t0 + (n - 1) * 20 * MS + 200 * MS
         peer.js.publish(state_ns(UR5, t_stale, q, [0.0] * 6))
