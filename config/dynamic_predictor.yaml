@@ -19,7 +19,12 @@
     horizon_steps: 0            # > 0: horizon = horizon_steps * method.step instead
     output_step: 0.005          # s between trajectory points; ~/predicted_joint_states is the first
     torque_source: auto         # auto | command | effort | zero (see README)
-    command_timeout: 0.1        # s: older commands (a trajectory: after its last point) are stale
+    command_timeout: 0.1        # s: older JointCommands are stale
+    trajectory:                 # ~/command as joint_trajectory_controller executes it
+      mode: interpolate         # interpolate (the controller's splines) | hold (each point held)
+      timeout: .inf             # s after the last point: stale (.inf: held until the next one)
+      allow_partial_joints_goal: false
+      allow_nonzero_velocity_at_trajectory_end: false
     command_tolerance: 0.001    # s: a command stamped up to this after a joint state applies to it
     max_future: 1.0             # s: joint states stamped further ahead of the node clock are rejected
     max_stamp_jump: 0.5         # s: a larger stamp jump waits for the next state to confirm it

@@ -36,7 +36,7 @@ import time
 import numpy as np
 import pinocchio as pin
 
-from dynamic_predictor.inputs import CommandSchedule, TorqueSchedule
+from dynamic_predictor.inputs import CommandSchedule, CommandSpline, TorqueSchedule
 from dynamic_predictor.predictor import PredictionError, Predictor, PredictorConfig
 
 NS_PER_S = 1_000_000_000
@@ -83,8 +83,10 @@ class OnlineConfig:
 
     Seconds unless said. ``horizon``, ``output_step``: output points at ``stamp + k
     output_step`` (``output_step`` taken to the nanosecond), ``k = 1 .. round(horizon /
-    output_step)``. ``command_timeout``: a command older than this (a trajectory: after its
-    last point) is stale; ``command_tolerance``: a command stamped up to this after a state
+    output_step)``. ``command_timeout``: a JointCommand set point older than this is stale;
+    ``trajectory_timeout``: a trajectory is stale this long after its last point (default
+    never: joint_trajectory_controller holds the last point until the next trajectory, its
+    ``cmd_timeout`` 0); ``command_tolerance``: a command stamped up to this after a state
     still applies to it (a controller stamps the command it computed from a state a little
     after that state). ``max_future``: states stamped further than this ahead of the
     receiver's clock are rejected; ``max_stamp_jump``: a stamp further than this from the
@@ -99,6 +101,7 @@ class OnlineConfig:
     output_step: float = 0.005
     torque_source: str = 'auto'
     command_timeout: float = 0.1
+    trajectory_timeout: float = math.inf
     command_tolerance: float = 0.001
     max_future: float = 1.0
     max_stamp_jump: float = 0.5
@@ -120,6 +123,9 @@ class OnlineConfig:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 raise ValueError(f'{name} must be a non-negative number, got {value!r}')
+        value = self.trajectory_timeout
+        if not (isinstance(value, (int, float)) and value >= 0):     # inf: never stale
+            raise ValueError(f'trajectory_timeout must be >= 0 (inf: never), got {value!r}')
         if to_ns(self.output_step) < 1:
             raise ValueError('output_step must be at least 1 ns')
         if self.output_step > self.horizon * (1.0 + 1e-9):
@@ -259,15 +265,22 @@ class PredictionJob:
 
 @dataclass
 class StoredCommand:
-    """A validated command: set points taking effect ``offsets_ns`` after ``stamp_ns``.
+    """A validated command and when it is in effect.
 
-    ``schedule``: the :class:`CommandSchedule` on the time axis of the command itself (seconds
-    after ``stamp_ns``), built once for every state it serves.
+    ``key_ns``: from when it applies (a JointCommand: its stamp; a trajectory: its receipt,
+    as joint_trajectory_controller takes a trajectory over when it receives it); ``command``:
+    a :class:`CommandSchedule` (JointCommand set points) or a
+    :class:`~dynamic_predictor.inputs.CommandSpline` (a trajectory,
+    :func:`dynamic_predictor.trajectory_command.trajectory_command`) on the time axis of
+    seconds after ``ref_ns``, built once for every state it serves; ``end_ns``: its last set
+    point, held after it; stale ``timeout_ns`` after that (None: never, held until replaced).
     """
 
-    stamp_ns: int
-    duration_ns: int           # offset of the last set point
-    schedule: CommandSchedule
+    key_ns: int
+    ref_ns: int
+    end_ns: int
+    timeout_ns: int | None
+    command: object
 
 
 @dataclass
@@ -309,6 +322,8 @@ class OnlinePredictor:
         self._n_out = max(1, int(round(cfg.horizon / cfg.output_step)))
         self._horizon = self._n_out * self.dt
         self._timeout_ns = to_ns(cfg.command_timeout)
+        self._trajectory_timeout_ns = (None if math.isinf(cfg.trajectory_timeout)
+                                       else to_ns(cfg.trajectory_timeout))
         self._tolerance_ns = to_ns(cfg.command_tolerance)
         self._future_ns = to_ns(cfg.max_future)
         self._jump_ns = to_ns(cfg.max_stamp_jump)
@@ -321,8 +336,9 @@ class OnlinePredictor:
         self.last_error = ''
         self._last_ns = None        # stamp of the last state on the time line
         self._jump_ns_pending = None  # a state's stamp that jumped, awaiting confirmation
-        self._commands = []         # StoredCommand, sorted by stamp
+        self._commands = []         # StoredCommand, sorted by key_ns
         self._odom = None           # (stamp_ns, q_base, v_base)
+        self.last_state = None      # (stamp_ns, q_joints, v_joints) of the last valid state
         self._solve_times = collections.deque(maxlen=SOLVE_TIME_WINDOW)
         self._newton = 0
         self._rejected = 0
@@ -336,6 +352,7 @@ class OnlinePredictor:
         self.counters = other.counters
         self._commands, self._odom = other._commands, other._odom
         self._last_ns, self._jump_ns_pending = other._last_ns, other._jump_ns_pending
+        self.last_state = other.last_state
 
     # ------------------------------------------------------------------ inputs
     def _fail(self, counter, message):
@@ -344,13 +361,14 @@ class OnlinePredictor:
         return None
 
     def set_command(self, stamp_ns, q_des, v_des, tau_ff, kp, kd, offsets_ns=None):
-        """Store a validated command (arrays in ``model.joint_names`` order).
+        """Store validated set points (arrays in ``model.joint_names`` order).
 
-        One set point (arrays of the number of joints), or a trajectory of ``P`` set points
-        (arrays (P, n)) taking effect ``offsets_ns`` (P,) nanoseconds after ``stamp_ns``, each
-        held until the next (JointTrajectory ``time_from_start``). Commands are kept in stamp
-        order (:data:`COMMAND_HISTORY` of them); a state is predicted with the newest one
-        stamped at or before it (see :class:`OnlineConfig`: ``command_tolerance``).
+        One set point (arrays of the number of joints), or ``P`` set points (arrays (P, n))
+        taking effect ``offsets_ns`` (P,) nanoseconds after ``stamp_ns``, each held until the
+        next (a JointCommand is one set point). Applies from ``stamp_ns`` on, stale
+        ``command_timeout`` after its last set point. Commands are kept in the order they
+        take effect (:data:`COMMAND_HISTORY` of them); a state is predicted with the newest
+        one in effect at its stamp (see :class:`OnlineConfig`: ``command_tolerance``).
         """
         self.counters['commands'] += 1
         n = len(self.iv)
@@ -366,14 +384,29 @@ class OnlinePredictor:
         if offsets_ns[0] < 0 or np.any(np.diff(offsets_ns) < 0):
             return self._fail('invalid_commands',
                               'command: offsets must be non-negative and non-decreasing')
-        cmd = StoredCommand(int(stamp_ns), int(offsets_ns[-1]),
-                            CommandSchedule(offsets_ns / NS_PER_S, *arrays))
-        stamps = [c.stamp_ns for c in self._commands]
-        i = bisect.bisect_right(stamps, cmd.stamp_ns)
-        self._commands.insert(i, cmd)
+        stamp_ns = int(stamp_ns)
+        self._store(StoredCommand(stamp_ns, stamp_ns, stamp_ns + int(offsets_ns[-1]),
+                                  self._timeout_ns,
+                                  CommandSchedule(offsets_ns / NS_PER_S, *arrays)))
+        return True
+
+    def set_trajectory(self, trajectory):
+        """Store a trajectory command (a ``trajectory_command.TrajectoryCommand``).
+
+        In effect from its receipt (the trajectory controller's rule: it replaces the active
+        command entirely), its last point held after it (stale ``trajectory_timeout`` later).
+        """
+        self.counters['commands'] += 1
+        self._store(StoredCommand(trajectory.receipt_ns, trajectory.start_ns,
+                                  trajectory.end_ns, self._trajectory_timeout_ns,
+                                  trajectory.command))
+        return True
+
+    def _store(self, cmd):
+        keys = [c.key_ns for c in self._commands]
+        self._commands.insert(bisect.bisect_right(keys, cmd.key_ns), cmd)
         if len(self._commands) > COMMAND_HISTORY:
             del self._commands[0]
-        return True
 
     def invalid_command(self, message):
         """Count a command rejected by the message layer."""
@@ -407,9 +440,9 @@ class OnlinePredictor:
         belong to the new line); default none. Counted in ``counter``.
         """
         self.counters[counter] += 1
-        self._last_ns = self._jump_ns_pending = None
+        self._last_ns = self._jump_ns_pending = self.last_state = None
         lo, hi = keep if keep is not None else (1, 0)
-        self._commands = [c for c in self._commands if lo <= c.stamp_ns <= hi]
+        self._commands = [c for c in self._commands if lo <= c.key_ns <= hi]
         if self._odom is not None and not lo <= self._odom[0] <= hi:
             self._odom = None
 
@@ -486,9 +519,9 @@ class OnlinePredictor:
     def _command_for(self, stamp_ns):
         """Return the stored command for a state: ``(command or None, why none applies)``.
 
-        The newest command stamped at or before ``stamp_ns + command_tolerance``; it applies
-        while ``stamp_ns - its stamp <= command_timeout + its last offset``. Older commands
-        are dropped (states move forward).
+        The newest command in effect at ``stamp_ns + command_tolerance`` (its ``key_ns`` at
+        or before); it applies unless it is stale (``stamp_ns - end_ns > timeout_ns``). Older
+        commands are dropped (states move forward).
         """
         cmds = self._commands
         if not cmds:
@@ -496,10 +529,10 @@ class OnlinePredictor:
         limit = stamp_ns + self._tolerance_ns
         for i in range(len(cmds) - 1, -1, -1):
             cmd = cmds[i]
-            if cmd.stamp_ns <= limit:
+            if cmd.key_ns <= limit:
                 if i:
                     del cmds[:i]
-                if stamp_ns - cmd.stamp_ns <= self._timeout_ns + cmd.duration_ns:
+                if cmd.timeout_ns is None or stamp_ns - cmd.end_ns <= cmd.timeout_ns:
                     return cmd, ''
                 return None, 'stale_commands'
         return None, 'commands_ahead'
@@ -557,6 +590,7 @@ class OnlinePredictor:
         if bad:
             return self._fail(*bad)
         self._last_ns = stamp_ns
+        self.last_state = (stamp_ns, q_joints, v_joints)
         q, v, err = self.configuration(stamp_ns, q_joints, v_joints)
         if q is None:
             return self._fail('missing_odometry', err)
@@ -564,7 +598,7 @@ class OnlinePredictor:
         torque = command = None
         ref_ns = stamp_ns
         if source == 'command':
-            command, ref_ns = data.schedule, data.stamp_ns
+            command, ref_ns = data.command, data.ref_ns
         elif source == 'effort':
             full = np.zeros(self.model.nv)
             full[self.iv] = data
@@ -729,8 +763,11 @@ class OnlinePredictor:
         # target: the set-point in effect one output step ahead; the PD part of the command
         # (without its feed-forward) acts over the step
         q_des, v_des, _, _, _ = cmd(job.t0 + dt)
-        pd_only = CommandSchedule(cmd.times, cmd.q_des, cmd.v_des, np.zeros_like(cmd.tau_ff),
-                                  cmd.kp, cmd.kd)
+        if isinstance(cmd, CommandSpline):
+            pd_only = CommandSpline(cmd.q_des_pp, cmd.v_des_pp, None, cmd.kp, cmd.kd)
+        else:
+            pd_only = CommandSchedule(cmd.times, cmd.q_des, cmd.v_des,
+                                      np.zeros_like(cmd.tau_ff), cmd.kp, cmd.kd)
         if self._ff_predictor is None:     # of its own, as run_rest's
             self._ff_predictor = Predictor(self.model, self.predictor.config)
         try:
@@ -796,10 +833,10 @@ class OnlinePredictor:
         else:
             q[self.iq] = q_joints
         v[self.iv] = v_joints
-        ref_ns = stamp_ns if command is None else command.stamp_ns
+        ref_ns = stamp_ns if command is None else command.ref_ns
         return PredictionJob(int(stamp_ns), int(ref_ns), (stamp_ns - ref_ns) / NS_PER_S, q, v,
                              q_joints, v_joints, 'command' if command else 'zero', None,
-                             None if command is None else command.schedule), ''
+                             None if command is None else command.command), ''
 
     def predict_request(self, job):
         """Predict a request's horizon (``config.horizon``, points every ``output_step``).

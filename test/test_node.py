@@ -133,7 +133,8 @@ def ur5_node(tmp_path, ros_context, ros_domain_id):
     node = NodeProcess(tmp_path, ros_domain_id, {
         'robot': 'ur5', 'horizon': 0.02, 'output_step': 0.005, 'method.step': 0.005,
         'method.p': 2, 'method.q': 3, 'method.integrals': 2, 'torque_source': 'auto',
-        'command_timeout': 0.05, 'diagnostics_period': 0.1, 'service.max_horizon': 0.5})
+        'command_timeout': 0.05, 'trajectory.timeout': 0.05, 'diagnostics_period': 0.1,
+        'service.max_horizon': 0.5})
     node.wait_ready()
     peer = Peer(ros_context)
     peer.wait_connected()

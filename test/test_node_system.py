@@ -10,6 +10,7 @@ The docstring of each says which shortcoming of an earlier node it reproduces.
 import time
 
 import numpy as np
+import pytest
 
 from test_node import DISCOVERY_TIMEOUT, joint_state, NodeProcess, Peer
 
@@ -53,10 +54,18 @@ def level_of(peer):
 
 
 def start(tmp_path, domain, ros_context, params, floating=False, **peer_kw):
+    """Start the node process and the test's peer; the node is stopped if either fails."""
     node = NodeProcess(tmp_path, domain, params)
-    node.wait_ready()
-    peer = Peer(ros_context, **peer_kw)
-    peer.wait_connected(floating=floating)
+    peer = None
+    try:
+        node.wait_ready()
+        peer = Peer(ros_context, **peer_kw)
+        peer.wait_connected(floating=floating)
+    except BaseException:
+        if peer is not None:
+            peer.close()
+        node.stop()
+        raise
     return node, peer
 
 
@@ -147,10 +156,10 @@ def test_use_sim_time_with_a_looping_clock(tmp_path, ros_context, ros_domain_id)
     node = NodeProcess(tmp_path, ros_domain_id, {
         'robot': 'ur5', 'use_sim_time': True, 'publish.predicted_trajectory': False,
         'diagnostics_period': 0.1})
-    node.wait_ready()
     peer = Peer(ros_context)
     clock = peer.node.create_publisher(Clock, '/clock', 10)
     try:
+        node.wait_ready()
         # the node's timers run on the simulated clock: it must tick for diagnostics
         deadline = time.monotonic() + DISCOVERY_TIMEOUT
         k = 0
@@ -490,5 +499,64 @@ def test_floating_base_is_served_on_topics_and_service(tmp_path, ros_context, ro
             'odom'
         assert abs(good.base_trajectory[0].pose.pose.position.z
                    - (0.5 - 0.5 * 9.81 * 0.01 ** 2)) < 1e-6
+    finally:
+        stop(node, peer)
+
+
+@pytest.mark.parametrize('mode', ['interpolate', 'hold'])
+def test_trajectory_commands_follow_the_trajectory_controller(tmp_path, ros_context,
+                                                              ros_domain_id, mode):
+    """Problem 7: ~/command as joint_trajectory_controller executes it (hold: an option).
+
+    Reproduces: a one-point goal at time_from_start = 2 s was applied at once (a predicted
+    effort of kp * 0.9 in the first milliseconds, as if the arm were told to be there now).
+    The controller interpolates from the state at receipt to the point over the 2 s: the
+    predicted effort is the PD torque of a set point 1 ms into that ramp. The node's
+    prediction equals the in-process one of the same semantics
+    (``trajectory_command`` + ``OnlinePredictor``); ``trajectory.mode: hold`` holds the
+    point from receipt (the kp * 0.9 of before, on purpose).
+    """
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+    from dynamic_predictor.model import RobotModel
+    from dynamic_predictor.online import OnlineConfig, OnlinePredictor
+    from dynamic_predictor.predictor import PredictorConfig
+    from dynamic_predictor.trajectory_command import trajectory_command, TrajectoryPoint
+    kp, kd = 100.0, 10.0
+    node, peer = start(tmp_path, ros_domain_id, ros_context, {
+        'robot': 'ur5', 'publish.predicted_trajectory': False, 'publish.feedforward': False,
+        'gains.kp': [kp], 'gains.kd': [kd], 'trajectory.mode': mode,
+        'diagnostics_period': 0.1})
+    try:
+        q = np.array(Q_UR5)
+        goal = q + 0.9
+        t0 = time.time_ns()
+        peer.js.publish(state_ns(UR5, t0, q, [0.0] * 6))       # the state at receipt
+        peer.wait_counter('predictions', 1)
+        traj = JointTrajectory(joint_names=UR5, points=[JointTrajectoryPoint(
+            positions=goal.tolist())])
+        traj.points[0].time_from_start.sec = 2
+        peer.cmd.publish(traj)                                 # stamp 0: starts at receipt
+        peer.wait_counter('commands', 1)
+        peer.js.publish(state_ns(UR5, t0 + MS, q, [0.0] * 6))
+        peer.wait_counter('predictions', 2)
+        assert peer.spin_until(lambda: len(peer.got['state']) == 2, 5.0)
+        effort = np.array(peer.got['state'][-1].effort)
+        model = RobotModel.from_config('ur5')
+        op = OnlinePredictor(model, PredictorConfig(p=2, q=3, integrals=2, step=0.005,
+                                                    recompute_rate=1e-2),
+                             OnlineConfig(trajectory=False))
+        assert op.step(t0, q, np.zeros(6)) is not None
+        op.set_trajectory(trajectory_command(UR5, [TrajectoryPoint(2 * S, goal)], 0, t0, UR5,
+                                             q, np.zeros(6), kp, kd, mode=mode))
+        want = op.step(t0 + MS, q, np.zeros(6))
+        assert want.source == 'command'
+        # the same semantics and solve in another process: equal to Newton's tolerance
+        # (the solver's history differs: ~1e-4 N m measured)
+        np.testing.assert_allclose(effort, want.joint_tau[0], rtol=0, atol=0.01)
+        if mode == 'interpolate':      # 6 ms into a 2 s ramp: a few N m, not kp * 0.9
+            assert np.abs(effort).max() < 0.2 * kp * 0.9, effort
+        else:     # the goal at once: kp * 0.9 less what moved (the light wrists move most)
+            assert np.abs(effort[:3]).min() > 0.8 * kp * 0.9, effort
+        assert peer.counters()['stale_commands'] == '0'
     finally:
         stop(node, peer)

@@ -83,17 +83,17 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from dynamic_predictor.inputs import CommandSchedule
 from dynamic_predictor.model import RobotModel
 from dynamic_predictor.online import (DiagnosticsWindow, FEEDFORWARD_MODES, LEVEL_NAMES,
                                       ModelProcess, NS_PER_S, OnlineConfig, OnlinePredictor,
                                       StoredCommand, to_ns, TORQUE_SOURCES)
 from dynamic_predictor.predictor import PredictorConfig
+from dynamic_predictor.trajectory_command import (InvalidTrajectory, MODES as TRAJECTORY_MODES,
+                                                  trajectory_command, TrajectoryPoint)
 from dynamic_predictor.ros.conversions import (
     FastJointCommand, InvalidInput, joint_command_to_arrays, joint_state_to_arrays,
-    joint_trajectory_to_commands, JointStateDecoder, JointStateEncoder, JointStateMatcher,
-    ns_to_stamp_fields, odometry_fields_from_cdr, OdometryEncoder, stamp_to_ns,
-    time_from_start_ns)
+    JointStateDecoder, JointStateEncoder, JointStateMatcher, ns_to_stamp_fields,
+    odometry_fields_from_cdr, OdometryEncoder, stamp_to_ns)
 
 PREDICTION_THREADS = ('receiver', 'inline', 'worker')
 MODEL_SOURCES = ('robot', 'robot_description', 'topic')
@@ -167,8 +167,21 @@ PARAMETERS = {
     'output_step': (0.005, 'seconds between predicted points (<= horizon, taken to the ns); '
                     '~/predicted_joint_states is the first', False, _floats(1e-6, 1.0)),
     'torque_source': ('auto', f'torque the model applies: one of {TORQUE_SOURCES}', False, None),
-    'command_timeout': (0.1, 'a command older than this (a trajectory: after its last point) '
-                        'is stale (s)', False, _floats(1e-6, 3600.0)),
+    'command_timeout': (0.1, 'a JointCommand older than this is stale (s)', False,
+                        _floats(1e-6, 3600.0)),
+    'trajectory.mode': ('interpolate', f'how ~/command is followed: one of {TRAJECTORY_MODES} '
+                        "(interpolate: joint_trajectory_controller's splines from the state "
+                        'at receipt; hold: each point held until the next)', False, None),
+    'trajectory.timeout': (INF, 'a trajectory is stale this long after its last point (s; '
+                           "inf: its last point held until the next trajectory, as "
+                           "joint_trajectory_controller with cmd_timeout 0)", False,
+                           _floats(0.0, INF)),
+    'trajectory.allow_partial_joints_goal': (False, "joint_trajectory_controller's parameter: "
+                                             'accept trajectories naming some joints (the '
+                                             'others held where they are)', False, None),
+    'trajectory.allow_nonzero_velocity_at_trajectory_end': (
+        False, "joint_trajectory_controller's parameter: accept a last point that moves",
+        False, None),
     'command_tolerance': (0.001, 'a command stamped up to this after a joint state still '
                           'applies to it (s)', False, _floats(0.0, 1.0)),
     'max_future': (1.0, 'joint states stamped more than this ahead of the node clock are '
@@ -260,6 +273,13 @@ def load_robot(values, description=None):
                          '(its floating_base decides for a robot config; give a URDF to add a '
                          'free-flyer)')
     return model
+
+
+def trajectory_points(points):
+    """Return a JointTrajectory's points as ``trajectory_command.TrajectoryPoint`` (ns)."""
+    return [TrajectoryPoint(p.time_from_start.sec * NS_PER_S + p.time_from_start.nanosec,
+                            p.positions, p.velocities, p.accelerations, p.effort)
+            for p in points]
 
 
 def trajectory_msg(stamp_ns, stamps_ns, names, q, v, a, tau, frame_id):
@@ -618,7 +638,8 @@ class _PredictorNodeCore:
         except (ValueError, TypeError) as exc:
             return str(exc)
         for key, allowed in (('model_source', MODEL_SOURCES), ('executor', ('single', 'events')),
-                             ('prediction_thread', PREDICTION_THREADS)):
+                             ('prediction_thread', PREDICTION_THREADS),
+                             ('trajectory.mode', TRAJECTORY_MODES)):
             if v[key] not in allowed:
                 return f'{key} must be one of {allowed}'
         for key in ('gains.kp', 'gains.kd', 'springs.stiffness', 'springs.damping'):
@@ -638,6 +659,7 @@ class _PredictorNodeCore:
         return OnlineConfig(
             horizon=_PredictorNodeCore._horizon(v), output_step=v['output_step'],
             torque_source=v['torque_source'], command_timeout=v['command_timeout'],
+            trajectory_timeout=v['trajectory.timeout'],
             command_tolerance=v['command_tolerance'], max_future=v['max_future'],
             max_stamp_jump=v['max_stamp_jump'], odom_timeout=v['odom_timeout'],
             feedforward=v['publish.feedforward'], feedforward_mode=v['feedforward.mode'],
@@ -757,12 +779,39 @@ class _PredictorNodeCore:
                 newest, taken = item[0], taken + 1
 
     def _on_trajectory_command(self, msg):
-        def convert():
-            offsets_ns = time_from_start_ns(msg.points)
-            _, arrays = joint_trajectory_to_commands(
-                msg.joint_names, msg.points, self.model.joint_names, self._kp, self._kd)
-            return arrays, offsets_ns
-        self._store_command(msg.header.stamp, convert)
+        """~/command: a JointTrajectory as joint_trajectory_controller executes it.
+
+        Received now, on the joint states' time line: the stamp of the last joint state is the
+        receipt, that state the one the spline starts from
+        (:func:`~dynamic_predictor.trajectory_command.trajectory_command`).
+        """
+        with self._lock:
+            if not self._active:
+                return
+            state = self.online.last_state
+            values, kp, kd = self._values, self._kp, self._kd
+            if state is None:
+                self.online.invalid_command('JointTrajectory: no joint state received yet (a '
+                                            'trajectory starts from the current state)')
+                self._log_error()
+                return
+        receipt_ns, q_now, v_now = state
+        try:
+            tc = trajectory_command(
+                msg.joint_names, trajectory_points(msg.points), stamp_to_ns(msg.header.stamp),
+                receipt_ns, self.model.joint_names, q_now, v_now, kp, kd,
+                mode=values['trajectory.mode'],
+                allow_partial_joints_goal=values['trajectory.allow_partial_joints_goal'],
+                allow_nonzero_velocity_at_trajectory_end=values[
+                    'trajectory.allow_nonzero_velocity_at_trajectory_end'])
+        except InvalidTrajectory as exc:
+            with self._lock:
+                self.online.invalid_command(str(exc))
+                self._log_error()
+            return
+        with self._lock:
+            if self._active:
+                self.online.set_trajectory(tc)
 
     def _on_joint_command(self, data):
         # a raw subscription: decoded here (JointStateDecoder's layout), no rclpy message
@@ -1144,13 +1193,15 @@ class _PredictorNodeCore:
         stamp_ns = stamp_to_ns(js.header.stamp) or self._now_ns()      # 0: now
         command = None
         cmd = request.command
-        if cmd.points:
-            offsets_ns = time_from_start_ns(cmd.points)
-            _, arrays = joint_trajectory_to_commands(cmd.joint_names, cmd.points,
-                                                     self.model.joint_names, kp, kd)
-            command = StoredCommand(stamp_to_ns(cmd.header.stamp) or stamp_ns,
-                                    int(offsets_ns[-1]),
-                                    CommandSchedule(offsets_ns / NS_PER_S, *arrays))
+        if cmd.points:     # as ~/command, received at the initial state
+            tc = trajectory_command(
+                cmd.joint_names, trajectory_points(cmd.points), stamp_to_ns(cmd.header.stamp),
+                stamp_ns, self.model.joint_names, qj, np.zeros_like(qj) if vj is None else vj,
+                kp, kd, mode=values['trajectory.mode'],
+                allow_partial_joints_goal=values['trajectory.allow_partial_joints_goal'],
+                allow_nonzero_velocity_at_trajectory_end=values[
+                    'trajectory.allow_nonzero_velocity_at_trajectory_end'])
+            command = StoredCommand(tc.receipt_ns, tc.start_ns, tc.end_ns, None, tc.command)
         pose = twist = None
         base = request.initial_base_state
         if self.model.floating_base and base.header.frame_id:
