@@ -30,7 +30,7 @@ def secs(s):
 class NodeProcess:
     """``python -m dynamic_predictor.ros.node`` with a params file, on the test's domain."""
 
-    def __init__(self, tmp_path, domain, params):
+    def __init__(self, tmp_path, domain, params, managed=False):
         lines = ['/**:', '  ros__parameters:']
         for key, value in params.items():
             lines.append(f'    {key}: {value!r}' if not isinstance(value, bool)
@@ -39,9 +39,12 @@ class NodeProcess:
         self.params_file.write_text('\n'.join(lines) + '\n')
         self.log = tmp_path / 'node.log'
         self._log = open(self.log, 'w')
+        # managed: the lifecycle variant (dynamic_predictor_managed_node)
+        program = (['-c', 'import sys; from dynamic_predictor.ros.node import main_managed; '
+                    'sys.exit(main_managed())'] if managed
+                   else ['-m', 'dynamic_predictor.ros.node'])
         self.proc = subprocess.Popen(
-            [PYTHON, '-m', 'dynamic_predictor.ros.node', '--ros-args', '--params-file',
-             str(self.params_file)],
+            [PYTHON, *program, '--ros-args', '--params-file', str(self.params_file)],
             cwd=ROOT, env=child_env(domain), stdout=self._log, stderr=subprocess.STDOUT)
 
     def wait_ready(self):

@@ -7,12 +7,16 @@ and asserts what those inputs determine (counters, stamps, values), never timing
 The docstring of each says which shortcoming of an earlier node it reproduces.
 """
 
+import math
+import signal
+import subprocess
 import time
 
 import numpy as np
 import pytest
 
-from test_node import DISCOVERY_TIMEOUT, joint_state, NodeProcess, Peer
+from conftest import child_env, PYTHON, ROOT
+from test_node import DISCOVERY_TIMEOUT, joint_state, NodeProcess, Peer, STARTUP_TIMEOUT
 
 S = 1_000_000_000
 MS = 1_000_000
@@ -560,3 +564,195 @@ def test_trajectory_commands_follow_the_trajectory_controller(tmp_path, ros_cont
         assert peer.counters()['stale_commands'] == '0'
     finally:
         stop(node, peer)
+
+
+def _call(peer, client, request, timeout=30.0):
+    assert client.wait_for_service(timeout_sec=DISCOVERY_TIMEOUT), client.srv_name
+    future = client.call_async(request)
+    assert peer.spin_until(future.done, timeout), f'no answer from {client.srv_name}'
+    return future.result()
+
+
+def test_managed_node_through_the_lifecycle_services(tmp_path, ros_context, ros_domain_id):
+    """The lifecycle variant: configure, activate, deactivate, cleanup through its services.
+
+    Reproduces: the node was not a managed node. Unconfigured it has no outputs; configured
+    (inactive) it discards its inputs (the counters after activation count only what came
+    later); active it predicts; deactivated its service refuses; cleaned up its outputs go.
+    """
+    from lifecycle_msgs.msg import State, Transition
+    from lifecycle_msgs.srv import ChangeState, GetState
+    from dynamic_predictor_interfaces.srv import Predict
+    node = NodeProcess(tmp_path, ros_domain_id, {'robot': 'ur5', 'diagnostics_period': 0.1,
+                                                 'publish.predicted_trajectory': False},
+                       managed=True)
+    peer = Peer(ros_context)
+    try:
+        get_state = peer.node.create_client(GetState, '/dynamic_predictor/get_state')
+        change = peer.node.create_client(ChangeState, '/dynamic_predictor/change_state')
+        predict = peer.node.create_client(Predict, '/dynamic_predictor/predict')
+
+        def state():
+            return _call(peer, get_state, GetState.Request()).current_state.id
+
+        def transition(tid):
+            request = ChangeState.Request()
+            request.transition.id = tid
+            assert _call(peer, change, request).success, node.log.read_text()
+        assert state() == State.PRIMARY_STATE_UNCONFIGURED
+        assert peer.node.count_publishers('/dynamic_predictor/predicted_joint_states') == 0
+        transition(Transition.TRANSITION_CONFIGURE)
+        assert state() == State.PRIMARY_STATE_INACTIVE
+        assert 'listening on' in node.log.read_text()
+        assert peer.spin_until(lambda: peer.js.get_subscription_count() > 0, DISCOVERY_TIMEOUT)
+        for k in range(3):                      # inactive: discarded
+            peer.js.publish(joint_state(UR5, 1.0 + 0.01 * k, Q_UR5, [0.0] * 6))
+            peer.spin(0.05)
+        transition(Transition.TRANSITION_ACTIVATE)
+        assert state() == State.PRIMARY_STATE_ACTIVE
+        peer.js.publish(joint_state(UR5, 2.0, Q_UR5, [0.0] * 6))
+        peer.wait_counter('predictions', 1)
+        assert peer.counters()['joint_states'] == '1'
+        transition(Transition.TRANSITION_DEACTIVATE)
+        assert state() == State.PRIMARY_STATE_INACTIVE
+        request = Predict.Request(horizon=0.01)
+        request.initial_state = joint_state(UR5, 0.0, Q_UR5, [0.0] * 6)
+        response = _call(peer, predict, request)
+        assert not response.success and 'not active' in response.message
+        transition(Transition.TRANSITION_CLEANUP)
+        assert state() == State.PRIMARY_STATE_UNCONFIGURED
+        assert peer.spin_until(lambda: peer.node.count_publishers(
+            '/dynamic_predictor/predicted_joint_states') == 0, DISCOVERY_TIMEOUT)
+        transition(Transition.TRANSITION_CONFIGURE)       # and again
+        transition(Transition.TRANSITION_ACTIVATE)
+        peer.js.publish(joint_state(UR5, 3.0, Q_UR5, [0.0] * 6))
+        assert peer.spin_until(lambda: len(peer.got['state']) == 2, 10.0)
+    finally:
+        stop(node, peer)
+
+
+def test_robot_model_from_the_robot_description_topic(tmp_path, ros_context, ros_domain_id):
+    """``model_source: topic``: the URDF of /robot_description (transient local) is the model.
+
+    Reproduces: robot_description was accepted only as a parameter, while a Jazzy system
+    publishes it on /robot_description (robot_state_publisher, transient local). Here it is
+    published before the node starts; the node loads it and predicts with it.
+    """
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import String
+    from dynamic_predictor.model import example_robot_data_dir
+    urdf = (example_robot_data_dir() / 'ur_description' / 'urdf' / 'ur5_robot.urdf').read_text()
+    peer = Peer(ros_context)
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    description = peer.node.create_publisher(String, '/robot_description', latched)
+    description.publish(String(data=urdf))
+    node = NodeProcess(tmp_path, ros_domain_id, {
+        'model_source': 'topic', 'robot': 'no_such_robot', 'diagnostics_period': 0.1,
+        'publish.predicted_trajectory': False})
+    try:
+        deadline = time.monotonic() + STARTUP_TIMEOUT
+        while 'listening on' not in node.log.read_text() and time.monotonic() < deadline:
+            assert node.proc.poll() is None, node.log.read_text()
+            peer.spin(0.1)
+        log = node.log.read_text()
+        assert 'waiting for the robot model on /robot_description' in log, log
+        assert "robot 'ur5'" in log and 'listening on' in log, log
+        peer.wait_connected()
+        peer.js.publish(joint_state(UR5, 1.0, Q_UR5, [0.0] * 6))
+        peer.wait_counter('predictions', 1)
+    finally:
+        stop(node, peer)
+
+
+def test_a_urdf_on_the_command_line_is_refused_with_a_message(ros_domain_id):
+    """A URDF as ``-p robot_description:=...``: a clear error, no traceback.
+
+    Reproduces: rcl cannot parse an XML document as a parameter override, and
+    ``rclpy.init`` raised out of main() with a traceback.
+    """
+    from dynamic_predictor.model import example_robot_data_dir
+    urdf = (example_robot_data_dir() / 'ur_description' / 'urdf' / 'ur5_robot.urdf').read_text()
+    out = subprocess.run(
+        [PYTHON, '-m', 'dynamic_predictor.ros.node', '--ros-args', '-p',
+         f'robot_description:={urdf}'], cwd=ROOT, env=child_env(ros_domain_id),
+        capture_output=True, text=True, timeout=STARTUP_TIMEOUT)
+    assert out.returncode == 2, out.stderr[-2000:]
+    assert 'Traceback' not in out.stderr and 'cannot read the command line' in out.stderr
+    assert 'model_source:=topic' in out.stderr and len(out.stderr) < 2000, out.stderr
+
+
+def test_parameters_are_ranged_and_implausible_states_refused(tmp_path, ros_context,
+                                                              ros_domain_id):
+    """Declared ranges, typed empty lists, refused changes; a joint state at 1e300 rad.
+
+    Reproduces: parameter descriptors carried no ranges although ranges were enforced,
+    ``gains.kp: [0.0]`` meant "the robot config" (a sentinel), and a joint state at 1e300 rad
+    was predicted and published.
+    """
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import DescribeParameters, GetParameters, SetParameters
+    node, peer = start(tmp_path, ros_domain_id, ros_context, {
+        'robot': 'ur5', 'diagnostics_period': 0.1})
+    try:
+        describe = peer.node.create_client(DescribeParameters,
+                                           '/dynamic_predictor/describe_parameters')
+        names = ['method.step', 'qos.depth', 'diagnostics_period', 'gains.kp',
+                 'feedforward.joints', 'trajectory.timeout']
+        d = {x.name: x for x in _call(peer, describe, DescribeParameters.Request(
+            names=names)).descriptors}
+        step = d['method.step'].floating_point_range[0]
+        assert (step.from_value, step.to_value) == (1e-6, 1.0)
+        depth = d['qos.depth'].integer_range[0]
+        assert (depth.from_value, depth.to_value) == (1, 10000) and d['qos.depth'].read_only
+        assert d['diagnostics_period'].floating_point_range[0].to_value == 1.0
+        assert d['gains.kp'].type == ParameterType.PARAMETER_DOUBLE_ARRAY
+        assert d['feedforward.joints'].type == ParameterType.PARAMETER_STRING_ARRAY
+        assert math.isinf(d['trajectory.timeout'].floating_point_range[0].to_value)
+        get = peer.node.create_client(GetParameters, '/dynamic_predictor/get_parameters')
+        values = _call(peer, get, GetParameters.Request(names=['gains.kp', 'springs.stiffness']))
+        assert [list(v.double_array_value) for v in values.values] == [[], []]
+        assert [v.type for v in values.values] == [ParameterType.PARAMETER_DOUBLE_ARRAY] * 2
+        set_ = peer.node.create_client(SetParameters, '/dynamic_predictor/set_parameters')
+        result = _call(peer, set_, SetParameters.Request(parameters=[Parameter(
+            name='diagnostics_period', value=ParameterValue(
+                type=ParameterType.PARAMETER_DOUBLE, double_value=5.0))])).results[0]
+        assert not result.successful, result
+        # a joint state at 1e300 rad: refused as implausible, nothing published
+        peer.js.publish(joint_state(UR5, 1.0, [1e300] + Q_UR5[1:], [0.0] * 6))
+        peer.wait_counter('implausible_joint_states', 1)
+        peer.js.publish(joint_state(UR5, 1.01, Q_UR5, [0.0] * 6))
+        peer.wait_counter('predictions', 1)
+        assert peer.spin_until(lambda: len(peer.got['state']) == 1, 5.0)
+        assert peer.got['state'][0].position[0] == pytest.approx(Q_UR5[0], abs=0.01)
+        assert 'shoulder_pan_joint 1e+300 outside' in node.log.read_text()
+    finally:
+        stop(node, peer)
+
+
+def test_shutdown_under_load_is_clean(tmp_path, ros_context, ros_domain_id):
+    """SIGINT while joint states and commands stream in: exit 0, nothing published late.
+
+    Reproduces: a SIGINT under load shut the context down while the node's threads were
+    publishing ("publisher's context is invalid" in the log). The node now stops its threads
+    and processes before the context goes.
+    """
+    node, peer = start(tmp_path, ros_domain_id, ros_context, {
+        'robot': 'ur5', 'diagnostics_period': 0.1})
+    try:
+        t = time.time_ns()
+        for k in range(400):
+            t += MS
+            peer.jcmd.publish(joint_command(UR5, t, np.add(Q_UR5, 0.01), 100.0, 5.0))
+            peer.js.publish(state_ns(UR5, t, Q_UR5, [0.0] * 6))
+            if k == 300:
+                node.proc.send_signal(signal.SIGINT)
+            time.sleep(0.001)
+        node.proc.wait(timeout=30)
+    finally:
+        peer.close()
+        code = node.stop()
+    log = node.log.read_text()
+    assert code == 0, log[-3000:]
+    for text in ('context is invalid', 'Traceback', 'Error', 'error'):
+        assert text not in log, log[-3000:]
