@@ -697,8 +697,11 @@ class OnlinePredictor:
     def _points(self, job, traj, n_out, start):
         """Output points 1 .. ``n_out`` of a prediction; a result or a failure."""
         stamps, times = self.output_grid(job, n_out)
-        if isinstance(traj, tuple):
-            _, q1, v1, a1, tau1, info = traj
+        if n_out == 1:
+            end = step_end(traj)
+            if len(end) == 2:
+                return end
+            q1, v1, a1, tau1, info = end
             q_out, v_out, a_out, tau_out = q1[None], v1[None], a1[None], tau1[None]
         else:
             if not traj.success:
@@ -902,6 +905,25 @@ class OnlinePredictor:
         return out
 
 
+def step_end(out):
+    """Return the end of a one-step prediction: ``(q, v, a, tau, info)`` or ``(counter, why)``.
+
+    The one place where the engine's one-step result is read: :meth:`Predictor.predict_step`
+    returns ``(t1, q, v, a, tau, info)`` on its fast path and a ``Trajectory`` otherwise (an
+    input breakpoint inside the step, a split step). The engine under way returns one result
+    type for both, with ``success``, ``message`` and the step's error estimates ``error_q``
+    and ``error_v``; read here, they become the prediction's error estimate (the
+    ``~/prediction_error`` output and the ``max_error`` gate designed in docs/node.md).
+    """
+    if isinstance(out, tuple):
+        _, q1, v1, a1, tau1, info = out
+        return q1, v1, a1, tau1, info
+    if not out.success:
+        return 'failed_predictions', f'prediction failed: {out.message}'
+    q1, v1, a1 = (x[0] for x in out.at([out.t_end], acceleration=True))
+    return q1, v1, a1, out.applied_torque(out.t_end, q1, v1), out.info
+
+
 class RestOfHorizon:
     """The horizon after the first output point, one output step per :meth:`step`.
 
@@ -948,15 +970,11 @@ class RestOfHorizon:
         except (ValueError, np.linalg.LinAlgError, PredictionError) as exc:
             self.failure = ('failed_predictions', f'prediction: {exc}')
             return
-        if isinstance(out, tuple):
-            _, q1, v1, a1, tau1, info = out
-        else:              # the step ran through predict() (input breakpoint, split step)
-            if not out.success:
-                self.failure = ('failed_predictions', f'prediction failed: {out.message}')
-                return
-            info = out.info
-            q1, v1, a1 = (x[0] for x in out.at([out.t_end], acceleration=True))
-            tau1 = out.applied_torque(out.t_end, q1, v1)
+        end = step_end(out)
+        if len(end) == 2:
+            self.failure = end
+            return
+        q1, v1, a1, tau1, info = end
         if not all_finite(q1, v1, a1, tau1):
             self.failure = ('non_finite_predictions', 'prediction produced non-finite values')
             return

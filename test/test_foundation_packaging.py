@@ -96,12 +96,12 @@ def test_launch_file_starts_the_node_with_a_parameters_file():
         return {k.arg: k.value for k in call.keywords}
     arguments = {c.args[0].value: kwargs(c) for c in calls
                  if name(c) == 'DeclareLaunchArgument'}
-    assert {'params_file', 'namespace', 'use_sim_time'} <= set(arguments)
+    assert {'params_file', 'namespace', 'use_sim_time', 'managed'} <= set(arguments)
     default = ast.unparse(arguments['params_file']['default_value'])
     assert default == 'default_params'
     assert "'config', 'dynamic_predictor.yaml'" in ast.unparse(tree)
     nodes = [kwargs(c) for c in calls if name(c) in ('Node', 'LifecycleNode')]
-    assert len(nodes) == 1
+    assert len(nodes) == 2
     scripts = re.findall(r"'([\w-]+) = dynamic_predictor\.ros\.node:", (ROOT / 'setup.py')
                          .read_text())
     for node in nodes:
@@ -112,6 +112,9 @@ def test_launch_file_starts_the_node_with_a_parameters_file():
                   and getattr(n.targets[0], 'id', '') == 'parameters')
     assert ast.unparse(assign.value) == "[params_file, {'use_sim_time': use_sim_time}]"
     assert "LaunchConfiguration('params_file')" in ast.unparse(tree)
+    # the plain node unless managed:=true, the lifecycle variant if it is
+    conditions = sorted(ast.unparse(n['condition']) for n in nodes)
+    assert conditions == ['IfCondition(managed)', 'UnlessCondition(managed)'], conditions
     # the setup.py data files install it where `ros2 launch dynamic_predictor` looks
     assert "('share/' + package_name + '/launch', glob('launch/*.launch.py'))" in (
         ROOT / 'setup.py').read_text()
