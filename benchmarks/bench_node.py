@@ -168,6 +168,8 @@ def run_config(robot, executor, rate, duration, domain, tmp, params=()):
             wait_ready(proc, log)
         sent = [{} for _ in KINDS]
         received = [{} for _ in KINDS]
+        # *command*: the feed-forward of each input, matched by the stamp of its input
+        ff_sent, ff_received = set(), set()
         pubs, odom_pubs, cmd_pubs = [], [], []
         for i, (kind, mode) in enumerate(KINDS):
             js, odom, out = topics(kind, mode)
@@ -180,6 +182,11 @@ def run_config(robot, executor, rate, duration, domain, tmp, params=()):
                 JointState, out,
                 lambda msg, rec=received[i]: rec.setdefault(msg.header.frame_id,
                                                             time.perf_counter()), 100)
+            if mode == 'command':
+                peer.create_subscription(
+                    JointState, f'/dp_{mode}/feedforward_stamped',
+                    lambda msg: ff_received.add((msg.header.stamp.sec,
+                                                 msg.header.stamp.nanosec)), 100)
         deadline = time.monotonic() + 30
         while (any(p.get_subscription_count() == 0 for p in pubs + cmd_pubs if p is not None)
                and time.monotonic() < deadline):
@@ -225,6 +232,8 @@ def run_config(robot, executor, rate, duration, domain, tmp, params=()):
                     msg.header.frame_id = str(k)
                     if not warm[i]:
                         sent[i][str(k)] = time.perf_counter()
+                        if cmd_pubs[i] is not None:
+                            ff_sent.add((sec, nanosec))
                     pubs[i].publish(msg)
                     k += 1
                     t_next += period
@@ -257,7 +266,9 @@ def run_config(robot, executor, rate, duration, domain, tmp, params=()):
             sent=len(sent[i]), received=len(lat),
             p50=float(np.median(lat)) if lat.size else float('nan'),
             p99=float(np.quantile(lat, 0.99)) if lat.size else float('nan'),
-            max=float(lat.max()) if lat.size else float('nan'), cpu=cpu[i] / max(fed[i], 1e-9)))
+            max=float(lat.max()) if lat.size else float('nan'), cpu=cpu[i] / max(fed[i], 1e-9),
+            duration=duration, ff=len(ff_received & ff_sent) if mode == 'command' else None,
+            ff_sent=len(ff_sent) if mode == 'command' else None))
     return rows
 
 
@@ -343,11 +354,18 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--quick', action='store_true', help='one short configuration')
     parser.add_argument('--out', default=str(ROOT / 'benchmarks' / 'results'))
+    parser.add_argument('--robots', nargs='+', help='robots (default ur5 solo12; quick: ur5)')
+    parser.add_argument('--executors', nargs='+', choices=('single', 'events'),
+                        help='executors (default both; quick: single)')
+    parser.add_argument('--rates', nargs='+', type=int,
+                        help='input rates in Hz (default 250 500 1000; quick: 250)')
+    parser.add_argument('--duration', type=float,
+                        help='seconds of input per process (default 3; quick: 1)')
     args = parser.parse_args()
-    robots = ['ur5'] if args.quick else ['ur5', 'solo12']
-    executors = ['single'] if args.quick else ['single', 'events']
-    rates = [250] if args.quick else [250, 500, 1000]
-    duration = 1.0 if args.quick else 3.0
+    robots = args.robots or (['ur5'] if args.quick else ['ur5', 'solo12'])
+    executors = args.executors or (['single'] if args.quick else ['single', 'events'])
+    rates = args.rates or ([250] if args.quick else [250, 500, 1000])
+    duration = args.duration or (1.0 if args.quick else 3.0)
     rows = []
     domain = 60 + os.getpid() % 30
     with tempfile.TemporaryDirectory() as tmp:
@@ -393,8 +411,8 @@ def main():
         'spins an EventsExecutor. CPU: share of one core used by the process (and its child '
         'processes: the feed-forward process of *command*) while fed.', '',
         '| robot | executor | rate (Hz) | outputs | node p50 / p99 / max (ms) | republish p50 / '
-        'p99 / max (ms) | added at p50 (ms) | node CPU | node answered |',
-        '|---|---|---|---|---|---|---|---|---|']
+        'p99 / max (ms) | added at p50 (ms) | node CPU | node answered | feed-forwards |',
+        '|---|---|---|---|---|---|---|---|---|---|']
     verdicts = []
     for robot in robots:
         for executor in executors:
@@ -411,7 +429,8 @@ def main():
                         f'| {robot} | {executor} | {rate} | {mode} | {nd["p50"]:.2f} / '
                         f'{nd["p99"]:.2f} / {nd["max"]:.1f} | {rp["p50"]:.2f} / '
                         f'{rp["p99"]:.2f} / {rp["max"]:.1f} | {added:.2f} | '
-                        f'{100 * nd["cpu"]:.0f} % | {nd["received"]}/{nd["sent"]} |')
+                        f'{100 * nd["cpu"]:.0f} % | {nd["received"]}/{nd["sent"]} | '
+                        + (f'{nd["ff"]}/{nd["ff_sent"]} |' if nd['ff'] is not None else '|'))
     lines.append('')
     for mode in MODES:
         added = [a for m, a in verdicts if m == mode]
@@ -419,6 +438,15 @@ def main():
         lines.append(f'Target (the node adds <= 0.5 ms at p50 over a plain republish), outputs '
                      f'*{mode}*: met in {met} of {len(added)} configurations (added p50 from '
                      f'{min(added):.2f} to {max(added):.2f} ms).')
+    ff_rows = [r for r in rows if r['ff'] is not None]
+    if ff_rows:
+        lines += ['', 'Feed-forwards (*command*): `~/feedforward_stamped` messages received for '
+                  'the commanded inputs of the recorded turns, matched by the stamp of their '
+                  'input; each is solved in the node\'s feed-forward process (Python, '
+                  '`Predictor.feedforward`), the newest commanded input first, the ones '
+                  'overwritten before their solve started skipped and counted: ' + ', '.join(
+                      f'{r["robot"]} {r["executor"]} {r["rate"]} Hz {r["ff"]}/{r["ff_sent"]} '
+                      f'({r["ff"] / max(r["duration"], 1e-9):.0f}/s)' for r in ff_rows) + '.']
     lines += ['', 'Inputs the node could not predict before the next one arrived are dropped '
               'and counted (the "answered" column; the republish node answered '
               + ', '.join(f'{r["received"]}/{r["sent"]}' for r in rows

@@ -163,18 +163,32 @@ class StateLimits:
         has_v = np.isfinite(vl) & (vl > 0)
         self.velocity = np.where(has_v, velocity_scale * vl, max_velocity)
         self.max_velocity = float(max_velocity)
+        # the bounds as Python floats: for a dozen joints a loop over them is several times
+        # faster than numpy's comparisons and reductions (~2 us against ~15 us here), and a
+        # NaN fails every comparison, so the loop checks finiteness too
+        self._q_bounds = list(zip(self.lower.tolist(), self.upper.tolist()))
+        self._v_bounds = self.velocity.tolist()
+
+    def plausible(self, q, v):
+        """Return True when joint positions and velocities are finite and within the bounds."""
+        for x, (lo, hi) in zip(q.tolist(), self._q_bounds):
+            if not lo <= x <= hi:
+                return False
+        for x, b in zip(v.tolist(), self._v_bounds):
+            if not -b <= x <= b:
+                return False
+        return True
 
     def check(self, q, v):
         """Return '' for a plausible joint state (finite arrays, joint order), else the reason."""
-        if np.all(q >= self.lower) and np.all(q <= self.upper) and np.all(
-                np.abs(v) <= self.velocity):
+        if self.plausible(q, v):
             return ''
-        bad = np.flatnonzero((q < self.lower) | (q > self.upper))
+        bad = np.flatnonzero(~((q >= self.lower) & (q <= self.upper)))
         if bad.size:
             i = int(bad[0])
             return (f'position of {self.names[i]} {q[i]:.6g} outside '
                     f'[{self.lower[i]:.6g}, {self.upper[i]:.6g}] (joint limits with margin)')
-        i = int(np.flatnonzero(np.abs(v) > self.velocity)[0])
+        i = int(np.flatnonzero(~(np.abs(v) <= self.velocity))[0])
         return f'velocity of {self.names[i]} {v[i]:.6g} beyond {self.velocity[i]:.6g}'
 
     def check_predicted(self, joint_q):
@@ -183,7 +197,13 @@ class StateLimits:
         A prediction that leaves the joint range by more than the margin within its horizon
         is not the robot's motion (a diverged solve that Newton still called converged).
         """
-        if np.all(joint_q >= self.lower) and np.all(joint_q <= self.upper):
+        if joint_q.shape[0] == 1:
+            for x, (lo, hi) in zip(joint_q[0].tolist(), self._q_bounds):
+                if not lo <= x <= hi:
+                    break
+            else:
+                return ''
+        elif (joint_q >= self.lower).all() and (joint_q <= self.upper).all():
             return ''
         k, i = (int(x[0]) for x in np.nonzero((joint_q < self.lower) | (joint_q > self.upper)))
         return (f'predicted position of {self.names[i]} {joint_q[k, i]:.6g} (point {k + 1}) '
@@ -197,20 +217,23 @@ class StateLimits:
         free-flyer ``q`` and ``v``. The quaternion must have norm 1 within
         ``QUATERNION_NORM_TOL``; it is normalized.
         """
-        q = np.array(pose, dtype=float).reshape(-1)
-        v = np.array(twist, dtype=float).reshape(-1)
-        if q.shape != (7,) or v.shape != (6,):
+        try:       # plain floats: a node reads them from the message bytes (~10 us less)
+            x, y, z, qx, qy, qz, qw = (float(c) for c in pose)
+            twist = [float(c) for c in twist]
+        except (TypeError, ValueError):
             return None, None, 'base state: need a pose of 7 and a twist of 6 values'
-        if not all_finite(q, v):
+        if len(twist) != 6:
+            return None, None, 'base state: need a pose of 7 and a twist of 6 values'
+        norm = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
+        if not all(math.isfinite(c) for c in (x, y, z, norm, *twist)):
             return None, None, 'base state: non-finite pose or twist'
-        norm = math.sqrt(float(q[3:].dot(q[3:])))
         if not abs(norm - 1.0) <= QUATERNION_NORM_TOL:
             return None, None, f'base state: quaternion norm {norm:.6g} is not 1'
-        if np.any(np.abs(q[:3]) > PLAUSIBLE_POSITION) or np.any(np.abs(v) > self.max_velocity):
-            return None, None, (f'base state: position beyond {PLAUSIBLE_POSITION:g} m or '
-                                f'twist beyond {self.max_velocity:g}')
-        q[3:] /= norm
-        return q, v, ''
+        p, w = PLAUSIBLE_POSITION, self.max_velocity
+        if not (all(-p <= c <= p for c in (x, y, z)) and all(-w <= c <= w for c in twist)):
+            return None, None, (f'base state: position beyond {p:g} m or twist beyond {w:g}')
+        return (np.array((x, y, z, qx / norm, qy / norm, qz / norm, qw / norm)),
+                np.array(twist), '')
 
 
 @dataclass
@@ -321,6 +344,8 @@ class OnlinePredictor:
         self.dt = self.step_ns / NS_PER_S          # the output step the predictor takes
         self._n_out = max(1, int(round(cfg.horizon / cfg.output_step)))
         self._horizon = self._n_out * self.dt
+        k = np.arange(1, self._n_out + 1, dtype=np.int64)
+        self._grid_ns, self._grid_s = k * self.step_ns, k * self.dt     # output_grid offsets
         self._timeout_ns = to_ns(cfg.command_timeout)
         self._trajectory_timeout_ns = (None if math.isinf(cfg.trajectory_timeout)
                                        else to_ns(cfg.trajectory_timeout))
@@ -509,12 +534,12 @@ class OnlinePredictor:
 
     def check_joint_state(self, q_joints, v_joints, effort=None):
         """Return '' for a usable measured state (finite, plausible), else (counter, reason)."""
+        if self.limits.plausible(q_joints, v_joints) and (effort is None
+                                                            or all_finite(effort)):
+            return ''
         if not (all_finite(q_joints, v_joints) and (effort is None or all_finite(effort))):
             return 'invalid_joint_states', 'joint state: non-finite values'
-        reason = self.limits.check(q_joints, v_joints)
-        if reason:
-            return 'implausible_joint_states', f'joint state: {reason}'
-        return ''
+        return 'implausible_joint_states', f'joint state: {self.limits.check(q_joints, v_joints)}'
 
     def _command_for(self, stamp_ns):
         """Return the stored command for a state: ``(command or None, why none applies)``.
@@ -691,8 +716,8 @@ class OnlinePredictor:
 
     def output_grid(self, job, n_out=None):
         """``(stamps_ns, times)`` of output points 1 .. ``n_out`` (default: the horizon's)."""
-        k = np.arange(1, (self._n_out if n_out is None else n_out) + 1, dtype=np.int64)
-        return job.stamp_ns + k * self.step_ns, job.t0 + k * self.dt
+        n = self._n_out if n_out is None else n_out
+        return job.stamp_ns + self._grid_ns[:n], job.t0 + self._grid_s[:n]
 
     def _points(self, job, traj, n_out, start):
         """Output points 1 .. ``n_out`` of a prediction; a result or a failure."""
