@@ -84,31 +84,6 @@ def ns_to_stamp_fields(ns):
     return sec, nanosec
 
 
-def time_from_start_ns(points):
-    """``time_from_start`` of JointTrajectory points as integer nanoseconds, (P,) int64.
-
-    Raises
-    ------
-    InvalidInput
-        When the offsets are negative or decrease.
-    """
-    out = np.fromiter((p.time_from_start.sec * NS_PER_S + p.time_from_start.nanosec
-                       for p in points), dtype=np.int64, count=len(points))
-    if out.size and (out[0] < 0 or np.any(np.diff(out) < 0)):
-        raise InvalidInput('JointTrajectory: time_from_start must be non-negative and '
-                           'non-decreasing')
-    return out
-
-
-def seconds_to_stamp_fields(t):
-    """Split float seconds into (sec, nanosec) for builtin_interfaces/Time."""
-    sec = math.floor(t)
-    nanosec = int(round((t - sec) * 1e9))
-    if nanosec >= 1_000_000_000:
-        sec, nanosec = sec + 1, nanosec - 1_000_000_000
-    return int(sec), nanosec
-
-
 # ------------------------------------------------------------------------------------------
 # Commands (trajectory_msgs/JointTrajectory, dynamic_predictor_interfaces/JointCommand)
 # ------------------------------------------------------------------------------------------
