@@ -206,15 +206,17 @@ def test_long_service_calls_do_not_starve_the_commands(tmp_path, ros_context, ro
     Reproduces: the service ran in the node's single-threaded executor beside ~/command:
     concurrent long requests were served one after another while the trajectory commands
     waited, and the predictions meanwhile used stale commands. Here three 2 s requests are
-    in flight while joint states stream with a fresh JointTrajectory command before each:
-    no prediction may see a stale command, and every request is answered.
+    in flight while joint states stream with a fresh JointTrajectory command before each
+    (stale 50 ms after its point: a command held up by the executor would be): no prediction
+    may see a stale command, and every request is answered.
     """
     from dynamic_predictor_interfaces.srv import Predict
     from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
     node, peer = start(tmp_path, ros_domain_id, ros_context, {
         'robot': 'ur5', 'publish.predicted_trajectory': False, 'publish.feedforward': False,
-        'command_timeout': 0.05, 'diagnostics_period': 0.1, 'service.max_horizon': 2.0,
-        'method.step': 0.001, 'output_step': 0.001, 'gains.kp': [300.0], 'gains.kd': [20.0]})
+        'command_timeout': 0.05, 'trajectory.timeout': 0.05, 'diagnostics_period': 0.1,
+        'service.max_horizon': 2.0, 'method.step': 0.001, 'output_step': 0.001,
+        'gains.kp': [300.0], 'gains.kd': [20.0]})
     client = peer.node.create_client(Predict, '/dynamic_predictor/predict')
     try:
         assert client.wait_for_service(timeout_sec=DISCOVERY_TIMEOUT)

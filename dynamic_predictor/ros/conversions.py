@@ -84,6 +84,15 @@ def ns_to_stamp_fields(ns):
     return sec, nanosec
 
 
+def seconds_to_stamp_fields(t):
+    """Split float seconds into (sec, nanosec) for builtin_interfaces/Time."""
+    sec = math.floor(t)
+    nanosec = int(round((t - sec) * 1e9))
+    if nanosec >= 1_000_000_000:
+        sec, nanosec = sec + 1, nanosec - 1_000_000_000
+    return int(sec), nanosec
+
+
 # ------------------------------------------------------------------------------------------
 # Commands (trajectory_msgs/JointTrajectory, dynamic_predictor_interfaces/JointCommand)
 # ------------------------------------------------------------------------------------------
