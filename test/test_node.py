@@ -55,6 +55,7 @@ class NodeProcess:
             if self.proc.poll() is not None:
                 raise AssertionError(f'node exited: {self.log.read_text()}')
             time.sleep(0.1)
+        self.stop()               # not ready: never leave it running
         raise AssertionError(f'node not ready: {self.log.read_text()}')
 
     def stop(self):
@@ -140,7 +141,12 @@ def ur5_node(tmp_path, ros_context, ros_domain_id):
         'service.max_horizon': 0.5})
     node.wait_ready()
     peer = Peer(ros_context)
-    peer.wait_connected()
+    try:
+        peer.wait_connected()
+    except BaseException:
+        peer.close()
+        node.stop()
+        raise
     yield node, peer
     peer.close()
     assert node.stop() == 0, node.log.read_text()[-3000:]
