@@ -152,6 +152,33 @@ struct PredictResult {
   double max_err_norm = 0.0;  ///< largest accepted local error norm (1 = tolerance)
 };
 
+/// The feed-forward problem (patent claim 1): from (q0, v0), `n_sub` multi-integral steps of
+/// dt / n_sub jointly with a linear torque c0 + c1 (t - t0) on the actuated joints, so that
+/// the actuated joints reach (q_target, v_target) at t0 + dt. The inputs (`in`) act on top.
+struct FeedforwardRequest {
+  const double* q0 = nullptr;        ///< Pinocchio configuration (nq)
+  const double* v0 = nullptr;        ///< Pinocchio velocity (nv)
+  const double* q_target = nullptr;  ///< actuated joints' coordinates at t0 + dt (na)
+  const double* v_target = nullptr;  ///< and velocities (na)
+  double t0 = 0.0, dt = 0.0;
+  int n_sub = 1;
+  InputPieces in;
+  int max_iter = 12;                 ///< Newton iterations
+  double tol = 1e-10;                ///< converged when max |dz| / (1 + |z|) is below this
+  double divergence = 1e3;           ///< an update this many times the last is divergence
+  double refresh_rate = 0.5;         ///< a slower contraction re-evaluates the Jacobian
+  StepCallback extra;                ///< callable inputs (as PredictRequest::extra)
+};
+
+struct FeedforwardResult {
+  bool ok = false;
+  std::string message;
+  std::vector<double> c;             ///< (2, na): c0, c1
+  std::vector<double> mismatch_q, mismatch_v;  ///< predicted end minus target (na)
+  int iterations = 0;
+  EngineCounters work;
+};
+
 /// The prediction engine (see the file comment). One instance per predictor configuration;
 /// keeps the factorisations by step size between calls. Not thread-safe.
 class Engine {
@@ -165,6 +192,10 @@ class Engine {
   /// chart of its start (what the global error propagation applies); for tests against
   /// finite differences. Empty when the step failed.
   std::vector<double> step_map(TaylorRnea& core, const PredictRequest& req);
+
+  /// Solve the feed-forward problem (the base method must be multi-integral, g = p). The
+  /// partial series and factorisations kept for predictions are left as they were.
+  FeedforwardResult feedforward(TaylorRnea& core, const FeedforwardRequest& req);
 
   const EngineCounters& totals() const { return totals_; }
   int lu_cache_size() const { return static_cast<int>(cache_.size()); }
@@ -212,7 +243,11 @@ class Engine {
   void set_step(double h);
   void step_inputs(const PredictRequest& req, int piece, double t, double h, int rows);
   void build(Stage& s, const double* x);
-  void evaluate(Stage& s, const double* x, bool partials, EngineCounters& w);
+  void evaluate(Stage& s, const double* x, bool partials, EngineCounters& w,
+                int partial_rows = 0);
+  void feedforward_system(const FeedforwardRequest& req, const std::vector<double>& z,
+                          bool jacobian, std::vector<double>& F, std::vector<double>& J,
+                          std::vector<double>& y_end, EngineCounters& w);
   void assemble_jacobian(Stage& s);
   void assemble_start_sensitivities(Factors& f);
   Newton newton(Stage& s, const DenseLu* lu, bool full, int max_iter, double tol,

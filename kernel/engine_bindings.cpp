@@ -100,6 +100,28 @@ Arr array_of(const std::vector<double>& v, std::vector<py::ssize_t> shape) {
   return a;
 }
 
+// The engine's per-step callback for a Python callable f(t, h, order) -> (order + 1, nv)
+// (dynamic_predictor.predictor.inputs.StepSeries), called with the GIL; empty for None.
+StepCallback python_callback(const py::object& obj, int nv) {
+  if (obj.is_none()) return {};
+  py::function f = obj.cast<py::function>();
+  return [f, nv](double t, double hh, int order, double* out, std::string& msg) {
+    py::gil_scoped_acquire gil;
+    try {
+      Arr res = f(t, hh, order).cast<Arr>();
+      if (res.ndim() != 2 || res.shape(0) != order + 1 || res.shape(1) != nv) {
+        msg = "the input callable's coefficients have the wrong shape";
+        return false;
+      }
+      std::copy(res.data(), res.data() + res.size(), out);
+      return true;
+    } catch (py::error_already_set& exc) {
+      msg = exc.what();
+      return false;
+    }
+  };
+}
+
 struct BoundEngine {
   std::unique_ptr<Engine> core;
   std::unique_ptr<std::mutex> lock = std::make_unique<std::mutex>();
@@ -209,6 +231,59 @@ void register_engine(py::module_& m) {
             return py::object(array_of(phi, {2 * nv, 2 * nv}));
           },
           "The linearised map of one step (chart of its start) or None; for tests.")
+      .def(
+          "feedforward",
+          [](BoundEngine& e, BoundKernel& k, Arr q0, Arr v0, Arr q_target, Arr v_target,
+             double t0, double dt, int n_sub, Arr breaks, Arr B, Arr A, Arr stiffness,
+             Arr damping, Arr kp, Arr kd, py::object extra, int max_iter, double tol,
+             double divergence) {
+            const int nv = e.core->n();
+            check_shape(q0, {e.nq}, "q0");
+            check_shape(v0, {nv}, "v0");
+            const py::ssize_t na = q_target.size();
+            check_shape(q_target, {na}, "q_target");
+            check_shape(v_target, {na}, "v_target");
+            const py::ssize_t m = breaks.shape(0) - 1;
+            check_shape(B, {m, -1, nv}, "B");
+            FeedforwardRequest r;
+            r.q0 = q0.data();
+            r.v0 = v0.data();
+            r.q_target = q_target.data();
+            r.v_target = v_target.data();
+            r.t0 = t0;
+            r.dt = dt;
+            r.n_sub = n_sub;
+            r.max_iter = max_iter;
+            r.tol = tol;
+            r.divergence = divergence;
+            r.in.m = static_cast<int>(m);
+            r.in.rows = static_cast<int>(B.shape(1));
+            r.in.breaks = breaks.data();
+            r.in.B = B.data();
+            r.in.A = A.data();
+            r.in.stiffness = stiffness.data();
+            r.in.damping = damping.data();
+            r.in.kp = kp.data();
+            r.in.kd = kd.data();
+            r.extra = python_callback(extra, nv);
+            FeedforwardResult res;
+            {
+              py::gil_scoped_release rel;
+              std::lock_guard<std::mutex> g1(*e.lock);
+              std::lock_guard<std::mutex> g2(*k.lock);
+              res = e.core->feedforward(*k.core, r);
+            }
+            py::dict out;
+            out["ok"] = res.ok;
+            out["message"] = res.message;
+            out["c"] = array_of(res.c, {2, na});
+            out["mismatch_q"] = array_of(res.mismatch_q, {na});
+            out["mismatch_v"] = array_of(res.mismatch_v, {na});
+            out["iterations"] = res.iterations;
+            out["work"] = counters_dict(res.work);
+            return out;
+          },
+          "The feed-forward torque c0 + c1 (t - t0) reaching the target (see engine.hpp).")
       .def(
           "predict_rows",
           [](BoundEngine& e, BoundKernel& k, Arr Q0, Arr V0, Arr T0, Arr DT, double rtol,
@@ -349,24 +424,7 @@ void register_engine(py::module_& m) {
             r.in.damping = damping.data();
             r.in.kp = kp.data();
             r.in.kd = kd.data();
-            if (!extra.is_none()) {
-              py::function f = extra.cast<py::function>();
-              r.extra = [f, nv](double t, double hh, int order, double* out, std::string& msg) {
-                py::gil_scoped_acquire gil;
-                try {
-                  Arr res = f(t, hh, order).cast<Arr>();
-                  if (res.ndim() != 2 || res.shape(0) != order + 1 || res.shape(1) != nv) {
-                    msg = "the input callable's coefficients have the wrong shape";
-                    return false;
-                  }
-                  std::copy(res.data(), res.data() + res.size(), out);
-                  return true;
-                } catch (py::error_already_set& exc) {
-                  msg = exc.what();
-                  return false;
-                }
-              };
-            }
+            r.extra = python_callback(extra, nv);
             PredictResult res;
             {
               py::gil_scoped_release rel;

@@ -160,14 +160,26 @@ def _held_index(times, T):
 
 def _pp_rows(pp, T, rows):
     """Taylor coefficients (len(T), rows, n) of a PiecewisePolynomial at the times ``T``."""
-    out = np.zeros((T.size, rows, pp.n))
-    for i, (t, tr) in enumerate(zip(T, _right(T))):
-        origin, c = pp._piece(float(tr))
-        d = c.shape[0] - 1
-        for j in range(min(rows - 1, d) + 1):
-            for k in range(j, d + 1):
-                out[i, j] += math.comb(k, j) * c[k] * (t - origin) ** (k - j)
-    return out
+    d = pp.degree
+    # the piece in effect at each time (right-continuous, breaks merged as the engine does),
+    # outside the breaks the held values
+    i = np.searchsorted(pp.breaks, _right(T), side='right')
+    inside = (i > 0) & (i < pp.breaks.size)
+    k = np.clip(i - 1, 0, pp.coeffs.shape[0] - 1)
+    c = pp.coeffs[k].copy()                                  # (N, d+1, n)
+    head, tail = pp.outside
+    c[i == 0] = 0.0
+    c[i == 0, 0] = head
+    c[i >= pp.breaks.size] = 0.0
+    c[i >= pp.breaks.size, 0] = tail
+    s = np.where(inside, T - pp.breaks[k], 0.0)              # (N,)
+    # re-expansion about T: out[j] = sum_k C(k, j) c[k] s^(k - j)
+    J = np.arange(rows)[:, None]
+    K = np.arange(d + 1)[None, :]
+    binom = np.array([[math.comb(kk, jj) if kk >= jj else 0 for kk in range(d + 1)]
+                      for jj in range(rows)], dtype=float)
+    powers = np.where(K >= J, s[:, None, None] ** np.maximum(K - J, 0), 0.0)  # (N, rows, d+1)
+    return np.einsum('jk,njk,nkc->njc', binom, powers, c)
 
 
 def encode_inputs(model, act, t0, t1, torque=None, command=None):
