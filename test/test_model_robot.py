@@ -209,3 +209,85 @@ def test_freeflyer_chart_is_consistent_with_pinocchio_kinematics():
     assert np.max(np.abs(a_fd - a)) <= 1e-6 * max(1.0, np.max(np.abs(a)))
     J = model.chart_velocity_jacobian(x_of(t))
     assert np.max(np.abs(J @ xd_of(t) - v)) <= 1e-14 * max(1.0, np.max(np.abs(v)))
+
+
+# ----------------------------------------------------------------------------------------
+# joints outside the aligned-axis family
+# ----------------------------------------------------------------------------------------
+_LINKS = (
+    '<link name="base"/>'
+    '<link name="l1"><inertial><origin xyz="0.1 0.2 0.3"/><mass value="1.2"/>'
+    '<inertia ixx="0.02" iyy="0.03" izz="0.04" ixy="0.001" ixz="0" iyz="0.002"/></inertial></link>'
+    '<link name="l2"><inertial><origin xyz="0.3 0 0.1"/><mass value="0.7"/>'
+    '<inertia ixx="0.01" iyy="0.02" izz="0.015" ixy="0" ixz="0.001" iyz="0"/></inertial></link>')
+_LIMIT = '<limit lower="-100" upper="100" effort="10" velocity="100"/>'
+
+
+def _tilted_urdf(first_kind, mimic=""):
+    lim = "" if first_kind == "continuous" else _LIMIT
+    return (f'<robot name="tilted">{_LINKS}'
+            f'<joint name="j1" type="{first_kind}"><parent link="base"/><child link="l1"/>'
+            f'<axis xyz="0 0.6 0.8"/>{lim}</joint>'
+            '<joint name="j2" type="revolute"><parent link="l1"/><child link="l2"/>'
+            f'<origin xyz="0.2 0.1 0.4"/><axis xyz="0.48 0.6 0.64"/>{_LIMIT}{mimic}</joint>'
+            '</robot>')
+
+
+def test_tilted_continuous_joint_predicts_like_its_revolute_twin():
+    """A continuous joint on a tilted axis (Pinocchio's unbounded unaligned revolute).
+
+    Reference: the same URDF with the joint revolute (wide limits: identical dynamics, angle
+    coordinates) integrated by SciPy DOP853 at 1e-12 on ``pin.aba``. The free motion carries
+    the continuous joint past +pi, so the (cos, sin) chart wraps during the run.
+    """
+    from dynamic_predictor.predictor import Predictor
+    from dynamic_predictor.reference.aba import simulate_aba
+
+    cont = RobotModel.from_urdf(_tilted_urdf("continuous"))
+    twin = RobotModel.from_urdf(_tilted_urdf("revolute"))
+    assert (cont.nq, cont.nv) == (3, 2) and [j.kind for j in cont.joints] == ["continuous",
+                                                                             "revolute"]
+    th0, v0 = np.array([0.4, -0.7]), np.array([1.5, -2.0])
+    times = np.linspace(0.0, 1.0, 11)
+    ref = simulate_aba(twin.pin_model, th0, v0, times)
+    assert ref.success and ref.q[-1, 0] > np.pi       # the continuous angle wraps
+    traj = Predictor(cont).predict(np.array([np.cos(th0[0]), np.sin(th0[0]), th0[1]]), v0, 1.0)
+    assert traj.success
+    q, v = traj.at(times)
+    eq, ev = traj.error_at(times)
+    angle = np.stack([np.arctan2(q[:, 1], q[:, 0]), q[:, 2]], axis=1)
+    dq = (angle - ref.q + np.pi) % (2 * np.pi) - np.pi
+    true_q = np.abs(dq).max(axis=1)
+    true_v = np.abs(v - ref.v).max(axis=1)
+    # default tolerances rtol 1e-6 / atol 1e-8 over 1 s of free motion: measured 9e-9 in q
+    assert true_q.max() < 1e-6 and true_v.max() < 1e-5
+    # the estimate is calibrated here too (the reference's own error is ~1e-12)
+    judged = true_q > 1e-10
+    assert judged.any() and np.all(true_q[judged] <= 3.0 * eq[judged])
+    assert np.all(true_v[judged] <= 3.0 * ev[judged])
+
+
+def test_mimic_joints_are_refused(tmp_path):
+    xml = _tilted_urdf("revolute", mimic='<mimic joint="j1" multiplier="2" offset="0"/>')
+    with pytest.raises(ValueError, match="'j2' mimics 'j1'"):
+        RobotModel.from_urdf(xml)
+    path = tmp_path / "mimic.urdf"
+    path.write_text(xml)
+    with pytest.raises(ValueError, match="mimic joints are not supported"):
+        RobotModel.from_urdf(str(path))
+    # a Pinocchio model parsed with its mimic support is refused as well
+    with pytest.raises(ValueError, match="'j2' is a mimic joint"):
+        RobotModel(pin.buildModelFromXML(xml, mimic=True))
+
+
+def test_model_without_moving_joints_gets_a_clear_error():
+    from dynamic_predictor.predictor import Predictor
+
+    xml = ('<robot name="statue"><link name="base"/><link name="arm"><inertial><mass value="1"/>'
+           '<inertia ixx="1" iyy="1" izz="1" ixy="0" ixz="0" iyz="0"/></inertial></link>'
+           '<joint name="weld" type="fixed"><parent link="base"/><child link="arm"/></joint>'
+           '</robot>')
+    model = RobotModel.from_urdf(xml)
+    assert model.nv == 0
+    with pytest.raises(ValueError, match="no moving joint"):
+        Predictor(model)

@@ -98,6 +98,23 @@ def dense_sensitivities(partials, n_x, n_v):
     return np.ascontiguousarray(dX), np.ascontiguousarray(dV)
 
 
+def _joint_axis(jm, kind):
+    """Return the unit axis of an unaligned 1-DOF Pinocchio joint, from its motion subspace.
+
+    (Pinocchio's Python bindings expose no ``axis`` for every unaligned joint type, e.g. the
+    unbounded one of a URDF ``continuous`` joint with a tilted axis.) The subspace ``S`` of a
+    revolute joint is ``(0, axis)``, of a prismatic one ``(axis, 0)``, at any configuration.
+    """
+    jd = jm.createData()
+    q = np.zeros(jm.nq)
+    if jm.nq == 2:                      # unbounded revolute stored as (cos, sin)
+        q[0] = 1.0
+    jm.calc(jd, q)
+    S = np.asarray(jd.S, dtype=float).reshape(6)
+    ax = S[3:] if kind == KIND_REVOLUTE else S[:3]
+    return ax / np.linalg.norm(ax)
+
+
 class TaylorKernel:
     """Compiled Taylor-mode RNEA of a :class:`RobotModel` (see module docstring).
 
@@ -158,7 +175,7 @@ class TaylorKernel:
                 else:
                     raise ValueError(f"unsupported joint type {sn}")
                 if ax is None:
-                    ax = np.asarray(jm.extract().axis, dtype=float)
+                    ax = _joint_axis(jm, k)
                 parent[iv] = last_body[pm.parents[jid]]
                 kind[iv] = k
                 axis[iv] = ax

@@ -112,6 +112,30 @@ def config_dir():
     raise FileNotFoundError(f"bundled robot configs not found (set ${CONFIG_DIR_ENV})")
 
 
+def _refuse_mimic_joints(xml, source):
+    """Raise ``ValueError`` when a moving joint of the URDF has a ``<mimic>`` tag.
+
+    A mimic joint is a holonomic coupling ``q_j = multiplier * q_i + offset``; Pinocchio's
+    URDF parser turns it into an independent joint unless asked otherwise, and the predictor
+    has no mimic constraint -- predicting such a model as if the joint were free would be
+    silently wrong.
+    """
+    import xml.etree.ElementTree as ET
+
+    try:
+        root = ET.fromstring(xml)
+    except ET.ParseError as exc:
+        raise ValueError(f"{source}: not a valid URDF ({exc})") from None
+    # (a <mimic> tag on a fixed joint, as in some grippers' URDFs, couples nothing)
+    mimics = [(j.get("name"), j.find("mimic").get("joint")) for j in root.iter("joint")
+              if j.find("mimic") is not None and j.get("type") != "fixed"]
+    if mimics:
+        listed = ", ".join(f"{a!r} mimics {b!r}" for a, b in mimics)
+        raise ValueError(f"{source}: mimic joints are not supported ({listed}); the predictor "
+                         "has no mimic constraint. Make the mimic joints fixed, or drop their "
+                         "<mimic> tags to predict them as independent joints")
+
+
 @dataclass
 class JointInfo:
     """Per-joint data of a non-base 1-DOF joint."""
@@ -151,10 +175,14 @@ class RobotModel:
                 kind = "continuous"
             elif sn in PRISMATIC_JOINTS:
                 kind = "prismatic"
+            elif "Mimic" in sn:
+                raise ValueError(f"joint {pin_model.names[jid]!r} is a mimic joint: not supported "
+                                 "(the predictor has no mimic constraint)")
             else:
                 raise ValueError(f"joint {pin_model.names[jid]!r}: unsupported type {sn}")
             self.joints.append(JointInfo(pin_model.names[jid], jid, jm.idx_q, jm.idx_v, kind))
-        if self.floating_base != (pin_model.joints[1].shortname() == FREEFLYER):
+        has_free_flyer = pin_model.njoints > 1 and pin_model.joints[1].shortname() == FREEFLYER
+        if self.floating_base != has_free_flyer:
             raise ValueError("floating_base flag does not match the model's root joint")
         nv = pin_model.nv
         self._by_name = {j.name: j for j in self.joints}
@@ -194,6 +222,8 @@ class RobotModel:
         """
         text = str(path_or_xml)
         is_xml = text.lstrip().startswith("<")
+        _refuse_mimic_joints(text if is_xml else Path(text).read_text(), text if not is_xml
+                             else "<xml>")
         root = pin.JointModelFreeFlyer() if floating_base else None
         if is_xml:
             model = (pin.buildModelFromXML(text, root) if root is not None
