@@ -61,7 +61,6 @@ void EngineCounters::add(const EngineCounters& o) {
   nnewton += o.nnewton;
   nfailed += o.nfailed;
   restarts += o.restarts;
-  over_tolerance += o.over_tolerance;
   tail_rejected += o.tail_rejected;
   t_kernel += o.t_kernel;
 }
@@ -456,6 +455,15 @@ bool Engine::solve_base(const PredictRequest& req, EngineCounters& w, std::strin
     for (int i = 0; i < n; ++i)
       scale_[f * n + i] = req.atol + req.rtol * std::fabs(Vf_[i]);
   req_rtol_ = req.rtol;
+  // Newton stops well below the local error of the steps (the last accepted one's, in the
+  // same scaled units): what it leaves is not in the estimate, and summed over many steps far
+  // more accurate than the tolerance (small fixed steps) it would dominate the error. Not
+  // below what rounding lets the iteration resolve.
+  const double newton_tol =
+      have_prev_ ? std::min(req.newton_tol,
+                            std::max(c_.newton_local_fraction * last_err_norm_,
+                                     c_.newton_rounding / req.rtol))
+                 : req.newton_tol;
   const double key = lu_key(h_, c_.lu_key_digits);
   Newton res;
   bool done = false;
@@ -483,20 +491,20 @@ bool Engine::solve_base(const PredictRequest& req, EngineCounters& w, std::strin
     if (f) {
       cur_ = f;
       std::copy(guess_.begin(), guess_.end(), base_.x.begin());
-      res = newton(base_, &f->base, false, c_.max_iter, req.newton_tol, w);
+      res = newton(base_, &f->base, false, c_.max_iter, newton_tol, w);
       done = res.converged;
       if (!done) ++w.nfailed;
     }
     if (!done) {
       std::copy(guess_.begin(), guess_.end(), base_.x.begin());
-      res = newton(base_, nullptr, false, c_.max_iter, req.newton_tol, w);
+      res = newton(base_, nullptr, false, c_.max_iter, newton_tol, w);
       done = res.converged;
       if (!done) ++w.nfailed;
     }
   }
   if (!done) {
     std::copy(guess_.begin(), guess_.end(), base_.x.begin());
-    res = newton(base_, nullptr, true, c_.full_iter_factor * c_.max_iter, req.newton_tol, w);
+    res = newton(base_, nullptr, true, c_.full_iter_factor * c_.max_iter, newton_tol, w);
     if (!res.converged) {
       ++w.nfailed;
       msg = res.message;
@@ -510,6 +518,12 @@ bool Engine::solve_base(const PredictRequest& req, EngineCounters& w, std::strin
     partials_fresh_ = false;
     for (auto& f : cache_) stale_.push_back(std::move(f));
     cache_.clear();
+  }
+  {
+    std::vector<double> d(base_.nu);
+    for (int i = 0; i < base_.nu; ++i)
+      d[i] = (base_.x[i] - guess_[i]) / (scale_[i] + req_rtol_ * std::fabs(base_.x[i]));
+    root_distance_ = rms(d.data(), base_.nu);
   }
   build(base_, base_.x.data());
   return true;
@@ -713,7 +727,7 @@ Engine::Attempt Engine::attempt(const PredictRequest& req, int piece, double t, 
     for (std::size_t i = 0; i < extra_.size(); ++i) Bk_[i] += extra_[i];
   }
   const int pp = base_.m.pp;
-  const bool cont = have_prev_ && !(pp > 0 && (at_break || layout_.floating));
+  const bool cont = have_prev_ && pp == 0;
   // the inputs jump here: the continued guess gets the linear response to the jump
   jump_ = have_prev_ && at_break && prev_piece_ >= 0 && prev_piece_ != piece;
   if (jump_) {
@@ -755,6 +769,7 @@ Engine::Attempt Engine::attempt(const PredictRequest& req, int piece, double t, 
     return at;
   }
   estimate(req, at, w);
+  at.root_distance = root_distance_;
   if (!all_finite(at.y_end.data(), at.y_end.size())) {
     at.message = "non-finite state at t=" + fmt("%.6g", t + h);
     return at;
@@ -834,6 +849,8 @@ void Engine::accept(const Attempt& at, double t, double h, PredictResult& out) {
   have_prev_ = true;
   prev_piece_ = cur_piece_;
   out.max_err_norm = std::max(out.max_err_norm, at.err_norm);
+  last_err_norm_ = at.err_norm;
+  out.max_root_distance = std::max(out.max_root_distance, at.root_distance);
   std::copy(at.y_end.begin(), at.y_end.begin() + n, xend_prev_.begin());
   // the kept partial series also linearise the error propagation, whose accuracy Newton's
   // convergence does not watch (at small h the mass term dominates the Newton matrix): they
@@ -851,6 +868,17 @@ void Engine::output(const PredictRequest& req, int piece, double t, PredictResul
                     EngineCounters& w) {
   const int n = n_;
   const InputPieces& in = req.in;
+  std::vector<double> ep = e_;
+  if (layout_.floating) chart_error_to_pin(vc_.data(), e_.data(), e_.data() + n, ep.data() + n);
+  double eq = 0.0, ev = 0.0;
+  for (int c = 0; c < n; ++c) {
+    eq = std::max(eq, std::fabs(ep[c]));
+    ev = std::max(ev, std::fabs(ep[n + c]));
+  }
+  if (!(eq <= req.max_error)) {  // (NaN included) not an output: the prediction stops here
+    lost_eq_ = std::isfinite(eq) ? eq : std::numeric_limits<double>::infinity();
+    return;
+  }
   std::vector<double> a(n, std::numeric_limits<double>::quiet_NaN());
   if (req.accelerations) {
     // E(q, v, a) = M a + rest, linear in a: a = -M^{-1} E(q, v, 0)
@@ -890,13 +918,6 @@ void Engine::output(const PredictRequest& req, int piece, double t, PredictResul
   out.v.insert(out.v.end(), vc_.begin(), vc_.end());
   out.a.insert(out.a.end(), a.begin(), a.end());
   out.tau.insert(out.tau.end(), tau.begin(), tau.end());
-  std::vector<double> ep = e_;
-  if (layout_.floating) chart_error_to_pin(vc_.data(), e_.data(), e_.data() + n, ep.data() + n);
-  double eq = 0.0, ev = 0.0;
-  for (int c = 0; c < n; ++c) {
-    eq = std::max(eq, std::fabs(ep[c]));
-    ev = std::max(ev, std::fabs(ep[n + c]));
-  }
   // the signed estimate crosses zero near, not at, the actual error's zero crossings: a
   // floor of a fraction of its largest magnitude so far keeps it from vanishing there
   max_eq_ = std::max(max_eq_, eq);
@@ -1163,6 +1184,7 @@ PredictResult Engine::predict(TaylorRnea& core, const PredictRequest& req) {
   have_prev_ = false;
   prev_piece_ = -1;
   max_eq_ = max_ev_ = 0.0;
+  lost_eq_ = 0.0;
   extra_end_.clear();
   stale_.clear();
   const double t_tol = c_.t_end_tol * std::max(1.0, std::fabs(req.t_end));
@@ -1194,6 +1216,15 @@ PredictResult Engine::predict(TaylorRnea& core, const PredictRequest& req) {
   double t = req.t0;
   bool ok = true;
   std::string message = "ok";
+  // an output refused for its estimate (output() keeps it out of the result)
+  auto accuracy_lost = [&](double t_out) {
+    if (lost_eq_ == 0.0) return false;
+    ok = false;
+    message = "estimated position error " + fmt("%.3g", lost_eq_) + " at t=" + fmt("%.6g", t_out) +
+              " exceeds max_error " + fmt("%.3g", req.max_error);
+    return true;
+  };
+  accuracy_lost(req.t0);  // (an error0 above max_error: no step is taken)
   auto keep_extra_end = [&]() {
     if (!req.extra) return;
     // the callable's torque at the end of the step just accepted (its series at tau = 1)
@@ -1236,7 +1267,7 @@ PredictResult Engine::predict(TaylorRnea& core, const PredictRequest& req) {
         const double hs = (pos + size == units) ? t_stop - ts : size * unit;
         Attempt at = attempt(req, piece, ts, hs, at_break && first, w);
         if (at.tail) ++w.tail_rejected;
-        const bool bad = !at.solved || at.err_norm > 1.0;
+        const bool bad = !at.solved || (req.control && at.err_norm > 1.0);
         if (bad && level < max_level) {
           ++level;
           ++w.rejected;
@@ -1248,7 +1279,18 @@ PredictResult Engine::predict(TaylorRnea& core, const PredictRequest& req) {
           message = at.message + " (also in sub-steps of h/" + std::to_string(finest) + ")";
           break;
         }
-        if (at.err_norm > 1.0) ++w.over_tolerance;
+        if (req.control && at.err_norm > 1.0) {
+          // the finest sub-step still misses the tolerance: its error is not known well
+          // enough to publish (an estimate from outside its asymptotic range, or a residual
+          // series that does not converge over the step)
+          ok = false;
+          message = "accuracy not reached at t=" + fmt("%.6g", ts) + ": " +
+                    (at.tail ? std::string("the residual series does not converge")
+                             : "local error " + fmt("%.3g", at.err_norm) + " x tolerance") +
+                    " in sub-steps of h/" + std::to_string(finest) +
+                    " (raise max_sub_levels or use adaptive steps)";
+          break;
+        }
         keep_extra_end();
         accept(at, ts, hs, out);
         ++w.steps;
@@ -1270,6 +1312,7 @@ PredictResult Engine::predict(TaylorRnea& core, const PredictRequest& req) {
       if (t_stop == t_grid) {
         piece = piece_at(t, piece);
         output(req, piece, t, out, w);
+        if (accuracy_lost(t)) break;
         ++k_grid;
       }
     }
@@ -1317,6 +1360,7 @@ PredictResult Engine::predict(TaylorRnea& core, const PredictRequest& req) {
       t = lands ? t_lim : t + h_try;
       if (lands && piece + 1 < in.m) piece = piece_at(t, piece);
       output(req, piece, t, out, w);
+      if (accuracy_lost(t)) break;
       double fac = at.err_norm == 0.0
                        ? c_.max_factor
                        : std::min(c_.max_factor, c_.safety * std::pow(at.err_norm, e_exp));

@@ -39,6 +39,7 @@
 #pragma once
 
 #include <functional>
+#include <limits>
 #include <memory>
 #include <string>
 #include <utility>
@@ -71,6 +72,8 @@ struct EngineConstants {
   double first_update_factor = 1e-3;  ///< converged at once below this x tol
   int full_iter_factor = 2;          ///< exact Newton's iteration limit factor
   double recompute_rate = 1e-3;      ///< drop a cached factorisation above this rate
+  double newton_local_fraction = 0.1;  ///< Newton's tolerance at most this x the local error
+  double newton_rounding = 1e-12;      ///< ... and not below this / rtol (scaled units)
   int lu_key_digits = 12;            ///< cache key: h to this many significant digits
   double safety = 0.9;               ///< step-size controller safety factor
   double min_factor = 0.2;           ///< smallest step decrease after a rejection
@@ -122,6 +125,11 @@ struct PredictRequest {
   bool accelerations = true;  ///< ABA accelerations at the outputs
   const double* e0 = nullptr; ///< global error at the start (2nv, chart at q0) or nullptr: 0
   bool dense = false;         ///< the error test also at each step's mid-point (dense output)
+  /// largest estimated position error (max-norm, rad or m) of an output: the prediction stops,
+  /// not ok, before an output whose estimate exceeds it
+  double max_error = std::numeric_limits<double>::infinity();
+  /// fixed steps: sub-steps and the accuracy test (false: plain steps of h, estimate reported)
+  bool control = true;
 };
 
 /// Work counters (names as in Trajectory.info).
@@ -131,7 +139,6 @@ struct EngineCounters {
   long rejected = 0;         ///< attempts rejected by the error test or a failed solve
   long nfev = 0, njev = 0, nlu = 0, nnewton = 0, nfailed = 0;
   long restarts = 0;         ///< steps that began at an input break
-  long over_tolerance = 0;   ///< fixed steps accepted above tolerance at the sub-step limit
   long tail_rejected = 0;    ///< attempts whose residual series failed the tail test
   double t_kernel = 0.0;     ///< seconds inside the kernel
   void add(const EngineCounters& o);
@@ -150,6 +157,7 @@ struct PredictResult {
   int coeff_rows = 0, lerr_rows = 0;
   EngineCounters work;
   double max_err_norm = 0.0;  ///< largest accepted local error norm (1 = tolerance)
+  double max_root_distance = 0.0;  ///< largest accepted root-to-guess distance (Newton scale)
 };
 
 /// The feed-forward problem (patent claim 1): from (q0, v0), `n_sub` multi-integral steps of
@@ -236,6 +244,7 @@ class Engine {
     std::string message;
     double err_norm = 0.0;
     bool tail = false;          // the residual series failed the tail test
+    double root_distance = 0.0;  // scaled rms distance of the Newton root from the guess
     std::vector<double> y_end;  // (2 nv) chart state at the end
     std::vector<double> l_end;  // (2 nv) local error at the end
   };
@@ -281,6 +290,7 @@ class Engine {
   std::vector<double> theta0_;
   std::vector<double> e_;              // global error (2 nv), chart of the current centre
   double max_eq_ = 0.0, max_ev_ = 0.0; // largest reported magnitudes of this prediction
+  double lost_eq_ = 0.0;                // estimate of the output refused for max_error (0: none)
   // per-step
   double h_ = 0.0;
   std::vector<double> hp_, inv_hp_, inv_k_;
@@ -302,6 +312,8 @@ class Engine {
   bool partials_fresh_ = false;        // ... not marked stale by a slow Newton solve
   double drift_ = 0.0;                 // motion (rad or m, max-norm) since they were taken
   double req_rtol_ = 0.0;              // rtol of the current request (Newton's scale)
+  double last_err_norm_ = 1.0;          // local error norm of the last accepted step
+  double root_distance_ = 0.0;          // of the last base solve (see Attempt)
   std::vector<double> lpoly_;          // local error polynomial of the last attempt
   std::vector<double> extra_;          // the callback's B of the current step (Kc, nv)
   std::vector<double> extra_end_;      // its value at the end of the last accepted step

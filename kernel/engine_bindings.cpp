@@ -83,7 +83,6 @@ const CounterField kCounterFields[] = {
     {"newton_iterations", &EngineCounters::nnewton},
     {"failed_solves", &EngineCounters::nfailed},
     {"restarts", &EngineCounters::restarts},
-    {"steps_over_tolerance", &EngineCounters::over_tolerance},
     {"tail_rejections", &EngineCounters::tail_rejected},
 };
 
@@ -147,6 +146,8 @@ void register_engine(py::module_& m) {
              getd("first_update_factor", c.first_update_factor);
              geti("full_iter_factor", c.full_iter_factor);
              getd("recompute_rate", c.recompute_rate);
+             getd("newton_local_fraction", c.newton_local_fraction);
+             getd("newton_rounding", c.newton_rounding);
              geti("lu_key_digits", c.lu_key_digits);
              getd("safety", c.safety);
              getd("min_factor", c.min_factor);
@@ -288,7 +289,7 @@ void register_engine(py::module_& m) {
           "predict_rows",
           [](BoundEngine& e, BoundKernel& k, Arr Q0, Arr V0, Arr T0, Arr DT, double rtol,
              double atol, double newton_tol, bool full_newton, Arr breaks, Arr B, Arr A,
-             Arr stiffness, Arr damping, Arr kp, Arr kd) {
+             Arr stiffness, Arr damping, Arr kp, Arr kd, double max_error, bool control) {
             const int nv = e.core->n(), nq = e.nq;
             check_shape(T0, {-1}, "t0");
             const py::ssize_t N = T0.shape(0);
@@ -323,6 +324,8 @@ void register_engine(py::module_& m) {
                 r.atol = atol;
                 r.newton_tol = newton_tol;
                 r.full_newton = full_newton;
+                r.max_error = max_error;
+                r.control = control;
                 r.in.m = static_cast<int>(m);
                 r.in.rows = static_cast<int>(rows);
                 r.in.breaks = breaks.data();
@@ -384,7 +387,8 @@ void register_engine(py::module_& m) {
              bool adaptive, double h, double max_step, double rtol, double atol,
              double newton_tol, bool full_newton, Arr breaks, Arr B, Arr A, Arr stiffness,
              Arr damping, Arr kp, Arr kd, py::object extra, long max_steps,
-             bool accelerations, std::optional<Arr> error0, bool dense) {
+             bool accelerations, std::optional<Arr> error0, bool dense, double max_error,
+             bool control) {
             const int nv = e.core->n();
             if (k.core->nv() != nv) throw std::invalid_argument("kernel nv mismatch");
             check_shape(q0, {e.nq}, "q0");
@@ -411,6 +415,8 @@ void register_engine(py::module_& m) {
             r.max_steps = max_steps;
             r.accelerations = accelerations;
             r.dense = dense;
+            r.max_error = max_error;
+            r.control = control;
             if (error0) {
               check_shape(*error0, {2 * nv}, "error0");
               r.e0 = error0->data();
@@ -452,6 +458,7 @@ void register_engine(py::module_& m) {
             out["step_local_error"] = array_of(res.s_lerr, {ns, res.lerr_rows, 2 * nv});
             out["error_end"] = array_of(res.e_end, {2 * nv});
             out["max_error_norm"] = res.max_err_norm;
+            out["max_root_distance"] = res.max_root_distance;
             out["work"] = counters_dict(res.work);
             return out;
           },
@@ -461,6 +468,8 @@ void register_engine(py::module_& m) {
           py::arg("B"), py::arg("A"), py::arg("stiffness"), py::arg("damping"), py::arg("kp"),
           py::arg("kd"), py::arg("extra"), py::arg("max_steps"), py::arg("accelerations"),
           py::arg("error0") = py::none(), py::arg("dense") = false,
+          py::arg("max_error") = std::numeric_limits<double>::infinity(),
+          py::arg("control") = true,
           "Predict from (q0, v0) over [t0, t_end]; see dynamic_predictor/predictor/engine.py.");
 }
 

@@ -21,8 +21,8 @@ go2 stand       1.8e-10     15 of 1000       0.3
 go2 trot        4.3e-8      785 of 1100      1.7
 ==============  ==========  ===============  ===========
 
-On go2's trot (k = 1e5 N/m ground) 14 sub-steps at the finest level (h / 64) are still above
-tolerance and accepted as such (``steps_over_tolerance``); their error estimate says so.
+A sub-step still above tolerance at the finest level would end the prediction unpublished
+(``PredictorConfig.max_sub_levels``); none is here.
 """
 
 import pathlib

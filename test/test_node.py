@@ -351,20 +351,15 @@ def test_floating_base_needs_valid_odometry(tmp_path, ros_context, ros_domain_id
         assert node.stop() == 0
 
 
-# k = 1e6 springs with the multi-derivative p = 3, q = 4 at 5 ms: Newton "converges" in the
-# first step to -1.8e5 rad (beyond the joint limits of +-6.28 rad: a diverged solve) and
-# diverges in the second (see test_predictor_api.test_failed_solve_is_reported_and_
-# truncated); at k = 1e8 the first step fails already (singular Newton matrix; both checked
-# with Predictor.predict_step on this state).
-@pytest.mark.parametrize('stiffness,first_step_converges', [(1.0e8, False), (1.0e6, True)])
+# Stiff springs with the multi-derivative p = 3, q = 4 at 5 ms: at k = 1e8 Newton fails in the
+# first step (no root within reach, also in sub-steps). A prediction beyond the joint range
+# (with the margin) is refused as implausible: here the true motion of the arm spinning at its
+# velocity limit, no springs, over a 2 s horizon.
+@pytest.mark.parametrize('stiffness,speed,counter', [
+    (1.0e8, 5.0, 'failed_predictions'), (0.0, 8.0, 'implausible_predictions')])
 def test_diverging_solve_is_reported_not_published(tmp_path, ros_context, ros_domain_id,
-                                                   stiffness, first_step_converges):
-    """A diverged solve is never published: failed in Newton, or "converged" out of range.
-
-    The second case reproduces a state published at -1.8e5 rad (the first step's Newton
-    solve converged to it): predictions outside the joint limits (with the margin) are
-    counted as implausible, not published.
-    """
+                                                   stiffness, speed, counter):
+    """A failed or implausible prediction is counted, never published."""
     robot = tmp_path / 'stiff_rr.yaml'
     robot.write_text(textwrap.dedent(f'''\
         name: stiff_rr
@@ -375,7 +370,7 @@ def test_diverging_solve_is_reported_not_published(tmp_path, ros_context, ros_do
         '''))
     node = NodeProcess(tmp_path, ros_domain_id, {
         'robot': str(robot), 'method.p': 3, 'method.q': 4, 'method.integrals': 0,
-        'method.step': 0.005, 'horizon': 0.5, 'output_step': 0.005, 'diagnostics_period': 0.1,
+        'method.step': 0.005, 'horizon': 2.0, 'output_step': 0.005, 'diagnostics_period': 0.1,
         'torque_source': 'zero'})
     node.wait_ready()
     peer = Peer(ros_context)
@@ -385,19 +380,23 @@ def test_diverging_solve_is_reported_not_published(tmp_path, ros_context, ros_do
         from dynamic_predictor.predictor import Predictor, PredictorConfig
         model = RobotModel.from_config(str(robot))
         names = model.joint_names
-        q0, v0 = np.array([0.3, -0.2]), np.array([5.0, -5.0])
+        q0, v0 = np.array([0.3, -0.2]), np.array([speed, -speed])
         peer.js.publish(joint_state(names, 1.0, q0, v0))
-        key = 'implausible_predictions' if first_step_converges else 'failed_predictions'
-        peer.wait_counter(key, 1)
+        peer.wait_counter(counter, 1)
         peer.spin(0.3)
-        assert peer.got['traj'] == [] and peer.got['state'] == []
-        assert peer.counters()['predictions'] == '0'
-        if first_step_converges:
-            one = Predictor(model, PredictorConfig(p=3, q=4, integrals=0, step=0.005)).predict(
-                q0, v0, 0.005)
-            q_ref, _ = one.at([0.005])
-            # the solver reports success for a state far outside the joint range
-            assert one.success and np.abs(q_ref[0]).max() > 1e4, q_ref
+        assert peer.got['traj'] == []
+        if counter == 'failed_predictions':
+            assert peer.counters()['predictions'] == '0' and peer.got['state'] == []
+        # an implausible horizon may still publish the predicted state of its first step
+        for msg in peer.got['state']:
+            assert np.abs(np.array(msg.position)).max() < 6.2832
+        same = Predictor(model, PredictorConfig(p=3, q=4, integrals=0, step=0.005)).predict(
+            q0, v0, 2.0)
+        # the same prediction in this process: failed, or successful beyond the joint range
+        if counter == 'failed_predictions':
+            assert not same.success, same.message
+        else:
+            assert same.success and np.abs(same.q).max() > 6.2832, same.message
     finally:
         peer.close()
         assert node.stop() == 0
@@ -497,11 +496,15 @@ def test_spring_and_horizon_parameters_take_effect(tmp_path, ros_context, ros_do
         assert len(traj_msg.points) == 4            # 4 steps of 5 ms, one point per 5 ms
         for name, r in zip(model.joint_names, rest):
             model.set_joint_spring(name, stiffness=1.0e4, damping=2.0, rest_position=r)
-        ref = Predictor(model, PredictorConfig(p=2, q=3, integrals=2, step=0.005)).predict(
+        ref = Predictor(model, PredictorConfig(p=2, q=3, integrals=2, step=0.005,
+                                               recompute_rate=1e-2)).predict(
             q, np.zeros(6), 0.02, t0=5.0)
         q_ref, _ = ref.at([5.02])
-        # the same computation in another process; the springs pull (k dq ~ 500 N m)
-        assert np.abs(np.array(traj_msg.points[-1].positions) - q_ref[0]).max() < 1e-10
+        # the same prediction in another process (the springs pull, k dq ~ 500 N m), its
+        # steps solved in another sequence (the node chains one-step solves): the two agree
+        # within the prediction's error estimate (measured 2e-8 apart, estimate 4e-7)
+        gap = np.abs(np.array(traj_msg.points[-1].positions) - q_ref[0]).max()
+        assert gap <= ref.error_at([5.02])[0][0], gap
     finally:
         peer.close()
         assert node.stop() == 0

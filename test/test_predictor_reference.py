@@ -99,7 +99,7 @@ def test_against_radau(name):
 def _pure_steps(p, q, g, h):
     """Fixed steps without sub-steps, Newton to far below the method's error."""
     return PredictorConfig(p=p, q=q, integrals=g, step=h, rtol=1e-12, atol=1e-14,
-                           max_sub_levels=0)
+                           error_control=False)
 
 
 @pytest.mark.parametrize('name,p,q,g', [('rr_free', 2, 3, 0), ('rr_free', 2, 3, 2),

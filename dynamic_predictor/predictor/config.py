@@ -54,13 +54,24 @@ class PredictorConfig:
         uses 1e-2: its one-step predictions start from a zero guess, so their rate reflects
         the guess more than a stale matrix.
     max_sub_levels : int
-        Fixed steps: at most ``2**max_sub_levels`` sub-steps per output step; a step still
-        above tolerance there is accepted, counted in ``info['steps_over_tolerance']``, and
-        its error estimate says so.
+        Fixed steps: at most ``2**max_sub_levels`` sub-steps per output step. A sub-step
+        still above tolerance at that level ends the prediction (``success`` False, the
+        outputs so far kept): outside its asymptotic range the local estimate, and so the
+        prediction's error, is not known.
+    error_control : bool
+        Fixed steps: sub-steps and the accuracy test above (default). False takes plain
+        steps of ``step`` whatever their local error -- the method itself, e.g. to measure
+        its order; the estimate is still computed and reported.
     max_step : float or None
         Adaptive steps: largest step (None: the horizon).
     first_step : float or None
         Adaptive steps: first step size (None: ``min(1 ms, horizon)``).
+    max_error : float
+        Largest estimated position error (max-norm over ``pinocchio.difference``, rad or m)
+        a prediction may publish: it stops before the first output whose estimate exceeds
+        this, with ``success`` False and the reason in ``message``. The default 1.0 is where
+        a linearised error estimate stops meaning anything (and no controller can use the
+        state); ``math.inf`` publishes whatever the estimate says.
     """
 
     p: int = 2
@@ -71,10 +82,12 @@ class PredictorConfig:
     atol: float = 1e-8
     newton: str = 'simplified'
     recompute_rate: float = RECOMPUTE_RATE
-    max_sub_levels: int = 6
+    max_sub_levels: int = 10
     max_step: float | None = None
     first_step: float | None = None
     dense_control: bool | None = None
+    max_error: float = 1.0
+    error_control: bool = True
 
     def __post_init__(self):
         if self.integrals is None:
@@ -93,5 +106,7 @@ class PredictorConfig:
             raise ValueError("newton must be 'simplified' or 'full'")
         if not (math.isfinite(self.recompute_rate) and self.recompute_rate > 0):
             raise ValueError('recompute_rate must be positive')
+        if not (self.max_error > 0):
+            raise ValueError('max_error must be positive (math.inf: no limit)')
         if not (isinstance(self.max_sub_levels, int) and 0 <= self.max_sub_levels <= 12):
             raise ValueError('max_sub_levels must be an integer in [0, 12]')

@@ -31,13 +31,25 @@ KEEP_STEP_BAND = 1.2
 #: loosest that caused no extra rejected steps on the robot cases of
 #: benchmarks/bench_calibration.py (0.2 did), and is Radau's largest Newton tolerance.
 NEWTON_TOL = 0.03
+#: ... and at most this fraction of the last accepted step's local error norm: what Newton
+#: leaves is not in the error estimate, and over many steps far more accurate than the
+#: tolerance (small fixed steps) it would dominate. On an RR arm with stiff undamped springs
+#: at fixed 39 us steps (local error 0.07 x tolerance) the error was 2.4x its estimate at
+#: 0.03 alone, within it at 0.1 x the local error.
+NEWTON_LOCAL_FRACTION = 0.1
+#: ... but not below this / rtol (scaled units): about 5e3 rounding units of the state, what
+#: the iteration can still resolve.
+NEWTON_ROUNDING = 1e-12
 #: rad or m: the kept partial series (Newton matrix, and the error propagation's linearised
 #: step map) are renewed after the configuration has moved this far (max-norm, summed over
 #: steps) since they were taken. Newton's convergence test does not see their age where the
 #: mass term dominates the Newton matrix (small steps), the propagated error does: on the
-#: double pendulum over 1 s at 1 ms steps the estimate was 2-4x low without a limit and
-#: within 10 % with 0.05, at 10-30 % more CPU on the robot cases (0.02: within 5 %, 10-60 %).
-PARTIALS_DRIFT = 0.05
+#: double pendulum over 1 s at 1 ms steps the estimate was 2-4x low without a limit. 0.02:
+#: on an RR arm with undamped k = 1e6 springs ringing at 2.9e3 rad/s (0.3 rad amplitude) the
+#: estimate was 6x low at 0.05 and within 1.5x at 0.02; renewed partials also let Newton
+#: stop closer to the root (ur5 free at 5 ms: error 1.2e-7 -> 1.9e-9); 4-28 % more CPU on the
+#: solo12 cases of the calibration matrix, none elsewhere.
+PARTIALS_DRIFT = 0.02
 #: The reported error estimate is at least this fraction of its largest value so far in the
 #: prediction. The signed propagated estimate tracks the actual error's sign and phase, but
 #: its zero crossings fall near, not at, the actual ones: on the PD-driven double pendulum an
@@ -91,7 +103,8 @@ class Engine:
             keep_band=KEEP_STEP_BAND, newton_fail_factor=_hop.NEWTON_FAIL_FACTOR,
             max_sub_levels=int(config.max_sub_levels), break_merge=1e-12,
             t_end_tol=_hop.T_BOUND_TOL, partials_drift=PARTIALS_DRIFT,
-            estimate_floor=ESTIMATE_FLOOR)
+            estimate_floor=ESTIMATE_FLOOR, newton_local_fraction=NEWTON_LOCAL_FRACTION,
+            newton_rounding=NEWTON_ROUNDING)
         act = np.array([j.idx_v for j in model.joints], dtype=np.int64)
         self._impl = mod.Engine(
             model.nv, base, hermite.shift_matrix(base.D + 1, 1.0), comp,
@@ -131,7 +144,8 @@ class Engine:
             float(cfg.atol), float(self.newton_tol), cfg.newton == 'full', pieces.breaks,
             pieces.B, pieces.A, pieces.stiffness, pieces.damping, pieces.kp, pieces.kd,
             pieces.extra, int(max_steps), bool(accelerations), error0, bool(
-                adaptive if cfg.dense_control is None else cfg.dense_control))
+                adaptive if cfg.dense_control is None else cfg.dense_control),
+            float(cfg.max_error), bool(cfg.error_control))
 
     def run_rows(self, kernel_impl, Q0, V0, T0, DT, pieces):
         """One output step of ``DT[i]`` from every row ``(Q0[i], V0[i])`` at ``T0[i]``.
@@ -145,4 +159,5 @@ class Engine:
             np.ascontiguousarray(V0, dtype=float), np.ascontiguousarray(T0, dtype=float),
             np.ascontiguousarray(DT, dtype=float), float(max(cfg.rtol, 100 * _newton.EPS)),
             float(cfg.atol), float(self.newton_tol), cfg.newton == 'full', pieces.breaks,
-            pieces.B, pieces.A, pieces.stiffness, pieces.damping, pieces.kp, pieces.kd)
+            pieces.B, pieces.A, pieces.stiffness, pieces.damping, pieces.kp, pieces.kd,
+            float(cfg.max_error), bool(cfg.error_control))

@@ -87,6 +87,7 @@ class Predictor:
         info = dict(res['work'])
         del info['kernel_seconds']        # a timing (Engine.counters keeps the total)
         info['max_error_norm'] = res['max_error_norm']
+        info['max_root_distance'] = res['max_root_distance']
         info['solve_time'] = time.perf_counter() - start
         return res, pieces, info
 

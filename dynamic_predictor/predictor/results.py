@@ -39,9 +39,11 @@ class Trajectory:
     estimated errors (module docstring). ``success`` is False when a solve failed: the arrays
     then end at the last accepted output and ``message`` says what happened. ``info``: work
     counters (steps, sub-steps, rejected steps, Newton iterations, residual and Jacobian
-    evaluations, LU decompositions, failed solves, restarts at input breaks, steps accepted
-    above tolerance at the sub-step limit), ``max_error_norm`` (largest accepted local
-    error in units of the tolerance) and ``solve_time`` (s).
+    evaluations, LU decompositions, failed solves, restarts at input breaks, attempts that
+    failed the residual series' tail test), ``max_error_norm`` (largest accepted local
+    error in units of the tolerance), ``max_root_distance`` (largest distance of an accepted
+    Newton root from the step's explicit prediction -- the previous polynomial continued, or
+    the start's Taylor data -- in Newton's scaled units) and ``solve_time`` (s).
     """
 
     def __init__(self, res, model, pieces, info):
@@ -185,7 +187,7 @@ class StepBatch:
 
     COUNTERS = ('steps', 'split_steps', 'rejected_steps', 'newton_iterations',
                 'residual_evaluations', 'jacobian_evaluations', 'lu_decompositions',
-                'failed_solves', 'restarts', 'steps_over_tolerance', 'tail_rejections')
+                'failed_solves', 'restarts', 'tail_rejections')
 
     t: np.ndarray
     q: np.ndarray
