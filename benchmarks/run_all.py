@@ -24,6 +24,7 @@ BENCHMARKS = {
     'hop_core': ('benchmarks/bench_hop_core.py', 'hop_core.md'),
     'kernel': ('benchmarks/bench_kernel.py', 'kernel.md'),
     'replay': ('benchmarks/bench_replay.py', 'replay.md'),
+    'fleet': ('benchmarks/bench_fleet.py', 'fleet.md'),
     'node': ('benchmarks/bench_node.py', 'node.md'),
 }
 

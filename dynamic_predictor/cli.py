@@ -6,6 +6,10 @@ Subcommands:
 * ``replay BAG`` -- offline replay of a recorded bag (:func:`dynamic_predictor.replay.replay`):
   predictions along the bag compared with the recording; writes ``summary.json`` and a bag of
   the predicted topics into ``--out``, PNG figures with ``--plot``.
+* ``fleet BAGS... --out DIR`` -- every bag of a fleet replayed on a Dask cluster
+  (:func:`dynamic_predictor.fleet.run_fleet`): per-bag summaries, ``fleet.json`` and
+  ``fleet.md`` with the statistics merged per robot and lead, ``--plot`` figures,
+  ``--compare`` with another run.
 * ``demo`` -- the demonstration of :mod:`dynamic_predictor.demo` (arguments passed through).
 
 Layers: the parser (:func:`build_parser`), the glue (:func:`run_replay`: output directory,
@@ -18,7 +22,7 @@ from pathlib import Path
 import shutil
 import sys
 
-__all__ = ['build_parser', 'main', 'run_replay']
+__all__ = ['build_parser', 'main', 'run_fleet', 'run_replay']
 
 EXIT_OK = 0
 EXIT_ERROR = 1        # unusable input: nothing replayed (no usable sample: summary written)
@@ -29,21 +33,9 @@ def _config_dir():
     return Path(__file__).resolve().parents[1] / 'config'
 
 
-def build_parser():
-    """Return the argparse parser of ``dynamic-predictor``."""
-    parser = argparse.ArgumentParser(
-        prog='dynamic-predictor',
-        description='Hermite-Obreshkov-Pade dynamic predictor for legged robots: tools.')
-    sub = parser.add_subparsers(dest='command', metavar='COMMAND', required=True)
-
-    rp = sub.add_parser(
-        'replay', help='replay a recorded bag and measure the prediction error',
-        description='Stream a bag (MCAP file or rosbag2 directory), predict one step ahead at '
-                    'every (k-th) joint-state sample and a horizon ahead at every m-th, with '
-                    'the recorded inputs, and compare with the recorded states at the recorded '
-                    'sample times.')
-    rp.add_argument('bag', type=Path, help='MCAP file or rosbag2 directory')
-    g = rp.add_argument_group('configuration')
+def _add_replay_options(parser):
+    """Add the replay's configuration, prediction and topic options (replay and fleet)."""
+    g = parser.add_argument_group('configuration')
     g.add_argument('--config', type=Path, default=None,
                    help='replay YAML (see config/replay*.yaml); command-line options override '
                         'it (default: config/replay.yaml)')
@@ -57,7 +49,7 @@ def build_parser():
     g.add_argument('--method', default=None,
                    help='predictor name: hop, dop853, radau (overrides method.name; other '
                         'method parameters of the config are kept when the name is unchanged)')
-    g = rp.add_argument_group('prediction')
+    g = parser.add_argument_group('prediction')
     g.add_argument('--horizon', type=float, default=None, metavar='S',
                    help='horizon of the long prediction in seconds')
     g.add_argument('--every', type=int, default=None, metavar='K',
@@ -92,7 +84,7 @@ def build_parser():
                    help='flag lead bins with fewer comparisons')
     g.add_argument('--max-samples', type=int, default=None, metavar='N',
                    help='stop after N joint-state samples')
-    g = rp.add_argument_group('topics')
+    g = parser.add_argument_group('topics')
     g.add_argument('--joint-states-topic', default=None, metavar='TOPIC')
     g.add_argument('--command-topic', default=None, metavar='TOPIC',
                    help='trajectory_msgs/JointTrajectory or '
@@ -101,6 +93,23 @@ def build_parser():
                    help='nav_msgs/Odometry of the floating base')
     g.add_argument('--tf-topic', default=None, metavar='TOPIC',
                    help='tf2_msgs/TFMessage with the floating base\'s transform')
+
+
+def build_parser():
+    """Return the argparse parser of ``dynamic-predictor``."""
+    parser = argparse.ArgumentParser(
+        prog='dynamic-predictor',
+        description='Hermite-Obreshkov-Pade dynamic predictor for legged robots: tools.')
+    sub = parser.add_subparsers(dest='command', metavar='COMMAND', required=True)
+
+    rp = sub.add_parser(
+        'replay', help='replay a recorded bag and measure the prediction error',
+        description='Stream a bag (MCAP file or rosbag2 directory), predict one step ahead at '
+                    'every (k-th) joint-state sample and a horizon ahead at every m-th, with '
+                    'the recorded inputs, and compare with the recorded states at the recorded '
+                    'sample times.')
+    rp.add_argument('bag', type=Path, help='MCAP file or rosbag2 directory')
+    _add_replay_options(rp)
     g = rp.add_argument_group('output')
     g.add_argument('--out', type=Path, default=None, metavar='DIR',
                    help='output directory (summary.json, predictions/ bag, plots/)')
@@ -109,6 +118,49 @@ def build_parser():
     g.add_argument('--no-bag', action='store_true', help='do not write the predictions bag')
     g.add_argument('--quiet', action='store_true', help='no progress bar, no report')
     rp.set_defaults(func=run_replay)
+
+    fp = sub.add_parser(
+        'fleet', help='replay every bag of a fleet on a Dask cluster; report per robot and lead',
+        description='Replay every bag (MCAP files, rosbag2 directories, directories searched '
+                    'recursively, globs) with one configuration -- each bag\'s robot resolved '
+                    'as replay does -- one Dask task per bag, on a LocalCluster of --workers '
+                    'processes (one thread each) or the scheduler at --scheduler. Writes '
+                    'DIR/bags/<name>/summary.json per bag, DIR/fleet.json and DIR/fleet.md '
+                    '(per-bag rows, statistics merged per robot and lead), figures with --plot. '
+                    'A rerun skips the bags whose summary matches the configuration and the '
+                    'bag\'s size and mtime.')
+    fp.add_argument('bags', nargs='*', metavar='BAGS',
+                    help='bags, directories (searched recursively) or globs; none with '
+                         '--compare: compare the report already in DIR')
+    _add_replay_options(fp)
+    g = fp.add_argument_group('cluster')
+    g.add_argument('--workers', type=int, default=None, metavar='N',
+                   help='LocalCluster worker processes, one thread each (default: the number '
+                        'of CPUs)')
+    g.add_argument('--scheduler', default=None, metavar='ADDRESS',
+                   help='the address of a running Dask scheduler (e.g. tcp://host:8786) '
+                        'instead of a LocalCluster: its workers need dynamic_predictor and its '
+                        'requirements installed, and the bags and DIR at the same paths')
+    g.add_argument('--memory-limit', default=None, metavar='BYTES',
+                   help='memory limit of each LocalCluster worker, e.g. 4GiB (the nanny '
+                        'restarts a worker above it and Dask retries its task; default 4GiB)')
+    g = fp.add_argument_group('output')
+    g.add_argument('--out', type=Path, required=True, metavar='DIR',
+                   help='output directory (fleet.json, fleet.md, bags/<name>/, plots/)')
+    g.add_argument('--force', action='store_true',
+                   help='replay every bag, also those an earlier run in DIR did')
+    g.add_argument('--plot', action='store_true',
+                   help='fleet figures into DIR/plots (error vs lead per robot, the worst '
+                        'bags, the distribution of actual / estimated error)')
+    g.add_argument('--bag-plots', action='store_true',
+                   help="each bag's replay figures into DIR/bags/<name>/plots")
+    g.add_argument('--predictions', action='store_true',
+                   help="each bag's predicted topics into DIR/bags/<name>/predictions")
+    g.add_argument('--compare', type=Path, default=None, metavar='OTHER_DIR',
+                   help='compare with the fleet report in OTHER_DIR (another configuration or '
+                        'version), per robot and lead: DIR/compare.md and compare.json')
+    g.add_argument('--quiet', action='store_true', help='no progress bar, no report')
+    fp.set_defaults(func=run_fleet)
 
     # 'demo' is dispatched by main() before parsing (all its arguments are the demo's own);
     # registered here for the help text
@@ -279,6 +331,73 @@ def run_replay(args):
     if not result.complete:
         print(f'dynamic-predictor replay: the bag is damaged ({result.error}); the results '
               'cover what could be read (counters in the summary)', file=sys.stderr)
+        return EXIT_INCOMPLETE
+    return EXIT_OK
+
+
+def run_fleet(args):
+    """Glue of ``fleet``: config, cluster, run, report, figures, comparison; return exit code.
+
+    Exit codes: 0 every bag replayed completely, 3 the report is written but some bags had
+    problems (damaged, unreadable, failed: listed in fleet.md), 1 nothing could be done.
+    """
+    from dynamic_predictor import fleet
+
+    prog = 'dynamic-predictor fleet'
+    if args.scheduler and (args.workers is not None or args.memory_limit is not None):
+        print(f'{prog}: --workers and --memory-limit are for the LocalCluster, not for '
+              '--scheduler', file=sys.stderr)
+        return EXIT_ERROR
+    if args.workers is not None and args.workers < 1:
+        print(f'{prog}: --workers must be >= 1', file=sys.stderr)
+        return EXIT_ERROR
+    old = None
+    if args.compare is not None:
+        try:
+            old = fleet.load(args.compare)
+        except (OSError, ValueError) as err:
+            print(f'{prog}: --compare: {err}', file=sys.stderr)
+            return EXIT_ERROR
+    if not args.bags:
+        if old is None:
+            print(f'{prog}: name the bags (or --compare OTHER_DIR to compare the report in '
+                  '--out)', file=sys.stderr)
+            return EXIT_ERROR
+        try:
+            body = fleet.load(args.out)
+        except (OSError, ValueError) as err:
+            print(f'{prog}: {err}', file=sys.stderr)
+            return EXIT_ERROR
+        cmp = fleet.write_comparison(body, old, args.out)
+        if not args.quiet:
+            print(fleet.report.compare_markdown(cmp), end='')
+        return EXIT_OK
+    try:
+        cfg = _load(args)
+    except (OSError, ValueError) as err:
+        print(f'{prog}: bad configuration: {err}', file=sys.stderr)
+        return EXIT_ERROR
+    progress = None if args.quiet else fleet.FleetProgress()
+    try:
+        result = fleet.run_fleet(
+            args.bags, cfg, args.out, cluster=args.scheduler, workers=args.workers,
+            memory_limit=args.memory_limit or fleet.DEFAULT_MEMORY_LIMIT, force=args.force,
+            predictions=args.predictions, bag_plots=args.bag_plots, progress=progress)
+    except fleet.FleetError as err:
+        print(f'{prog}: {err}', file=sys.stderr)
+        return EXIT_ERROR
+    _, mpath, body = fleet.write_report(result)
+    if args.plot:
+        fleet.make_plots(result, Path(result.out) / 'plots')
+    cmp = fleet.write_comparison(body, old, result.out) if old is not None else None
+    if not args.quiet:
+        print(mpath.read_text(), end='')
+        if cmp is not None:
+            print(fleet.report.compare_markdown(cmp), end='')
+    if result.problems or result.missing:
+        print(f'{prog}: {len(result.problems)} of {len(result.rows)} bags not replayed '
+              'completely' + (f', {len(result.missing)} inputs named no bag' if result.missing
+                              else '') + f' (listed in {mpath})', file=sys.stderr)
         return EXIT_INCOMPLETE
     return EXIT_OK
 

@@ -132,7 +132,7 @@ def _held(simulate, q0, v0, t, commands, **law):
     return q, v, eff, wall
 
 
-def simulate(cfg):
+def simulate(cfg, duration=DURATION):
     urdf = robot_urdf(cfg['robot'])
     model = load_pinocchio(urdf, cfg['floating'])
     model.gravity.linear[:] = cfg['gravity']
@@ -147,7 +147,7 @@ def simulate(cfg):
     else:
         q0, v0 = qj0, v_des(0.0)
     springs = dict(k=cfg['spring_k'], d=cfg['spring_d'], q_rest=qj0)
-    t = np.arange(int(round(DURATION * JOINT_RATE)) + 1) / JOINT_RATE
+    t = np.arange(int(round(duration * JOINT_RATE)) + 1) / JOINT_RATE
     commands = sampled_commands(signals, t)
     mq, mv, meff, mwall = _held(lambda **kw: simulate_mujoco(robot, dt=DT, **kw), q0, v0, t,
                                 commands, springs=springs, kp=cfg['kp'], kd=cfg['kd'])
@@ -213,11 +213,12 @@ def sampled_commands(signals, t):
              np.asarray(tau_ff(ti), float)) for i, ti in enumerate(t) if i % cmd_every == 0]
 
 
-def write_bag(cfg, names, t, mj, commands, path, noise, rng):
+def write_bag(cfg, names, t, mj, commands, path, noise, rng, compress=COMPRESS):
     """Write joint states (and odometry) at the times ``t`` and the ``commands`` list.
 
     ``commands``: (t, q_des, v_des, tau_ff) in time order; a command is written before the
-    joint state of the same stamp (it is what the controller sent at t).
+    joint state of the same stamp (it is what the controller sent at t). ``compress``: ZSTD
+    chunk compression.
     """
     from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
@@ -229,7 +230,7 @@ def write_bag(cfg, names, t, mj, commands, path, noise, rng):
     if path.exists():
         shutil.rmtree(path)
     writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
-    if COMPRESS:
+    if compress:
         writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
     js_type = 'sensor_msgs/msg/JointState'
     cmd_type = 'trajectory_msgs/msg/JointTrajectory'
