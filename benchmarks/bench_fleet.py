@@ -15,9 +15,11 @@ replay before, as every fleet run does), bags/s and samples/s over the task time
 replayed bag time per task second, the peak resident memory of a worker process, and the
 ratio of the 2-worker to the 1-worker throughput (target >= 1.7 on this 2-core machine).
 For reference, the same bags replayed one after another in this process without Dask
-(``replay()`` in a loop). The rows with ``overlap: false`` replay without the replay's
-worker thread (a one-step batch computed while the next samples are read; the same results
-either way): on a 1-worker cluster that thread uses part of the second core.
+(``replay()`` in a loop, the replay's default ``overlap: true``). The fleet runs its tasks
+with ``overlap: false`` (no replay worker thread: the processes use the cores); the rows with
+``overlap: true`` (``--overlap``) keep the thread, which computes one-step batches while the
+next samples are read (the same results either way) and on a 1-worker cluster uses part of
+the second core.
 
 ``--quick``: 8 bags, one run each. Load averages of the machine before and after are
 recorded (other jobs share the 2 cores).
@@ -71,11 +73,12 @@ def make_fleet(root, n):
     return root
 
 
-def run_cluster(fleet, cfg, workers, out):
+def run_cluster(fleet, cfg, workers, out, overlap):
     """One fleet run on a new LocalCluster: its measurements."""
+    load = os.getloadavg()[0]
     client, owned, info = open_cluster(None, workers)
     try:
-        res = run_fleet([fleet], cfg, out, cluster=client, force=True)
+        res = run_fleet([fleet], cfg, out, cluster=client, force=True, overlap=overlap)
     finally:
         close_cluster(owned)
     assert not res.problems, [(r['name'], r['status'], r['reason']) for r in res.problems]
@@ -86,11 +89,12 @@ def run_cluster(fleet, cfg, workers, out):
             'bags_per_s': res.bags_per_second, 'samples_per_s': res.samples_per_second,
             'rss_mb': max(r['rss_max_mb'] for r in res.rows),
             'cores': sum(r['task_cpu_time'] for r in res.rows) / res.task_time,
-            'workers': res.cluster['workers']}
+            'workers': res.cluster['workers'], 'load': (load, os.getloadavg()[0])}
 
 
 def run_sequential(fleet, cfg):
     bags = sorted(p for p in fleet.iterdir() if p.is_dir())
+    load = os.getloadavg()[0]
     start = time.perf_counter()
     cpu = time.process_time()
     samples = 0
@@ -99,7 +103,7 @@ def run_sequential(fleet, cfg):
     wall = time.perf_counter() - start
     return {'startup': 0.0, 'task_time': wall, 'bags': len(bags), 'samples': samples,
             'bags_per_s': len(bags) / wall, 'samples_per_s': samples / wall,
-            'cores': (time.process_time() - cpu) / wall}
+            'cores': (time.process_time() - cpu) / wall, 'load': (load, os.getloadavg()[0])}
 
 
 def main():
@@ -118,15 +122,15 @@ def main():
         tmp = pathlib.Path(tmp)
         fleet = make_fleet(tmp / 'fleet', n)
         seq = [run_sequential(fleet, cfg) for _ in range(repeat)]
-        rows.append(('sequential replay() loop, no Dask', 'overlap: true', seq))
+        rows.append(('sequential replay() loop, no Dask', 'overlap: true (replay\'s default)',
+                     seq))
         print('sequential', [f'{s["bags_per_s"]:.3f}' for s in seq], flush=True)
-        for overlap in (True, False):
-            c = cfg.replace(overlap=overlap)
+        for overlap in (False, True):
             for workers in (1, 2):
                 runs = []
                 for r in range(repeat):
-                    runs.append(run_cluster(fleet, c, workers,
-                                            tmp / f'out_{workers}_{overlap}_{r}'))
+                    runs.append(run_cluster(fleet, cfg, workers,
+                                            tmp / f'out_{workers}_{overlap}_{r}', overlap))
                     print(f'workers {workers} overlap {overlap}: '
                           f'{runs[-1]["bags_per_s"]:.3f} bags/s, start-up '
                           f'{runs[-1]["startup"]:.2f} s', flush=True)
@@ -164,13 +168,15 @@ def write_md(args, n, repeat, rows, load_before, load_after):
         'submission to last result; rates over the task time; *x real time*: replayed bag time '
         'per task second; *cores used*: CPU time of the tasks (of the loop: of this process) '
         'per second of task time -- what the workers got of the 2 cores; *peak RSS*: the '
-        'largest resident memory of a worker process. '
+        'largest resident memory of a worker process; *load*: the 1-minute load average '
+        'of the machine before and after the run. '
         f'Best (and median) of {repeat} run(s). *overlap*: the replay\'s own worker thread '
-        '(one-step batches computed while the next samples are read; same results).',
+        '(one-step batches computed while the next samples are read; same results); the '
+        'fleet\'s default is `overlap: false`.',
         '',
         '| how | config | bags | samples | start-up [s] | task time [s] | bags/s | samples/s '
-        '| x real time | cores used | peak RSS [MB] |',
-        '|---|---|---|---|---|---|---|---|---|---|---|',
+        '| x real time | cores used | peak RSS [MB] | load before / after |',
+        '|---|---|---|---|---|---|---|---|---|---|---|---|',
     ]
     best = {}
     for how, conf, runs in rows:
@@ -182,18 +188,23 @@ def write_md(args, n, repeat, rows, load_before, load_after):
             f'| {how} | {conf} | {b["bags"]} | {b["samples"]} | {b["startup"]:.2f} | '
             f'{b["task_time"]:.2f} (median {_median(runs, "task_time"):.2f}) | '
             f'{b["bags_per_s"]:.3f} (median {_median(runs, "bags_per_s"):.3f}) | '
-            f'{b["samples_per_s"]:.0f} | {xrt} | {b["cores"]:.2f} | {rss} |')
+            f'{b["samples_per_s"]:.0f} | {xrt} | {b["cores"]:.2f} | {rss} | '
+            f'{b["load"][0]:.1f} / {b["load"][1]:.1f} |')
     lines.append('')
-    for conf in ('overlap: true', 'overlap: false'):
+    for conf in ('overlap: false', 'overlap: true'):
         one = best.get(('LocalCluster, 1 worker', conf))
         two = best.get(('LocalCluster, 2 workers', conf))
         if one and two:
             ratio = two['bags_per_s'] / one['bags_per_s']
             verdict = 'met' if ratio >= TARGET_RATIO else '**missed**'
+            per_core = ((two['bags_per_s'] / two['cores'])
+                        / (one['bags_per_s'] / one['cores']))
             lines.append(f'Ratio 2 workers / 1 worker ({conf}, best runs): bags/s '
                          f'{ratio:.2f}, samples/s '
                          f'{two["samples_per_s"] / one["samples_per_s"]:.2f}; target >= '
-                         f'{TARGET_RATIO}: {verdict}.')
+                         f'{TARGET_RATIO}: {verdict}. The workers got {one["cores"]:.2f} '
+                         f'and {two["cores"]:.2f} cores; per core used (bags/s / cores '
+                         f'used) the ratio is {per_core:.2f}.')
     startups = [r['startup'] for how, _, runs in rows if how.startswith('Local')
                 for r in runs]
     lines += ['', f'Cluster start-up: {min(startups):.2f} s best, '

@@ -141,6 +141,10 @@ def build_parser():
                    help='the address of a running Dask scheduler (e.g. tcp://host:8786) '
                         'instead of a LocalCluster: its workers need dynamic_predictor and its '
                         'requirements installed, and the bags and DIR at the same paths')
+    g.add_argument('--overlap', action='store_true',
+                   help="keep the replay's own worker thread in each task (config overlap; "
+                        'off in a fleet by default: one thread per worker process; the same '
+                        'results)')
     g.add_argument('--memory-limit', default=None, metavar='BYTES',
                    help='memory limit of each LocalCluster worker, e.g. 4GiB (the nanny '
                         'restarts a worker above it and Dask retries its task; default 4GiB)')
@@ -382,7 +386,8 @@ def run_fleet(args):
         result = fleet.run_fleet(
             args.bags, cfg, args.out, cluster=args.scheduler, workers=args.workers,
             memory_limit=args.memory_limit or fleet.DEFAULT_MEMORY_LIMIT, force=args.force,
-            predictions=args.predictions, bag_plots=args.bag_plots, progress=progress)
+            predictions=args.predictions, bag_plots=args.bag_plots, overlap=args.overlap,
+            progress=progress)
     except fleet.FleetError as err:
         print(f'{prog}: {err}', file=sys.stderr)
         return EXIT_ERROR

@@ -16,12 +16,13 @@ import threading
 import time
 
 import cloudpickle
-from distributed import Client, LocalCluster
+from distributed import Client
 from distributed.diagnostics.plugin import WorkerPlugin
 import pytest
 
 from conftest import child_env, PYTHON, ROOT
 from dynamic_predictor.fleet import find_bags, load, make_plots, run_fleet, write_report
+from dynamic_predictor.fleet.core import local_cluster
 from dynamic_predictor.fleet.report import compare, leads
 from dynamic_predictor.replay import load_config, replay, ReplayStatistics
 from dynamic_predictor.replay.core import _json_ready
@@ -41,8 +42,7 @@ def bags(tmp_path_factory):
 
 @pytest.fixture(scope='module')
 def client():
-    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                           dashboard_address=None)
+    cluster = local_cluster(2)
     client = Client(cluster)
     yield client
     client.close()
@@ -256,6 +256,47 @@ def test_a_killed_worker_task_is_retried_and_reported(first, bags, client, tmp_p
     assert 'retried by Dask after their worker died' in mpath.read_text()
 
 
+class KillAlways(KillOnce):
+    """Kill the worker running the victim's task at every attempt (a bag that crashes)."""
+
+    name = 'kill-always'
+
+    def transition(self, key, start, finish, **kwargs):
+        if finish == 'executing' and str(key).startswith(f'replay-{self.victim}-'):
+            threading.Thread(target=self._kill, daemon=True).start()
+
+
+def test_a_bag_whose_workers_always_die_fails_and_the_run_goes_on(first, bags, client,
+                                                                   tmp_path):
+    victim = 'legged__solo12_a'
+    out = tmp_path / 'out'
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    # the scheduler gives up on the first lost worker (default 3: four deaths)
+    with local_cluster(2, allowed_failures=0) as cluster, Client(cluster) as strict:
+        strict.register_plugin(KillAlways(victim, out / 'bags' / victim, tmp_path / 'unused'))
+        try:
+            res = run_fleet([bags], CFG, out, cluster=strict)
+        finally:
+            cloudpickle.unregister_pickle_by_value(sys.modules[__name__])
+    assert res.cluster['allowed_failures'] == 0
+    row = _row(res, victim)
+    assert row['status'] == 'failed' and 'KilledWorker' in row['reason']
+    assert 'allowed-failures = 0' in row['reason']
+    assert row['attempts'] == 1 and len(row['lost_attempts']) == 1
+    assert not (out / 'bags' / victim / 'attempts.json').exists()
+    # the others as in the undisturbed run; the robot of the failed bag has no group now
+    assert [(r['name'], r['status']) for r in res.rows if r['name'] != victim] == [
+        (r['name'], r['status']) for r in first.rows if r['name'] != victim]
+    assert sorted(res.groups) == ['ur5']
+    assert _state(res.groups['ur5']['statistics']) == _state(first.groups['ur5']['statistics'])
+    # a rerun replays the failed bag (and only it)
+    again = run_fleet([bags], CFG, out, cluster=client)
+    assert [r['name'] for r in again.rows if not r['resumed']] == [victim]
+    assert _row(again, victim)['status'] == 'ok'
+    for robot, g in first.groups.items():
+        assert _state(again.groups[robot]['statistics']) == _state(g['statistics'])
+
+
 def test_compare_per_robot_and_lead(first, bags, client, tmp_path):
     other = run_fleet([bags], CFG.replace(method={'name': 'hop', 'p': 2, 'q': 3,
                                                   'integrals': 0, 'step': 0.001}),
@@ -277,6 +318,12 @@ def test_compare_per_robot_and_lead(first, bags, client, tmp_path):
     assert cmp['bags']['compared'] == len(ALL)
     assert sum(cmp['bags']['tally'].values()) == len(ALL)
     assert cmp['bags']['tally']['n/a'] == 2  # the bags without comparisons
+    for b in cmp['bags']['all']:
+        if b['verdict'] != 'n/a':  # at the longest lead bin (both runs have the same bins)
+            assert b['at'] == '20 ms'
+            a = _row(other, b['name'])['horizon'][-1]['position']['rmse']
+            o = _row(first, b['name'])['horizon'][-1]['position']['rmse']
+            assert (b['new'], b['old'], b['ratio']) == (a, o, a / o)
 
 
 def test_discovery(tmp_path):

@@ -13,11 +13,13 @@ Tasks
 -----
 One task per bag, longest bags first (the last tasks of a run are the short ones), at most
 ``IN_FLIGHT_PER_THREAD`` tasks per worker thread submitted at a time (the scheduler and the
-client hold a window of the fleet, not all of it). A bag is never split: its replay streams
-it with memory independent of its length, so a long bag costs time, not memory, and the
-fleet's parallelism is over bags. A task returns a row of a few kB; its outputs (summary,
-optional prediction bag and figures) are written by the worker under ``DIR/bags/<name>/``,
-so ``DIR`` must be a file system the workers and the client share.
+client hold a window of the fleet, not all of it). Each task runs the replay without its own
+worker thread (``overlap`` off unless asked for): one thread per worker process. A bag is
+never split: its replay streams it with memory independent of its length, so a long bag
+costs time, not memory, and the fleet's parallelism is over bags. A task returns a row of a
+few kB; its outputs (summary, optional prediction bag and figures) are written by the worker
+under ``DIR/bags/<name>/``, so ``DIR`` must be a file system the workers and the client
+share.
 
 Failures
 --------
@@ -56,15 +58,19 @@ from .discover import find_bags
 from .task import (config_digest, DONE_STATUSES, lost_bag, replay_bag, row_from_summary,
                    STATISTICS_STATUSES, SUMMARY, worker_versions)
 
-__all__ = ['FleetError', 'FleetProgress', 'FleetResult', 'aggregate', 'open_cluster',
-           'run_fleet', 'CONNECT_TIMEOUT', 'DEFAULT_MEMORY_LIMIT', 'IN_FLIGHT_PER_THREAD',
-           'WORKER_TIMEOUT']
+__all__ = ['FleetError', 'FleetProgress', 'FleetResult', 'aggregate', 'local_cluster',
+           'open_cluster', 'run_fleet', 'CONNECT_TIMEOUT', 'DEFAULT_MEMORY_LIMIT',
+           'IN_FLIGHT_PER_THREAD', 'WORKER_TIMEOUT']
 
 #: memory limit of each LocalCluster worker (the nanny restarts a worker above it); a replay
 #: streams its bag: ~150-250 MB resident per worker process on the bundled bags
 DEFAULT_MEMORY_LIMIT = '4GiB'
-#: tasks submitted per worker thread at a time (one running, one queued on the worker)
-IN_FLIGHT_PER_THREAD = 2
+#: tasks submitted per worker thread at a time. One: the next is submitted when a task's
+#: row arrives (an idle gap of a round trip, milliseconds, against seconds per bag). The
+#: scheduler hands tasks without dependencies to workers at once, so a second one would wait
+#: on a worker, and a worker that dies counts against every task it holds
+#: (allowed-failures): with one, only against the task it was running.
+IN_FLIGHT_PER_THREAD = 1
 #: s, time an existing scheduler gets to have a worker connected
 WORKER_TIMEOUT = 60.0
 #: s, time to connect to the scheduler at an address (Dask retries until then)
@@ -257,6 +263,20 @@ def _resumable(task, bag_dir, outputs):
     return summary
 
 
+def local_cluster(workers, memory_limit=DEFAULT_MEMORY_LIMIT, **scheduler_kwargs):
+    """Return the fleet's :class:`~distributed.LocalCluster`.
+
+    ``workers`` processes, one thread and ``memory_limit`` each, no dashboard (the
+    scheduler's HTTP server on a free port). ``scheduler_kwargs`` go to the scheduler (e.g.
+    ``allowed_failures``).
+    """
+    from distributed import LocalCluster
+
+    return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                        memory_limit=memory_limit, dashboard_address=None,
+                        scheduler_kwargs={'dashboard_address': ':0', **scheduler_kwargs})
+
+
 def open_cluster(cluster=None, workers=None, memory_limit=DEFAULT_MEMORY_LIMIT):
     """Return ``(client, owned, info)`` for ``cluster``.
 
@@ -266,7 +286,7 @@ def open_cluster(cluster=None, workers=None, memory_limit=DEFAULT_MEMORY_LIMIT):
     output directory's paths); a :class:`~distributed.Client` or a cluster object: used as
     is. ``owned``: what :func:`close_cluster` closes (what this function created).
     """
-    from distributed import Client, LocalCluster
+    from distributed import Client
 
     t0 = time.perf_counter()
     owned = []
@@ -274,8 +294,7 @@ def open_cluster(cluster=None, workers=None, memory_limit=DEFAULT_MEMORY_LIMIT):
         n = int(workers or os.cpu_count() or 1)
         if n < 1:
             raise FleetError('workers must be >= 1')
-        lc = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                          memory_limit=memory_limit, dashboard_address=None)
+        lc = local_cluster(n, memory_limit)
         owned.append(lc)
         client = Client(lc)
         owned.insert(0, client)
@@ -393,7 +412,7 @@ def aggregate(out, rows, min_bin_samples=1):
 
 def run_fleet(inputs, config=None, out='fleet_out', *, cluster=None, workers=None,
               memory_limit=DEFAULT_MEMORY_LIMIT, force=False, predictions=False,
-              bag_plots=False, progress=None):
+              bag_plots=False, overlap=False, progress=None):
     """Replay every bag ``inputs`` name with ``config`` on a Dask cluster; return the result.
 
     Parameters
@@ -414,6 +433,11 @@ def run_fleet(inputs, config=None, out='fleet_out', *, cluster=None, workers=Non
         CPU), ``memory_limit`` each; str: a scheduler's address (see :func:`open_cluster`).
     predictions, bag_plots : bool
         Also write each bag's prediction bag / the replay's figures under its directory.
+    overlap : bool
+        The replay's worker thread in each task (``ReplayConfig.overlap``, which this sets;
+        the results are the same either way, and it is not part of the configuration
+        digest): off by default -- one thread per worker process, the cluster's processes
+        use the cores.
     progress : FleetProgress, optional
         Receives ``start(total, resumed)`` when the cluster is up (or when every bag was
         done already) and ``update(row)`` for every bag replayed.
@@ -427,7 +451,7 @@ def run_fleet(inputs, config=None, out='fleet_out', *, cluster=None, workers=Non
     from dynamic_predictor.replay.outputs import versions
 
     t_start = time.perf_counter()
-    cfg = config if config is not None else ReplayConfig()
+    cfg = (config if config is not None else ReplayConfig()).replace(overlap=bool(overlap))
     cfg_dict = cfg.to_dict()
     digest = config_digest(cfg_dict)
     out = Path(out).resolve()
@@ -506,10 +530,11 @@ def _run_tasks(client, todo, cluster_info, progress):
             row = fut.result()
         except KilledWorker as err:
             allowed = cluster_info.get('allowed_failures')
-            row = lost_bag(task, f'every worker that ran it died ({type(err).__name__}: '
-                                 f'more lost workers than allowed-failures = {allowed})')
-        except Exception as err:  # (the task could not run: lost scheduler, cancelled)
-            row = lost_bag(task, f'the task did not run: {type(err).__name__}: {err}')
+            row = lost_bag(task, f'the scheduler gave up on it after losing the workers it '
+                                 f'was given to ({type(err).__name__}: more than '
+                                 f'allowed-failures = {allowed})')
+        except Exception as err:  # (no row: lost scheduler, cancelled, output not writable)
+            row = lost_bag(task, f'the task ended without a row: {type(err).__name__}: {err}')
         fut.release()
         if progress is not None:
             progress.update(row)

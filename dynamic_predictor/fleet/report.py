@@ -107,6 +107,16 @@ def _worst(body, group_key, n=WORST_BAGS):
     return scored[:n]
 
 
+def _ratio(cal, key):
+    """Return a calibration ratio as text (a quantile in the overflow bin: '> max')."""
+    value = cal.get(key)
+    if value is None and cal.get('count'):
+        from dynamic_predictor.replay.stats import RATIO_MAX
+
+        return f'> {RATIO_MAX:.0e}'
+    return _f(value, '.3g')
+
+
 def _mb(x):
     return '-' if x is None else f'{x / 2**20:.0f} MiB' if isinstance(x, (int, float)) else str(x)
 
@@ -175,12 +185,12 @@ def markdown(body):
         for label, _, e in leads(g):
             c = (e['calibration'].get('position') or {})
             under = c.get('fraction_underestimated')
+            ratio = {k: _ratio(c, k) for k in ('ratio_median', 'ratio_p95', 'ratio_max')}
             lines.append(
                 f'| {label} | {e["count"]} | {_f(e["position"]["rmse"])} | '
                 f'{_f(e["position"]["p95"])} | {_f(e["position"]["max"])} | '
                 f'{_f(e["velocity"]["rmse"])} | {_f(e["velocity"]["max"])} | '
-                f'{_f(c.get("ratio_median"), ".2g")} | {_f(c.get("ratio_p95"), ".2g")} | '
-                f'{_f(c.get("ratio_max"), ".2g")} | '
+                f'{ratio["ratio_median"]} | {ratio["ratio_p95"]} | {ratio["ratio_max"]} | '
                 f'{"-" if under is None else f"{100 * under:.1f} %"} |')
         worst = _worst(body, key)
         if worst:
@@ -383,15 +393,44 @@ def _verdict(new, old):
     return 'same', ratio
 
 
+def _lead_key(label):
+    return label.split(' (')[0]
+
+
+def _bag_leads(row):
+    """Return a bag row's RMS position errors (max over coordinates) per lead with comparisons.
+
+    Keys: ``'one step'`` and the bins' centres (``'20 ms'``).
+    """
+    out = {}
+    one = row.get('one_step') or {}
+    if one.get('count') and one['position']['rmse'] is not None:
+        out['one step'] = one['position']['rmse']
+    for h in row.get('horizon') or []:
+        if h.get('count') and h['position']['rmse'] is not None:
+            out[f'{h["checkpoint"] * 1e3:g} ms'] = h['position']['rmse']
+    return out
+
+
+def _common_lead(a, b):
+    """Return the longest lead both runs of a bag compared at (``'one step'``: shortest)."""
+    common = set(a) & set(b)
+    if not common:
+        return None
+    return max(common, key=lambda k: -1.0 if k == 'one step' else float(k.split()[0]))
+
+
 def compare(new, old):
     """Compare two runs' bodies (``fleet.json``): per robot and lead, and per bag.
 
     Returns a JSON-ready dict: ``config_changes`` (keys whose values differ: old, new),
-    ``version_changes``, ``groups`` (per robot present in both: per lead the comparisons,
-    RMS position / velocity error (max over coordinates), p95, calibration, and the verdict
-    on the RMS position error: ``better`` / ``worse`` beyond ``SAME_WITHIN`` relative,
-    else ``same``), ``only_new`` / ``only_old`` robots, ``bags`` (bags in both: the verdict
-    of each on :func:`bag_score`, and the largest changes).
+    ``version_changes``, ``groups`` (per robot present in both: per lead -- the one step
+    and the lead bins, matched on their centres -- the comparisons, RMS position / velocity
+    error (max over coordinates), p95, calibration, and the verdict on the RMS position
+    error: ``better`` / ``worse`` beyond ``SAME_WITHIN`` relative, else ``same``; ``n/a``
+    for a lead only one run has), ``only_new`` / ``only_old`` robots, ``bags`` (bags in
+    both: the verdict of each on its RMS position error at the longest lead both runs
+    compared it at, the tally, the largest changes).
     """
     fa, fb = _flat(new.get('config')), _flat(old.get('config'))
     config_changes = {k: {'old': fb.get(k), 'new': fa.get(k)}
@@ -399,23 +438,30 @@ def compare(new, old):
     va, vb = new.get('versions') or {}, old.get('versions') or {}
     version_changes = {k: {'old': vb.get(k), 'new': va.get(k)}
                        for k in sorted(set(va) | set(vb)) if va.get(k) != vb.get(k)}
+
+    def pick(e, what, stat):
+        return None if e is None else e[what][stat]
+
+    def cal(e, stat):
+        return None if e is None else (e['calibration'].get('position') or {}).get(stat)
+
     groups = {}
-    for key in sorted(set(new['groups']) & set(old['groups'])):
-        ga, gb = new['groups'][key], old['groups'][key]
-        la = {label: (lead, e) for label, lead, e in leads(ga)}
-        lb = {label: (lead, e) for label, lead, e in leads(gb)}
+    for robot in sorted(set(new['groups']) & set(old['groups'])):
+        ga, gb = new['groups'][robot], old['groups'][robot]
+        # leads are matched on the one step and the bins' centres (the ranges of the bins
+        # depend on their neighbours: both are given when they differ)
+        la = {_lead_key(label): (label, e) for label, _, e in leads(ga)}
+        lb = {_lead_key(label): (label, e) for label, _, e in leads(gb)}
         rows = []
-        for label in [x for x in la if x in lb] + [x for x in lb if x not in la]:
-            ea = la.get(label, (None, None))[1]
-            eb = lb.get(label, (None, None))[1]
-
-            def pick(e, what, stat):
-                return None if e is None else e[what][stat]
-
-            def cal(e, stat):
-                return None if e is None else (e['calibration'].get('position') or {}).get(stat)
-
-            verdict, ratio = _verdict(pick(ea, 'position', 'rmse'), pick(eb, 'position', 'rmse'))
+        for lk in [x for x in la if x in lb] + [x for x in la if x not in lb] + [
+                x for x in lb if x not in la]:
+            label_a, ea = la.get(lk, (None, None))
+            label_b, eb = lb.get(lk, (None, None))
+            label = label_a or label_b
+            if label_a and label_b and label_a != label_b:
+                label = f'{label_a}, old {label_b[len(lk) + 1:]}'
+            verdict, ratio = _verdict(pick(ea, 'position', 'rmse'),
+                                      pick(eb, 'position', 'rmse'))
             rows.append({
                 'lead': label,
                 'count': {'old': eb and eb['count'], 'new': ea and ea['count']},
@@ -425,24 +471,25 @@ def compare(new, old):
                                  'new': pick(ea, 'position', 'p95')},
                 'velocity_rmse': {'old': pick(eb, 'velocity', 'rmse'),
                                   'new': pick(ea, 'velocity', 'rmse')},
-                'calibration_ratio_p95': {'old': cal(eb, 'ratio_p95'),
-                                          'new': cal(ea, 'ratio_p95')},
+                'calibration': {'old': None if eb is None else (
+                    eb['calibration'].get('position') or {}),
+                    'new': None if ea is None else (ea['calibration'].get('position') or {})},
                 'fraction_underestimated': {'old': cal(eb, 'fraction_underestimated'),
                                             'new': cal(ea, 'fraction_underestimated')},
                 'ratio': ratio, 'verdict': verdict})
-        groups[key] = {'bags': {'old': gb['bags'], 'new': ga['bags']}, 'leads': rows}
+        groups[robot] = {'bags': {'old': gb['bags'], 'new': ga['bags']}, 'leads': rows}
     rows_a = {r['name']: r for r in new['bags']}
     rows_b = {r['name']: r for r in old['bags']}
     per_bag, tally = [], {'better': 0, 'worse': 0, 'same': 0, 'n/a': 0}
     for name in sorted(set(rows_a) & set(rows_b)):
-        sa, la_ = bag_score(rows_a[name])
-        sb, lb_ = bag_score(rows_b[name])
-        verdict, ratio = _verdict(sa, sb) if la_ == lb_ else ('n/a', None)
+        a, b = _bag_leads(rows_a[name]), _bag_leads(rows_b[name])
+        at = _common_lead(a, b)
+        verdict, ratio = _verdict(a[at], b[at]) if at else ('n/a', None)
         tally[verdict] += 1
-        per_bag.append({'name': name, 'robot': rows_a[name]['robot'], 'at': la_ or lb_,
-                        'old': sb, 'new': sa, 'ratio': ratio, 'verdict': verdict,
-                        'status': {'old': rows_b[name]['status'],
-                                   'new': rows_a[name]['status']}})
+        per_bag.append({'name': name, 'robot': rows_a[name]['robot'], 'at': at,
+                        'old': b.get(at), 'new': a.get(at), 'ratio': ratio,
+                        'verdict': verdict, 'status': {'old': rows_b[name]['status'],
+                                                       'new': rows_a[name]['status']}})
     ranked = sorted((b for b in per_bag if b['ratio'] is not None), key=lambda b: b['ratio'])
     return {'format': 'dynamic_predictor.fleet.comparison/1',
             'new': new['out'], 'old': old['out'],
@@ -453,61 +500,74 @@ def compare(new, old):
             'bags': {'compared': len(per_bag), 'tally': tally,
                      'only_new': sorted(set(rows_a) - set(rows_b)),
                      'only_old': sorted(set(rows_b) - set(rows_a)),
-                     'most_improved': ranked[:WORST_BAGS],
-                     'most_worsened': ranked[::-1][:WORST_BAGS], 'all': per_bag},
+                     'most_improved': [b for b in ranked if b['verdict'] == 'better'][
+                         :WORST_BAGS],
+                     'most_worsened': [b for b in ranked[::-1] if b['verdict'] == 'worse'][
+                         :WORST_BAGS], 'all': per_bag},
             'same_within': SAME_WITHIN}
+
+
+#: configuration changes listed in compare.md (all of them are in compare.json)
+CHANGES_LISTED = 12
 
 
 def compare_markdown(cmp):
     """Return the text of ``compare.md`` for :func:`compare`'s result."""
     lines = [f'# Fleet comparison: {cmp["new"]} (new) vs {cmp["old"]} (old)', '',
-             f'Verdicts on the RMS position error (max over coordinates): better / worse when it '
-             f'changed by more than {100 * cmp["same_within"]:g} %, else same; ratio = new / '
-             'old.', '']
-    if cmp['config_changes']:
+             'Verdicts on the RMS position error (max over coordinates): better / worse when '
+             f'it changed by more than {100 * cmp["same_within"]:g} %, else same; ratio = new '
+             '/ old.', '']
+    changes = list(cmp['config_changes'].items())
+    if changes:
+        more = len(changes) - CHANGES_LISTED
         lines.append('Configuration changes: ' + '; '.join(
-            f'{k}: {v["old"]!r} -> {v["new"]!r}' for k, v in cmp['config_changes'].items()))
+            f'{k}: {v["old"]!r} -> {v["new"]!r}' for k, v in changes[:CHANGES_LISTED])
+            + (f'; and {more} more (compare.json)' if more > 0 else '') + '.')
     else:
         lines.append('Same configuration.')
     if cmp['version_changes']:
         lines.append('Version changes: ' + '; '.join(
-            f'{k}: {v["old"]} -> {v["new"]}' for k, v in cmp['version_changes'].items()))
+            f'{k}: {v["old"]} -> {v["new"]}' for k, v in cmp['version_changes'].items()) + '.')
     lines.append('')
-    for key, g in cmp['groups'].items():
-        lines += [f'## {key} ({g["bags"]["old"]} -> {g["bags"]["new"]} bags)', '',
+
+    def pct(x):
+        return '-' if x is None else f'{100 * x:.1f} %'
+
+    def n(x):
+        return '-' if x is None else str(x)
+
+    for robot, g in cmp['groups'].items():
+        lines += [f'## {robot} ({g["bags"]["old"]} -> {g["bags"]["new"]} bags)', '',
                   '| lead | comparisons old / new | RMS position old | new | ratio | verdict | '
-                  'RMS velocity old | new | ratio p95 old | new | underestimated old | new |',
+                  'RMS velocity old | new | calibration ratio p95 old | new | '
+                  'underestimated old | new |',
                   '|---|---|---|---|---|---|---|---|---|---|---|---|']
         for r in g['leads']:
-            def pct(x):
-                return '-' if x is None else f'{100 * x:.1f} %'
+            c_old, c_new = r['calibration']['old'] or {}, r['calibration']['new'] or {}
             lines.append(
-                f'| {r["lead"]} | {r["count"]["old"]} / {r["count"]["new"]} | '
+                f'| {r["lead"]} | {n(r["count"]["old"])} / {n(r["count"]["new"])} | '
                 f'{_f(r["position_rmse"]["old"])} | {_f(r["position_rmse"]["new"])} | '
                 f'{_f(r["ratio"], ".3g")} | **{r["verdict"]}** | '
                 f'{_f(r["velocity_rmse"]["old"])} | {_f(r["velocity_rmse"]["new"])} | '
-                f'{_f(r["calibration_ratio_p95"]["old"], ".2g")} | '
-                f'{_f(r["calibration_ratio_p95"]["new"], ".2g")} | '
+                f'{_ratio(c_old, "ratio_p95")} | {_ratio(c_new, "ratio_p95")} | '
                 f'{pct(r["fraction_underestimated"]["old"])} | '
                 f'{pct(r["fraction_underestimated"]["new"])} |')
         lines.append('')
     for side in ('only_new', 'only_old'):
         if cmp[side]:
-            lines.append(f'Robots only in the {side[5:]} run: {", ".join(cmp[side])}.')
+            lines += [f'Robots only in the {side[5:]} run: {", ".join(cmp[side])}.', '']
     b = cmp['bags']
     t = b['tally']
     lines += ['## Bags', '',
-              f'{b["compared"]} bags in both runs: {t["better"]} better, {t["worse"]} worse, '
-              f'{t["same"]} same, {t["n/a"]} not comparable (no comparisons, or at another '
-              'lead); ' f'{len(b["only_new"])} only in the new run, {len(b["only_old"])} only '
-              'in the old one.', '']
+              f'{b["compared"]} bags in both runs, each compared at the longest lead both runs '
+              f'have: {t["better"]} better, {t["worse"]} worse, {t["same"]} same, '
+              f'{t["n/a"]} without comparisons in one of them; {len(b["only_new"])} only in the '
+              f'new run, {len(b["only_old"])} only in the old one.', '']
     for title, key in (('Most worsened', 'most_worsened'), ('Most improved', 'most_improved')):
-        items = [x for x in b[key] if x['verdict'] == ('worse' if key == 'most_worsened'
-                                                      else 'better')]
-        if items:
+        if b[key]:
             lines += [f'{title}:', '', '| bag | robot | at | old | new | ratio |',
                       '|---|---|---|---|---|---|']
-            for x in items:
+            for x in b[key]:
                 lines.append(f'| {x["name"]} | {x["robot"]} | {x["at"]} | {_f(x["old"])} | '
                              f'{_f(x["new"])} | {_f(x["ratio"], ".3g")} |')
             lines.append('')

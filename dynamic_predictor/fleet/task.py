@@ -54,11 +54,20 @@ ATTEMPTS = 'attempts.json'
 SUMMARY = 'summary.json'
 
 
+#: configuration keys that do not change a replay's results (left out of the digest):
+#: ``overlap`` only moves one-step batches to a thread, with the same results
+NOT_IN_DIGEST = ('overlap',)
+
+
 def config_digest(config_dict):
-    """Return the digest (16 hex digits) of a replay configuration dict (its JSON, sorted)."""
+    """Return the digest (16 hex digits) of a replay configuration dict (its JSON, sorted).
+
+    Keys of :data:`NOT_IN_DIGEST` are left out.
+    """
     import hashlib
 
-    text = json.dumps(config_dict, sort_keys=True, separators=(',', ':'))
+    body = {k: v for k, v in config_dict.items() if k not in NOT_IN_DIGEST}
+    text = json.dumps(body, sort_keys=True, separators=(',', ':'))
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
