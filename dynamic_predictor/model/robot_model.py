@@ -61,19 +61,31 @@ def _site_packages_candidates():
 
 
 def example_robot_data_dir():
-    """Return ``<site-packages>/cmeel.prefix/share/example-robot-data/robots``.
+    """Return the ``robots`` directory of example-robot-data.
 
-    The ``example-robot-data`` wheel ships only the data; its Python loader module is a
-    separate package that pins an older data release, so robots are loaded by path.
+    Looked up, in order, in ``$EXAMPLE_ROBOT_DATA_DIR``; under every prefix of
+    ``$AMENT_PREFIX_PATH`` and ``$CMAKE_PREFIX_PATH`` (``<prefix>/share/example-robot-data/
+    robots``: where the ROS package ``ros-<distro>-example-robot-data`` and a CMake install put
+    it); in pip's ``<site-packages>/cmeel.prefix/share/example-robot-data/robots`` (the
+    ``example-robot-data`` wheel, which ships only the data: its Python loader module is a
+    separate package that pins an older data release, so robots are loaded by path).
     """
     env = os.environ.get("EXAMPLE_ROBOT_DATA_DIR")
     if env:
         return Path(env)
-    for sp in _site_packages_candidates():
-        d = sp / "cmeel.prefix" / "share" / "example-robot-data" / "robots"
+    share = Path("share") / "example-robot-data" / "robots"
+    prefixes = [Path(p) for var in ("AMENT_PREFIX_PATH", "CMAKE_PREFIX_PATH")
+                for p in os.environ.get(var, "").split(os.pathsep) if p]
+    candidates = [p / share for p in prefixes]
+    candidates += [sp / "cmeel.prefix" / share for sp in _site_packages_candidates()]
+    for d in candidates:
         if d.is_dir():
             return d
-    raise FileNotFoundError("example-robot-data robots directory not found in site-packages")
+    raise FileNotFoundError(
+        "example-robot-data robots directory not found: looked in "
+        + ", ".join(str(d) for d in candidates)
+        + " (install ros-<distro>-example-robot-data or the example-robot-data wheel, or set "
+        "EXAMPLE_ROBOT_DATA_DIR)")
 
 
 CONFIG_DIR_ENV = "DYNAMIC_PREDICTOR_ROBOTS_DIR"
@@ -98,6 +110,30 @@ def config_dir():
         if (c / "rr_manipulator.yaml").is_file():
             return c
     raise FileNotFoundError(f"bundled robot configs not found (set ${CONFIG_DIR_ENV})")
+
+
+def _refuse_mimic_joints(xml, source):
+    """Raise ``ValueError`` when a moving joint of the URDF has a ``<mimic>`` tag.
+
+    A mimic joint is a holonomic coupling ``q_j = multiplier * q_i + offset``; Pinocchio's
+    URDF parser turns it into an independent joint unless asked otherwise, and the predictor
+    has no mimic constraint -- predicting such a model as if the joint were free would be
+    silently wrong.
+    """
+    import xml.etree.ElementTree as ET
+
+    try:
+        root = ET.fromstring(xml)
+    except ET.ParseError as exc:
+        raise ValueError(f"{source}: not a valid URDF ({exc})") from None
+    # (a <mimic> tag on a fixed joint, as in some grippers' URDFs, couples nothing)
+    mimics = [(j.get("name"), j.find("mimic").get("joint")) for j in root.iter("joint")
+              if j.find("mimic") is not None and j.get("type") != "fixed"]
+    if mimics:
+        listed = ", ".join(f"{a!r} mimics {b!r}" for a, b in mimics)
+        raise ValueError(f"{source}: mimic joints are not supported ({listed}); the predictor "
+                         "has no mimic constraint. Make the mimic joints fixed, or drop their "
+                         "<mimic> tags to predict them as independent joints")
 
 
 @dataclass
@@ -139,10 +175,14 @@ class RobotModel:
                 kind = "continuous"
             elif sn in PRISMATIC_JOINTS:
                 kind = "prismatic"
+            elif "Mimic" in sn:
+                raise ValueError(f"joint {pin_model.names[jid]!r} is a mimic joint: not supported "
+                                 "(the predictor has no mimic constraint)")
             else:
                 raise ValueError(f"joint {pin_model.names[jid]!r}: unsupported type {sn}")
             self.joints.append(JointInfo(pin_model.names[jid], jid, jm.idx_q, jm.idx_v, kind))
-        if self.floating_base != (pin_model.joints[1].shortname() == FREEFLYER):
+        has_free_flyer = pin_model.njoints > 1 and pin_model.joints[1].shortname() == FREEFLYER
+        if self.floating_base != has_free_flyer:
             raise ValueError("floating_base flag does not match the model's root joint")
         nv = pin_model.nv
         self._by_name = {j.name: j for j in self.joints}
@@ -182,6 +222,8 @@ class RobotModel:
         """
         text = str(path_or_xml)
         is_xml = text.lstrip().startswith("<")
+        _refuse_mimic_joints(text if is_xml else Path(text).read_text(), text if not is_xml
+                             else "<xml>")
         root = pin.JointModelFreeFlyer() if floating_base else None
         if is_xml:
             model = (pin.buildModelFromXML(text, root) if root is not None
