@@ -40,8 +40,9 @@
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
-  <!-- The offline replay reads bags with `rosbags`/`mcap` (lz4, zstandard) and the references
-       use `mujoco`: PyPI packages, installed with pip (requirements.txt). -->
+  <!-- The offline replay reads bags with `rosbags`/`mcap` (lz4, zstandard), the fleet replay
+       runs on Dask `distributed` and the references use `mujoco`: PyPI packages, installed
+       with pip (requirements.txt). -->
 
   <test_depend>python3-pytest</test_depend>
 

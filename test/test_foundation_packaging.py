@@ -18,8 +18,9 @@ VENV = pathlib.Path(os.environ.get('VIRTUAL_ENV') or pathlib.Path(os.sys.executa
 # Python modules that are not ROS packages -> their rosdep keys
 ROSDEP_KEYS = {'numpy': 'python3-numpy', 'scipy': 'python3-scipy', 'yaml': 'python3-yaml',
                'matplotlib': 'python3-matplotlib', 'pinocchio': 'pinocchio'}
-# PyPI-only modules of the replay and the references (no rosdep key; package.xml says so)
-PIP_ONLY = {'rosbags', 'mcap', 'mcap_ros2', 'lz4', 'zstandard', 'mujoco'}
+# PyPI-only modules of the replay, the fleet replay and the references (no rosdep key;
+# package.xml says so)
+PIP_ONLY = {'rosbags', 'mcap', 'mcap_ros2', 'lz4', 'zstandard', 'mujoco', 'distributed'}
 LAUNCH_FILE = ROOT / 'launch' / 'dynamic_predictor.launch.py'
 
 
