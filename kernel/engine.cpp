@@ -63,6 +63,7 @@ void EngineCounters::add(const EngineCounters& o) {
   restarts += o.restarts;
   tail_rejected += o.tail_rejected;
   t_kernel += o.t_kernel;
+  t_estimate += o.t_estimate;
 }
 
 void Engine::Stage::resize(int n) {
@@ -356,9 +357,11 @@ Engine::Factors* Engine::refresh(double key) {
   }
   assemble_jacobian(base_);
   lu_factor(base_.nu, base_.J.data(), f->base);
+  const auto t_start = std::chrono::steady_clock::now();
   assemble_jacobian(comp_);
   lu_factor(comp_.nu, comp_.J.data(), f->comp);
   assemble_start_sensitivities(*f);
+  t_estimate_ += std::chrono::duration<double>(std::chrono::steady_clock::now() - t_start).count();
   return f;
 }
 
@@ -768,7 +771,12 @@ Engine::Attempt Engine::attempt(const PredictRequest& req, int piece, double t, 
                  "): " + m;
     return at;
   }
-  estimate(req, at, w);
+  {
+    const auto t_start = std::chrono::steady_clock::now();
+    estimate(req, at, w);
+    t_estimate_ +=
+        std::chrono::duration<double>(std::chrono::steady_clock::now() - t_start).count();
+  }
   at.root_distance = root_distance_;
   if (!all_finite(at.y_end.data(), at.y_end.size())) {
     at.message = "non-finite state at t=" + fmt("%.6g", t + h);
@@ -841,7 +849,12 @@ void Engine::accept(const Attempt& at, double t, double h, PredictResult& out) {
   }
   out.s_err0.insert(out.s_err0.end(), e_.begin(), e_.end());
   out.s_lerr.insert(out.s_lerr.end(), lpoly_.begin(), lpoly_.end());
-  propagate(e_);
+  {
+    const auto t_start = std::chrono::steady_clock::now();
+    propagate(e_);
+    t_estimate_ +=
+        std::chrono::duration<double>(std::chrono::steady_clock::now() - t_start).count();
+  }
   for (int c = 0; c < 2 * n; ++c) e_[c] += at.l_end[c];
   std::copy(base_.V.begin(), base_.V.begin() + static_cast<std::ptrdiff_t>(D + 1) * n,
             Vprev_.begin());
@@ -1185,6 +1198,7 @@ PredictResult Engine::predict(TaylorRnea& core, const PredictRequest& req) {
   prev_piece_ = -1;
   max_eq_ = max_ev_ = 0.0;
   lost_eq_ = 0.0;
+  t_estimate_ = 0.0;
   extra_end_.clear();
   stale_.clear();
   const double t_tol = c_.t_end_tol * std::max(1.0, std::fabs(req.t_end));
@@ -1372,6 +1386,7 @@ PredictResult Engine::predict(TaylorRnea& core, const PredictRequest& req) {
   out.ok = ok;
   out.message = ok ? "ok" : message;
   out.e_end = e_;
+  w.t_estimate = t_estimate_;
   totals_.add(w);
   core_ = nullptr;
   stale_.clear();

@@ -141,6 +141,10 @@ struct EngineCounters {
   long restarts = 0;         ///< steps that began at an input break
   long tail_rejected = 0;    ///< attempts whose residual series failed the tail test
   double t_kernel = 0.0;     ///< seconds inside the kernel
+  /// seconds of the error estimate's own work: the companion's residual, Newton matrix and
+  /// iteration, the start sensitivities and the propagation (not the partial series' two
+  /// orders past the base's, taken in the same kernel call as the base's)
+  double t_estimate = 0.0;
   void add(const EngineCounters& o);
 };
 
@@ -312,6 +316,7 @@ class Engine {
   bool partials_fresh_ = false;        // ... not marked stale by a slow Newton solve
   double drift_ = 0.0;                 // motion (rad or m, max-norm) since they were taken
   double req_rtol_ = 0.0;              // rtol of the current request (Newton's scale)
+  double t_estimate_ = 0.0;             // seconds of the estimate in this prediction
   double last_err_norm_ = 1.0;          // local error norm of the last accepted step
   double root_distance_ = 0.0;          // of the last base solve (see Attempt)
   std::vector<double> lpoly_;          // local error polynomial of the last attempt

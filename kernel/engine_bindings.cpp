@@ -90,6 +90,7 @@ py::dict counters_dict(const EngineCounters& c) {
   py::dict d;
   for (const auto& field : kCounterFields) d[field.name] = c.*(field.member);
   d["kernel_seconds"] = c.t_kernel;
+  d["estimate_seconds"] = c.t_estimate;
   return d;
 }
 

@@ -43,7 +43,9 @@ class Trajectory:
     failed the residual series' tail test), ``max_error_norm`` (largest accepted local
     error in units of the tolerance), ``max_root_distance`` (largest distance of an accepted
     Newton root from the step's explicit prediction -- the previous polynomial continued, or
-    the start's Taylor data -- in Newton's scaled units) and ``solve_time`` (s).
+    the start's Taylor data -- in Newton's scaled units), ``estimate_seconds`` (CPU of the
+    error estimate's own work: the companion's residual and Newton matrix, the start
+    sensitivities and the propagation) and ``solve_time`` (s).
     """
 
     def __init__(self, res, model, pieces, info):
