@@ -126,3 +126,43 @@ def test_full_and_simplified_newton_give_the_same_trajectory(name):
     # on states of size ~1) at every step; each run's own error estimate is below 1e-9
     assert max(r.error_q.max() for r in runs) < 1e-9
     assert np.abs(runs[0].q - runs[1].q).max() < 1e-9
+
+
+def test_one_model_serves_threads_unchanged():
+    """Predictions read the model and never write it: one model, four threads, no copies.
+
+    Each thread predicts with its own command gains and set points (held schedules) and
+    its own feed-forward; the results equal the same predictions run one after another, and
+    the model's gains, springs and inertial data are what they were.
+    """
+    from concurrent.futures import ThreadPoolExecutor
+
+    from dynamic_predictor import RobotModel
+
+    model = RobotModel.from_config('ur5')
+    model.set_joint_spring('elbow_joint', stiffness=1e4, damping=2.0, rest_position=0.1)
+    before = {k: np.copy(getattr(model, k)) for k in
+              ('kp', 'kd', 'stiffness', 'damping', 'rest_position', 'effort_limit')}
+    version = model.inertial_version
+    q0, v0 = np.full(6, 0.1), np.zeros(6)
+
+    def job(i):
+        command = CommandSchedule([0.0, 0.05], q_des=np.full((2, 6), 0.05 * i),
+                                  v_des=np.zeros((2, 6)), tau_ff=np.zeros((2, 6)),
+                                  kp=np.full((2, 6), 50.0 * (i + 1)),
+                                  kd=np.full((2, 6), 2.0 + i))
+        pred = Predictor(model, PredictorConfig(step=0.005))
+        traj = pred.predict(q0, v0, 0.1, command=command)
+        ff = pred.feedforward(q0, v0, np.full(6, 0.1 + 0.001 * i), np.zeros(6), 0.005)
+        return traj.q.copy(), traj.error_q.copy(), ff.tau0.copy()
+
+    sequential = [job(i) for i in range(4)]
+    with ThreadPoolExecutor(4) as pool:
+        parallel = list(pool.map(job, range(4)))
+    for a, b in zip(sequential, parallel):
+        for x, y in zip(a, b):
+            assert np.array_equal(x, y)    # same arithmetic: bitwise equal
+    assert not np.array_equal(sequential[0][0], sequential[1][0])   # the gains took effect
+    for k, v in before.items():
+        assert np.array_equal(getattr(model, k), v), k
+    assert model.inertial_version == version
