@@ -9,7 +9,7 @@ PY := $(VENV)/bin/python
 STAMPS := $(VENV)/.dp-stamps
 INTERFACE_SOURCES := $(wildcard dynamic_predictor_interfaces/msg/*.msg dynamic_predictor_interfaces/srv/*.srv) \
                      dynamic_predictor_interfaces/CMakeLists.txt dynamic_predictor_interfaces/package.xml
-# ROS traffic of tests and demos stays on this machine (see ../shared/notes/ros2-wheels.md).
+# ROS traffic of tests and demos stays on this machine (Fast DDS discovery on localhost only).
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 PYTEST_ARGS ?=
 

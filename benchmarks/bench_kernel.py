@@ -13,14 +13,14 @@ N = 4 and 8 (orders K = N), measures from Python, each call including its Python
 * exact dense: the same plus ``dense_sensitivities`` (the explicit (K+1, nv, N+1, nv) arrays);
 * frozen Jacobian: ``TaylorKernel.frozen_partials`` (one ``pin.computeRNEADerivatives``);
 * for context ``pin.computeRNEADerivatives`` alone;
-* with foot-ground contact (solo12, go2; issue 8): the same residual, exact and frozen calls
+* with foot-ground contact (solo12, go2): the same residual, exact and frozen calls
   on a model with four feet in contact (``model.contact``, every foot below the ground), plus
   for context the plain-Pinocchio ``contact_generalized_force`` alone.
 
 Baseline: ``pin.rnea`` from Python on the same robot, measured in the same run, interleaved with
 the other measurements. Times are process CPU times (``time.process_time``), the best of several
 repeats, so other load on the machine inflates them as little as possible.
-Targets (issue 4): solo12 residual at N = 8 <= 20x pin.rnea, exact Jacobian <= 200x.
+Targets: solo12 residual at N = 8 <= 20x pin.rnea, exact Jacobian <= 200x.
 """
 
 import argparse
@@ -197,7 +197,7 @@ def main():
         "`frozen_partials` (one `pin.computeRNEADerivatives` plus chart terms, leading blocks "
         "only).",
         "",
-        f"Targets (issue 4), solo12 at N = 8: residual {r_res:.1f}x "
+        f"Targets, solo12 at N = 8: residual {r_res:.1f}x "
         f"(target <= {TARGETS['residual']:.0f}x: "
         f"{'met' if r_res <= TARGETS['residual'] else 'NOT met'}), exact Jacobian "
         f"{r_jac:.1f}x (target <= {TARGETS['exact']:.0f}x: "

@@ -4,7 +4,7 @@
 # Driven by scripts/build_kernel.sh (which setup.py's build_ext runs for pip and colcon); the
 # kernel is self-contained C++17 (no Pinocchio template instantiation on a new scalar type,
 # see kernel/README.md), so only pybind11 is required. Plain -O3: -march=native / -mavx2 are deliberately NOT used (they segfaulted
-# next to the prebuilt pin wheel, see the team's dynamics-kernel note).
+# next to the prebuilt pin wheel's libraries when tried).
 cmake_minimum_required(VERSION 3.18)
 project(dynamic_predictor_kernel LANGUAGES CXX)
 

@@ -22,7 +22,7 @@
 //   (Taylor arithmetic: products, sin/cos recurrences).
 //   P. Milenkovic, US patent 9,260,147 (2016), Appendix I.
 //
-// Foot-ground contact (issue 8): optional compliant point contacts with a ground plane, the
+// Foot-ground contact: optional compliant point contacts with a ground plane, the
 // law of dynamic_predictor/model/contact.py evaluated in power-series arithmetic (exp,
 // division, square root recurrences of Griewank & Walther 2008, Ch. 13). The contact force
 // f (world frame) at a point fixed in a body enters the backward pass as the body-frame

@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # SPDX-License-Identifier: Apache-2.0
 # Build the dynamic_predictor_interfaces package (ament_cmake + rosidl) with plain CMake and
-# install it into the virtual environment, as ../shared/notes/ros2-wheels.md describes for ROS 2
-# from PyPI wheels. Incremental: a second run with unchanged .msg/.srv files takes seconds.
+# install it into the virtual environment: with ROS 2 from PyPI wheels there is no colcon
+# workspace to build it in. Incremental: a second run with unchanged .msg/.srv files takes seconds.
 # Usage: scripts/build_interfaces.sh VENV_DIR
 set -euo pipefail
 venv=$(cd "${1:-.venv}" && pwd)

@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
 # SPDX-License-Identifier: Apache-2.0
-"""Produce the contact reference trajectories test/data/contact_reference_<case>.npz (issue 8).
+"""Produce the contact reference trajectories test/data/contact_reference_<case>.npz.
 
 For each case of dynamic_predictor.reference.contact_cases (samples every 1 / SAMPLE_RATE s):
   * MuJoCo RK4 at DT = 1e-5 s with the contact law in mjcb_passive, Richardson extrapolation

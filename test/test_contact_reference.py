@@ -1,5 +1,5 @@
 # SPDX-License-Identifier: Apache-2.0
-"""The contact references (issue 8): configs, MuJoCo sites and callback, scenarios.
+"""The contact references: configs, MuJoCo sites and callback, scenarios.
 
 Cheap checks (seconds). The committed reference data are tested in
 test_contact_reference_data.py, the bags in test_contact_reference_bags.py.

@@ -1,5 +1,5 @@
 # SPDX-License-Identifier: Apache-2.0
-"""Foot-ground contact inside the compiled Taylor kernel (issue 8).
+"""Foot-ground contact inside the compiled Taylor kernel.
 
 The contact law is the one of ``dynamic_predictor/model/contact.py``. Checked here:
 

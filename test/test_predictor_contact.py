@@ -1,5 +1,5 @@
 # SPDX-License-Identifier: Apache-2.0
-"""The Predictor with foot-ground contact (issue 8), end to end.
+"""The Predictor with foot-ground contact, end to end.
 
 * solo12 dropped 1 cm onto the ground, landing and standing under joint PD for 0.5 s: the
   adaptive HOP prediction agrees with SciPy's DOP853 (rtol 1e-10) on ``pinocchio.aba`` with

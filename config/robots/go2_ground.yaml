@@ -1,4 +1,4 @@
-# Unitree Go2 on flat ground (issue 8): go2.yaml + PD actuators + compliant foot contact.
+# Unitree Go2 on flat ground: go2.yaml + PD actuators + compliant foot contact.
 # Walking or standing is decided by the commanded set points (dynamic_predictor.reference.
 # contact_cases), not here.
 #

@@ -1,4 +1,4 @@
-# ODRI Solo-12 on flat ground (issue 8): solo12.yaml + PD actuators + compliant foot contact.
+# ODRI Solo-12 on flat ground: solo12.yaml + PD actuators + compliant foot contact.
 # Walking or standing is decided by the commanded set points (dynamic_predictor.reference.
 # contact_cases), not here.
 #

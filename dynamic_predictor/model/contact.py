@@ -1,7 +1,7 @@
 # SPDX-License-Identifier: Apache-2.0
 """Smooth compliant point contact with a ground plane: the law every engine in the project uses.
 
-This module is the single definition of the contact law (issue 8). The compiled Taylor kernel
+This module is the single definition of the contact law. The compiled Taylor kernel
 implements the same formulas in power-series arithmetic; the independent references (SciPy on
 ``pinocchio.aba`` and MuJoCo's passive-force callback) call :func:`contact_forces` below.
 

@@ -26,7 +26,7 @@ chart coordinate and kind, restricted to the joint's subtree and its ancestors.
 The cheap frozen alternative, :meth:`TaylorKernel.frozen_partials`, uses one
 ``pinocchio.computeRNEADerivatives`` at the step start for the leading blocks only.
 
-Contact (issue 8). With ``model.contact`` set (:mod:`.contact`), the residual also subtracts
+Contact. With ``model.contact`` set (:mod:`.contact`), the residual also subtracts
 the generalized contact force, ``E(t) = ... - J(x(t))^T f(p(t), pdot(t))``: the kernel
 evaluates the contact law on the power series of the contact points' world positions and
 velocities (exp, division and square-root recurrences) and its tangent sweeps include the

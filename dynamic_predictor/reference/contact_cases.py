@@ -1,5 +1,5 @@
 # SPDX-License-Identifier: Apache-2.0
-"""Foot-ground contact scenarios (issue 8): robot, initial state, command schedule, duration.
+"""Foot-ground contact scenarios: robot, initial state, command schedule, duration.
 
 :func:`get_contact_case` returns a :class:`ContactCase`; the predictor, both references
 (:mod:`.contact_reference`) and the bags (``scripts/make_bags.py``) all take the same

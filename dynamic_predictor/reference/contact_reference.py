@@ -1,5 +1,5 @@
 # SPDX-License-Identifier: Apache-2.0
-"""Independent references for foot-ground contact (issue 8): SciPy on ``pin.aba`` and MuJoCo.
+"""Independent references for foot-ground contact: SciPy on ``pin.aba`` and MuJoCo.
 
 Both apply THE contact law of :mod:`dynamic_predictor.model.contact` (:func:`contact_forces`)
 plus the PD actuator of :mod:`dynamic_predictor.inputs` driven by a zero-order-hold
