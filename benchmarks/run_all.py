@@ -21,6 +21,8 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 RESULTS = ROOT / 'benchmarks' / 'results'
 # name: (script, result file)
 BENCHMARKS = {
+    'engine': ('benchmarks/bench_engine.py', 'engine.md'),
+    'calibration': ('benchmarks/bench_calibration.py', 'calibration.md'),
     'hop_core': ('benchmarks/bench_hop_core.py', 'hop_core.md'),
     'kernel': ('benchmarks/bench_kernel.py', 'kernel.md'),
     'replay': ('benchmarks/bench_replay.py', 'replay.md'),
