@@ -39,8 +39,9 @@ these. Measured here: (1) the companion's share of the residual evaluations (one
 prediction's CPU: those evaluations times the kernel's own time of a residual of the
 companion's length (``TaylorKernel.residual`` from Python, so the binding's glue is included);
 (3) the propagation's time per accepted step, from the engine's ``step_map`` (one step and
-2 nv propagations) minus a one-step prediction (one step and one propagation), divided by
-2 nv - 1, times the accepted steps. Not resolved without an engine timer: the companion's LU
+2 nv propagations) minus the marginal cost of one more step of a prediction (a two-step minus
+a one-step prediction: one step and one propagation), divided by 2 nv - 1, times the accepted
+steps. Not resolved without an engine timer: the companion's LU
 factorisations (one per base factorisation; half of ``lu_decompositions``) and the start
 sensitivities assembled with each factorisation.
 """
@@ -88,12 +89,15 @@ ADAPTIVE_SPAN = 0.5                  # s: adaptive runs within TOLERANCE_FACTOR 
 TOLERANCE_FACTOR = 10.0
 CHAOTIC_VARIANTS = ('free', 'pd')    # 2 s adaptive rows compared with DOP853
 CONTACT_DATA = pathlib.Path(__file__).resolve().parents[1] / 'test' / 'data'
-QUICK_CASES = ('rr_free', 'ur5_k1e4', 'solo12_pd', 'solo12_stand')
-QUICK_CONFIGS = ('default 5 ms', 'adaptive 1e-6')
+QUICK_CASES = ('rr_free', 'double_pendulum_pd', 'ur5_k1e4', 'solo12_pd', 'go2_k1e6',
+               'solo12_stand')
 QUICK_HORIZONS = (0.05, 0.5)
 COST_CASES = ('ur5_k1e4', 'solo12_free', 'solo12_stand')   # the estimate-cost rows
 COST_CONFIGS = ('default 5 ms', 'p3q4g3 1 ms', 'adaptive 1e-6')
 COST_HORIZON = 0.5
+#: s: the step of the propagation timing, short enough that neither step is sub-stepped (the
+#: propagation's cost does not depend on the step size)
+PROPAGATION_STEP = 1e-4
 
 
 @dataclasses.dataclass
@@ -223,27 +227,31 @@ def _propagation_seconds(pred, prob, h):
     if callable(torque) and not hasattr(torque, 'times'):
         torque = TorqueSchedule.constant(torque(0.0))
     eng, cfg = pred.engine, pred.config
-    pieces = encode_inputs(prob.model, pred._act_idx, 0.0, h, torque, prob.command)
+    pieces = encode_inputs(prob.model, pred._act_idx, 0.0, 2 * h, torque, prob.command)
 
     def step_map():
         return eng._impl.step_map(pred.kernel._impl, prob.q0, prob.v0, h, cfg.rtol, cfg.atol,
                                   NEWTON_TOL, pieces.breaks, pieces.B, pieces.A,
                                   pieces.stiffness, pieces.damping, pieces.kp, pieces.kd)
 
-    def one_step():
-        return eng.run(pred.kernel._impl, prob.q0, prob.v0, 0.0, h, pieces, step=h,
-                       accelerations=False)
-    step_map()
-    one_step()
-    t_map = cpu_seconds(step_map, 0.1)[0]
-    t_one = cpu_seconds(one_step, 0.1)[0]
-    return max(t_map - t_one, 0.0) / (2 * prob.model.nv - 1)
+    def steps(n):
+        return lambda: eng.run(pred.kernel._impl, prob.q0, prob.v0, 0.0, n * h, pieces, step=h,
+                               accelerations=False)
+    one, two = steps(1), steps(2)
+    for fn in (step_map, one, two):
+        fn()
+    t_map, t_one, t_two = (cpu_seconds(fn, 0.1)[0] for fn in (step_map, one, two))
+    # t_two - t_one: one more step of a prediction (with its one propagation); a difference
+    # below zero (the second step cost more than the first, e.g. a retried Newton solve)
+    # resolves nothing: NaN
+    diff = t_map - (t_two - t_one)
+    return diff / (2 * prob.model.nv - 1) if diff > 0 else math.nan
 
 
 def cost_rows(quick, log):
     """The estimate's cost on a few representative predictions (module docstring)."""
     rows = []
-    cases = COST_CASES[:1] if quick else COST_CASES
+    cases = COST_CASES
     configs = COST_CONFIGS[:1] if quick else COST_CONFIGS
     for name in cases:
         prob = load_problem(name)
@@ -263,10 +271,9 @@ def cost_rows(quick, log):
             attempts = info['steps'] + info['rejected_steps']
             t_comp = _residual_seconds(pred, comp.K - 1)
             t_base = _residual_seconds(pred, base.K - 1)
-            h = cfg.step or 1e-3
-            t_prop = _propagation_seconds(pred, prob, h)
+            t_prop = _propagation_seconds(pred, prob, PROPAGATION_STEP)
             comp_cpu = attempts * t_comp
-            prop_cpu = info['steps'] * t_prop
+            prop_cpu = info['steps'] * t_prop if math.isfinite(t_prop) else 0.0
             rows.append(dict(
                 case=name, config=label, horizon=horizon, cpu=cpu, kernel=kernel,
                 steps=info['steps'], attempts=attempts,
@@ -276,7 +283,7 @@ def cost_rows(quick, log):
                 residual_share=attempts / max(info['residual_evaluations'], 1),
                 companion_residual_us=t_comp * 1e6, base_residual_us=t_base * 1e6,
                 companion_cpu_share=comp_cpu / cpu, propagation_us=t_prop * 1e6,
-                propagation_cpu_share=prop_cpu / cpu,
+                propagation_cpu_share=prop_cpu / cpu if math.isfinite(t_prop) else math.nan,
                 estimate_share=(comp_cpu + prop_cpu) / cpu))
             log(f"  cost {name} {label}: {rows[-1]['estimate_share']:.1%} of {cpu * 1e3:.1f} ms")
     return rows
@@ -298,6 +305,23 @@ def _fmt_row(r):
             f"| {adaptive} |")
 
 
+def _pct(x):
+    return f'{x:.0%}' if math.isfinite(x) else 'not resolved'
+
+
+def summary_rows(rows):
+    """One table row per configuration: how many pass, the worst ratios over its rows."""
+    out = []
+    for label in dict.fromkeys(r['config'] for r in rows):
+        mine = [r for r in rows if r['config'] == label]
+        judged = [r['summary'] for r in mine if r.get('summary', {}).get('judged')]
+        worst = max((s['max'] for s in judged), default=math.nan)
+        over = max((s['overestimate_median'] for s in judged), default=math.nan)
+        out.append(f"| {label} | {len(mine)} | {sum(r['ok'] for r in mine)} | "
+                   f"{sum(s['judged'] for s in judged)} | {fmt(worst)} | {fmt(over)} |")
+    return out
+
+
 def report(res, out_dir):
     rows = res['rows']
     n_ok = sum(r['ok'] for r in rows)
@@ -312,8 +336,10 @@ def report(res, out_dir):
              'samples / samples in the horizon, actual/estimated *median*, *p95*, *max*, '
              '*est/act med* = estimated/actual at the median. See the script\'s docstring for '
              'the pruned combinations.', '',
-             '| case | config | T (s) | max actual | max estimated | judged | median | p95 | max '
-             '| est/act med | bounds | adaptive |',
+             '| configuration | predictions | pass | judged samples | worst actual/estimated '
+             '| largest est/act median |', '|---|---|---|---|---|---|'] + summary_rows(rows) + [
+             '', '| case | config | T (s) | max actual | max estimated | judged | median | p95 '
+             '| max | est/act med | bounds | adaptive |',
              '|---|---|---|---|---|---|---|---|---|---|---|---|']
     for r in sorted(rows, key=lambda r: r['ok']):
         lines.append(_fmt_row(r))
@@ -322,9 +348,11 @@ def report(res, out_dir):
               '*companion evals* = attempted steps / all residual evaluations, *companion CPU* '
               '<= attempts x one companion-length residual (from Python, glue included), '
               '*propagation* = per accepted step (step_map differencing) x steps; *estimate* '
-              '= their sum / prediction CPU. Not included: the companion\'s LU factorisations '
-              '(half of the LU count) and the start sensitivities assembled with each '
-              'factorisation (no engine timer; see the script\'s docstring).', '',
+              '= their sum / prediction CPU; *kernel*: the engine\'s own timer of its kernel '
+              'calls (wall clock, so above the CPU on a loaded machine). Not included: the '
+              'companion\'s LU factorisations (half of the LU count) and the start '
+              'sensitivities assembled with each factorisation (no engine timer; see the '
+              'script\'s docstring).', '',
               '| case | config | T (s) | CPU (ms) | kernel (ms) | steps | residual evals | '
               'Jacobians | LU | companion evals | companion residual (us) | base residual (us) '
               '| companion CPU | propagation (us/step) | propagation CPU | estimate |',
@@ -336,7 +364,7 @@ def report(res, out_dir):
             f"{c['jacobian_evaluations']} | {c['lu_decompositions']} | "
             f"{c['residual_share']:.0%} | {c['companion_residual_us']:.1f} | "
             f"{c['base_residual_us']:.1f} | {c['companion_cpu_share']:.0%} | "
-            f"{c['propagation_us']:.1f} | {c['propagation_cpu_share']:.0%} | "
+            f"{fmt(c['propagation_us'], '.1f')} | {_pct(c['propagation_cpu_share'])} | "
             f"**{c['estimate_share']:.0%}** |")
     lines += ['', 'Target: the estimate costs <= 25 % of the prediction\'s CPU.', '']
     (out_dir / 'calibration.md').write_text('\n'.join(lines) + '\n')
@@ -347,7 +375,7 @@ def run(quick=False, out_dir=RESULTS, log=print):
     out_dir = pathlib.Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     names = QUICK_CASES if quick else matrix_case_names() + list(CONTACT_CASES)
-    configs = QUICK_CONFIGS if quick else tuple(CONFIGS)
+    configs = tuple(CONFIGS)
     horizons = QUICK_HORIZONS if quick else HORIZONS
     res = dict(header=run_header('bench_calibration.py', quick), quick=quick, rows=[])
     for name in names:
@@ -373,7 +401,7 @@ def run(quick=False, out_dir=RESULTS, log=print):
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--quick', action='store_true',
-                        help='smoke test: four cases, two configurations, two horizons')
+                        help='smoke test: six cases, every configuration, 50 ms and 0.5 s')
     parser.add_argument('--out', default=str(RESULTS), help='result directory')
     args = parser.parse_args()
     start = time.time()

@@ -117,6 +117,8 @@ SMOOTH_DOP_TOLS = (1e-6, 1e-7, 1e-8, 1e-9, 1e-10, 1e-11)
 SMOOTH_HOP_TOLS = (1e-5, 1e-6, 1e-7, 1e-8, 1e-9, 1e-10)
 STEP_DT = 0.005                    # s, the one-step prediction of the per-step section
 ADAPTIVE_HORIZON = 0.5             # s, the adaptive solo12 prediction
+ADAPTIVE_COUNTERS = ('steps', 'rejected_steps', 'residual_evaluations', 'jacobian_evaluations',
+                     'lu_decompositions', 'newton_iterations')
 
 
 @dataclasses.dataclass
@@ -801,9 +803,10 @@ def adaptive_section(quick, log):
            'held input': lambda: pred.predict(case.q0, case.v0, ADAPTIVE_HORIZON, torque=held)}
     info = {k: fn().info for k, fn in fns.items()}
     med = interleaved_medians(fns, 1 if quick else REPEATS)
-    rows = [dict(kind=k, cpu=med[k], steps=info[k]['steps']) for k in fns]
+    rows = [dict(kind=k, cpu=med[k], **{key: info[k][key] for key in ADAPTIVE_COUNTERS})
+            for k in fns]
     for r in rows:
-        log(f"  adaptive solo12 0.5 s, {r['kind']}: {r['cpu'] * 1e3:.2f} ms, {r['steps']} steps")
+        log(f"  adaptive solo12 0.5 s, {r['kind']}: {r['cpu'] * 1e3:.2f} ms, {r}")
     return rows
 
 
@@ -956,9 +959,11 @@ def report(res, out_dir, quick):
         lines.append(f"| {r['case']} | {r['kind']} | {r['duration']:g} | {hop} | {dop} | "
                      f"{fmt(r['ratio'])} | >= {10 if r['kind'] == 'stiff' else 3} |")
     lines += ['', '## Adaptive 0.5 s solo12 prediction', '',
-              '| torque | CPU (ms) | steps |', '|---|---|---|']
+              '| torque | CPU (ms) | ' + ' | '.join(k.replace('_', ' ') for k in ADAPTIVE_COUNTERS)
+              + ' |', '|---|---|' + '---|' * len(ADAPTIVE_COUNTERS)]
     for r in res['adaptive']:
-        lines.append(f"| {r['kind']} | {_ms(r['cpu'])} | {r['steps']} |")
+        lines.append(f"| {r['kind']} | {_ms(r['cpu'])} | "
+                     + ' | '.join(str(r[k]) for k in ADAPTIVE_COUNTERS) + ' |')
     lines += ['', 'Target: <= 10 ms (default tolerances rtol 1e-6, atol 1e-8).', '']
     lines += ['## Summary of the targets', ''] + [f'- {t}' for t in res['verdicts']['all']]
     (out_dir / 'engine.md').write_text('\n'.join(lines) + '\n')

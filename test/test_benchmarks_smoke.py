@@ -69,7 +69,8 @@ def test_bench_calibration_quick(tmp_path):
     assert '# Calibration of the error estimate' in md and '## What the estimate costs' in md
     res = json.loads((tmp_path / 'calibration.json').read_text())
     rows = res['rows']
-    assert {r['config'] for r in rows} == {'default 5 ms', 'adaptive 1e-6'}
+    assert {r['config'] for r in rows} == {'default 1 ms', 'default 5 ms', 'p3q4g3 1 ms',
+                                           'p3q4g3 5 ms', 'adaptive 1e-6', 'adaptive 1e-9'}
     assert any(r['case'].endswith('_stand') for r in rows)     # a contact case is in it
     for r in rows:
         assert r['success'], r
@@ -84,7 +85,8 @@ def test_bench_calibration_quick(tmp_path):
     # one line per prediction in the table
     assert md.count('\n| ') >= len(rows)
     for c in res['cost']:
-        for key in ('cpu', 'residual_share', 'companion_cpu_share', 'propagation_cpu_share',
-                    'estimate_share'):
+        for key in ('cpu', 'residual_share', 'companion_cpu_share', 'estimate_share'):
             assert _finite(c[key]) and c[key] >= 0, key
+        # the propagation's timing is a difference of timings: NaN when it resolves nothing
+        assert c['propagation_cpu_share'] >= 0 or math.isnan(c['propagation_cpu_share'])
         assert 0 < c['residual_share'] < 1
