@@ -2,7 +2,8 @@
 # SPDX-License-Identifier: Apache-2.0
 """The HOP engine side by side with MuJoCo, SciPy and SUNDIALS CVODE: CPU for an error target.
 
-    python benchmarks/bench_engine.py [--quick] [--out DIR]
+    python benchmarks/bench_engine.py [--quick] [--out DIR] [--problems NAME ...]
+                                      [--horizons T ...]
 
 Writes ``DIR/engine.md`` (default ``benchmarks/results``), ``engine.json`` (every number of
 the tables) and the work-precision figures ``engine_wp_<horizon>.png``.
@@ -90,8 +91,10 @@ MUJOCO_INTEGRATORS = {'RK4': mujoco.mjtIntegrator.mjINT_RK4,
 MUJOCO_DTS = (1e-3, 5e-4, 2.5e-4, 1e-4, 5e-5, 2e-5)   # s, each divides the 1 ms hold
 SCIPY_TOLS = (1e-5, 1e-6, 1e-7, 1e-8, 1e-9, 1e-10, 1e-11)  # rtol = atol
 #: the implicit SciPy and SUNDIALS runs cost 10-100x more: enough points to bracket the targets
-RADAU_TOLS = CVODE_TOLS = (1e-6, 1e-8, 1e-10, 1e-11)
-HOP_TOLS = (1e-4, 1e-6, 1e-8, 1e-10, 1e-12)            # rtol; atol = HOP_ATOL_RATIO rtol
+RADAU_TOLS = (1e-6, 1e-8, 1e-10)
+CVODE_TOLS = (1e-6, 1e-8, 1e-10, 1e-11)
+#: rtol; atol = HOP_ATOL_RATIO rtol (at 1e-10 HOP's errors are already at round-off, ~1e-15)
+HOP_TOLS = (1e-4, 1e-6, 1e-8, 1e-10)
 HOP_ATOL_RATIO = 1e-2              # the defaults' ratio (rtol 1e-6, atol 1e-8)
 #: HOP configurations: label -> PredictorConfig keywords (the defaults are p2q3g2, 5 ms)
 HOP_CONFIGS = {'HOP default (p2q3g2, 5 ms)': {},
@@ -529,10 +532,10 @@ def families_of(curve_map, prefix):
     return [f for f in curve_map if f.startswith(prefix)]
 
 
-def hold_section(quick, repeats, log):
+def hold_section(quick, repeats, log, problems=None, horizons=None):
     """Work-precision curves of the hold problems; the target table rows."""
-    problems = PROBLEMS[:1] if quick else PROBLEMS
-    horizons = (0.1,) if quick else HORIZONS
+    problems = PROBLEMS[:1] if quick else (problems or PROBLEMS)
+    horizons = (0.1,) if quick else (horizons or HORIZONS)
     results = []
     for horizon in horizons:
         for prob in problems:
@@ -1034,8 +1037,11 @@ def verdicts(res):
     return dict(hold=hold_lines, all=all_lines)
 
 
-def run(quick=False, out_dir=RESULTS, log=print):
-    """Run every section; write the report; return the results dict."""
+def run(quick=False, out_dir=RESULTS, log=print, problems=None, horizons=None):
+    """Run every section; write the report; return the results dict.
+
+    ``problems`` (names of :data:`PROBLEMS`) and ``horizons`` restrict the hold section.
+    """
     import pathlib
 
     out_dir = pathlib.Path(out_dir)
@@ -1044,7 +1050,8 @@ def run(quick=False, out_dir=RESULTS, log=print):
     res = dict(header=run_header('bench_engine.py', quick), quick=quick,
                cvode=CVODE is not None)
     log('hold problems')
-    res['hold'] = hold_section(quick, repeats, log)
+    chosen = None if problems is None else [p for p in PROBLEMS if p.name in problems]
+    res['hold'] = hold_section(quick, repeats, log, chosen, horizons)
     res['figures'] = [f for h in sorted({r['horizon'] for r in res['hold']})
                       if (f := figure(res['hold'], out_dir / f'engine_wp_{h:g}s.png', h))]
     log('restart cost')
@@ -1068,9 +1075,13 @@ def main():
     parser.add_argument('--quick', action='store_true',
                         help='smoke test: one problem over 0.1 s, few points (< 60 s)')
     parser.add_argument('--out', default=str(RESULTS), help='result directory')
+    parser.add_argument('--problems', nargs='*', choices=[p.name for p in PROBLEMS],
+                        help='hold problems to run (default: all)')
+    parser.add_argument('--horizons', nargs='*', type=float, help='hold horizons in s '
+                        f'(default: {" ".join(f"{h:g}" for h in HORIZONS)})')
     args = parser.parse_args()
     start = time.time()
-    run(args.quick, args.out)
+    run(args.quick, args.out, problems=args.problems, horizons=args.horizons)
     print(f'wrote {args.out}/engine.md in {time.time() - start:.0f} s')
 
 
