@@ -947,8 +947,11 @@ def report(res, out_dir, quick):
         lines.append(f"| {r['robot']} | {r['stiffness']:.0e} | {r['hop_error']:.1e} | "
                      f"{_ms(r['hop_cpu'])} | {mj} | {fmt(r['ratio'])} |")
     lines += ['', 'Target: MuJoCo / HOP >= 3.', '',
-              '## Smooth torques, 2 s: adaptive HOP vs DOP853 at max error <= '
+              '## Smooth torques: adaptive HOP vs DOP853 at max error <= '
               f'{SMOOTH_TARGET:g}', '',
+              f'Predictions over T = {SMOOTH_DURATION:g} s ({res["smooth"][0]["duration"]:g} s '
+              'in this run); stiff: the reference cases\' joint springs k = 1e4 (light '
+              'damping), free: no springs.', '',
               'The reference cases\' smooth torques as a plain Python callable (the engine '
               'samples it per step); DOP853 with the same torque function on `pin.aba`; error '
               f'every {SMOOTH_SAMPLE * 1e3:g} ms against DOP853 at 1e-12.', '',

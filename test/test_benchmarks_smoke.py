@@ -36,7 +36,7 @@ def test_bench_engine_quick(tmp_path):
     md = (tmp_path / 'engine.md').read_text()
     for heading in ('## 1 kHz held torque', '## Restart at an input breakpoint',
                     '## A step against `pin.rnea`', "## The node's configuration",
-                    '## Smooth torques', '## Adaptive 0.5 s solo12', '## Summary of the targets'):
+                    '## Smooth torques:', '## Adaptive 0.5 s solo12', '## Summary of the targets'):
         assert heading in md, heading
     assert 'on commit ' in md
     res = json.loads((tmp_path / 'engine.json').read_text())
