@@ -100,6 +100,16 @@ COST_HORIZON = 0.5
 PROPAGATION_STEP = 1e-4
 
 
+#: combinations of the matrix not run, and why (also in the module docstring)
+PRUNED = ('contact only on the legged robots (solo12, go2)',
+          'k = 1e6 on the floating robots over 50 ms and 0.5 s only (their DOP853 reference costs '
+          '~2 min per simulated second)',
+          'the contact cases\' longest horizon is their scenario (solo12_stand 2 s, go2_stand '
+          '1 s, trots 1.1 s)',
+          'DOP853 at the adaptive tolerance only on the 2 s free and PD cases; the damped spring '
+          'and the contact cases are held to 10x the tolerance over every horizon')
+
+
 @dataclasses.dataclass
 class Problem:
     """One case with its model, inputs and reference samples."""
@@ -334,8 +344,8 @@ def report(res, out_dir):
              'free and PD cases no worse than DOP853 at the same tolerances (same run).', '',
              'Columns: *max actual* / *max estimated* (rad or m over the horizon), *judged* '
              'samples / samples in the horizon, actual/estimated *median*, *p95*, *max*, '
-             '*est/act med* = estimated/actual at the median. See the script\'s docstring for '
-             'the pruned combinations.', '',
+             '*est/act med* = estimated/actual at the median.', '',
+             'Pruned: ' + '; '.join(PRUNED) + '.', '',
              '| configuration | predictions | pass | judged samples | worst actual/estimated '
              '| largest est/act median |', '|---|---|---|---|---|---|'] + summary_rows(rows) + [
              '', '| case | config | T (s) | max actual | max estimated | judged | median | p95 '
