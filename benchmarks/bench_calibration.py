@@ -404,7 +404,7 @@ def run(quick=False, out_dir=RESULTS, log=print):
     log('estimate cost')
     res['cost'] = cost_rows(quick, log)
     report(res, out_dir)
-    (out_dir / 'calibration.json').write_text(json.dumps(res, indent=1, default=float))
+    (out_dir / 'calibration.json').write_text(json.dumps(res, default=float))
     return res
 
 

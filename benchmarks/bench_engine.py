@@ -1069,7 +1069,7 @@ def run(quick=False, out_dir=RESULTS, log=print, problems=None, horizons=None):
     res['adaptive'] = adaptive_section(quick, log)
     res['verdicts'] = verdicts(res)
     report(res, out_dir, quick)
-    (out_dir / 'engine.json').write_text(json.dumps(res, indent=1, default=float))
+    (out_dir / 'engine.json').write_text(json.dumps(res, default=float))
     return res
 
 
