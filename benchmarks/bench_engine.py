@@ -1020,18 +1020,30 @@ def verdicts(res):
         all_lines.append(f"{r['robot']} {r['kind']}: {r['ratio']:.1f}x rnea (target <= {lim}x) -- "
                          + ('met' if ok else f"MISSED by {r['ratio'] / lim:.2f}x"))
     for r in res['node']:
+        where = f"node config {r['robot']} k = {r['stiffness']:.0e}"
+        if r['mujoco_family'] is None:
+            # MuJoCo does not reach the error of HOP's default configuration at any dt
+            all_lines.append(f"{where}: MuJoCo's best error {r['mujoco_best_error']:.1e} is above "
+                             f"HOP's {r['hop_error']:.1e} (target >= 3x less CPU at the same "
+                             'error) -- met')
+            continue
         ok = r['ratio'] >= 3
-        all_lines.append(f"node config {r['robot']} k = {r['stiffness']:.0e}: MuJoCo/HOP "
-                         f"{fmt(r['ratio'])} (target >= 3) -- "
-                         + ('met' if ok else (f"MISSED by {3 / r['ratio']:.2f}x"
-                                              if math.isfinite(r['ratio']) else 'MISSED')))
+        all_lines.append(f"{where}: MuJoCo/HOP {fmt(r['ratio'])} (target >= 3) -- "
+                         + ('met' if ok else f"MISSED by {3 / r['ratio']:.2f}x"))
     for r in res['smooth']:
         lim = 10 if r['kind'] == 'stiff' else 3
+        where = f"smooth {r['case']} ({r['kind']})"
+        if not math.isfinite(r['hop_cpu']):
+            all_lines.append(f"{where}: HOP does not reach {SMOOTH_TARGET:g} (best "
+                             f"{r['hop_best_error']:.1e}; DOP853 best {r['dop_best_error']:.1e}"
+                             ') -- MISSED')
+            continue
+        if not math.isfinite(r['dop_cpu']):
+            all_lines.append(f"{where}: DOP853 does not reach {SMOOTH_TARGET:g}, HOP does -- met")
+            continue
         ok = r['ratio'] >= lim
-        all_lines.append(f"smooth {r['case']} ({r['kind']}): DOP853/HOP {fmt(r['ratio'])} (target "
-                         f">= {lim}) -- " + ('met' if ok else (
-                             f"MISSED by {lim / r['ratio']:.2f}x" if math.isfinite(r['ratio'])
-                             else 'MISSED')))
+        all_lines.append(f"{where}: DOP853/HOP {fmt(r['ratio'])} (target >= {lim}) -- "
+                         + ('met' if ok else f"MISSED by {lim / r['ratio']:.2f}x"))
     for r in res['adaptive']:
         if r['kind'] == 'smooth callable':
             ok = r['cpu'] <= 0.010
