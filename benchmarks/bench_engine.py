@@ -840,7 +840,9 @@ def figure(hold, path, horizon):
     rows = [r for r in hold if r['horizon'] == horizon]
     if not rows:
         return None
-    fig, axes = plt.subplots(1, len(rows), figsize=(4.2 * len(rows), 3.8), squeeze=False)
+    fig, axes = plt.subplots(1, len(rows), figsize=(4.2 * len(rows), 4.6), squeeze=False)
+    families = list(dict.fromkeys(f for r in rows for f in r['curves']))
+    colors = {f: plt.cm.tab20(i % 20) for i, f in enumerate(families)}
     for ax, r in zip(axes[0], rows):
         for fam, pts in r['curves'].items():
             env = lower_envelope([(e, c) for e, c, _ in pts])
@@ -849,16 +851,18 @@ def figure(hold, path, horizon):
             e, c = zip(*env)
             style = '-o' if fam.startswith('HOP') else ('--s' if fam.startswith('MuJoCo')
                                                          else ':^')
-            ax.loglog(np.array(c) * 1e3, e, style, ms=3, lw=1, label=fam)
+            ax.loglog(np.array(c) * 1e3, e, style, ms=3, lw=1, label=fam, color=colors[fam])
         for tgt in TARGETS:
             ax.axhline(tgt, color='0.8', lw=0.6)
         ax.set_title(r['label'], fontsize=8)
         ax.set_xlabel('CPU (ms)')
         ax.set_ylabel('max position error')
         ax.grid(True, which='major', lw=0.3)
-    axes[0][-1].legend(fontsize=5, loc='best')
-    fig.suptitle(f'1 kHz held torque, {horizon:g} s prediction', fontsize=9)
-    fig.tight_layout()
+    handles = [plt.Line2D([], [], color=colors[f], marker='o' if f.startswith('HOP') else (
+        's' if f.startswith('MuJoCo') else '^'), ms=3, lw=1) for f in families]
+    fig.legend(handles, families, loc='lower center', ncol=min(5, len(families)), fontsize=6)
+    fig.suptitle(f'1 kHz held torque, {horizon:g} s prediction (lower envelopes)', fontsize=9)
+    fig.tight_layout(rect=(0, 0.16, 1, 1))
     fig.savefig(path, dpi=70)
     plt.close(fig)
     return path.name
