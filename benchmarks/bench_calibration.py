@@ -27,6 +27,9 @@ scenario (solo12_stand 2 s, go2_stand 1 s, trots 1.1 s); DOP853 at the adaptive 
 on the 2 s free and PD cases (the spring cases are damped, not chaotic, and are held to 10x the
 tolerance like the shorter horizons).
 
+Run time: ``--quick`` ~15 s; the whole matrix 25 min (niced, on the shared machine at a load of
+3-5).
+
 References: ``benchmarks/data/calibration_<case>.npz`` (``python
 scripts/make_calibration_data.py``) and ``test/data/contact_reference_<case>.npz`` (``python
 scripts/make_contact_data.py``).

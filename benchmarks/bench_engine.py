@@ -36,6 +36,10 @@ Also: the restart cost at an input breakpoint against a plain step; a HOP step a
 horizon, 5 ms output steps) against MuJoCo at the same error; adaptive HOP against DOP853 on
 2 s smooth-torque cases; the CPU of an adaptive 0.5 s solo12 prediction.
 
+Run time: ``--quick`` ~10 s; ``--horizons 0.5`` took 33 min (niced, on the shared machine at a
+load of 3-5), the 2 s horizon about four times its hold part (the SciPy and CVODE runs restarted
+2000 times dominate) -- plan on about 1.5 h for a full run.
+
 Timing: process CPU time (``time.process_time``) of the integration call only (the models are
 built before), BLAS/OpenMP pinned to one thread, every run of a problem measured once per
 repeat with the repeats interleaved, medians. Only ratios within one run mean much on this
