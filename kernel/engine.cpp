@@ -895,15 +895,13 @@ void Engine::output(const PredictRequest& req, int piece, double t, PredictResul
   std::vector<double> a(n, std::numeric_limits<double>::quiet_NaN());
   if (req.accelerations) {
     // E(q, v, a) = M a + rest, linear in a: a = -M^{-1} E(q, v, 0)
-    std::vector<double> X(n, 0.0), E(n), dq(static_cast<std::size_t>(n) * n), dv(dq.size()),
-        ma(dq.size());
+    std::vector<double> X(n, 0.0), E(n), ma(static_cast<std::size_t>(n) * n);
     set_step(1.0);
     step_inputs(req, piece, t, 0.0, 1);
     if (req.extra && !extra_end_.empty())
       for (int c = 0; c < n; ++c) Bk_[c] += extra_end_[c];
     const auto t_start = std::chrono::steady_clock::now();
-    core_->residual_and_partials(theta0_.data(), X.data(), 1, vc_.data(), 1, 0, E.data(),
-                                 dq.data(), dv.data(), ma.data());
+    core_->residual_and_mass(theta0_.data(), X.data(), vc_.data(), E.data(), ma.data());
     const std::chrono::duration<double> dt = std::chrono::steady_clock::now() - t_start;
     w.t_kernel += dt.count();
     add_linear_terms(1, n, 1, 1, 1, theta0_.data(), X.data(), vc_.data(), ks_.data(),
@@ -1248,7 +1246,7 @@ PredictResult Engine::predict(TaylorRnea& core, const PredictRequest& req) {
   };
   if (!req.adaptive) {
     // Fixed output grid t0 + k h. Each grid step (and each input piece inside it) is tiled by
-    // sub-steps of h / 2**level: a sub-step above tolerance is retried at the next level,
+    // sub-steps of 1 / 2**level of it: a sub-step above tolerance is retried at the next level,
     // one well below it lets the level drop again where the finer tiles align with the
     // coarser ones -- the sub-steps stay dyadic (a few step sizes, their factorisations
     // kept) and fine only where the error needs it.
@@ -1264,9 +1262,10 @@ PredictResult Engine::predict(TaylorRnea& core, const PredictRequest& req) {
       double t_stop = std::min(t_grid, piece_end(piece));
       if (t_grid - t_stop <= c_.break_merge * std::max(1.0, std::fabs(t_grid))) t_stop = t_grid;
       const double span = t_stop - t;
-      // the interval in units of the finest sub-step (a piece shorter than the grid step has
-      // fewer units; at least one)
-      const long units = std::max(1L, std::lround(std::ceil(span / req.h * finest - 1e-6)));
+      // the interval (a grid step, or the part of one inside an input piece) in units of its
+      // finest sub-step: every interval is tiled dyadically on its own, so a piece shorter
+      // than the grid step is one step at level 0 and its sub-steps coarsen again within it
+      const long units = finest;
       const double unit = span / units;
       long pos = 0;
       bool split = false, first = true;

@@ -864,6 +864,18 @@ void TaylorRnea::residual_and_partials(const double* theta0, const double* X, in
   run_sweeps(Dq, Dv, Ma);
 }
 
+void TaylorRnea::residual_and_mass(const double* theta0, const double* X, const double* V,
+                                   double* out, double* Ma) {
+  resize(1);
+  load_joint_series(theta0, X, 1, V, 1);
+  forward_pass();
+  if (!contacts_.empty()) contact_pass(false);  // the contact force does not depend on a
+  backward_pass(out);
+  ++n_res_;
+  std::memset(Ma, 0, sizeof(double) * nv_ * nv_);
+  for (int j = 0; j < nbodies(); ++j) tangent_sweep(kDirA, j, Ma);
+}
+
 void TaylorRnea::run_sweeps(double* Dq, double* Dv, double* Ma) {
   const int nb = nbodies();
   const bool has_contact = !contacts_.empty();

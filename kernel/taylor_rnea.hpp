@@ -130,6 +130,11 @@ class TaylorRnea {
                              int nvc, int K, double* out, double* Dq, double* Dv,
                              double* Ma);
 
+  /// Order 0 only: the residual out[nv] at (x = X[0], v = V[0], a = 0) and the mass matrix
+  /// Ma[nv * nv] = dE/da (the a-sweeps of residual_and_partials, without the x- and v-sweeps).
+  void residual_and_mass(const double* theta0, const double* X, const double* V, double* out,
+                         double* Ma);
+
   /// Set the contact points (none: no contact and no cost), the ground plane
   /// n . x = height (n unit, pointing out of the ground) and the law's parameters.
   void set_contacts(std::vector<ContactPoint> points, const double* normal, double height,

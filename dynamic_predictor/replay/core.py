@@ -1313,7 +1313,9 @@ class _Replayer:
             return
         add = self.st.add_work
         for key, val in info.items():
-            if key == 'solve_time' or val.__class__ is bool or not isinstance(
+            # timings (solve_time, *_seconds) are not work: they differ between equal solves
+            timing = key == 'solve_time' or key.endswith('_seconds')
+            if timing or val.__class__ is bool or not isinstance(
                     val, (int, float, np.integer, np.floating)):
                 continue
             val = float(val)
@@ -1542,7 +1544,7 @@ class _Replayer:
         if not good.size:
             return
         for key, arr in info.items():
-            if key == 'solve_time':
+            if key == 'solve_time' or key.endswith('_seconds'):
                 continue
             vals = np.asarray(arr)[good].astype(float)
             self.st.add_work('one_step', key, float(vals.sum()), float(vals.max()),
