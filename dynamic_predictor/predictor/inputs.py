@@ -133,6 +133,8 @@ def _breaks(t0, t1, times_list):
         lo = bisect_right(times, t0)
         hi = bisect_left(times, t1)
         pts.extend(times[lo:hi])
+    if len(pts) == 2:                   # no input changes inside: one piece (a held input)
+        return np.array([t0, t1], dtype=float)
     pts = np.unique(np.asarray(pts, dtype=float))
     keep = [pts[0]]
     for p in pts[1:]:
