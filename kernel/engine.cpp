@@ -1,6 +1,6 @@
 // SPDX-License-Identifier: Apache-2.0
 //
-// Implementation of the prediction engine (see engine.hpp).
+// The prediction engine (see engine.hpp): set-up, the step, Newton, start data, control loop.
 #include "engine.hpp"
 
 #include <algorithm>
@@ -11,45 +11,12 @@
 #include <limits>
 #include <stdexcept>
 
+#include "engine_util.hpp"
 #include "residual_terms.hpp"
 
 namespace dp_kernel {
 
-namespace {
-
-bool all_finite(const double* v, std::size_t n) {
-  for (std::size_t i = 0; i < n; ++i)
-    if (!std::isfinite(v[i])) return false;
-  return true;
-}
-
-// root-mean-square norm (core/newton.py rms_norm)
-double rms(const double* v, int n) {
-  double s = 0.0;
-  for (int i = 0; i < n; ++i) s += v[i] * v[i];
-  return std::sqrt(s / std::max(n, 1));
-}
-
-std::string fmt(const char* f, double x) {
-  char buf[64];
-  std::snprintf(buf, sizeof buf, f, x);
-  return buf;
-}
-
-// core/hop.py lu_key: h rounded to `digits` significant digits (Python's f'{h:.{d}g}').
-double lu_key(double h, int digits) {
-  char buf[64];
-  std::snprintf(buf, sizeof buf, "%.*g", digits, h);
-  return std::strtod(buf, nullptr);
-}
-
-double binomial(int n, int k) {
-  double r = 1.0;
-  for (int i = 1; i <= k; ++i) r = r * (n - k + i) / i;
-  return r;
-}
-
-}  // namespace
+using namespace engine_util;  // NOLINT(build/namespaces)
 
 void EngineCounters::add(const EngineCounters& o) {
   steps += o.steps;
@@ -74,7 +41,6 @@ void Engine::Stage::resize(int n) {
   J.assign(static_cast<std::size_t>(nu) * nu, 0.0);
 }
 
-// ------------------------------------------------------------------------- set-up
 Engine::Engine(int nv, EngineMethod base, EngineMethod companion, EngineConstants constants,
                ChartLayout layout)
     : n_(nv), layout_(std::move(layout)), c_(constants) {
@@ -236,110 +202,6 @@ void Engine::assemble_jacobian(Stage& s) {
       }
 }
 
-// The base step's sensitivities to its start state (x0, v0) for the global error:
-//   T = dphi/d(x0, v0) (q nv, 2 nv) and Ex = d(y_end)/d(x0, v0) through the start rows
-//   (2 nv, 2 nv), the free parameters held.
-// The start rows 0..p-g are the state and, for p - g >= 1, its Taylor coefficients from the
-// inverse procedure (inverse_start), linearised with the same partial series:
-//   dA[k] = -Ma[0]^{-1} dE[k],  dE[k] = sum_j Dq[k-j] dX[j] + (Dv[k-j] + j Ma[k-j+1]) dV[j],
-//   dV[k+1] = dA[k] / (k+1),  dX[k+1] = dV[k] / (k+1)   (unscaled, j <= k).
-// Continued start rows (Eq. 18) are treated the same way: to first order they are the
-// state's derivatives.
-void Engine::assemble_start_sensitivities(Factors& f) {
-  const EngineMethod& m = base_.m;
-  const int n = n_, K = m.K, q = m.q, pp = m.pp, n2 = 2 * n;
-  const std::size_t nn = static_cast<std::size_t>(n) * n;
-  // dX[j], dV[j] (n, 2n), unscaled, j = 0..pp
-  std::vector<double> dX(static_cast<std::size_t>(pp + 1) * n * n2, 0.0), dV(dX.size(), 0.0);
-  for (int i = 0; i < n; ++i) {
-    dX[i * n2 + i] = 1.0;
-    dV[i * n2 + n + i] = 1.0;
-  }
-  if (pp > 0) {
-    DenseLu mass;
-    lu_factor(n, Ma_.data(), mass);
-    for (int k = 0; k < pp; ++k) {
-      std::vector<double> dE(static_cast<std::size_t>(n) * n2, 0.0);
-      for (int j = 0; j <= k; ++j) {
-        const double* dq = Dq_.data() + (k - j) * nn;
-        const double* dv = Dv_.data() + (k - j) * nn;
-        const double* ma = (k - j + 1 < K) ? Ma_.data() + (k - j + 1) * nn : nullptr;
-        const double* xj = dX.data() + static_cast<std::size_t>(j) * n * n2;
-        const double* vj = dV.data() + static_cast<std::size_t>(j) * n * n2;
-        for (int r = 0; r < n; ++r)
-          for (int c = 0; c < n; ++c) {
-            const double a = dq[r * n + c], b = dv[r * n + c] + (ma ? j * ma[r * n + c] : 0.0);
-            if (a == 0.0 && b == 0.0) continue;
-            for (int col = 0; col < n2; ++col)
-              dE[r * n2 + col] += a * xj[c * n2 + col] + b * vj[c * n2 + col];
-          }
-      }
-      std::vector<double> col(n);
-      for (int cc = 0; cc < n2; ++cc) {
-        for (int r = 0; r < n; ++r) col[r] = dE[r * n2 + cc];
-        lu_solve(mass, col.data());
-        for (int r = 0; r < n; ++r) {
-          dV[((k + 1) * n + r) * n2 + cc] = -col[r] / (k + 1);
-          dX[((k + 1) * n + r) * n2 + cc] = dV[(k * n + r) * n2 + cc] / (k + 1);
-        }
-      }
-    }
-  }
-  // scaled start rows: dYs[j] = dX[j] h^j, dVs[j] = dV[j] h^j; the pairing's start column
-  // adds h M[i, 0] dVs[pp] to row pp + 1 + i
-  const int rows = m.D + 1;
-  std::vector<double> dYs(static_cast<std::size_t>(rows) * n * n2, 0.0), dVs(dYs.size(), 0.0);
-  for (int j = 0; j <= pp; ++j)
-    for (std::size_t t = 0; t < static_cast<std::size_t>(n) * n2; ++t) {
-      dYs[j * n * n2 + t] = dX[j * n * n2 + t] * hp_[j];
-      dVs[j * n * n2 + t] = dV[j * n * n2 + t] * hp_[j];
-    }
-  for (int i = 0; i < q; ++i)
-    for (std::size_t t = 0; t < static_cast<std::size_t>(n) * n2; ++t)
-      dYs[(pp + 1 + i) * n * n2 + t] = h_ * m.M[i * (q + 1)] * dVs[pp * n * n2 + t];
-  // T = sum_m L[:, m] (sum_j G0[m-j] dYs[j] + (G1[m-j] + j G2[m-j+1] / h) dVs[j])
-  f.T.assign(static_cast<std::size_t>(q) * n * n2, 0.0);
-  std::vector<double> dEs(static_cast<std::size_t>(K) * n * n2, 0.0);
-  // (the acceleration term reaches one row further: E[mm] depends on V[mm + 1] through
-  // Ma[0], the residual being linear in a(t) = dv/dt)
-  for (int mm = 0; mm < K; ++mm)
-    for (int j = 0; j <= std::min(mm + 1, rows - 1); ++j) {
-      const int r = mm - j;
-      const bool vrow = j <= pp;
-      const double* g0 = r >= 0 ? Dq_.data() + r * nn : nullptr;
-      const double* g1 = (r >= 0 && vrow) ? Dv_.data() + r * nn : nullptr;
-      const double* g2 = (vrow && j > 0 && r + 1 < K) ? Ma_.data() + (r + 1) * nn : nullptr;
-      if (!g0 && !g1 && !g2) continue;
-      const double w0 = r >= 0 ? hp_[r] : 0.0, w2 = g2 ? j * hp_[r + 1] / h_ : 0.0;
-      const double* yj = dYs.data() + static_cast<std::size_t>(j) * n * n2;
-      const double* vj = dVs.data() + static_cast<std::size_t>(j) * n * n2;
-      for (int a = 0; a < n; ++a)
-        for (int b = 0; b < n; ++b) {
-          const double c0 = g0 ? w0 * g0[a * n + b] : 0.0;
-          const double c1 = (g1 ? w0 * g1[a * n + b] : 0.0) + (g2 ? w2 * g2[a * n + b] : 0.0);
-          if (c0 == 0.0 && c1 == 0.0) continue;
-          double* out = dEs.data() + (static_cast<std::size_t>(mm) * n + a) * n2;
-          for (int col = 0; col < n2; ++col)
-            out[col] += c0 * yj[b * n2 + col] + c1 * vj[b * n2 + col];
-        }
-    }
-  for (int k = 0; k < q; ++k)
-    for (int mm = 0; mm < K; ++mm) {
-      const double l = m.L[k * K + mm];
-      if (l == 0.0) continue;
-      for (std::size_t t = 0; t < static_cast<std::size_t>(n) * n2; ++t)
-        f.T[k * n * n2 + t] += l * dEs[mm * n * n2 + t];
-    }
-  // Ex: the end state's dependence through the start rows (and the pairing's start column)
-  f.Ex.assign(static_cast<std::size_t>(n2) * n2, 0.0);
-  for (int j = 0; j < rows; ++j)
-    for (int a = 0; a < n; ++a)
-      for (int col = 0; col < n2; ++col) {
-        f.Ex[a * n2 + col] += dYs[(j * n + a) * n2 + col];
-        if (j <= pp) f.Ex[(n + a) * n2 + col] += dVs[(j * n + a) * n2 + col];
-      }
-}
-
 Engine::Factors* Engine::find(double key) {
   for (auto& f : cache_)
     if (f->key == key) return f.get();
@@ -365,7 +227,6 @@ Engine::Factors* Engine::refresh(double key) {
   return f;
 }
 
-// ------------------------------------------------------------------------- Newton
 // core/newton.py newton_solve on the base stage, starting from base_.x. `lu`: a cached
 // factorisation (simplified Newton), or nullptr: a fresh one at the first iterate (and, with
 // `full`, at every iterate), stored in the cache under the step's key.
@@ -532,72 +393,6 @@ bool Engine::solve_base(const PredictRequest& req, EngineCounters& w, std::strin
   return true;
 }
 
-// Local error of the accepted base polynomial: one simplified-Newton iteration of the
-// companion method from it; the difference of end states and of the polynomials.
-void Engine::estimate(const PredictRequest& req, Attempt& at, EngineCounters& w) {
-  const int n = n_, D = base_.m.D, Dc = comp_.m.D;
-  std::fill(comp_.x.begin(), comp_.x.end(), 0.0);
-  std::copy(base_.x.begin(), base_.x.end(), comp_.x.begin());
-  evaluate(comp_, comp_.x.data(), false, w);
-  std::copy(comp_.phi.begin(), comp_.phi.end(), comp_.dx.begin());
-  lu_solve(cur_->comp, comp_.dx.data());
-  for (int i = 0; i < comp_.nu; ++i) comp_.x[i] -= comp_.dx[i];
-  build(comp_, comp_.x.data());
-  // base end state and local error (end and polynomial difference)
-  at.y_end.assign(2 * n, 0.0);
-  at.l_end.assign(2 * n, 0.0);
-  lpoly_.assign(static_cast<std::size_t>(Dc + 1) * 2 * n, 0.0);
-  for (int r = 0; r <= Dc; ++r)
-    for (int c = 0; c < n; ++c) {
-      const double yb = r <= D ? base_.Y[r * n + c] : 0.0;
-      const double vb = r <= D ? base_.V[r * n + c] : 0.0;
-      lpoly_[(r * 2) * n + c] = yb - comp_.Y[r * n + c];
-      lpoly_[(r * 2 + 1) * n + c] = vb - comp_.V[r * n + c];
-      at.y_end[c] += yb;
-      at.y_end[n + c] += vb;
-      at.l_end[c] += yb - comp_.Y[r * n + c];
-      at.l_end[n + c] += vb - comp_.V[r * n + c];
-    }
-  // error norm: the end (and with req.dense the mid-point: dense output) of the step, scaled by
-  // atol + rtol max(|state at the start|, |at the end|) (positions: joint coordinates)
-  double worst = 0.0;
-  std::vector<double> r(2 * n), mid(2 * n, 0.0);
-  for (int rr = Dc; rr >= 0; --rr)
-    for (int c = 0; c < 2 * n; ++c) mid[c] = mid[c] * 0.5 + lpoly_[rr * 2 * n + c];
-  for (const std::vector<double>* l : {&at.l_end, &mid}) {
-    if (l == &mid && !req.dense) break;
-    for (int c = 0; c < n; ++c) {
-      const double th0 = theta0_[c];
-      const double sq = req.atol + req.rtol * std::max(std::fabs(th0),
-                                                       std::fabs(th0 + at.y_end[c]));
-      const double sv = req.atol + req.rtol * std::max(std::fabs(Vf_[c]),
-                                                       std::fabs(at.y_end[n + c]));
-      r[c] = (*l)[c] / sq;
-      r[n + c] = (*l)[n + c] / sv;
-    }
-    worst = std::max(worst, rms(r.data(), 2 * n));
-  }
-  at.err_norm = std::isfinite(worst) ? worst : std::numeric_limits<double>::infinity();
-  // Tail test: the companion reads the residual series two orders past the base; its last
-  // two (scaled) coefficients must shrink geometrically, else the series does not converge
-  // over the step (e.g. a contact law's poles within reach) and neither method's end
-  // conditions, nor their difference, can be trusted: the step is rejected.
-  {
-    const int Kc = comp_.m.K;
-    double last = 0.0, before = 0.0, top = 0.0;
-    for (int c = 0; c < n; ++c) {
-      last = std::max(last, std::fabs(comp_.E[(Kc - 1) * n + c]));
-      before = std::max(before, std::fabs(comp_.E[(Kc - 2) * n + c]));
-      for (int k = 0; k < Kc; ++k) top = std::max(top, std::fabs(comp_.E[k * n + c]));
-    }
-    if (last > c_.tail_ratio * before && last > c_.tail_floor * top) {
-      at.tail = true;
-      at.err_norm = std::max(at.err_norm, 2.0);
-    }
-  }
-}
-
-// ------------------------------------------------------------------------- start data
 // Start data for p - g >= 1 at the chart centre: the state's Taylor coefficients that make
 // the residual's vanish order by order (patent Sec. 3, the inverse procedure). The residual
 // is linear in the acceleration coefficient of its own order, with the mass matrix (order-0
@@ -713,7 +508,6 @@ void Engine::continue_start(double h_old, double h_new) {
   std::copy(Vs.begin() + static_cast<std::ptrdiff_t>(pp + 1) * n, Vs.end(), guess_.begin());
 }
 
-// ------------------------------------------------------------------------- one step
 Engine::Attempt Engine::attempt(const PredictRequest& req, int piece, double t, double h,
                                 bool at_break, EngineCounters& w) {
   Attempt at;
@@ -784,56 +578,6 @@ Engine::Attempt Engine::attempt(const PredictRequest& req, int piece, double t, 
   }
   at.solved = true;
   return at;
-}
-
-// e <- Phi e for the step just solved (cur_'s factorisation and start sensitivities):
-// dx = -J^{-1} T e, then e = Ex e + d(y_end)/dx dx.
-void Engine::propagate(std::vector<double>& e) {
-  const EngineMethod& m = base_.m;
-  const int n = n_, q = m.q, nu = base_.nu, n2 = 2 * n;
-  std::vector<double> rhs(nu, 0.0), out(n2, 0.0);
-  for (int r = 0; r < nu; ++r) {
-    double acc = 0.0;
-    const double* t = cur_->T.data() + static_cast<std::size_t>(r) * n2;
-    for (int j = 0; j < n2; ++j) acc += t[j] * e[j];
-    rhs[r] = acc;
-  }
-  lu_solve(cur_->base, rhs.data());  // dx = -rhs
-  for (int a = 0; a < n2; ++a) {
-    double acc = 0.0;
-    const double* ex = cur_->Ex.data() + static_cast<std::size_t>(a) * n2;
-    for (int j = 0; j < n2; ++j) acc += ex[j] * e[j];
-    out[a] = acc;
-  }
-  std::vector<double> colsum(q + 1, 0.0);
-  for (int i = 0; i < q; ++i)
-    for (int j = 0; j <= q; ++j) colsum[j] += m.M[i * (q + 1) + j];
-  for (int c = 0; c < n; ++c)
-    for (int f = 0; f < q; ++f) {
-      const double dxf = -rhs[f * n + c];
-      out[c] += h_ * colsum[f + 1] * dxf;
-      out[n + c] += dxf;
-    }
-  e = out;
-}
-
-// Move the chart centre to the end of the accepted step (x_end, v_end in the old chart) and
-// express the global error there.
-void Engine::recentre(const double* x_end, const double* v_end, std::vector<double>& e) {
-  const int n = n_;
-  std::vector<double> q(nq_), v(n), a(n), zero(n, 0.0);
-  chart_to_pin(layout_, qc_.data(), x_end, v_end, zero.data(), q.data(), v.data(), a.data());
-  if (layout_.floating) {
-    double dx[6], dv[6];
-    base_perturbation_to_centre(x_end, v_end, e.data(), e.data() + n, dx, dv);
-    for (int i = 0; i < 6; ++i) {
-      e[i] = dx[i];
-      e[n + i] = dv[i];
-    }
-  }
-  qc_ = q;
-  vc_ = v;
-  core_->centre_chart(qc_.data(), theta0_.data());
 }
 
 void Engine::accept(const Attempt& at, double t, double h, PredictResult& out) {
@@ -937,241 +681,6 @@ void Engine::output(const PredictRequest& req, int piece, double t, PredictResul
   out.err_v.push_back(std::max(ev, c_.estimate_floor * max_ev_));
 }
 
-std::vector<double> Engine::step_map(TaylorRnea& core, const PredictRequest& req) {
-  core_ = &core;
-  const int n = n_, n2 = 2 * n;
-  std::copy(req.q0, req.q0 + nq_, qc_.begin());
-  std::copy(req.v0, req.v0 + n, vc_.begin());
-  core.centre_chart(qc_.data(), theta0_.data());
-  have_prev_ = false;
-  prev_piece_ = -1;
-  EngineCounters w;
-  Attempt at = attempt(req, 0, req.t0, req.h, false, w);
-  std::vector<double> phi;
-  if (at.solved) {
-    phi.assign(static_cast<std::size_t>(n2) * n2, 0.0);
-    for (int j = 0; j < n2; ++j) {
-      std::vector<double> e(n2, 0.0);
-      e[j] = 1.0;
-      propagate(e);
-      if (layout_.floating) {  // into the chart centred on the end (as the prediction does)
-        double dx[6], dv[6];
-        base_perturbation_to_centre(at.y_end.data(), at.y_end.data() + n, e.data(),
-                                    e.data() + n, dx, dv);
-        for (int i = 0; i < 6; ++i) {
-          e[i] = dx[i];
-          e[n + i] = dv[i];
-        }
-      }
-      for (int i = 0; i < n2; ++i) phi[i * n2 + j] = e[i];
-    }
-  }
-  core_ = nullptr;
-  stale_.clear();
-  return phi;
-}
-
-// ------------------------------------------------------------------------- feed-forward
-// F(z) and (with `jacobian`) its Jacobian J (row-major, nz x nz) of the feed-forward system,
-// z = [x_1 .. x_S (q nv each), c0 (na), c1 (na)]: every sub-step's end conditions (Eq. 41)
-// and the target. The sub-steps share the chart centred on q0; a sub-step's start is the
-// previous one's end, so its end conditions depend on the earlier unknowns through the
-// start-state sensitivities T (assemble_start_sensitivities) and the end-state map.
-void Engine::feedforward_system(const FeedforwardRequest& req, const std::vector<double>& z,
-                                bool jacobian, std::vector<double>& F, std::vector<double>& J,
-                                std::vector<double>& y_end, EngineCounters& w) {
-  const EngineMethod& m = base_.m;
-  const int n = n_, q = m.q, K = m.K, nf = base_.nu, n2 = 2 * n;
-  const int na = static_cast<int>(layout_.act.size());
-  const int S = req.n_sub, nz = S * nf + 2 * na, ic = S * nf;
-  const double h = req.dt / S;
-  F.assign(nz, 0.0);
-  if (jacobian) J.assign(static_cast<std::size_t>(nz) * nz, 0.0);
-  std::vector<double> Y0(n, 0.0), V0(vc_);
-  std::vector<double> dY0(static_cast<std::size_t>(n) * nz, 0.0), dV0(dY0.size(), 0.0);
-  const double* c0 = z.data() + ic;
-  const double* c1 = c0 + na;
-  std::vector<double> colsum(q + 1, 0.0);
-  for (int i = 0; i < q; ++i)
-    for (int j = 0; j <= q; ++j) colsum[j] += m.M[i * (q + 1) + j];
-  int piece = 0;
-  for (int s = 0; s < S; ++s) {
-    const double ts = req.t0 + s * h;
-    while (piece + 1 < req.in.m && req.in.breaks[piece + 1] <= ts) ++piece;
-    set_step(h);
-    PredictRequest pr;
-    pr.in = req.in;
-    step_inputs(pr, piece, ts, h, comp_.m.K);
-    if (req.extra) {
-      std::vector<double> extra(static_cast<std::size_t>(K) * n, 0.0);
-      std::string msg;
-      if (!req.extra(ts, h, K - 1, extra.data(), msg))
-        throw std::runtime_error("input callable failed at t=" + fmt("%.6g", ts) + ": " + msg);
-      for (std::size_t i = 0; i < extra.size(); ++i) Bk_[i] += extra[i];
-    }
-    for (int a = 0; a < na; ++a) {
-      const int i = layout_.act[a];
-      Bk_[i] += c0[a] + c1[a] * (ts - req.t0);
-      if (K > 1) Bk_[n + i] += c1[a];
-    }
-    std::copy(Y0.begin(), Y0.end(), Yf_.begin());
-    std::copy(V0.begin(), V0.end(), Vf_.begin());
-    evaluate(base_, z.data() + s * nf, jacobian, w, K);
-    std::copy(base_.phi.begin(), base_.phi.end(), F.begin() + s * nf);
-    if (jacobian) {
-      assemble_jacobian(base_);
-      Factors f;
-      assemble_start_sensitivities(f);
-      for (int r = 0; r < nf; ++r) {
-        double* row = J.data() + static_cast<std::size_t>(s * nf + r) * nz;
-        const double* jr = base_.J.data() + static_cast<std::size_t>(r) * nf;
-        for (int col = 0; col < nf; ++col) row[s * nf + col] += jr[col];
-        const double* tr = f.T.data() + static_cast<std::size_t>(r) * n2;
-        for (int j = 0; j < n; ++j) {
-          const double tx = tr[j], tv = tr[n + j];
-          if (tx == 0.0 && tv == 0.0) continue;
-          const double* dy = dY0.data() + static_cast<std::size_t>(j) * nz;
-          const double* dv = dV0.data() + static_cast<std::size_t>(j) * nz;
-          for (int col = 0; col < nz; ++col) row[col] += tx * dy[col] + tv * dv[col];
-        }
-      }
-      // the torque: E_s[0] -= c0 + c1 (ts - t0), E_s[1] -= c1 h (scaled coefficients)
-      for (int k = 0; k < q; ++k)
-        for (int a = 0; a < na; ++a) {
-          const int i = layout_.act[a];
-          double* row = J.data() + static_cast<std::size_t>(s * nf + k * n + i) * nz;
-          row[ic + a] -= m.L[k * K];
-          row[ic + na + a] -= m.L[k * K] * (ts - req.t0) + (K > 1 ? m.L[k * K + 1] * h : 0.0);
-        }
-      // the end state and its sensitivities (pairing, g = p: start rows x0, v0 only)
-      std::vector<double> nY(dY0.size()), nV(dV0.size());
-      for (int i = 0; i < n; ++i)
-        for (int col = 0; col < nz; ++col) {
-          const std::size_t e = static_cast<std::size_t>(i) * nz + col;
-          nY[e] = dY0[e] + h * colsum[0] * dV0[e];
-          nV[e] = dV0[e];
-        }
-      for (int fidx = 0; fidx < q; ++fidx)
-        for (int i = 0; i < n; ++i) {
-          const int col = s * nf + fidx * n + i;
-          nY[static_cast<std::size_t>(i) * nz + col] += h * colsum[fidx + 1];
-          nV[static_cast<std::size_t>(i) * nz + col] += 1.0;
-        }
-      dY0.swap(nY);
-      dV0.swap(nV);
-    }
-    for (int i = 0; i < n; ++i) {
-      double sy = 0.0, sv = 0.0;
-      for (int r = 0; r <= m.D; ++r) {
-        sy += base_.Y[r * n + i];
-        sv += base_.V[r * n + i];
-      }
-      Y0[i] = sy;
-      V0[i] = sv;
-    }
-  }
-  for (int a = 0; a < na; ++a) {
-    const int i = layout_.act[a];
-    F[ic + a] = Y0[i] - (req.q_target[a] - theta0_[i]);
-    F[ic + na + a] = V0[i] - req.v_target[a];
-    if (jacobian) {
-      std::copy(dY0.begin() + static_cast<std::ptrdiff_t>(i) * nz,
-                dY0.begin() + static_cast<std::ptrdiff_t>(i + 1) * nz,
-                J.begin() + static_cast<std::ptrdiff_t>(ic + a) * nz);
-      std::copy(dV0.begin() + static_cast<std::ptrdiff_t>(i) * nz,
-                dV0.begin() + static_cast<std::ptrdiff_t>(i + 1) * nz,
-                J.begin() + static_cast<std::ptrdiff_t>(ic + na + a) * nz);
-    }
-  }
-  y_end.assign(2 * n, 0.0);
-  std::copy(Y0.begin(), Y0.end(), y_end.begin());
-  std::copy(V0.begin(), V0.end(), y_end.begin() + n);
-}
-
-FeedforwardResult Engine::feedforward(TaylorRnea& core, const FeedforwardRequest& req) {
-  if (base_.m.pp != 0) throw std::invalid_argument("feedforward: needs g = p");
-  if (!(req.dt > 0.0) || req.n_sub < 1 || req.in.m < 1)
-    throw std::invalid_argument("feedforward: need dt > 0, n_sub >= 1 and input pieces");
-  core_ = &core;
-  const int n = n_, na = static_cast<int>(layout_.act.size());
-  const int nz = req.n_sub * base_.nu + 2 * na;
-  // the kept partial series belong to the predictions: work on buffers of our own
-  std::vector<double> dq(Dq_.size()), dv(Dv_.size()), ma(Ma_.size());
-  Dq_.swap(dq);
-  Dv_.swap(dv);
-  Ma_.swap(ma);
-  std::copy(req.q0, req.q0 + nq_, qc_.begin());
-  std::copy(req.v0, req.v0 + n, vc_.begin());
-  core.centre_chart(qc_.data(), theta0_.data());
-  FeedforwardResult out;
-  EngineCounters& w = out.work;
-  std::vector<double> z(nz, 0.0), F, J, y_end, dz(nz);
-  DenseLu lu;
-  bool have_lu = false;
-  double prev = std::numeric_limits<double>::infinity();
-  out.message = "iteration limit reached";
-  try {
-    for (int it = 0; it < req.max_iter; ++it) {
-      out.iterations = it + 1;
-      feedforward_system(req, z, !have_lu, F, J, y_end, w);
-      if (!all_finite(F.data(), F.size()) || (!have_lu && !all_finite(J.data(), J.size()))) {
-        out.message = "non-finite residual or Jacobian";
-        break;
-      }
-      if (!have_lu) {
-        lu_factor(nz, J.data(), lu);
-        ++w.nlu;
-        have_lu = true;
-      }
-      std::copy(F.begin(), F.end(), dz.begin());
-      lu_solve(lu, dz.data());
-      if (!all_finite(dz.data(), dz.size())) {
-        out.message = "singular feed-forward system";
-        break;
-      }
-      double size = 0.0;
-      for (int i = 0; i < nz; ++i) {
-        z[i] -= dz[i];
-        size = std::max(size, std::fabs(dz[i]) / (1.0 + std::fabs(z[i])));
-      }
-      ++w.nnewton;
-      if (size < req.tol) {
-        out.ok = true;
-        out.message = "ok";
-        break;
-      }
-      if (size > req.divergence * prev) {
-        out.message = "diverging Newton iteration";
-        break;
-      }
-      if (size > req.refresh_rate * prev) have_lu = false;  // slow: a fresh Jacobian
-      prev = size;
-    }
-    feedforward_system(req, z, false, F, J, y_end, w);
-  } catch (...) {
-    Dq_.swap(dq);
-    Dv_.swap(dv);
-    Ma_.swap(ma);
-    core_ = nullptr;
-    throw;
-  }
-  Dq_.swap(dq);
-  Dv_.swap(dv);
-  Ma_.swap(ma);
-  core_ = nullptr;
-  const int ic = nz - 2 * na;
-  out.c.assign(z.begin() + ic, z.end());
-  out.mismatch_q.resize(na);
-  out.mismatch_v.resize(na);
-  for (int a = 0; a < na; ++a) {
-    out.mismatch_q[a] = F[ic + a];
-    out.mismatch_v[a] = F[ic + na + a];
-  }
-  totals_.add(w);
-  return out;
-}
-
-// ------------------------------------------------------------------------- the loop
 PredictResult Engine::predict(TaylorRnea& core, const PredictRequest& req) {
   if (core.nv() != n_) throw std::invalid_argument("Engine.predict: kernel nv mismatch");
   const InputPieces& in = req.in;

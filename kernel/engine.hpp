@@ -28,7 +28,11 @@
 //   dx = -J^{-1} (dphi/dy0) e_k,   Phi_k e_k = dy_end/dy0 e_k + dy_end/dx dx,
 // with J's cached factorisation and dphi/dy0 from the same partial series; carried across
 // every re-centring of the chart (chart_map.hpp). Signed vectors: they track the actual
-// error's sign and phase, so its zero crossings are where the true error's are.
+// error's sign and phase (their zero crossings fall near the actual error's).
+//
+// Sources: engine.cpp (set-up, the step, Newton, start data, outputs, the control loop),
+// engine_estimate.cpp (the companion solve, start-state sensitivities, propagation,
+// re-centring, the step map), engine_feedforward.cpp, engine_util.hpp (small helpers).
 //
 // References:
 //   P. Milenkovic, US patent 9,260,147 (2016), Eqs. 16-18, 36, 39, 41, 42; Appendix I.

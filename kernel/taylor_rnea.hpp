@@ -28,6 +28,8 @@
 // f (world frame) at a point fixed in a body enters the backward pass as the body-frame
 // wrench (R^T f, r x R^T f) at the body origin, so the residual becomes RNEA - J^T f; its
 // exact tangents extend the sensitivity sweeps. With no contact points none of this runs.
+// Sources: series.hpp (truncated power-series primitives), taylor_rnea.cpp (the RNEA passes
+// and tangent sweeps), contact.cpp (the foot-ground contact law and its tangents).
 #pragma once
 
 #include <array>
