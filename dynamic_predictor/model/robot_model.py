@@ -439,25 +439,6 @@ class RobotModel:
         B[0] += self.stiffness * self.rest_position
         return B
 
-    def applied_torque_rows(self, kp, kd, tau_ff=None, q_des=None, v_des=None, tau_ext=None):
-        """Constant ``B`` of :meth:`applied_torque_coefficients` for N rows of inputs at once.
-
-        ``kp``, ``kd`` (N, nv): the gains of each row (in place of the model's); the other
-        arguments (N, nv) or None. Row ``i`` equals ``applied_torque_coefficients(0, ...)``
-        with the model's gains set to ``kp[i]``, ``kd[i]`` (``test/test_predict_steps.py``).
-        """
-        B = np.zeros(np.shape(kp))
-        if tau_ff is not None:
-            B += tau_ff
-        if q_des is not None:
-            B += kp * q_des
-        if v_des is not None:
-            B += kd * v_des
-        if tau_ext is not None:
-            B += tau_ext
-        B += self.stiffness * self.rest_position
-        return B
-
     def actuator_torque(self, q, v, q_des=None, v_des=None, tau_ff=None):
         """Unsaturated actuator torque ``tau_ff + kp (q_des - q) + kd (v_des - v)`` (nv)."""
         th = self._joint_angles(q)
