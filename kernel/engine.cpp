@@ -328,6 +328,7 @@ bool Engine::solve_base(const PredictRequest& req, EngineCounters& w, std::strin
                             std::max(c_.newton_local_fraction * last_err_norm_,
                                      c_.newton_rounding / req.rtol))
                  : req.newton_tol;
+  newton_tol_used_ = newton_tol;
   const double key = lu_key(h_, c_.lu_key_digits);
   Newton res;
   bool done = false;
@@ -570,6 +571,22 @@ Engine::Attempt Engine::attempt(const PredictRequest& req, int piece, double t, 
     estimate(req, at, w);
     t_estimate_ +=
         std::chrono::duration<double>(std::chrono::steady_clock::now() - t_start).count();
+  }
+  // The first step of a prediction has no local error to set Newton's tolerance by (later
+  // steps take the last one's): where its own turns out far below what Newton was asked for,
+  // Newton goes on to a fraction of it and the step is estimated again -- else, over a chain
+  // of one-step predictions, what Newton leaves would dominate their error.
+  const double polish_tol =
+      std::max(c_.newton_local_fraction * at.err_norm, c_.newton_rounding / req.rtol);
+  if (!have_prev_ && cur_ != nullptr && polish_tol < newton_tol_used_) {
+    const Newton res = newton(base_, &cur_->base, false, c_.max_iter, polish_tol, w);
+    if (res.converged) {
+      build(base_, base_.x.data());
+      const auto t_start = std::chrono::steady_clock::now();
+      estimate(req, at, w);
+      t_estimate_ +=
+          std::chrono::duration<double>(std::chrono::steady_clock::now() - t_start).count();
+    }
   }
   at.root_distance = root_distance_;
   if (!all_finite(at.y_end.data(), at.y_end.size())) {

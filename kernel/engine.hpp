@@ -90,7 +90,7 @@ struct EngineConstants {
   double tail_ratio = 0.5;           ///< tail test: last / previous series coefficient
   double tail_floor = 1e-8;          ///< ... when the last is above this x the largest
   double partials_drift = 0.02;      ///< renew the kept partials after this much motion
-  double estimate_floor = 0.02;      ///< reported error >= this x its largest value so far
+  double estimate_floor = 0.1;       ///< reported error >= this x its largest value so far
 };
 
 /// Inputs over the prediction as polynomial pieces on [breaks[i], breaks[i+1]), coefficients
@@ -322,6 +322,7 @@ class Engine {
   double req_rtol_ = 0.0;              // rtol of the current request (Newton's scale)
   double t_estimate_ = 0.0;             // seconds of the estimate in this prediction
   double last_err_norm_ = 1.0;          // local error norm of the last accepted step
+  double newton_tol_used_ = 0.0;        // Newton's tolerance in the last base solve
   double root_distance_ = 0.0;          // of the last base solve (see Attempt)
   std::vector<double> lpoly_;          // local error polynomial of the last attempt
   std::vector<double> extra_;          // the callback's B of the current step (Kc, nv)

@@ -52,10 +52,11 @@ NEWTON_ROUNDING = 1e-12
 PARTIALS_DRIFT = 0.02
 #: The reported error estimate is at least this fraction of its largest value so far in the
 #: prediction. The signed propagated estimate tracks the actual error's sign and phase, but
-#: its zero crossings fall near, not at, the actual ones: on the PD-driven double pendulum an
-#: error that had decayed from 1.4e-8 to 3e-11 was estimated 2.5e-12 at a crossing (13x too
-#: small); the estimate tracks the actual error to ~0.2 % of its peak there.
-ESTIMATE_FLOOR = 0.02
+#: its zero crossings fall near, not at, the actual ones: on the stiff double pendulum with
+#: adaptive steps the estimate crossed zero one sample (0.1 s) after the actual error, 4 % of
+#: its peak there against an actual error at 56 % of it (13x too small); the estimate's own
+#: relative error is of this order, so the floor is too.
+ESTIMATE_FLOOR = 0.1
 
 
 def _kernel_module():
