@@ -94,7 +94,8 @@ def seconds_to_stamp_fields(t):
 
 
 # ------------------------------------------------------------------------------------------
-# Commands (trajectory_msgs/JointTrajectory, dynamic_predictor_interfaces/JointCommand)
+# Commands: dynamic_predictor_interfaces/JointCommand (a JointTrajectory:
+# dynamic_predictor.trajectory_command)
 # ------------------------------------------------------------------------------------------
 def _model_order(names, model_joints, what):
     """Return ``(rows, cols)``: message index and model index of every commanded joint."""
@@ -151,76 +152,6 @@ def joint_command_to_arrays(names, position, velocity, kp, kd, effort_ff, model_
     if fields[1].size == 0:
         kd_o[:] = 0.0
     return q_des, v_des, tau_ff, kp_o, kd_o
-
-
-def joint_trajectory_to_command(names, points, model_joints, kp, kd):
-    """Convert the first point of a JointTrajectory to actuator arrays, in model order.
-
-    The single-point form of :func:`joint_trajectory_to_commands` (same rules); returns
-    ``(q_des, v_des, tau_ff, kp, kd)``.
-    """
-    _, arrays = joint_trajectory_to_commands(names, points[:1], model_joints, kp, kd)
-    return tuple(a[0] for a in arrays)
-
-
-_last_trajectory_order = None  # (names, model_joints) -> _model_order of the last call
-
-
-def joint_trajectory_to_commands(names, points, model_joints, kp, kd):
-    """Convert every point of a JointTrajectory to actuator set-points, in model order.
-
-    Point ``i`` takes effect ``time_from_start[i]`` after the message's stamp and is held
-    until the next point (zero-order hold; the last point is held). A point's ``positions``
-    are ``q_des``, ``velocities`` ``v_des`` and ``effort`` the feed-forward ``tau_ff``; the
-    PD gains ``kp``/``kd`` (model order) come from the robot config. Joints absent from the
-    message get no actuator torque; empty ``velocities`` mean ``v_des = 0``, empty ``effort``
-    ``tau_ff = 0``, empty ``positions`` no position target (``kp`` = 0 for that point).
-
-    Returns ``(offsets, (q_des, v_des, tau_ff, kp, kd))``: ``offsets`` (P,) in seconds and
-    arrays of shape (P, len(model_joints)).
-
-    Raises
-    ------
-    InvalidInput
-        On an empty trajectory, unknown or duplicate joints, wrong lengths, non-finite values,
-        negative or decreasing ``time_from_start``.
-    """
-    what = 'JointTrajectory'
-    if len(points) == 0:
-        raise InvalidInput(f'{what}: no points')
-    n = len(names)
-    global _last_trajectory_order
-    key = (tuple(names), tuple(model_joints))
-    last = _last_trajectory_order  # one name list at a time (a stream repeats its names)
-    if last is not None and last[0] == key:
-        rows, cols = last[1]
-    else:
-        rows, cols = _model_order(names, model_joints, what)
-        _last_trajectory_order = (key, (rows, cols))
-    m = len(model_joints)
-    P = len(points)
-    offsets = np.zeros(P)
-    out = [np.zeros((P, m)) for _ in range(5)]
-    kp = np.asarray(kp, dtype=float)
-    kd = np.asarray(kd, dtype=float)
-    for i, p in enumerate(points):
-        tfs = p.time_from_start
-        offsets[i] = tfs.sec + 1e-9 * tfs.nanosec
-        pos = _field(p.positions, n, 'positions', what)
-        vel = _field(p.velocities, n, 'velocities', what)
-        eff = _field(p.effort, n, 'effort', what)
-        q_des, v_des, tau_ff, kp_o, kd_o = (a[i] for a in out)
-        if pos.size:
-            q_des[cols] = pos[rows]
-            kp_o[cols] = kp[cols]
-        if vel.size:
-            v_des[cols] = vel[rows]
-        kd_o[cols] = kd[cols]
-        if eff.size:
-            tau_ff[cols] = eff[rows]
-    if not np.all(np.isfinite(offsets)) or offsets[0] < 0.0 or np.any(np.diff(offsets) < 0.0):
-        raise InvalidInput(f'{what}: time_from_start must be non-negative and non-decreasing')
-    return offsets, tuple(out)
 
 
 # ------------------------------------------------------------------------------------------
