@@ -27,10 +27,10 @@ else the state's own stamp), never epoch seconds, whose rounding (~2e-7 s today)
 input breakpoints and stamps.
 """
 
-import bisect
 import collections
 from dataclasses import dataclass, field
 import math
+from operator import attrgetter
 import time
 
 import numpy as np
@@ -39,6 +39,7 @@ import pinocchio as pin
 from dynamic_predictor.inputs import CommandSchedule, CommandSpline, TorqueSchedule
 from dynamic_predictor.predictor import (PredictionError, Predictor, PredictorConfig,
                                         StepResult)
+from dynamic_predictor.trajectory_command import CommandHistory
 
 NS_PER_S = 1_000_000_000
 TORQUE_SOURCES = ('auto', 'command', 'effort', 'zero')
@@ -365,7 +366,7 @@ class OnlinePredictor:
         self.last_error = ''
         self._last_ns = None        # stamp of the last state on the time line
         self._jump_ns_pending = None  # a state's stamp that jumped, awaiting confirmation
-        self._commands = []         # StoredCommand, sorted by key_ns
+        self._commands = CommandHistory(COMMAND_HISTORY, key=attrgetter('key_ns'))
         self._odom = None           # (stamp_ns, q_base, v_base)
         self.last_state = None      # (stamp_ns, q_joints, v_joints) of the last valid state
         self._solve_times = collections.deque(maxlen=SOLVE_TIME_WINDOW)
@@ -389,34 +390,24 @@ class OnlinePredictor:
         self.last_error = message
         return None
 
-    def set_command(self, stamp_ns, q_des, v_des, tau_ff, kp, kd, offsets_ns=None):
-        """Store validated set points (arrays in ``model.joint_names`` order).
+    def set_command(self, stamp_ns, q_des, v_des, tau_ff, kp, kd):
+        """Store a validated set point (arrays in ``model.joint_names`` order), a JointCommand.
 
-        One set point (arrays of the number of joints), or ``P`` set points (arrays (P, n))
-        taking effect ``offsets_ns`` (P,) nanoseconds after ``stamp_ns``, each held until the
-        next (a JointCommand is one set point). Applies from ``stamp_ns`` on, stale
-        ``command_timeout`` after its last set point. Commands are kept in the order they
-        take effect (:data:`COMMAND_HISTORY` of them); a state is predicted with the newest
-        one in effect at its stamp (see :class:`OnlineConfig`: ``command_tolerance``).
+        Applies from ``stamp_ns`` on, stale ``command_timeout`` after it. Commands are kept
+        in the order they take effect (:data:`COMMAND_HISTORY` of them, in one
+        :class:`~dynamic_predictor.trajectory_command.CommandHistory` with the trajectories);
+        a state is predicted with the newest one in effect at its stamp (see
+        :class:`OnlineConfig`: ``command_tolerance``).
         """
         self.counters['commands'] += 1
         n = len(self.iv)
-        arrays = [np.asarray(x, dtype=float) for x in (q_des, v_des, tau_ff, kp, kd)]
-        if offsets_ns is None:
-            offsets_ns = [0]
-            arrays = [a.reshape(1, -1) if a.ndim == 1 else a for a in arrays]
-        offsets_ns = np.asarray(offsets_ns, dtype=np.int64).reshape(-1)
-        P = offsets_ns.size
-        if P == 0 or any(a.shape != (P, n) for a in arrays) or not all(
-                np.all(np.isfinite(a)) for a in arrays):
+        arrays = [np.asarray(x, dtype=float).reshape(1, -1) for x in (q_des, v_des, tau_ff,
+                                                                      kp, kd)]
+        if any(a.shape != (1, n) for a in arrays) or not all_finite(*arrays):
             return self._fail('invalid_commands', 'command: wrong lengths or non-finite values')
-        if offsets_ns[0] < 0 or np.any(np.diff(offsets_ns) < 0):
-            return self._fail('invalid_commands',
-                              'command: offsets must be non-negative and non-decreasing')
         stamp_ns = int(stamp_ns)
-        self._store(StoredCommand(stamp_ns, stamp_ns, stamp_ns + int(offsets_ns[-1]),
-                                  self._timeout_ns,
-                                  CommandSchedule(offsets_ns / NS_PER_S, *arrays)))
+        self._commands.add(StoredCommand(stamp_ns, stamp_ns, stamp_ns, self._timeout_ns,
+                                         CommandSchedule(np.zeros(1), *arrays)))
         return True
 
     def set_trajectory(self, trajectory):
@@ -426,16 +417,10 @@ class OnlinePredictor:
         command entirely), its last point held after it (stale ``trajectory_timeout`` later).
         """
         self.counters['commands'] += 1
-        self._store(StoredCommand(trajectory.receipt_ns, trajectory.start_ns,
-                                  trajectory.end_ns, self._trajectory_timeout_ns,
-                                  trajectory.command))
+        self._commands.add(StoredCommand(trajectory.receipt_ns, trajectory.start_ns,
+                                         trajectory.end_ns, self._trajectory_timeout_ns,
+                                         trajectory.command))
         return True
-
-    def _store(self, cmd):
-        keys = [c.key_ns for c in self._commands]
-        self._commands.insert(bisect.bisect_right(keys, cmd.key_ns), cmd)
-        if len(self._commands) > COMMAND_HISTORY:
-            del self._commands[0]
 
     def invalid_command(self, message):
         """Count a command rejected by the message layer."""
@@ -471,7 +456,7 @@ class OnlinePredictor:
         self.counters[counter] += 1
         self._last_ns = self._jump_ns_pending = self.last_state = None
         lo, hi = keep if keep is not None else (1, 0)
-        self._commands = [c for c in self._commands if lo <= c.key_ns <= hi]
+        self._commands.keep_between(lo, hi)
         if self._odom is not None and not lo <= self._odom[0] <= hi:
             self._odom = None
 
@@ -548,23 +533,21 @@ class OnlinePredictor:
     def _command_for(self, stamp_ns):
         """Return the stored command for a state: ``(command or None, why none applies)``.
 
-        The newest command in effect at ``stamp_ns + command_tolerance`` (its ``key_ns`` at
-        or before); it applies unless it is stale (``stamp_ns - end_ns > timeout_ns``). Older
-        commands are dropped (states move forward).
+        The newest command in effect at ``stamp_ns + command_tolerance``; it applies unless
+        it is stale (``stamp_ns - end_ns > timeout_ns``). The commands it replaced are
+        forgotten (states move forward).
         """
         cmds = self._commands
         if not cmds:
             return None, ''
         limit = stamp_ns + self._tolerance_ns
-        for i in range(len(cmds) - 1, -1, -1):
-            cmd = cmds[i]
-            if cmd.key_ns <= limit:
-                if i:
-                    del cmds[:i]
-                if cmd.timeout_ns is None or stamp_ns - cmd.end_ns <= cmd.timeout_ns:
-                    return cmd, ''
-                return None, 'stale_commands'
-        return None, 'commands_ahead'
+        cmd = cmds.at(limit)
+        if cmd is None:
+            return None, 'commands_ahead'
+        cmds.forget_before(limit)
+        if cmd.timeout_ns is None or stamp_ns - cmd.end_ns <= cmd.timeout_ns:
+            return cmd, ''
+        return None, 'stale_commands'
 
     def _torque_source(self, stamp_ns, effort):
         cfg = self.config

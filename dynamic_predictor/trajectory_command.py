@@ -129,36 +129,55 @@ class TrajectoryCommand:
 
 
 class CommandHistory:
-    """Trajectory commands by receipt time: which one is in effect when.
+    """Commands by the time they take effect: which one is in effect when.
 
     The controller's topic rule: a valid new message replaces the active one entirely from
     its receipt on (an invalid one, rejected by :func:`trajectory_command`, changes nothing),
     so the command in effect at ``t`` is the one received last at or before ``t``. Commands
     may be added out of receipt order (a bag logs some late); on equal receipt times the one
-    added later wins. ``maxlen``: keep only that many (the latest received).
+    added later wins. ``maxlen``: keep only that many (the latest received). ``key``: the
+    instant (integer ns) a command takes effect, by default its ``receipt_ns`` (a
+    :class:`TrajectoryCommand`); the node keeps its JointCommands, in effect from their
+    stamps, in the same history.
     """
 
-    def __init__(self, maxlen=None):
+    def __init__(self, maxlen=None, key=None):
         if maxlen is not None and maxlen < 1:
             raise ValueError('maxlen must be at least 1 (or None)')
         self.maxlen = maxlen
+        self._key = _receipt if key is None else key
         self._commands = []
 
     def __len__(self):
         return len(self._commands)
 
     def add(self, command):
-        """Record ``command`` (a :class:`TrajectoryCommand`) at its ``receipt_ns``."""
-        if not isinstance(command, TrajectoryCommand):
-            raise TypeError('command must be a TrajectoryCommand')
-        insort_right(self._commands, command, key=_receipt)
+        """Record ``command`` at the instant it takes effect (``key(command)``)."""
+        try:
+            t_ns = self._key(command)
+        except AttributeError:
+            raise TypeError(f'{type(command).__name__} has no instant it takes effect (a '
+                            'TrajectoryCommand, or the key given)') from None
+        _integer_ns(t_ns, 'the instant a command takes effect', TypeError)
+        insort_right(self._commands, command, key=self._key)
         if self.maxlen is not None and len(self._commands) > self.maxlen:
             del self._commands[0]
 
     def at(self, t_ns):
         """Return the command in effect at ``t_ns`` (integer ns); None before the first."""
-        i = bisect_right(self._commands, _integer_ns(t_ns, 'time'), key=_receipt)
+        i = bisect_right(self._commands, _integer_ns(t_ns, 'time'), key=self._key)
         return self._commands[i - 1] if i else None
+
+    def forget_before(self, t_ns):
+        """Forget the commands replaced before ``t_ns`` (the one in effect then stays)."""
+        i = bisect_right(self._commands, _integer_ns(t_ns, 'time'), key=self._key)
+        if i > 1:
+            del self._commands[:i - 1]
+
+    def keep_between(self, lo_ns, hi_ns):
+        """Forget every command taking effect outside ``[lo_ns, hi_ns]``."""
+        key = self._key
+        self._commands = [c for c in self._commands if lo_ns <= key(c) <= hi_ns]
 
     def clear(self):
         """Forget every command (for example after the clock jumped back)."""

@@ -12,6 +12,7 @@ import pytest
 from dynamic_predictor.model import RobotModel
 from dynamic_predictor.online import OnlineConfig, OnlinePredictor, PredictionJob
 from dynamic_predictor.predictor import PredictorConfig
+from dynamic_predictor.trajectory_command import trajectory_command, TrajectoryPoint as Point
 
 PCFG = PredictorConfig(p=2, q=3, step=0.005)
 S = 1_000_000_000      # ns
@@ -97,38 +98,38 @@ def test_state_only_predicts_one_output_step(ur5):
     assert rs.error_q.shape == (1,) and rf.error_q.shape == (10,) and rs.error_q[0] > 0
 
 
-def test_trajectory_command_points_take_effect_at_their_times(ur5):
+def test_held_trajectory_points_take_effect_at_their_times(ur5):
+    """A trajectory held point by point applies each point from its time on."""
     from dynamic_predictor.inputs import CommandSchedule
     from dynamic_predictor.predictor import Predictor
     rng = np.random.default_rng(7)
     qj, vj = _state(ur5, rng)
     n = len(qj)
-    gains = (np.full((3, n), 200.0), np.full((3, n), 5.0))
+    names = ur5.joint_names
     q_des = qj + np.array([[0.0], [0.05], [-0.05]])
     offsets = np.array([0, 4 * MS, 12 * MS])
-    op = OnlinePredictor(ur5, PCFG, OnlineConfig(horizon=0.02, command_timeout=0.01))
-    assert op.set_command(1 * S, q_des, np.zeros((3, n)), np.zeros((3, n)), *gains,
-                          offsets_ns=offsets)
+    tc = trajectory_command(names, [Point(int(o), q) for o, q in zip(offsets, q_des)], 1 * S,
+                            1 * S, names, qj, vj, 200.0, 5.0, mode='hold')
+    op = OnlinePredictor(ur5, PCFG, OnlineConfig(horizon=0.02, trajectory_timeout=0.01))
+    assert op.set_trajectory(tc)
     res = op.step(S + 1 * MS, qj, vj)
     assert res.source == 'command'
-    # the predictor's time axis: seconds after the command's stamp
+    # the predictor's time axis: seconds after the trajectory's start (its stamp)
     np.testing.assert_array_equal(res.stamps_ns, S + 1 * MS + 5 * MS * np.arange(1, 5))
     np.testing.assert_allclose(res.times, 0.001 + 0.005 * np.arange(1, 5), rtol=0, atol=1e-15)
+    # the zero-order hold of the points, built here independently
+    gains = (np.full((3, n), 200.0), np.full((3, n), 5.0))
     sched = CommandSchedule(offsets / S, q_des, np.zeros((3, n)), np.zeros((3, n)), *gains)
     q, v = res.q[0], res.v[0]
     ref = Predictor(ur5, PCFG).predict(*op.configuration(S + MS, qj, vj)[:2], 0.02, t0=0.001,
                                        command=sched)
-    # same schedule, same solver: equal to rounding
+    # same set points, same solver: equal to rounding
     np.testing.assert_allclose(ref.at(res.times)[0], res.q, rtol=0, atol=1e-12)
     assert np.all(np.isfinite(q)) and np.all(np.isfinite(v))
     # valid until the timeout after its last point (1.012 + 0.01), stale afterwards
     assert op.step(S + 20 * MS, qj, vj).source == 'command'
     assert op.step(S + 30 * MS, qj, vj).source == 'zero'
     assert op.counters['stale_commands'] == 1
-    # decreasing offsets are refused and counted
-    assert op.set_command(2 * S, q_des, np.zeros((3, n)), np.zeros((3, n)), *gains,
-                          offsets_ns=offsets[::-1]) is None
-    assert op.counters['invalid_commands'] == 1
 
 
 def test_the_newest_command_stamped_at_or_before_the_state_applies(ur5):
@@ -189,7 +190,7 @@ def test_isolated_stamp_jumps_are_outliers_and_confirmed_ones_reset(ur5):
     assert op.prepare(t - 10 * S, qj, vj, now_ns=now) is None
     assert op.prepare(t - 10 * S + MS, qj, vj, now_ns=now) is not None
     assert op.counters['time_resets'] == 1 and op.counters['stamp_jumps'] == 2
-    assert op._commands == []           # the old line's command is gone
+    assert len(op._commands) == 0       # the old line's command is gone
     for k in range(2, 5):
         assert op.prepare(t - 10 * S + k * MS, qj, vj, now_ns=now) is not None
     # states going back a little (out of order) stay rejected
@@ -315,17 +316,16 @@ def test_first_point_then_the_rest_equals_one_solve_over_the_horizon(ur5):
 def test_horizon_is_one_solve_when_it_cannot_continue_the_first_step(ur5):
     rng = np.random.default_rng(9)
     qj, vj = _state(ur5, rng)
-    n = len(qj)
     # output step shorter than the method step: the first step is not the horizon's first
     op = OnlinePredictor(ur5, PCFG, OnlineConfig(horizon=0.02, output_step=0.0025))
     res = op.run_first(op.prepare(1 * S, qj, vj))
     assert res.complete and res.times.shape == (8,)
     # a command sample inside the first step: the horizon restarts there
-    op = OnlinePredictor(ur5, PCFG, OnlineConfig(horizon=0.02, command_timeout=0.05))
-    zeros = np.zeros((2, n))
-    assert op.set_command(1 * S, np.vstack([qj, qj + 0.01]), zeros, zeros,
-                          np.full((2, n), 200.0), np.full((2, n), 5.0),
-                          offsets_ns=np.array([0, 2 * MS]))
+    op = OnlinePredictor(ur5, PCFG, OnlineConfig(horizon=0.02))
+    names = ur5.joint_names
+    assert op.set_trajectory(trajectory_command(
+        names, [Point(0, qj), Point(2 * MS, qj + 0.01)], 1 * S, 1 * S, names, qj, vj, 200.0,
+        5.0, mode='hold'))
     res = op.run_first(op.prepare(S + MS, qj, vj))
     assert res.source == 'command' and res.complete and res.times.shape == (4,)
     # without the trajectory: always the one step

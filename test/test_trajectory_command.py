@@ -250,6 +250,29 @@ def test_history_new_message_replaces_the_active_one_at_its_receipt():
     assert len(bounded) == 2 and bounded.at(S) is None and bounded.at(2 * S) is b
     bounded.clear()
     assert bounded.at(100 * S) is None
+    with pytest.raises(TypeError, match='takes effect'):
+        history.add(object())
+
+
+def test_history_forgets_replaced_commands_and_keys_its_items():
+    """What a stream of states needs: the replaced commands forgotten, other items keyed."""
+    a, b, c = (make(('positions',), receipt=k * S) for k in (1, 2, 3))
+    history = CommandHistory()
+    for cmd in (a, b, c):
+        history.add(cmd)
+    history.forget_before(S - 1)                     # before the first: nothing replaced
+    assert len(history) == 3
+    history.forget_before(2 * S + 1)                 # b in effect: a replaced
+    assert len(history) == 2 and history.at(2 * S) is b and history.at(S) is None
+    history.keep_between(3 * S, 4 * S)
+    assert len(history) == 1 and history.at(100 * S) is c
+    # items of another kind, in effect from their own key (a set point from its stamp)
+    keyed = CommandHistory(key=lambda item: item[0])
+    for item in ((5 * S, 'x'), (2 * S, 'y')):
+        keyed.add(item)
+    assert keyed.at(3 * S) == (2 * S, 'y') and keyed.at(5 * S) == (5 * S, 'x')
+    with pytest.raises(TypeError, match='integer nanoseconds'):
+        keyed.add((2.5, 'z'))
 
 
 def test_partial_goal_rejected_by_default_else_missing_joints_hold():

@@ -825,23 +825,18 @@ class _PredictorNodeCore:
                     self.online.invalid_command(f'JointCommand: cannot deserialize: {exc}')
                     self._log_error()
             return
-        self._store_command(msg.header.stamp, lambda: (joint_command_to_arrays(
-            msg.name, msg.position, msg.velocity, msg.kp, msg.kd, msg.effort_ff,
-            self.model.joint_names), None))
-
-    def _store_command(self, stamp, convert):
-        """Convert a command message (``convert()``) and hand it to the online predictor."""
         with self._lock:
             if not self._active:
                 return
             try:
-                arrays, offsets_ns = convert()
+                arrays = joint_command_to_arrays(msg.name, msg.position, msg.velocity, msg.kp,
+                                                 msg.kd, msg.effort_ff, self.model.joint_names)
             except InvalidInput as exc:
                 self.online.invalid_command(str(exc))
                 self._log_error()
                 return
-            if not self.online.set_command(stamp_to_ns(stamp) or self._now_ns(), *arrays,
-                                           offsets_ns=offsets_ns):
+            if not self.online.set_command(stamp_to_ns(msg.header.stamp) or self._now_ns(),
+                                           *arrays):
                 self._log_error()
 
     def _on_odometry(self, data):
