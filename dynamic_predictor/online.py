@@ -59,7 +59,8 @@ COUNTERS = (
     'commands', 'invalid_commands', 'stale_commands', 'commands_ahead', 'odometry',
     'invalid_odometry', 'missing_odometry', 'predictions', 'failed_predictions',
     'non_finite_predictions', 'implausible_predictions', 'feedforwards',
-    'feedforward_failures', 'stale_feedforwards', 'dropped_joint_states')
+    'feedforward_failures', 'stale_feedforwards', 'dropped_joint_states',
+    'inaccurate_predictions')
 
 
 def to_ns(seconds):
@@ -96,7 +97,12 @@ class OnlineConfig:
     largest distance of the base state's stamp from the joint state's. ``position_margin``
     (rad or m) widens the URDF joint limits; the velocity bound is ``velocity_scale`` times
     the URDF velocity limit, or ``max_velocity`` (also the bound of the base twist) where the
-    URDF gives none. ``feedforward_mode``: one of :data:`FEEDFORWARD_MODES`.
+    URDF gives none. ``feedforward_mode``: one of :data:`FEEDFORWARD_MODES`. ``max_error``
+    (rad or m): a prediction whose estimated position error (the engine's estimate,
+    max-norm over ``pinocchio.difference`` coordinates) exceeds this at any of its points is
+    withheld (``inaccurate_predictions``): a predicted state on its own point, a trajectory
+    on all of its points, a request's answer likewise; ``math.inf``: only the engine's own
+    limit (``PredictorConfig.max_error``).
     """
 
     horizon: float = 0.05
@@ -114,6 +120,9 @@ class OnlineConfig:
     position_margin: float = 0.2
     velocity_scale: float = 2.0
     max_velocity: float = 100.0
+    # 1 mrad (or mm): a joint encoder's order of resolution, far above what the default
+    # method's 5 ms steps reach on the bundled robots (1e-15 .. 1e-6 over a 50 ms horizon)
+    max_error: float = 1e-3
 
     def __post_init__(self):
         for name in ('horizon', 'output_step', 'command_timeout', 'max_future',
@@ -125,6 +134,9 @@ class OnlineConfig:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 raise ValueError(f'{name} must be a non-negative number, got {value!r}')
+        value = self.max_error
+        if not (isinstance(value, (int, float)) and value > 0):      # inf: no limit here
+            raise ValueError(f'max_error must be positive (inf: no limit), got {value!r}')
         value = self.trajectory_timeout
         if not (isinstance(value, (int, float)) and value >= 0):     # inf: never stale
             raise ValueError(f'trajectory_timeout must be >= 0 (inf: never), got {value!r}')
@@ -322,7 +334,8 @@ class RequestResult:
     joint_v: np.ndarray
     joint_a: np.ndarray
     joint_tau: np.ndarray
-    error: np.ndarray          # (m,) error estimate per point (see predict_request)
+    error_q: np.ndarray        # (m,) estimated position error per point (the engine's)
+    error_v: np.ndarray        # (m,) estimated velocity error per point
     message: str
 
 
@@ -370,6 +383,7 @@ class OnlinePredictor:
         self._odom = None           # (stamp_ns, q_base, v_base)
         self.last_state = None      # (stamp_ns, q_joints, v_joints) of the last valid state
         self._solve_times = collections.deque(maxlen=SOLVE_TIME_WINDOW)
+        self._state_errors = collections.deque(maxlen=SOLVE_TIME_WINDOW)  # published states'
         self._newton = 0
         self._rejected = 0
 
@@ -571,12 +585,15 @@ class OnlinePredictor:
         future-stamp check (defaults to ``stamp_ns``). Returns :class:`OnlineResult` or None.
         Equivalent to :meth:`prepare`, :meth:`run`, :meth:`finish` and, for a command,
         :meth:`feedforward`; a threaded front end calls these separately so that only
-        :meth:`prepare` and :meth:`finish` need its lock.
+        :meth:`prepare` and :meth:`finish` need its lock. A trajectory with a point beyond
+        ``max_error`` makes the result None here (counted, :meth:`accept_trajectory`).
         """
         job = self.prepare(stamp_ns, q_joints, v_joints, effort, now_ns)
         if job is None:
             return None
         result = self.finish(job, self.run(job))
+        if result is not None and result.times.shape[0] > 1:
+            result = self.accept_trajectory(result)
         if result is not None and job.source == 'command' and self.config.feedforward:
             result.feedforward = self.finish_feedforward(self.feedforward(job))
         return result
@@ -740,24 +757,68 @@ class OnlinePredictor:
             feedforward=None, solve_time=elapsed, info=info, error_q=err_q, error_v=err_v,
             error_vector=err_vec)
 
+    def inaccurate(self, error_q, what='prediction', first_point=1):
+        """Return '' when every estimate of ``error_q`` is within ``max_error``, else why.
+
+        A NaN estimate (unknown error) is never within it. ``first_point``: the number of
+        the point of ``error_q[0]`` in the message.
+        """
+        limit = self.config.max_error
+        if error_q.shape[0] == 1:
+            worst = float(error_q[0])
+            if worst <= limit:
+                return ''
+            k = 0
+        else:
+            if (error_q <= limit).all():
+                return ''
+            k = int(np.flatnonzero(~(error_q <= limit))[0])
+            worst = float(error_q[k])
+        return (f'{what}: estimated position error {worst:.3g} at point {k + first_point} '
+                f'exceeds max_error {limit:.3g}: not published')
+
     def finish(self, job, outcome):
-        """Record the outcome of :meth:`run` (counters, statistics); the result or None."""
+        """Record the outcome of :meth:`run_first` (counters, statistics); the result or None.
+
+        The predicted state (the first output point) is published only when its estimate is
+        within ``max_error`` (else ``inaccurate_predictions``); the trajectory of a complete
+        result is judged on all of its points by :meth:`accept_trajectory`.
+        """
         if not isinstance(outcome, OnlineResult):
             return self._fail(*outcome)
+        reason = self.inaccurate(outcome.error_q[:1], 'predicted state')
+        if reason:
+            return self._fail('inaccurate_predictions', reason)
         self.counters['predictions'] += 1
         self._solve_times.append(outcome.solve_time)
+        self._state_errors.append(float(outcome.error_q[0]))
         self._newton += outcome.info['newton_iterations']
         self._rejected += outcome.info['rejected_steps']
         return outcome
+
+    def accept_trajectory(self, result):
+        """Return a complete result whose every point is within ``max_error``, else None.
+
+        A trajectory with a point beyond it is withheld and counted
+        (``inaccurate_predictions``; its predicted state, judged on its own point, may have
+        been published).
+        """
+        reason = self.inaccurate(result.error_q, 'predicted trajectory')
+        if reason:
+            return self._fail('inaccurate_predictions', reason)
+        return result
 
     def finish_rest(self, first, outcome):
         """Record the outcome of :meth:`run_rest` after :meth:`finish` recorded ``first``.
 
         The prediction was counted with its first point; a failure of the rest counts as a
-        failed prediction. Returns the complete result or None.
+        failed prediction, a point beyond ``max_error`` as an inaccurate one
+        (:meth:`accept_trajectory`). Returns the complete result or None.
         """
         if not isinstance(outcome, OnlineResult):
             return self._fail(*outcome)
+        if self.accept_trajectory(outcome) is None:
+            return None
         if self._solve_times:
             self._solve_times[-1] = outcome.solve_time     # both solves of this input
         self._newton += outcome.info['newton_iterations'] - first.info['newton_iterations']
@@ -860,45 +921,39 @@ class OnlinePredictor:
     def predict_request(self, job):
         """Predict a request's horizon (``config.horizon``, points every ``output_step``).
 
-        The error estimate per point is the max-norm difference, over the positions
-        (``pinocchio.difference``) and velocities, of the returned prediction (at half the
-        method's step) and one at the method's step: conservative for the returned one.
+        One solve over the horizon; each point carries the engine's error estimate
+        (``Trajectory.error_at``), and a point beyond ``max_error`` fails the request.
         Returns :class:`RequestResult` or ``(counter, reason)``.
         """
-        import dataclasses
-        cfg = self.predictor.config
-        half = Predictor(self.model, dataclasses.replace(
-            cfg, step=None if cfg.step is None else 0.5 * cfg.step))
         try:
-            trajs = [pr.predict(job.q, job.v, self._horizon, t0=job.t0, command=job.command)
-                     for pr in (self.predictor, half)]
+            traj = self.predictor.predict(job.q, job.v, self._horizon, t0=job.t0,
+                                          command=job.command)
         except (ValueError, np.linalg.LinAlgError, PredictionError) as exc:
             return 'failed_predictions', f'prediction: {exc}'
-        failed = [tr for tr in trajs if not tr.success]
-        if failed:
-            return 'failed_predictions', f'prediction failed: {failed[0].message}'
-        traj = trajs[1]
+        if not traj.success:
+            return 'failed_predictions', f'prediction failed: {traj.message}'
         stamps, times = self.output_grid(job)
-        times[-1] = min(times[-1], traj.t_end, trajs[0].t_end)
+        times[-1] = min(times[-1], traj.t_end)
         q_out, v_out, a_out = traj.at(times, acceleration=True)
-        q_coarse, v_coarse = trajs[0].at(times)
         if not all_finite(q_out, v_out, a_out):
             return 'non_finite_predictions', 'prediction produced non-finite values'
         joint_q = self.joint_positions(q_out)
         reason = self.limits.check_predicted(joint_q)
         if reason:
             return 'implausible_predictions', reason
+        error_q, error_v = traj.error_at(times)
+        reason = self.inaccurate(error_q, 'prediction')
+        if reason:
+            return 'inaccurate_predictions', reason
         tau = np.array([traj.applied_torque(t, a, b) for t, a, b in zip(times, q_out, v_out)])
-        pm = self.model.pin_model
-        diff = np.array([np.abs(pin.difference(pm, a, b)).max()
-                         for a, b in zip(q_coarse, q_out)])
-        error = np.maximum(diff, np.abs(v_coarse - v_out).max(axis=1))
         iv = self.iv
         return RequestResult(
             stamps_ns=stamps, q=q_out, v=v_out, joint_q=joint_q,
-            joint_v=v_out[:, iv], joint_a=a_out[:, iv], joint_tau=tau[:, iv], error=error,
+            joint_v=v_out[:, iv], joint_a=a_out[:, iv], joint_tau=tau[:, iv], error_q=error_q,
+            error_v=error_v,
             message=(f'{traj.info["steps"]} steps, {traj.info["newton_iterations"]} Newton '
-                     f'iterations, {traj.info["solve_time"] * 1e3:.2f} ms'))
+                     f'iterations, {traj.info["solve_time"] * 1e3:.2f} ms; estimated position '
+                     f'error at most {error_q.max():.3g}'))
 
     def joint_positions(self, q):
         """Joint positions of the rows of ``q`` (model joint order; continuous: angles)."""
@@ -910,13 +965,20 @@ class OnlinePredictor:
 
     # ------------------------------------------------------------------ statistics
     def statistics(self):
-        """Solve-time statistics (s) over the last predictions and work totals."""
+        """Statistics over the last predictions and work totals.
+
+        Solve times (s) and the estimated position errors of the published predicted states.
+        """
         st = np.array(self._solve_times)
         out = dict(self.counters)
         if st.size:
             out.update(solve_time_mean=float(st.mean()), solve_time_p50=float(np.median(st)),
                        solve_time_p99=float(np.quantile(st, 0.99)),
                        solve_time_max=float(st.max()))
+        if self._state_errors:      # the estimates of the published predicted states
+            err = np.array(self._state_errors)
+            out.update(position_error_p50=float(np.median(err)),
+                       position_error_max=float(err.max()))
         out.update(newton_iterations=self._newton, rejected_steps=self._rejected)
         return out
 
@@ -989,6 +1051,10 @@ class RestOfHorizon:
             return
         q1, v1, a1, tau1, info, err_q, err_v, self._error_vector = end
         self._errors.append((err_q, err_v))
+        if not err_q <= self.online.config.max_error:    # the trajectory is withheld anyway
+            self.failure = ('inaccurate_predictions', self.online.inaccurate(
+                np.array([err_q]), 'predicted trajectory', first_point=k + 1))
+            return
         if not all_finite(q1, v1, a1, tau1):
             self.failure = ('non_finite_predictions', 'prediction produced non-finite values')
             return
@@ -1040,6 +1106,7 @@ PROBLEMS = {
                 'stamp_future', 'stamp_jumps', 'missing_odometry'),
     'stale commands': ('stale_commands', 'commands_ahead'),
     'failed': ('failed_predictions', 'non_finite_predictions', 'implausible_predictions'),
+    'inaccurate': ('inaccurate_predictions',),
 }
 
 
@@ -1053,8 +1120,8 @@ class DiagnosticsWindow:
     * ``STALE``: no joint state arrived in the window;
     * ``ERROR``: joint states arrived and none was predicted (published);
     * ``WARN``: the share of arriving joint states that were dropped, invalid, predicted with
-      a stale command or failed (each kind of :data:`PROBLEMS` on its own) is above
-      ``warn_ratio``, or feed-forwards failed;
+      a stale command, failed or withheld as inaccurate (each kind of :data:`PROBLEMS` on
+      its own) is above ``warn_ratio``, or feed-forwards failed;
     * ``OK`` otherwise.
 
     The message says why, with the counts of the window.

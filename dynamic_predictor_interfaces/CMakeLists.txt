@@ -11,11 +11,12 @@ find_package(nav_msgs REQUIRED)
 
 rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/JointCommand.msg"
+  "msg/PredictionError.msg"
   "srv/Predict.srv"
   DEPENDENCIES builtin_interfaces std_msgs sensor_msgs trajectory_msgs nav_msgs
 )
 
-# Workaround for ROS 2 from PyPI wheels (see ../shared/notes/ros2-wheels.md): the exported
+# Workaround for ROS 2 from PyPI wheels (ros-jazzy-* packages on PyPI): the exported
 # *__rosidl_generator_py targets of the wheels carry the include directories of the machine the
 # wheels were built on (/opt/python/...). Re-point them at this machine's Python and NumPy headers.
 # On a normal ROS install no target matches and this block does nothing.

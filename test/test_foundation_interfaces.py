@@ -23,7 +23,7 @@ SERVER = textwrap.dedent('''
         point = JointTrajectoryPoint()
         point.positions = [2.0 * x for x in request.initial_state.position]
         response.trajectory.points = [point]
-        response.error_estimate = [1e-9]
+        response.error_estimate.position_error = [1e-9]
         return response
 
     rclpy.init()
@@ -52,6 +52,13 @@ def test_message_types_construct_and_serialize():
     request = Predict.Request(horizon=0.5, step=0.005)
     back = deserialize_message(serialize_message(request), Predict.Request)
     assert back.horizon == 0.5
+    from builtin_interfaces.msg import Duration
+    from dynamic_predictor_interfaces.msg import PredictionError
+    err = PredictionError(time_from_start=[Duration(nanosec=5_000_000)], position_error=[1e-9],
+                          velocity_error=[2e-8])
+    back = deserialize_message(serialize_message(err), PredictionError)
+    assert back.time_from_start[0].nanosec == 5_000_000 and list(back.velocity_error) == [2e-8]
+    assert isinstance(Predict.Response().error_estimate, PredictionError)
 
 
 def test_service_between_two_processes(ros_context, ros_domain_id):
@@ -80,6 +87,7 @@ def test_service_between_two_processes(ros_context, ros_domain_id):
         assert response.message == 'horizon=0.25'
         assert list(response.trajectory.joint_names) == ['j1', 'j2']
         assert list(response.trajectory.points[0].positions) == [1.0, -3.0]
+        assert list(response.error_estimate.position_error) == [1e-9]
     finally:
         node.destroy_node()
         server.terminate()

@@ -76,7 +76,7 @@ class Peer:
     def __init__(self, context, node_name='dynamic_predictor'):
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
-        from dynamic_predictor_interfaces.msg import JointCommand
+        from dynamic_predictor_interfaces.msg import JointCommand, PredictionError
         from nav_msgs.msg import Odometry
         from rclpy.qos import qos_profile_sensor_data
         from sensor_msgs.msg import JointState
@@ -90,11 +90,16 @@ class Peer:
         self.cmd = self.node.create_publisher(JointTrajectory, f'{ns}/command', 10)
         self.jcmd = self.node.create_publisher(JointCommand, f'{ns}/joint_command', 10)
         self.odom = self.node.create_publisher(Odometry, 'odom', qos_profile_sensor_data)
-        self.got = {'state': [], 'traj': [], 'ff': [], 'diag': []}
+        self.got = {'state': [], 'traj': [], 'ff': [], 'diag': [], 'state_error': [],
+                    'traj_error': []}
         self.node.create_subscription(JointState, f'{ns}/predicted_joint_states',
                                       self.got['state'].append, 100)
         self.node.create_subscription(JointTrajectory, f'{ns}/predicted_trajectory',
                                       self.got['traj'].append, 100)
+        self.node.create_subscription(PredictionError, f'{ns}/prediction_error',
+                                      self.got['state_error'].append, 100)
+        self.node.create_subscription(PredictionError, f'{ns}/predicted_trajectory_error',
+                                      self.got['traj_error'].append, 100)
         self.node.create_subscription(Float64MultiArray, f'{ns}/feedforward',
                                       self.got['ff'].append, 100)
         self.node.create_subscription(DiagnosticArray, '/diagnostics',
@@ -179,14 +184,26 @@ def test_predictions_match_an_independent_reference(ur5_node):
         peer.spin(0.03)
     assert peer.spin_until(lambda: len(peer.got['state']) >= len(t) - 2, 10.0), \
         (len(peer.got['state']), peer.counters())
+    assert peer.spin_until(lambda: len(peer.got['state_error']) == len(peer.got['state']), 5.0)
+    # each predicted state's error estimate: stamped as the state, one point at 0
+    estimates = {(m.header.stamp.sec, m.header.stamp.nanosec): m
+                 for m in peer.got['state_error']}
     errors = []
     for msg in peer.got['state']:
         tp = secs(msg.header.stamp)
         k = int(round((tp - t[0]) / 0.005))
         assert abs(ref.t[k] - tp) < 1e-9
         assert list(msg.name) == names
-        errors.append(np.abs(np.array(msg.position) - ref.q[k]).max())
+        actual = np.abs(np.array(msg.position) - ref.q[k]).max()
+        errors.append(actual)
         assert np.allclose(msg.effort, tau)
+        est = estimates[(msg.header.stamp.sec, msg.header.stamp.nanosec)]
+        assert est.header.frame_id == msg.header.frame_id
+        assert [(d.sec, d.nanosec) for d in est.time_from_start] == [(0, 0)]
+        # the engine's estimate against DOP853 (the calibration's bound: at most 10x too
+        # small), where the reference resolves the error at all
+        assert 0.0 < est.position_error[0] and (actual <= 10 * est.position_error[0]
+                                                or actual < 1e-12), (actual, est)
     # one 5 ms multi-integral step (order 5) of the same dynamics: measured ~1e-11 rad.
     assert max(errors) < 1e-8, max(errors)
     traj = peer.got['traj'][-1]
@@ -243,15 +260,24 @@ def test_service_answers_and_refuses_beyond_limits(ur5_node):
     request.initial_state = joint_state(model.joint_names, 0.0, q, np.zeros(6))
     response = call(request)
     assert response.success, response.message
-    assert len(response.trajectory.points) == 10
-    assert len(response.error_estimate) == 10
-    # Zero torque, gravity only: the same prediction through the API (half step, as the node).
-    traj = Predictor(model, PredictorConfig(p=2, q=3, integrals=2, step=0.0025)).predict(
-        q, np.zeros(6), 0.1)
-    q_api, _ = traj.at([0.1])
-    assert np.abs(np.array(response.trajectory.points[-1].positions) - q_api[0]).max() < 1e-10
-    # the estimate (difference to the 5 ms solution) is small but not zero
-    assert 0.0 < max(response.error_estimate) < 1e-5
+    points = response.trajectory.points
+    assert len(points) == 10
+    # the engine's error estimate of every point, on the trajectory's header and times
+    err = response.error_estimate
+    assert err.header == response.trajectory.header
+    assert err.time_from_start == [p.time_from_start for p in points]
+    assert len(err.position_error) == len(err.velocity_error) == 10
+    # Zero torque, gravity only: the same prediction through the API, and its estimate.
+    times = 0.01 * np.arange(1, 11)
+    traj = Predictor(model, PredictorConfig(p=2, q=3, integrals=2, step=0.005,
+                                            recompute_rate=1e-2)).predict(q, np.zeros(6), 0.1)
+    q_api, _ = traj.at(times)
+    assert np.abs(np.array([p.positions for p in points]) - q_api).max() < 1e-10
+    eq, ev = traj.error_at(times)
+    # the same solve in another process: estimates equal to round-off of Newton's solves
+    np.testing.assert_allclose(err.position_error, eq, rtol=1e-6, atol=0)
+    np.testing.assert_allclose(err.velocity_error, ev, rtol=1e-6, atol=0)
+    assert 0.0 < max(err.position_error) < 1e-5
     too_long = Predict.Request(horizon=5.0, step=0.01)
     too_long.initial_state = request.initial_state
     response = call(too_long)

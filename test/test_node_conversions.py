@@ -108,6 +108,28 @@ def test_odometry_encoder_round_trips_through_rclpy():
             assert not any(msg.pose.covariance) and not any(msg.twist.covariance)
 
 
+def test_prediction_error_encoder_round_trips_through_rclpy():
+    """The node's serialized error estimates read back as the message they stand for."""
+    from rclpy.serialization import deserialize_message
+    from dynamic_predictor_interfaces.msg import PredictionError
+    from dynamic_predictor.ros.conversions import PredictionErrorEncoder
+    rng = np.random.default_rng(15)
+    encode = PredictionErrorEncoder()
+    for fid_len in range(9):          # every alignment of the doubles after the frame id
+        for m in (0, 1, 2, 10):
+            offsets = [int(x) for x in rng.integers(0, 3 * 10**9, size=m)]
+            eq, ev = rng.uniform(0.0, 1e-3, size=m), rng.uniform(0.0, 1e-1, size=m)
+            sec, nanosec = int(rng.integers(0, 2**31 - 1)), int(rng.integers(0, 10**9))
+            msg = deserialize_message(encode(sec, nanosec, 'f' * fid_len, offsets, eq, ev),
+                                      PredictionError)
+            assert (msg.header.stamp.sec, msg.header.stamp.nanosec) == (sec, nanosec)
+            assert msg.header.frame_id == 'f' * fid_len
+            assert [d.sec * 10**9 + d.nanosec for d in msg.time_from_start] == offsets
+            assert all(0 <= d.nanosec < 10**9 for d in msg.time_from_start)
+            assert list(msg.position_error) == eq.tolist()       # bit-exact
+            assert list(msg.velocity_error) == ev.tolist()
+
+
 def test_stamp_conversions_are_exact():
     from builtin_interfaces.msg import Time
     from dynamic_predictor.ros.conversions import ns_to_stamp_fields, stamp_to_ns

@@ -443,3 +443,102 @@ def test_diagnostics_levels_over_the_window():
     c['joint_states'] += 100
     c['predictions'] += 100
     assert w.update(4.8, c)[0] == OK             # recovers: the window forgets
+
+
+def test_max_error_withholds_states_and_trajectories_on_their_own_points(ur5):
+    """A prediction whose estimate passes max_error at any of its points is withheld, counted.
+
+    The predicted state is judged on its own point, the trajectory on all of its points;
+    the rest of the horizon stops at the first point beyond the limit. A 20 ms step at
+    2 rad/s: estimates ~1e-9 rad, growing along the horizon.
+    """
+    cfg = PredictorConfig(p=2, q=3, step=0.02)
+    qj, vj = np.array([0.2, -1.2, 1.0, -0.4, 0.3, 0.1]), np.full(6, 2.0)
+
+    def predictor(max_error):
+        return OnlinePredictor(ur5, cfg, OnlineConfig(horizon=0.08, output_step=0.02,
+                                                      torque_source='zero',
+                                                      max_error=max_error))
+    op = predictor(float('inf'))
+    full = op.step(S, qj, vj)
+    eq = full.error_q
+    assert full.times.shape == (4,) and np.all(np.diff(eq) > 0) and eq[0] > 1e-12, eq
+    assert op.statistics()['position_error_max'] == eq[0]      # the published state's
+    # between the state's estimate and the trajectory's largest: the state is published
+    op = predictor(float(np.sqrt(eq[0] * eq[-1])))
+    job = op.prepare(S, qj, vj)
+    first = op.finish(job, op.run_first(job))
+    assert first is not None and not first.complete
+    rest = op.rest_of_horizon(job, first)
+    steps = 0
+    while not rest.done:
+        rest.step()
+        steps += 1
+    k = int(np.flatnonzero(eq > op.config.max_error)[0])      # the first point beyond it
+    assert steps == k, (steps, k)                  # stopped there, the rest not solved
+    assert op.finish_rest(first, rest.result()) is None
+    assert op.counters['inaccurate_predictions'] == 1 and op.counters['predictions'] == 1
+    assert f'at point {k + 1} exceeds max_error' in op.last_error, op.last_error
+    # the same in one call (step): the whole prediction withheld
+    assert op.step(S + 20 * MS, qj, vj) is None
+    assert op.counters['inaccurate_predictions'] == 2
+    # below the state's own estimate: nothing published
+    op = predictor(0.5 * float(eq[0]))
+    job = op.prepare(S, qj, vj)
+    assert op.finish(job, op.run_first(job)) is None
+    assert op.counters['inaccurate_predictions'] == 1 and op.counters['predictions'] == 0
+    assert 'predicted state: estimated position error' in op.last_error
+    # a complete result from one solve (output step shorter than the method's step)
+    def one_solve(max_error):
+        op = OnlinePredictor(ur5, cfg, OnlineConfig(horizon=0.08, output_step=0.01,
+                                                    torque_source='zero', max_error=max_error))
+        job = op.prepare(S, qj, vj)
+        res = op.run_first(job)
+        assert res.complete and op.finish(job, res) is res
+        return op, res
+    op, res = one_solve(float('inf'))
+    assert op.accept_trajectory(res) is res
+    op, res = one_solve(float(np.sqrt(res.error_q[0] * res.error_q.max())))
+    assert res.error_q[0] < op.config.max_error < res.error_q.max(), res.error_q
+    assert op.accept_trajectory(res) is None
+    with pytest.raises(ValueError, match='max_error'):
+        OnlineConfig(max_error=0.0)
+
+
+def test_request_estimate_is_the_engines_against_a_reference():
+    """``predict_request``'s estimate: the engine's, calibrated against DOP853.
+
+    Reproduces: the request's estimate was the difference between the prediction at the
+    method's step and at half of it -- on solo12 with 1e4 N m/rad joint springs ~1e-12 rad
+    where the prediction is ~1e-6 rad off (and exactly 0 with adaptive steps).
+    """
+    import math
+    import pinocchio as pin
+    from dynamic_predictor.predictor import Predictor
+    from dynamic_predictor.reference import simulate_aba
+    model = RobotModel.from_config('solo12')
+    for j in model.joints:
+        model.set_joint_spring(j.name, stiffness=1e4, damping=0.0, rest_position=0.0)
+    cfg = PredictorConfig(p=2, q=3, integrals=2, step=0.005, recompute_rate=1e-2)
+    op = OnlinePredictor(model, cfg, OnlineConfig(horizon=0.01, max_error=math.inf))
+    rng = np.random.default_rng(3)
+    qj, vj = rng.uniform(-0.3, 0.3, 12), rng.uniform(-1.0, 1.0, 12)
+    job, reason = op.request_job(0, qj, vj, (0, 0, 0.5, 0, 0, 0, 1), (0.1, 0, 0, 0, 0.2, 0))
+    res = op.predict_request(job)
+    assert res.error_q.shape == res.error_v.shape == (2,), res
+    traj = Predictor(model, cfg).predict(job.q, job.v, 0.01)
+    eq, ev = traj.error_at([0.005, 0.01])
+    np.testing.assert_allclose(res.error_q, eq, rtol=1e-9)
+    np.testing.assert_allclose(res.error_v, ev, rtol=1e-9)
+    ref = simulate_aba(model.pin_model, job.q, job.v, [0.0, 0.005, 0.01],
+                       springs=dict(k=[1e4] * 12, d=[0.0] * 12, q_rest=[0.0] * 12),
+                       rtol=1e-10, atol=1e-10)    # 1e-10 against errors of ~1e-6
+    actual = np.array([np.abs(pin.difference(model.pin_model, a, b)).max()
+                       for a, b in zip(ref.q[1:], res.q)])
+    # the calibration's bounds (at most 10x too small) and not vacuous (measured 0.98-1.04)
+    assert np.all(actual <= 10 * res.error_q) and np.all(res.error_q <= 10 * actual), (
+        actual, res.error_q)
+    assert 'estimated position error at most' in res.message
+    # a limit below the estimate fails the request
+    op = OnlinePredictor(model, cfg, OnlineConfig(horizon=0.01, max_error=0.5 * eq.max()))
+    assert op.predict_request(job)[0] == 'inaccurate_predictions'

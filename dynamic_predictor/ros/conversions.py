@@ -404,6 +404,37 @@ class JointStateEncoder:
         return bytes(out)
 
 
+class PredictionErrorEncoder:
+    """Serialize ``dynamic_predictor_interfaces/msg/PredictionError`` (little-endian CDR).
+
+    ``PredictionErrorEncoder()(sec, nanosec, frame_id, offsets_ns, position_error,
+    velocity_error)`` returns the bytes of the message with that header, ``time_from_start =
+    offsets_ns`` (integer nanoseconds, non-negative) and the two error arrays (floats, one
+    per point), for ``Publisher.publish(bytes)`` (tested against rclpy's deserialization in
+    test_node_conversions.py): the node publishes one with every predicted state.
+    """
+
+    def __call__(self, sec, nanosec, frame_id, offsets_ns, position_error, velocity_error):
+        """Return the serialized message (bytes)."""
+        fid = frame_id.encode()
+        out = bytearray(b'\0\1\0\0')
+        out += struct.pack('<iII', sec, nanosec, len(fid) + 1)
+        out += fid
+        out += b'\0'
+        _cdr_pad(out, 4)
+        offsets = [divmod(int(t), NS_PER_S) for t in offsets_ns]
+        out += struct.pack(f'<I{2 * len(offsets)}i', len(offsets),
+                           *(x for pair in offsets for x in pair))
+        for values in (position_error, velocity_error):
+            _cdr_pad(out, 4)
+            arr = np.asarray(values, dtype='<f8')
+            out += struct.pack('<I', arr.size)
+            if arr.size:
+                _cdr_pad(out, 8)
+                out += arr.tobytes()
+        return bytes(out)
+
+
 class OdometryEncoder:
     """Serialize ``nav_msgs/msg/Odometry`` (little-endian CDR) of fixed frame ids.
 

@@ -58,7 +58,7 @@ import time
 
 from builtin_interfaces.msg import Duration as DurationMsg
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from dynamic_predictor_interfaces.msg import JointCommand
+from dynamic_predictor_interfaces.msg import JointCommand, PredictionError
 from dynamic_predictor_interfaces.srv import Predict
 from nav_msgs.msg import Odometry
 import numpy as np
@@ -93,7 +93,7 @@ from dynamic_predictor.trajectory_command import (InvalidTrajectory, MODES as TR
 from dynamic_predictor.ros.conversions import (
     FastJointCommand, InvalidInput, joint_command_to_arrays, joint_state_to_arrays,
     JointStateDecoder, JointStateEncoder, JointStateMatcher, ns_to_stamp_fields,
-    odometry_fields_from_cdr, OdometryEncoder, stamp_to_ns)
+    odometry_fields_from_cdr, OdometryEncoder, PredictionErrorEncoder, stamp_to_ns)
 
 PREDICTION_THREADS = ('receiver', 'inline', 'worker')
 MODEL_SOURCES = ('robot', 'robot_description', 'topic')
@@ -213,8 +213,14 @@ PARAMETERS = {
     'feedforward.joints': (EMPTY_STRINGS, 'joint order of ~/feedforward (a controller\'s '
                            '`joints`, any subset of the model\'s); []: the model\'s order',
                            True, None),
-    'publish.predicted_joint_states': (True, 'publish ~/predicted_joint_states', False, None),
-    'publish.predicted_trajectory': (True, 'publish ~/predicted_trajectory (false: predict '
+    'max_error': (1e-3, 'a prediction (predicted state, trajectory, ~/predict answer) whose '
+                  'estimated position error (max-norm over pinocchio.difference coordinates, '
+                  'rad or m) exceeds this at any of its points is not published, but counted '
+                  '(inaccurate_predictions) and logged', False, _floats(1e-12, 1.0)),
+    'publish.predicted_joint_states': (True, 'publish ~/predicted_joint_states (and its error '
+                                       'estimate on ~/prediction_error)', False, None),
+    'publish.predicted_trajectory': (True, 'publish ~/predicted_trajectory and its error '
+                                     'estimate on ~/predicted_trajectory_error (false: predict '
                                      'only output_step ahead, not the horizon)', False, None),
     'publish.feedforward': (True, 'compute and publish ~/feedforward for commands', False,
                             None),
@@ -455,6 +461,7 @@ class _PredictorNodeCore:
         self._decode_jcmd = JointStateDecoder(FastJointCommand)
         self._encode_state = JointStateEncoder(model.joint_names)
         self._encode_ff = JointStateEncoder(self._ff_names)
+        self._encode_error = PredictionErrorEncoder()
         self._encode_odom = None
         self._odom_frames = ('', '')
         self._dropped = 0                          # inline/receiver: queued states not predicted
@@ -519,7 +526,9 @@ class _PredictorNodeCore:
         events = PublisherEventCallbacks(use_default_callbacks=False)
         pubs = {
             '_pub_state': (JointState, '~/predicted_joint_states'),
+            '_pub_state_error': (PredictionError, '~/prediction_error'),
             '_pub_traj': (JointTrajectory, '~/predicted_trajectory'),
+            '_pub_traj_error': (PredictionError, '~/predicted_trajectory_error'),
             '_pub_ff': (Float64MultiArray, '~/feedforward'),
             '_pub_ff_stamped': (JointState, '~/feedforward_stamped'),
         }
@@ -665,7 +674,8 @@ class _PredictorNodeCore:
             feedforward=v['publish.feedforward'], feedforward_mode=v['feedforward.mode'],
             trajectory=v['publish.predicted_trajectory'],
             position_margin=v['limits.position_margin'],
-            velocity_scale=v['limits.velocity_scale'], max_velocity=v['limits.max_velocity'])
+            velocity_scale=v['limits.velocity_scale'], max_velocity=v['limits.max_velocity'],
+            max_error=v['max_error'])
 
     def _apply_springs(self, values):
         """Override the robot config's joint springs/dampers with the parameters given."""
@@ -1045,14 +1055,20 @@ class _PredictorNodeCore:
             self._pub_state.publish(self._encode_state(
                 sec, nanosec, frame_id, result.joint_q[0], result.joint_v[0],
                 result.joint_tau[0]))
-        if publish_odom and self._pub_odom is not None:
+        publish_odom = publish_odom and self._pub_odom is not None
+        if publish_odom:
             self._publish_odometry(sec, nanosec, result.q[0], result.v[0])
+        if publish_state or publish_odom:     # the estimate of the state (and base state)
+            self._pub_state_error.publish(self._encode_error(
+                sec, nanosec, frame_id, (0,), result.error_q[:1], result.error_v[:1]))
         # the feed-forward: solved for a command, zero for a stale one (no command: none)
         feedforward = (publish_ff and online.config.feedforward
                        and (job.source == 'command' or job.commanded))
         if self._outputs_box is None:        # inline and worker: the rest here, in order
             if not result.complete:
                 result = self._finish_horizon(online, job, result)
+            elif publish_traj:
+                result = self._accept_trajectory(result)
             if publish_traj and result is not None:
                 self._publish_trajectory(result, frame_id)
             if feedforward and job.source == 'command':
@@ -1066,7 +1082,7 @@ class _PredictorNodeCore:
             if self._rest_next is not None:
                 self._skipped_trajectories += 1
             self._rest_next = (online, job, result, frame_id, publish_traj)
-        elif publish_traj:
+        elif publish_traj and self._accept_trajectory(result) is not None:
             self._publish_trajectory(result, frame_id)
         if feedforward:
             self._outputs_box.put((online, job))
@@ -1086,10 +1102,23 @@ class _PredictorNodeCore:
             self._log_error()
         return result
 
+    def _accept_trajectory(self, result):
+        """Return a complete result if every point is within max_error, else None (counted)."""
+        with self._lock:
+            accepted = self.online.accept_trajectory(result)
+            if accepted is None:
+                self._log_error()
+        return accepted
+
     def _publish_trajectory(self, result, frame_id):
+        """~/predicted_trajectory and its error estimate (~/predicted_trajectory_error)."""
         self._pub_traj.publish(trajectory_msg(
             result.stamp_ns, result.stamps_ns, self.model.joint_names, result.joint_q,
             result.joint_v, result.joint_a, result.joint_tau, frame_id))
+        sec, nanosec = divmod(result.stamp_ns, NS_PER_S)
+        self._pub_traj_error.publish(self._encode_error(
+            sec, nanosec, frame_id, result.stamps_ns - result.stamp_ns, result.error_q,
+            result.error_v))
 
     def _publish_feedforward(self, online, job, outcome=None):
         """Solve (unless solved) and publish the feed-forward of a commanded job."""
@@ -1232,7 +1261,11 @@ class _PredictorNodeCore:
                 lin.x, lin.y, lin.z = (float(x) for x in outcome.v[k, :3])
                 ang.x, ang.y, ang.z = (float(x) for x in outcome.v[k, 3:6])
                 response.base_trajectory.append(odom)
-        response.error_estimate = outcome.error.tolist()
+        error = response.error_estimate
+        error.header = response.trajectory.header
+        error.time_from_start = [p.time_from_start for p in response.trajectory.points]
+        error.position_error = outcome.error_q.tolist()
+        error.velocity_error = outcome.error_v.tolist()
         response.success = True
         response.message = outcome.message
         return response
