@@ -19,6 +19,7 @@
     horizon_steps: 0            # > 0: horizon = horizon_steps * method.step instead
     output_step: 0.005          # s between trajectory points; ~/predicted_joint_states is the first
     torque_source: auto         # auto | command | effort | zero (see README)
+    max_error: 0.001            # rad or m: predictions whose estimated position error exceeds this are not published
     command_timeout: 0.1        # s: older JointCommands are stale
     trajectory:                 # ~/command as joint_trajectory_controller executes it
       mode: interpolate         # interpolate (the controller's splines) | hold (each point held)

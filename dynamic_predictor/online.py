@@ -121,7 +121,8 @@ class OnlineConfig:
     velocity_scale: float = 2.0
     max_velocity: float = 100.0
     # 1 mrad (or mm): a joint encoder's order of resolution, far above what the default
-    # method's 5 ms steps reach on the bundled robots (1e-15 .. 1e-6 over a 50 ms horizon)
+    # method's 5 ms steps reach on the bundled robots (over a 50 ms horizon: < 1e-8 on ur5
+    # and solo12, 5e-6 on solo12 with 1e4 N m/rad joint springs)
     max_error: float = 1e-3
 
     def __post_init__(self):
@@ -388,12 +389,14 @@ class OnlinePredictor:
         self._rejected = 0
 
     def adopt_inputs(self, other):
-        """Take over the counters, stored inputs and time line of another online predictor.
+        """Take over the counters, statistics, stored inputs and time line of another one.
 
         For a reconfiguration (new parameters): the new predictor continues where ``other``
         stopped.
         """
         self.counters = other.counters
+        self._solve_times, self._state_errors = other._solve_times, other._state_errors
+        self._newton, self._rejected = other._newton, other._rejected
         self._commands, self._odom = other._commands, other._odom
         self._last_ns, self._jump_ns_pending = other._last_ns, other._jump_ns_pending
         self.last_state = other.last_state

@@ -80,3 +80,29 @@ def test_node_refuses_unknown_robot(ros_context):
         DynamicPredictorNode(
             context=ros_context,
             parameter_overrides=[rclpy.parameter.Parameter('robot', value='no_such_robot')])
+
+
+def test_parameters_file_lists_every_parameter_with_its_default():
+    """config/dynamic_predictor.yaml: every declared parameter, at the node's default."""
+    import pathlib
+
+    from rclpy.parameter import Parameter
+    import yaml
+
+    from dynamic_predictor.ros.node import PARAMETERS
+
+    root = pathlib.Path(__file__).resolve().parents[1]
+    params = yaml.safe_load((root / 'config' / 'dynamic_predictor.yaml').read_text())
+
+    def flat(tree, prefix=''):
+        for key, value in tree.items():
+            if isinstance(value, dict):
+                yield from flat(value, f'{prefix}{key}.')
+            else:
+                yield prefix + key, value
+    listed = dict(flat(params['/**']['ros__parameters']))
+    assert sorted(listed) == sorted(PARAMETERS)
+    for name, (default, *_) in PARAMETERS.items():
+        # a typed empty list is declared by its type and listed as []
+        want = [] if isinstance(default, Parameter.Type) else default
+        assert listed[name] == want, (name, listed[name], want)

@@ -128,6 +128,19 @@ class Peer:
             return {}
         return {kv.key: kv.value for s in self.got['diag'][-1].status for kv in s.values}
 
+    def wait_settled(self, keys, quiet=0.5, timeout=10.0):
+        """Spin until the counters ``keys`` stayed the same for ``quiet`` seconds."""
+        deadline = time.monotonic() + timeout
+        last, since = None, time.monotonic()
+        while time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.02)
+            now = tuple(self.counters().get(k) for k in keys)
+            if now != last:
+                last, since = now, time.monotonic()
+            elif time.monotonic() - since >= quiet:
+                return
+        raise AssertionError(f'counters {keys} still changing: {self.counters()}')
+
     def wait_counter(self, key, value, timeout=10.0):
         ok = self.spin_until(lambda: self.counters().get(key) == str(value), timeout)
         assert ok, f'{key} = {self.counters().get(key)} (want {value}); {self.counters()}'
@@ -377,14 +390,20 @@ def test_floating_base_needs_valid_odometry(tmp_path, ros_context, ros_domain_id
         assert node.stop() == 0
 
 
-# Stiff springs with the multi-derivative p = 3, q = 4 at 5 ms: at k = 1e8 Newton fails in the
-# first step (no root within reach, also in sub-steps). A prediction beyond the joint range
-# (with the margin) is refused as implausible: here the true motion of the arm spinning at its
+# Stiff springs with the multi-derivative p = 3, q = 4 at 5 ms. At k = 1e8 the first step's
+# residual series does not converge down to the finest sub-step (h/1024): the engine ends the
+# prediction ("accuracy not reached"). At k = 1e6 the first step is accurate but the engine's
+# chained estimate passes its own limit (PredictorConfig.max_error, 1 rad) 0.2 s into the
+# 2 s horizon (the node's max_error set to that limit too, so that the engine's ends it):
+# the state is published, the trajectory is not. A prediction beyond the joint range (with
+# the margin) is refused as implausible: here the true motion of the arm spinning at its
 # velocity limit, no springs, over a 2 s horizon.
-@pytest.mark.parametrize('stiffness,speed,counter', [
-    (1.0e8, 5.0, 'failed_predictions'), (0.0, 8.0, 'implausible_predictions')])
+@pytest.mark.parametrize('stiffness,speed,max_error,counter,why', [
+    (1.0e8, 5.0, 1e-3, 'failed_predictions', 'accuracy not reached'),
+    (1.0e6, 5.0, 1.0, 'failed_predictions', 'exceeds max_error 1'),
+    (0.0, 8.0, 1e-3, 'implausible_predictions', 'the solve diverged')])
 def test_diverging_solve_is_reported_not_published(tmp_path, ros_context, ros_domain_id,
-                                                   stiffness, speed, counter):
+                                                   stiffness, speed, max_error, counter, why):
     """A failed or implausible prediction is counted, never published."""
     robot = tmp_path / 'stiff_rr.yaml'
     robot.write_text(textwrap.dedent(f'''\
@@ -397,7 +416,7 @@ def test_diverging_solve_is_reported_not_published(tmp_path, ros_context, ros_do
     node = NodeProcess(tmp_path, ros_domain_id, {
         'robot': str(robot), 'method.p': 3, 'method.q': 4, 'method.integrals': 0,
         'method.step': 0.005, 'horizon': 2.0, 'output_step': 0.005, 'diagnostics_period': 0.1,
-        'torque_source': 'zero'})
+        'torque_source': 'zero', 'max_error': max_error})
     node.wait_ready()
     peer = Peer(ros_context)
     try:
@@ -410,17 +429,21 @@ def test_diverging_solve_is_reported_not_published(tmp_path, ros_context, ros_do
         peer.js.publish(joint_state(names, 1.0, q0, v0))
         peer.wait_counter(counter, 1)
         peer.spin(0.3)
-        assert peer.got['traj'] == []
-        if counter == 'failed_predictions':
-            assert peer.counters()['predictions'] == '0' and peer.got['state'] == []
-        # an implausible horizon may still publish the predicted state of its first step
+        assert peer.got['traj'] == [] and peer.got['traj_error'] == []
+        c = peer.counters()
+        assert c['inaccurate_predictions'] == '0', c
+        if stiffness > 1e7:
+            assert c['predictions'] == '0' and peer.got['state'] == [], c
+        # a state published (its own step is accurate) comes with its estimate
+        assert len(peer.got['state_error']) == len(peer.got['state'])
         for msg in peer.got['state']:
             assert np.abs(np.array(msg.position)).max() < 6.2832
+        assert why in node.log.read_text(), node.log.read_text()
         same = Predictor(model, PredictorConfig(p=3, q=4, integrals=0, step=0.005)).predict(
             q0, v0, 2.0)
         # the same prediction in this process: failed, or successful beyond the joint range
         if counter == 'failed_predictions':
-            assert not same.success, same.message
+            assert not same.success and why in same.message, same.message
         else:
             assert same.success and np.abs(same.q).max() > 6.2832, same.message
     finally:
@@ -491,7 +514,9 @@ def test_messages_faster_than_predictions_drop_the_oldest(tmp_path, ros_context,
         assert peer.spin_until(lambda: int(peer.counters().get('dropped_joint_states', 0)) > 0
                                and peer.counters().get('predictions') == str(
                                    len(peer.got['state'])), 30.0), peer.counters()
-        peer.spin(3.0)
+        # every message the node took is counted by now; nothing more arrives (diagnostics
+        # every 0.1 s: 0.5 s is five unchanged reports)
+        peer.wait_settled(('joint_states', 'predictions', 'dropped_joint_states'))
         c = peer.counters()
         # every message the node received was predicted or dropped-and-counted (the DDS
         # sensor-data QoS may lose a few before the node sees them: <= n, not == n)

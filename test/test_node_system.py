@@ -88,13 +88,22 @@ def test_a_command_stamped_after_its_state_still_applies(tmp_path, ros_context,
     command stamp, so those predictions silently fell back to the joint-state effort. Here
     every command arrives before its state and is stamped 0.3 ms after it: each predicted
     state must carry the PD torque of the command (the states' own effort is zero), and no
-    command may count as stale.
+    command may count as stale. A command stamped beyond the tolerance (5 ms after the
+    state, ``command_tolerance`` 1 ms) does not apply to it (``commands_ahead``).
     """
     node, peer = start(tmp_path, ros_domain_id, ros_context, {
         'robot': 'ur5', 'publish.predicted_trajectory': False, 'publish.feedforward': False,
         'diagnostics_period': 0.1, 'command_timeout': 0.05})
     try:
         t0 = 500 * S
+        # beyond the tolerance: the state is predicted with its own (zero) effort
+        peer.jcmd.publish(joint_command(UR5, t0 - 45 * MS, np.add(Q_UR5, 0.05), 200.0, 5.0))
+        peer.spin(0.005)
+        peer.js.publish(state_ns(UR5, t0 - 50 * MS, Q_UR5, [0.0] * 6, [0.0] * 6, 'ahead'))
+        peer.wait_counter('commands_ahead', 1)
+        assert peer.spin_until(lambda: peer.got['state'], 5.0)
+        ahead = peer.got['state'].pop()
+        assert ahead.header.frame_id == 'ahead' and list(ahead.effort) == [0.0] * 6
         n = 20
         for k in range(n):
             t = t0 + k * 10 * MS
@@ -105,7 +114,7 @@ def test_a_command_stamped_after_its_state_still_applies(tmp_path, ros_context,
         assert peer.spin_until(lambda: len(peer.got['state']) >= n - 2, 10.0), peer.counters()
         peer.wait_counter('predictions', len(peer.got['state']))
         c = peer.counters()
-        assert c['stale_commands'] == '0' and c['commands_ahead'] == '0', c
+        assert c['stale_commands'] == '0' and c['commands_ahead'] == '1', c
         # every prediction applied the command: its PD torque (2-10 N m here), never the
         # zero effort of the states
         for msg in peer.got['state']:
@@ -424,12 +433,98 @@ def test_predicted_stamps_are_exact(tmp_path, ros_context, ros_domain_id):
             peer.js.publish(state_ns(UR5, t, Q_UR5, [0.0] * 6, frame_id=str(k)))
             peer.spin(0.03)
         assert peer.spin_until(lambda: len(peer.got['traj']) >= 25, 10.0), peer.counters()
-        for msg in peer.got['state']:
+        assert peer.spin_until(lambda: len(peer.got['traj_error']) == len(peer.got['traj'])
+                               and len(peer.got['state_error']) == len(peer.got['state']), 5.0)
+        for msg in peer.got['state'] + peer.got['state_error']:
             assert ns_of(msg.header.stamp) == sent[msg.header.frame_id] + 5 * MS
-        for traj in peer.got['traj']:
+        for traj in peer.got['traj'] + peer.got['traj_error']:
             assert ns_of(traj.header.stamp) == sent[traj.header.frame_id]
+        for traj in peer.got['traj']:
             assert [ns_of(p.time_from_start) for p in traj.points] == [5 * MS * k
                                                                        for k in range(1, 5)]
+        for err in peer.got['traj_error']:       # the estimates of the same points
+            assert [ns_of(d) for d in err.time_from_start] == [5 * MS * k for k in range(1, 5)]
+            assert len(err.position_error) == len(err.velocity_error) == 4
+    finally:
+        stop(node, peer)
+
+
+def test_error_estimates_are_published_and_max_error_withholds(tmp_path, ros_context,
+                                                              ros_domain_id):
+    """Every prediction's error estimate, stamped as it; ``max_error`` withholds and counts.
+
+    Reproduces: predictions went out with no error estimate at all, and nothing kept a
+    prediction whose estimate was large from being published. Here (20 ms steps at 2 rad/s:
+    estimates ~1e-9 rad, growing along the horizon) the node publishes the engine's estimate
+    of each predicted state and trajectory with its header, equal to the in-process
+    prediction's; with ``max_error`` between the state's estimate and the trajectory's
+    largest, the state is published and the trajectory withheld; below the state's, nothing
+    is published, the predictions are counted (``inaccurate_predictions``), logged, and the
+    diagnostics say why.
+    """
+    from diagnostic_msgs.msg import DiagnosticStatus
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+    from dynamic_predictor.model import RobotModel
+    from dynamic_predictor.online import OnlineConfig, OnlinePredictor
+    from dynamic_predictor.predictor import PredictorConfig
+    node, peer = start(tmp_path, ros_domain_id, ros_context, {
+        'robot': 'ur5', 'method.step': 0.02, 'output_step': 0.02, 'horizon': 0.08,
+        'torque_source': 'zero', 'max_error': 1.0, 'diagnostics_period': 0.1,
+        'diagnostics_window': 0.3})
+    set_params = peer.node.create_client(SetParameters, '/dynamic_predictor/set_parameters')
+
+    def set_max_error(value):
+        result = _call(peer, set_params, SetParameters.Request(parameters=[Parameter(
+            name='max_error', value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE,
+                                                   double_value=value))])).results[0]
+        assert result.successful, result.reason
+    try:
+        q, v = np.array(Q_UR5), np.full(6, 2.0)
+        op = OnlinePredictor(RobotModel.from_config('ur5'), PredictorConfig(
+            p=2, q=3, integrals=2, step=0.02, recompute_rate=1e-2), OnlineConfig(
+                horizon=0.08, output_step=0.02, torque_source='zero', max_error=1.0))
+        job = op.prepare(0, q, v)
+        first = op.finish(job, op.run_first(job))
+        want = op.finish_rest(first, op.run_rest(job, first)).error_q     # (4,), growing
+        t0 = time.time_ns()
+        got = peer.got
+        peer.js.publish(state_ns(UR5, t0, Q_UR5, v, frame_id='a'))
+        assert peer.spin_until(lambda: got['traj_error'] and got['state_error'], 10.0)
+        state_err, traj_err = got['state_error'][0], got['traj_error'][0]
+        assert (ns_of(state_err.header.stamp), state_err.header.frame_id) == (t0 + 20 * MS, 'a')
+        assert ns_of(got['state'][0].header.stamp) == t0 + 20 * MS
+        assert [ns_of(d) for d in state_err.time_from_start] == [0]
+        assert (ns_of(traj_err.header.stamp), traj_err.header.frame_id) == (t0, 'a')
+        assert [ns_of(d) for d in traj_err.time_from_start] == [20 * MS * k for k in (1, 2, 3, 4)]
+        # the same prediction in this process: the same estimates (to Newton's round-off)
+        np.testing.assert_allclose(traj_err.position_error, want, rtol=1e-6)
+        assert state_err.position_error[0] == traj_err.position_error[0]
+        assert list(state_err.velocity_error) == list(traj_err.velocity_error[:1])
+        # between the state's estimate and the trajectory's largest: the trajectory withheld
+        set_max_error(float(np.sqrt(want[0] * want[-1])))
+        peer.js.publish(state_ns(UR5, t0 + 100 * MS, Q_UR5, v, frame_id='b'))
+        peer.wait_counter('inaccurate_predictions', 1)
+        peer.wait_counter('predictions', 2)
+        assert [m.header.frame_id for m in got['state']] == ['a', 'b']
+        assert [m.header.frame_id for m in got['state_error']] == ['a', 'b']
+        assert len(got['traj']) == len(got['traj_error']) == 1
+        # below the state's own estimate: nothing published; ERROR says why
+        set_max_error(0.5 * float(want[0]))
+        peer.spin(0.4)                                    # the window forgets 'a' and 'b'
+        peer.js.publish(state_ns(UR5, t0 + 200 * MS, Q_UR5, v, frame_id='c'))
+        peer.wait_counter('inaccurate_predictions', 2)
+        assert peer.spin_until(lambda: level_of(peer)[0] == DiagnosticStatus.ERROR[0], 5.0)
+        assert 'inaccurate_predictions 1' in level_of(peer)[1], level_of(peer)
+        c = peer.counters()
+        assert c['predictions'] == '2' and c['failed_predictions'] == '0', c
+        # the largest estimate of the published states ('a', 'b'; six digits in diagnostics)
+        assert float(c['position_error_max']) == pytest.approx(state_err.position_error[0],
+                                                               rel=1e-5)
+        assert len(got['state']) == len(got['state_error']) == 2 and len(got['traj']) == 1
+        # logged, throttled to one a second (the state's, 0.5 s later, is not repeated)
+        log = node.log.read_text()
+        assert 'predicted trajectory: estimated position error' in log, log
     finally:
         stop(node, peer)
 
@@ -700,7 +795,7 @@ def test_parameters_are_ranged_and_implausible_states_refused(tmp_path, ros_cont
         describe = peer.node.create_client(DescribeParameters,
                                            '/dynamic_predictor/describe_parameters')
         names = ['method.step', 'qos.depth', 'diagnostics_period', 'gains.kp',
-                 'feedforward.joints', 'trajectory.timeout']
+                 'feedforward.joints', 'trajectory.timeout', 'max_error']
         d = {x.name: x for x in _call(peer, describe, DescribeParameters.Request(
             names=names)).descriptors}
         step = d['method.step'].floating_point_range[0]
@@ -711,6 +806,8 @@ def test_parameters_are_ranged_and_implausible_states_refused(tmp_path, ros_cont
         assert d['gains.kp'].type == ParameterType.PARAMETER_DOUBLE_ARRAY
         assert d['feedforward.joints'].type == ParameterType.PARAMETER_STRING_ARRAY
         assert math.isinf(d['trajectory.timeout'].floating_point_range[0].to_value)
+        max_error = d['max_error'].floating_point_range[0]
+        assert (max_error.from_value, max_error.to_value) == (1e-12, 1.0)
         get = peer.node.create_client(GetParameters, '/dynamic_predictor/get_parameters')
         values = _call(peer, get, GetParameters.Request(names=['gains.kp', 'springs.stiffness']))
         assert [list(v.double_array_value) for v in values.values] == [[], []]

@@ -743,14 +743,15 @@ class _PredictorNodeCore:
                 reason = str(exc)
         if reason:
             return SetParametersResult(successful=False, reason=reason)
+        names = {p.name for p in params}
         with self._lock:
             self._values = values
             if self.model is not None:
                 self._kp, self._kd = self._gains(values)
                 self.online = self._make_online(values)
-                self._window = DiagnosticsWindow(values['diagnostics_window'],
-                                                 values['diagnostics_warn_ratio'])
-        names = {p.name for p in params}
+                if names & {'diagnostics_window', 'diagnostics_warn_ratio'}:   # else it goes on
+                    self._window = DiagnosticsWindow(values['diagnostics_window'],
+                                                     values['diagnostics_warn_ratio'])
         if 'diagnostics_period' in names and self._configured:
             self._diag_timer.timer_period_ns = int(values['diagnostics_period'] * 1e9)
             self._diag_timer.reset()
