@@ -279,10 +279,13 @@ def in_process_cost(robot, mode, n=1500, warmup=300):
     serialized message, the inline path -- the receiver thread runs the same code after its
     wait -- with a real publisher), so this is the node's own cost per message, less noisy
     than the latency; with the trajectory, the whole callback includes the rest of the
-    horizon (the receiver mode runs it step by step between inputs). Returns medians in
-    microseconds: to the predicted state published, the whole callback, the solve of the
-    predicted state (``solve_time`` of the first output point) and, for a floating base, the
-    odometry callback sent before each joint state.
+    horizon (the receiver mode runs it step by step between inputs). *command*: a
+    JointCommand (the latency runs' targets and gains) through its callback before each joint
+    state; the whole callback then includes the feed-forward's solve (the receiver mode runs
+    it in a process of its own). Returns medians in microseconds: to the predicted state
+    published, the whole callback, the solve of the predicted state (``solve_time`` of the
+    first output point) and, for a floating base, the odometry callback sent before each
+    joint state; and the median number of (sub-)steps of that solve.
     """
     import rclpy
     from rclpy.context import Context
@@ -290,6 +293,7 @@ def in_process_cost(robot, mode, n=1500, warmup=300):
     from nav_msgs.msg import Odometry
     from sensor_msgs.msg import JointState
 
+    from dynamic_predictor_interfaces.msg import JointCommand
     from dynamic_predictor.ros.node import DynamicPredictorNode
     ctx = Context()
     rclpy.init(context=ctx, domain_id=90 + os.getpid() % 10)
@@ -306,12 +310,13 @@ def in_process_cost(robot, mode, n=1500, warmup=300):
             publish(msg)
         node._pub_state.publish = publish_marked
         online = node.online
-        solve = []
+        solve, steps = [], []
         run_first = online.run_first
 
         def timed_first(job):
             out = run_first(job)
             solve.append(getattr(out, 'solve_time', float('nan')))
+            steps.append(out.info['steps'] if hasattr(out, 'info') else float('nan'))
             return out
         online.run_first = timed_first
         to_state, whole, odom = [], [], []
@@ -327,6 +332,12 @@ def in_process_cost(robot, mode, n=1500, warmup=300):
                 t0 = time.perf_counter()
                 node._on_odometry(data)
                 odom.append(time.perf_counter() - t0)
+            if mode == 'command':                 # as in the latency runs
+                cmd = JointCommand(name=names, position=[0.12] * len(names),
+                                   velocity=[0.0] * len(names), kp=[50.0] * len(names),
+                                   kd=[1.0] * len(names), effort_ff=[0.0] * len(names))
+                cmd.header.stamp.sec, cmd.header.stamp.nanosec = sec, nanosec
+                node._on_joint_command(serialize_message(cmd))      # subscribed raw too
             msg = JointState(name=names, position=[0.1] * len(names),
                              velocity=[0.0] * len(names))
             msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nanosec
@@ -347,7 +358,8 @@ def in_process_cost(robot, mode, n=1500, warmup=300):
     def med(x):
         return float(np.median(np.array(x[warmup:]))) * 1e6 if len(x) > warmup else float('nan')
     return dict(robot=robot, mode=mode, to_state=med(to_state), whole=med(whole),
-                solve=med(solve), odom=med(odom) if odom else 0.0, predicted=predicted, sent=n)
+                solve=med(solve), odom=med(odom) if odom else 0.0, predicted=predicted, sent=n,
+                steps=float(np.median(steps[warmup:])) if len(steps) > warmup else float('nan'))
 
 
 def main():
@@ -378,7 +390,7 @@ def main():
                         print(r, flush=True)
     costs = [in_process_cost(robot, mode, n=600 if args.quick else 1500,
                              warmup=100 if args.quick else 300)
-             for robot in robots for mode in ('state', 'trajectory')]
+             for robot in robots for mode in MODES]
     for c in costs:
         print(c, flush=True)
     out = pathlib.Path(args.out)
@@ -443,7 +455,7 @@ def main():
     if ff_rows:
         lines += ['', 'Feed-forwards (*command*): `~/feedforward_stamped` messages received for '
                   'the commanded inputs of the recorded turns, matched by the stamp of their '
-                  'input; each is solved in the node\'s feed-forward process (Python, '
+                  'input; each is solved in the node\'s feed-forward process (compiled, '
                   '`Predictor.feedforward`), the newest commanded input first, the ones '
                   'overwritten before their solve started skipped and counted: ' + ', '.join(
                       f'{r["robot"]} {r["executor"]} {r["rate"]} Hz {r["ff"]}/{r["ff_sent"]} '
@@ -456,14 +468,19 @@ def main():
               'The node object driven directly, one process, no DDS round trip (real '
               'publishers): median wall time of the joint_states callback per message, to '
               'the predicted state published and in all, and of the solve behind the '
-              'predicted state (`predict_step`); for the floating base also the odometry '
-              'callback that precedes each joint state in the latency runs.', '',
-              '| robot | outputs | to state published (us) | whole callback (us) | '
-              'predict_step (us) | node Python to the state (us) | odometry callback (us) |',
-              '|---|---|---|---|---|---|---|']
+              'predicted state (`predict_step`) with its number of (sub-)steps (the engine '
+              'splits a 5 ms step until its local error estimate meets the tolerance); for '
+              'the floating base also the odometry callback that precedes each joint state in '
+              'the latency runs. *command*: a JointCommand through its callback before each '
+              'joint state, as in the latency runs; the whole callback includes the '
+              'feed-forward solve (in the latency runs it runs in the feed-forward process).',
+              '', '| robot | outputs | to state published (us) | whole callback (us) | '
+              'predict_step (us) | steps per predict_step | node Python to the state (us) | '
+              'odometry callback (us) |',
+              '|---|---|---|---|---|---|---|---|']
     for c in costs:
         lines.append(f'| {c["robot"]} | {c["mode"]} | {c["to_state"]:.0f} | {c["whole"]:.0f} | '
-                     f'{c["solve"]:.0f} | {c["to_state"] - c["solve"]:.0f} | '
+                     f'{c["solve"]:.0f} | {c["steps"]:.0f} | {c["to_state"] - c["solve"]:.0f} | '
                      f'{c["odom"]:.0f} |')
     lines.append('')
     (out / 'node.md').write_text('\n'.join(lines))
