@@ -236,6 +236,9 @@ def test_colcon_build_of_a_fresh_clone_runs_the_installed_node(tmp_path, ros_con
         assert len(response.trajectory.points) == 5
         # gravity pulls the arm: the predicted positions move (a real prediction)
         assert response.trajectory.points[-1].positions[1] != -1.2
+        # with the engine's error estimate of every point (the installed interface package)
+        estimate = response.error_estimate.position_error
+        assert len(estimate) == 5 and 0.0 < max(estimate) < 1e-3, list(estimate)
         node.send_signal(signal.SIGINT)
         node.wait(timeout=30)
     finally:
