@@ -27,10 +27,10 @@ else the state's own stamp), never epoch seconds, whose rounding (~2e-7 s today)
 input breakpoints and stamps.
 """
 
-import bisect
 import collections
 from dataclasses import dataclass, field
 import math
+from operator import attrgetter
 import time
 
 import numpy as np
@@ -39,6 +39,7 @@ import pinocchio as pin
 from dynamic_predictor.inputs import CommandSchedule, CommandSpline, TorqueSchedule
 from dynamic_predictor.predictor import (PredictionError, Predictor, PredictorConfig,
                                         StepResult)
+from dynamic_predictor.trajectory_command import CommandHistory
 
 NS_PER_S = 1_000_000_000
 TORQUE_SOURCES = ('auto', 'command', 'effort', 'zero')
@@ -58,7 +59,8 @@ COUNTERS = (
     'commands', 'invalid_commands', 'stale_commands', 'commands_ahead', 'odometry',
     'invalid_odometry', 'missing_odometry', 'predictions', 'failed_predictions',
     'non_finite_predictions', 'implausible_predictions', 'feedforwards',
-    'feedforward_failures', 'stale_feedforwards', 'dropped_joint_states')
+    'feedforward_failures', 'stale_feedforwards', 'dropped_joint_states',
+    'inaccurate_predictions')
 
 
 def to_ns(seconds):
@@ -95,7 +97,12 @@ class OnlineConfig:
     largest distance of the base state's stamp from the joint state's. ``position_margin``
     (rad or m) widens the URDF joint limits; the velocity bound is ``velocity_scale`` times
     the URDF velocity limit, or ``max_velocity`` (also the bound of the base twist) where the
-    URDF gives none. ``feedforward_mode``: one of :data:`FEEDFORWARD_MODES`.
+    URDF gives none. ``feedforward_mode``: one of :data:`FEEDFORWARD_MODES`. ``max_error``
+    (rad or m): a prediction whose estimated position error (the engine's estimate,
+    max-norm over ``pinocchio.difference`` coordinates) exceeds this at any of its points is
+    withheld (``inaccurate_predictions``): a predicted state on its own point, a trajectory
+    on all of its points, a request's answer likewise; ``math.inf``: only the engine's own
+    limit (``PredictorConfig.max_error``).
     """
 
     horizon: float = 0.05
@@ -113,6 +120,10 @@ class OnlineConfig:
     position_margin: float = 0.2
     velocity_scale: float = 2.0
     max_velocity: float = 100.0
+    # 1 mrad (or mm): a joint encoder's order of resolution, far above what the default
+    # method's 5 ms steps reach on the bundled robots (over a 50 ms horizon: < 1e-8 on ur5
+    # and solo12, 5e-6 on solo12 with 1e4 N m/rad joint springs)
+    max_error: float = 1e-3
 
     def __post_init__(self):
         for name in ('horizon', 'output_step', 'command_timeout', 'max_future',
@@ -124,6 +135,9 @@ class OnlineConfig:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 raise ValueError(f'{name} must be a non-negative number, got {value!r}')
+        value = self.max_error
+        if not (isinstance(value, (int, float)) and value > 0):      # inf: no limit here
+            raise ValueError(f'max_error must be positive (inf: no limit), got {value!r}')
         value = self.trajectory_timeout
         if not (isinstance(value, (int, float)) and value >= 0):     # inf: never stale
             raise ValueError(f'trajectory_timeout must be >= 0 (inf: never), got {value!r}')
@@ -321,7 +335,8 @@ class RequestResult:
     joint_v: np.ndarray
     joint_a: np.ndarray
     joint_tau: np.ndarray
-    error: np.ndarray          # (m,) error estimate per point (see predict_request)
+    error_q: np.ndarray        # (m,) estimated position error per point (the engine's)
+    error_v: np.ndarray        # (m,) estimated velocity error per point
     message: str
 
 
@@ -365,20 +380,23 @@ class OnlinePredictor:
         self.last_error = ''
         self._last_ns = None        # stamp of the last state on the time line
         self._jump_ns_pending = None  # a state's stamp that jumped, awaiting confirmation
-        self._commands = []         # StoredCommand, sorted by key_ns
+        self._commands = CommandHistory(COMMAND_HISTORY, key=attrgetter('key_ns'))
         self._odom = None           # (stamp_ns, q_base, v_base)
         self.last_state = None      # (stamp_ns, q_joints, v_joints) of the last valid state
         self._solve_times = collections.deque(maxlen=SOLVE_TIME_WINDOW)
+        self._state_errors = collections.deque(maxlen=SOLVE_TIME_WINDOW)  # published states'
         self._newton = 0
         self._rejected = 0
 
     def adopt_inputs(self, other):
-        """Take over the counters, stored inputs and time line of another online predictor.
+        """Take over the counters, statistics, stored inputs and time line of another one.
 
         For a reconfiguration (new parameters): the new predictor continues where ``other``
         stopped.
         """
         self.counters = other.counters
+        self._solve_times, self._state_errors = other._solve_times, other._state_errors
+        self._newton, self._rejected = other._newton, other._rejected
         self._commands, self._odom = other._commands, other._odom
         self._last_ns, self._jump_ns_pending = other._last_ns, other._jump_ns_pending
         self.last_state = other.last_state
@@ -389,34 +407,24 @@ class OnlinePredictor:
         self.last_error = message
         return None
 
-    def set_command(self, stamp_ns, q_des, v_des, tau_ff, kp, kd, offsets_ns=None):
-        """Store validated set points (arrays in ``model.joint_names`` order).
+    def set_command(self, stamp_ns, q_des, v_des, tau_ff, kp, kd):
+        """Store a validated set point (arrays in ``model.joint_names`` order), a JointCommand.
 
-        One set point (arrays of the number of joints), or ``P`` set points (arrays (P, n))
-        taking effect ``offsets_ns`` (P,) nanoseconds after ``stamp_ns``, each held until the
-        next (a JointCommand is one set point). Applies from ``stamp_ns`` on, stale
-        ``command_timeout`` after its last set point. Commands are kept in the order they
-        take effect (:data:`COMMAND_HISTORY` of them); a state is predicted with the newest
-        one in effect at its stamp (see :class:`OnlineConfig`: ``command_tolerance``).
+        Applies from ``stamp_ns`` on, stale ``command_timeout`` after it. Commands are kept
+        in the order they take effect (:data:`COMMAND_HISTORY` of them, in one
+        :class:`~dynamic_predictor.trajectory_command.CommandHistory` with the trajectories);
+        a state is predicted with the newest one in effect at its stamp (see
+        :class:`OnlineConfig`: ``command_tolerance``).
         """
         self.counters['commands'] += 1
         n = len(self.iv)
-        arrays = [np.asarray(x, dtype=float) for x in (q_des, v_des, tau_ff, kp, kd)]
-        if offsets_ns is None:
-            offsets_ns = [0]
-            arrays = [a.reshape(1, -1) if a.ndim == 1 else a for a in arrays]
-        offsets_ns = np.asarray(offsets_ns, dtype=np.int64).reshape(-1)
-        P = offsets_ns.size
-        if P == 0 or any(a.shape != (P, n) for a in arrays) or not all(
-                np.all(np.isfinite(a)) for a in arrays):
+        arrays = [np.asarray(x, dtype=float).reshape(1, -1) for x in (q_des, v_des, tau_ff,
+                                                                      kp, kd)]
+        if any(a.shape != (1, n) for a in arrays) or not all_finite(*arrays):
             return self._fail('invalid_commands', 'command: wrong lengths or non-finite values')
-        if offsets_ns[0] < 0 or np.any(np.diff(offsets_ns) < 0):
-            return self._fail('invalid_commands',
-                              'command: offsets must be non-negative and non-decreasing')
         stamp_ns = int(stamp_ns)
-        self._store(StoredCommand(stamp_ns, stamp_ns, stamp_ns + int(offsets_ns[-1]),
-                                  self._timeout_ns,
-                                  CommandSchedule(offsets_ns / NS_PER_S, *arrays)))
+        self._commands.add(StoredCommand(stamp_ns, stamp_ns, stamp_ns, self._timeout_ns,
+                                         CommandSchedule(np.zeros(1), *arrays)))
         return True
 
     def set_trajectory(self, trajectory):
@@ -426,16 +434,10 @@ class OnlinePredictor:
         command entirely), its last point held after it (stale ``trajectory_timeout`` later).
         """
         self.counters['commands'] += 1
-        self._store(StoredCommand(trajectory.receipt_ns, trajectory.start_ns,
-                                  trajectory.end_ns, self._trajectory_timeout_ns,
-                                  trajectory.command))
+        self._commands.add(StoredCommand(trajectory.receipt_ns, trajectory.start_ns,
+                                         trajectory.end_ns, self._trajectory_timeout_ns,
+                                         trajectory.command))
         return True
-
-    def _store(self, cmd):
-        keys = [c.key_ns for c in self._commands]
-        self._commands.insert(bisect.bisect_right(keys, cmd.key_ns), cmd)
-        if len(self._commands) > COMMAND_HISTORY:
-            del self._commands[0]
 
     def invalid_command(self, message):
         """Count a command rejected by the message layer."""
@@ -471,7 +473,7 @@ class OnlinePredictor:
         self.counters[counter] += 1
         self._last_ns = self._jump_ns_pending = self.last_state = None
         lo, hi = keep if keep is not None else (1, 0)
-        self._commands = [c for c in self._commands if lo <= c.key_ns <= hi]
+        self._commands.keep_between(lo, hi)
         if self._odom is not None and not lo <= self._odom[0] <= hi:
             self._odom = None
 
@@ -548,23 +550,21 @@ class OnlinePredictor:
     def _command_for(self, stamp_ns):
         """Return the stored command for a state: ``(command or None, why none applies)``.
 
-        The newest command in effect at ``stamp_ns + command_tolerance`` (its ``key_ns`` at
-        or before); it applies unless it is stale (``stamp_ns - end_ns > timeout_ns``). Older
-        commands are dropped (states move forward).
+        The newest command in effect at ``stamp_ns + command_tolerance``; it applies unless
+        it is stale (``stamp_ns - end_ns > timeout_ns``). The commands it replaced are
+        forgotten (states move forward).
         """
         cmds = self._commands
         if not cmds:
             return None, ''
         limit = stamp_ns + self._tolerance_ns
-        for i in range(len(cmds) - 1, -1, -1):
-            cmd = cmds[i]
-            if cmd.key_ns <= limit:
-                if i:
-                    del cmds[:i]
-                if cmd.timeout_ns is None or stamp_ns - cmd.end_ns <= cmd.timeout_ns:
-                    return cmd, ''
-                return None, 'stale_commands'
-        return None, 'commands_ahead'
+        cmd = cmds.at(limit)
+        if cmd is None:
+            return None, 'commands_ahead'
+        cmds.forget_before(limit)
+        if cmd.timeout_ns is None or stamp_ns - cmd.end_ns <= cmd.timeout_ns:
+            return cmd, ''
+        return None, 'stale_commands'
 
     def _torque_source(self, stamp_ns, effort):
         cfg = self.config
@@ -588,12 +588,15 @@ class OnlinePredictor:
         future-stamp check (defaults to ``stamp_ns``). Returns :class:`OnlineResult` or None.
         Equivalent to :meth:`prepare`, :meth:`run`, :meth:`finish` and, for a command,
         :meth:`feedforward`; a threaded front end calls these separately so that only
-        :meth:`prepare` and :meth:`finish` need its lock.
+        :meth:`prepare` and :meth:`finish` need its lock. A trajectory with a point beyond
+        ``max_error`` makes the result None here (counted, :meth:`accept_trajectory`).
         """
         job = self.prepare(stamp_ns, q_joints, v_joints, effort, now_ns)
         if job is None:
             return None
         result = self.finish(job, self.run(job))
+        if result is not None and result.times.shape[0] > 1:
+            result = self.accept_trajectory(result)
         if result is not None and job.source == 'command' and self.config.feedforward:
             result.feedforward = self.finish_feedforward(self.feedforward(job))
         return result
@@ -757,24 +760,68 @@ class OnlinePredictor:
             feedforward=None, solve_time=elapsed, info=info, error_q=err_q, error_v=err_v,
             error_vector=err_vec)
 
+    def inaccurate(self, error_q, what='prediction', first_point=1):
+        """Return '' when every estimate of ``error_q`` is within ``max_error``, else why.
+
+        A NaN estimate (unknown error) is never within it. ``first_point``: the number of
+        the point of ``error_q[0]`` in the message.
+        """
+        limit = self.config.max_error
+        if error_q.shape[0] == 1:
+            worst = float(error_q[0])
+            if worst <= limit:
+                return ''
+            k = 0
+        else:
+            if (error_q <= limit).all():
+                return ''
+            k = int(np.flatnonzero(~(error_q <= limit))[0])
+            worst = float(error_q[k])
+        return (f'{what}: estimated position error {worst:.3g} at point {k + first_point} '
+                f'exceeds max_error {limit:.3g}: not published')
+
     def finish(self, job, outcome):
-        """Record the outcome of :meth:`run` (counters, statistics); the result or None."""
+        """Record the outcome of :meth:`run_first` (counters, statistics); the result or None.
+
+        The predicted state (the first output point) is published only when its estimate is
+        within ``max_error`` (else ``inaccurate_predictions``); the trajectory of a complete
+        result is judged on all of its points by :meth:`accept_trajectory`.
+        """
         if not isinstance(outcome, OnlineResult):
             return self._fail(*outcome)
+        reason = self.inaccurate(outcome.error_q[:1], 'predicted state')
+        if reason:
+            return self._fail('inaccurate_predictions', reason)
         self.counters['predictions'] += 1
         self._solve_times.append(outcome.solve_time)
+        self._state_errors.append(float(outcome.error_q[0]))
         self._newton += outcome.info['newton_iterations']
         self._rejected += outcome.info['rejected_steps']
         return outcome
+
+    def accept_trajectory(self, result):
+        """Return a complete result whose every point is within ``max_error``, else None.
+
+        A trajectory with a point beyond it is withheld and counted
+        (``inaccurate_predictions``; its predicted state, judged on its own point, may have
+        been published).
+        """
+        reason = self.inaccurate(result.error_q, 'predicted trajectory')
+        if reason:
+            return self._fail('inaccurate_predictions', reason)
+        return result
 
     def finish_rest(self, first, outcome):
         """Record the outcome of :meth:`run_rest` after :meth:`finish` recorded ``first``.
 
         The prediction was counted with its first point; a failure of the rest counts as a
-        failed prediction. Returns the complete result or None.
+        failed prediction, a point beyond ``max_error`` as an inaccurate one
+        (:meth:`accept_trajectory`). Returns the complete result or None.
         """
         if not isinstance(outcome, OnlineResult):
             return self._fail(*outcome)
+        if self.accept_trajectory(outcome) is None:
+            return None
         if self._solve_times:
             self._solve_times[-1] = outcome.solve_time     # both solves of this input
         self._newton += outcome.info['newton_iterations'] - first.info['newton_iterations']
@@ -877,45 +924,39 @@ class OnlinePredictor:
     def predict_request(self, job):
         """Predict a request's horizon (``config.horizon``, points every ``output_step``).
 
-        The error estimate per point is the max-norm difference, over the positions
-        (``pinocchio.difference``) and velocities, of the returned prediction (at half the
-        method's step) and one at the method's step: conservative for the returned one.
+        One solve over the horizon; each point carries the engine's error estimate
+        (``Trajectory.error_at``), and a point beyond ``max_error`` fails the request.
         Returns :class:`RequestResult` or ``(counter, reason)``.
         """
-        import dataclasses
-        cfg = self.predictor.config
-        half = Predictor(self.model, dataclasses.replace(
-            cfg, step=None if cfg.step is None else 0.5 * cfg.step))
         try:
-            trajs = [pr.predict(job.q, job.v, self._horizon, t0=job.t0, command=job.command)
-                     for pr in (self.predictor, half)]
+            traj = self.predictor.predict(job.q, job.v, self._horizon, t0=job.t0,
+                                          command=job.command)
         except (ValueError, np.linalg.LinAlgError, PredictionError) as exc:
             return 'failed_predictions', f'prediction: {exc}'
-        failed = [tr for tr in trajs if not tr.success]
-        if failed:
-            return 'failed_predictions', f'prediction failed: {failed[0].message}'
-        traj = trajs[1]
+        if not traj.success:
+            return 'failed_predictions', f'prediction failed: {traj.message}'
         stamps, times = self.output_grid(job)
-        times[-1] = min(times[-1], traj.t_end, trajs[0].t_end)
+        times[-1] = min(times[-1], traj.t_end)
         q_out, v_out, a_out = traj.at(times, acceleration=True)
-        q_coarse, v_coarse = trajs[0].at(times)
         if not all_finite(q_out, v_out, a_out):
             return 'non_finite_predictions', 'prediction produced non-finite values'
         joint_q = self.joint_positions(q_out)
         reason = self.limits.check_predicted(joint_q)
         if reason:
             return 'implausible_predictions', reason
+        error_q, error_v = traj.error_at(times)
+        reason = self.inaccurate(error_q, 'prediction')
+        if reason:
+            return 'inaccurate_predictions', reason
         tau = np.array([traj.applied_torque(t, a, b) for t, a, b in zip(times, q_out, v_out)])
-        pm = self.model.pin_model
-        diff = np.array([np.abs(pin.difference(pm, a, b)).max()
-                         for a, b in zip(q_coarse, q_out)])
-        error = np.maximum(diff, np.abs(v_coarse - v_out).max(axis=1))
         iv = self.iv
         return RequestResult(
             stamps_ns=stamps, q=q_out, v=v_out, joint_q=joint_q,
-            joint_v=v_out[:, iv], joint_a=a_out[:, iv], joint_tau=tau[:, iv], error=error,
+            joint_v=v_out[:, iv], joint_a=a_out[:, iv], joint_tau=tau[:, iv], error_q=error_q,
+            error_v=error_v,
             message=(f'{traj.info["steps"]} steps, {traj.info["newton_iterations"]} Newton '
-                     f'iterations, {traj.info["solve_time"] * 1e3:.2f} ms'))
+                     f'iterations, {traj.info["solve_time"] * 1e3:.2f} ms; estimated position '
+                     f'error at most {error_q.max():.3g}'))
 
     def joint_positions(self, q):
         """Joint positions of the rows of ``q`` (model joint order; continuous: angles)."""
@@ -927,13 +968,20 @@ class OnlinePredictor:
 
     # ------------------------------------------------------------------ statistics
     def statistics(self):
-        """Solve-time statistics (s) over the last predictions and work totals."""
+        """Statistics over the last predictions and work totals.
+
+        Solve times (s) and the estimated position errors of the published predicted states.
+        """
         st = np.array(self._solve_times)
         out = dict(self.counters)
         if st.size:
             out.update(solve_time_mean=float(st.mean()), solve_time_p50=float(np.median(st)),
                        solve_time_p99=float(np.quantile(st, 0.99)),
                        solve_time_max=float(st.max()))
+        if self._state_errors:      # the estimates of the published predicted states
+            err = np.array(self._state_errors)
+            out.update(position_error_p50=float(np.median(err)),
+                       position_error_max=float(err.max()))
         out.update(newton_iterations=self._newton, rejected_steps=self._rejected)
         return out
 
@@ -1006,6 +1054,10 @@ class RestOfHorizon:
             return
         q1, v1, a1, tau1, info, err_q, err_v, self._error_vector = end
         self._errors.append((err_q, err_v))
+        if not err_q <= self.online.config.max_error:    # the trajectory is withheld anyway
+            self.failure = ('inaccurate_predictions', self.online.inaccurate(
+                np.array([err_q]), 'predicted trajectory', first_point=k + 1))
+            return
         if not all_finite(q1, v1, a1, tau1):
             self.failure = ('non_finite_predictions', 'prediction produced non-finite values')
             return
@@ -1057,6 +1109,7 @@ PROBLEMS = {
                 'stamp_future', 'stamp_jumps', 'missing_odometry'),
     'stale commands': ('stale_commands', 'commands_ahead'),
     'failed': ('failed_predictions', 'non_finite_predictions', 'implausible_predictions'),
+    'inaccurate': ('inaccurate_predictions',),
 }
 
 
@@ -1070,8 +1123,8 @@ class DiagnosticsWindow:
     * ``STALE``: no joint state arrived in the window;
     * ``ERROR``: joint states arrived and none was predicted (published);
     * ``WARN``: the share of arriving joint states that were dropped, invalid, predicted with
-      a stale command or failed (each kind of :data:`PROBLEMS` on its own) is above
-      ``warn_ratio``, or feed-forwards failed;
+      a stale command, failed or withheld as inaccurate (each kind of :data:`PROBLEMS` on
+      its own) is above ``warn_ratio``, or feed-forwards failed;
     * ``OK`` otherwise.
 
     The message says why, with the counts of the window.

@@ -76,7 +76,7 @@ class Peer:
     def __init__(self, context, node_name='dynamic_predictor'):
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
-        from dynamic_predictor_interfaces.msg import JointCommand
+        from dynamic_predictor_interfaces.msg import JointCommand, PredictionError
         from nav_msgs.msg import Odometry
         from rclpy.qos import qos_profile_sensor_data
         from sensor_msgs.msg import JointState
@@ -90,11 +90,16 @@ class Peer:
         self.cmd = self.node.create_publisher(JointTrajectory, f'{ns}/command', 10)
         self.jcmd = self.node.create_publisher(JointCommand, f'{ns}/joint_command', 10)
         self.odom = self.node.create_publisher(Odometry, 'odom', qos_profile_sensor_data)
-        self.got = {'state': [], 'traj': [], 'ff': [], 'diag': []}
+        self.got = {'state': [], 'traj': [], 'ff': [], 'diag': [], 'state_error': [],
+                    'traj_error': []}
         self.node.create_subscription(JointState, f'{ns}/predicted_joint_states',
                                       self.got['state'].append, 100)
         self.node.create_subscription(JointTrajectory, f'{ns}/predicted_trajectory',
                                       self.got['traj'].append, 100)
+        self.node.create_subscription(PredictionError, f'{ns}/prediction_error',
+                                      self.got['state_error'].append, 100)
+        self.node.create_subscription(PredictionError, f'{ns}/predicted_trajectory_error',
+                                      self.got['traj_error'].append, 100)
         self.node.create_subscription(Float64MultiArray, f'{ns}/feedforward',
                                       self.got['ff'].append, 100)
         self.node.create_subscription(DiagnosticArray, '/diagnostics',
@@ -122,6 +127,19 @@ class Peer:
         if not self.got['diag']:
             return {}
         return {kv.key: kv.value for s in self.got['diag'][-1].status for kv in s.values}
+
+    def wait_settled(self, keys, quiet=0.5, timeout=10.0):
+        """Spin until the counters ``keys`` stayed the same for ``quiet`` seconds."""
+        deadline = time.monotonic() + timeout
+        last, since = None, time.monotonic()
+        while time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.02)
+            now = tuple(self.counters().get(k) for k in keys)
+            if now != last:
+                last, since = now, time.monotonic()
+            elif time.monotonic() - since >= quiet:
+                return
+        raise AssertionError(f'counters {keys} still changing: {self.counters()}')
 
     def wait_counter(self, key, value, timeout=10.0):
         ok = self.spin_until(lambda: self.counters().get(key) == str(value), timeout)
@@ -179,14 +197,26 @@ def test_predictions_match_an_independent_reference(ur5_node):
         peer.spin(0.03)
     assert peer.spin_until(lambda: len(peer.got['state']) >= len(t) - 2, 10.0), \
         (len(peer.got['state']), peer.counters())
+    assert peer.spin_until(lambda: len(peer.got['state_error']) == len(peer.got['state']), 5.0)
+    # each predicted state's error estimate: stamped as the state, one point at 0
+    estimates = {(m.header.stamp.sec, m.header.stamp.nanosec): m
+                 for m in peer.got['state_error']}
     errors = []
     for msg in peer.got['state']:
         tp = secs(msg.header.stamp)
         k = int(round((tp - t[0]) / 0.005))
         assert abs(ref.t[k] - tp) < 1e-9
         assert list(msg.name) == names
-        errors.append(np.abs(np.array(msg.position) - ref.q[k]).max())
+        actual = np.abs(np.array(msg.position) - ref.q[k]).max()
+        errors.append(actual)
         assert np.allclose(msg.effort, tau)
+        est = estimates[(msg.header.stamp.sec, msg.header.stamp.nanosec)]
+        assert est.header.frame_id == msg.header.frame_id
+        assert [(d.sec, d.nanosec) for d in est.time_from_start] == [(0, 0)]
+        # the engine's estimate against DOP853 (the calibration's bound: at most 10x too
+        # small), where the reference resolves the error at all
+        assert 0.0 < est.position_error[0] and (actual <= 10 * est.position_error[0]
+                                                or actual < 1e-12), (actual, est)
     # one 5 ms multi-integral step (order 5) of the same dynamics: measured ~1e-11 rad.
     assert max(errors) < 1e-8, max(errors)
     traj = peer.got['traj'][-1]
@@ -243,15 +273,24 @@ def test_service_answers_and_refuses_beyond_limits(ur5_node):
     request.initial_state = joint_state(model.joint_names, 0.0, q, np.zeros(6))
     response = call(request)
     assert response.success, response.message
-    assert len(response.trajectory.points) == 10
-    assert len(response.error_estimate) == 10
-    # Zero torque, gravity only: the same prediction through the API (half step, as the node).
-    traj = Predictor(model, PredictorConfig(p=2, q=3, integrals=2, step=0.0025)).predict(
-        q, np.zeros(6), 0.1)
-    q_api, _ = traj.at([0.1])
-    assert np.abs(np.array(response.trajectory.points[-1].positions) - q_api[0]).max() < 1e-10
-    # the estimate (difference to the 5 ms solution) is small but not zero
-    assert 0.0 < max(response.error_estimate) < 1e-5
+    points = response.trajectory.points
+    assert len(points) == 10
+    # the engine's error estimate of every point, on the trajectory's header and times
+    err = response.error_estimate
+    assert err.header == response.trajectory.header
+    assert err.time_from_start == [p.time_from_start for p in points]
+    assert len(err.position_error) == len(err.velocity_error) == 10
+    # Zero torque, gravity only: the same prediction through the API, and its estimate.
+    times = 0.01 * np.arange(1, 11)
+    traj = Predictor(model, PredictorConfig(p=2, q=3, integrals=2, step=0.005,
+                                            recompute_rate=1e-2)).predict(q, np.zeros(6), 0.1)
+    q_api, _ = traj.at(times)
+    assert np.abs(np.array([p.positions for p in points]) - q_api).max() < 1e-10
+    eq, ev = traj.error_at(times)
+    # the same solve in another process: estimates equal to round-off of Newton's solves
+    np.testing.assert_allclose(err.position_error, eq, rtol=1e-6, atol=0)
+    np.testing.assert_allclose(err.velocity_error, ev, rtol=1e-6, atol=0)
+    assert 0.0 < max(err.position_error) < 1e-5
     too_long = Predict.Request(horizon=5.0, step=0.01)
     too_long.initial_state = request.initial_state
     response = call(too_long)
@@ -351,14 +390,20 @@ def test_floating_base_needs_valid_odometry(tmp_path, ros_context, ros_domain_id
         assert node.stop() == 0
 
 
-# Stiff springs with the multi-derivative p = 3, q = 4 at 5 ms: at k = 1e8 Newton fails in the
-# first step (no root within reach, also in sub-steps). A prediction beyond the joint range
-# (with the margin) is refused as implausible: here the true motion of the arm spinning at its
+# Stiff springs with the multi-derivative p = 3, q = 4 at 5 ms. At k = 1e8 the first step's
+# residual series does not converge down to the finest sub-step (h/1024): the engine ends the
+# prediction ("accuracy not reached"). At k = 1e6 the first step is accurate but the engine's
+# chained estimate passes its own limit (PredictorConfig.max_error, 1 rad) 0.2 s into the
+# 2 s horizon (the node's max_error set to that limit too, so that the engine's ends it):
+# the state is published, the trajectory is not. A prediction beyond the joint range (with
+# the margin) is refused as implausible: here the true motion of the arm spinning at its
 # velocity limit, no springs, over a 2 s horizon.
-@pytest.mark.parametrize('stiffness,speed,counter', [
-    (1.0e8, 5.0, 'failed_predictions'), (0.0, 8.0, 'implausible_predictions')])
+@pytest.mark.parametrize('stiffness,speed,max_error,counter,why', [
+    (1.0e8, 5.0, 1e-3, 'failed_predictions', 'accuracy not reached'),
+    (1.0e6, 5.0, 1.0, 'failed_predictions', 'exceeds max_error 1'),
+    (0.0, 8.0, 1e-3, 'implausible_predictions', 'the solve diverged')])
 def test_diverging_solve_is_reported_not_published(tmp_path, ros_context, ros_domain_id,
-                                                   stiffness, speed, counter):
+                                                   stiffness, speed, max_error, counter, why):
     """A failed or implausible prediction is counted, never published."""
     robot = tmp_path / 'stiff_rr.yaml'
     robot.write_text(textwrap.dedent(f'''\
@@ -371,7 +416,7 @@ def test_diverging_solve_is_reported_not_published(tmp_path, ros_context, ros_do
     node = NodeProcess(tmp_path, ros_domain_id, {
         'robot': str(robot), 'method.p': 3, 'method.q': 4, 'method.integrals': 0,
         'method.step': 0.005, 'horizon': 2.0, 'output_step': 0.005, 'diagnostics_period': 0.1,
-        'torque_source': 'zero'})
+        'torque_source': 'zero', 'max_error': max_error})
     node.wait_ready()
     peer = Peer(ros_context)
     try:
@@ -384,17 +429,21 @@ def test_diverging_solve_is_reported_not_published(tmp_path, ros_context, ros_do
         peer.js.publish(joint_state(names, 1.0, q0, v0))
         peer.wait_counter(counter, 1)
         peer.spin(0.3)
-        assert peer.got['traj'] == []
-        if counter == 'failed_predictions':
-            assert peer.counters()['predictions'] == '0' and peer.got['state'] == []
-        # an implausible horizon may still publish the predicted state of its first step
+        assert peer.got['traj'] == [] and peer.got['traj_error'] == []
+        c = peer.counters()
+        assert c['inaccurate_predictions'] == '0', c
+        if stiffness > 1e7:
+            assert c['predictions'] == '0' and peer.got['state'] == [], c
+        # a state published (its own step is accurate) comes with its estimate
+        assert len(peer.got['state_error']) == len(peer.got['state'])
         for msg in peer.got['state']:
             assert np.abs(np.array(msg.position)).max() < 6.2832
+        assert why in node.log.read_text(), node.log.read_text()
         same = Predictor(model, PredictorConfig(p=3, q=4, integrals=0, step=0.005)).predict(
             q0, v0, 2.0)
         # the same prediction in this process: failed, or successful beyond the joint range
         if counter == 'failed_predictions':
-            assert not same.success, same.message
+            assert not same.success and why in same.message, same.message
         else:
             assert same.success and np.abs(same.q).max() > 6.2832, same.message
     finally:
@@ -465,7 +514,9 @@ def test_messages_faster_than_predictions_drop_the_oldest(tmp_path, ros_context,
         assert peer.spin_until(lambda: int(peer.counters().get('dropped_joint_states', 0)) > 0
                                and peer.counters().get('predictions') == str(
                                    len(peer.got['state'])), 30.0), peer.counters()
-        peer.spin(3.0)
+        # every message the node took is counted by now; nothing more arrives (diagnostics
+        # every 0.1 s: 0.5 s is five unchanged reports)
+        peer.wait_settled(('joint_states', 'predictions', 'dropped_joint_states'))
         c = peer.counters()
         # every message the node received was predicted or dropped-and-counted (the DDS
         # sensor-data QoS may lose a few before the node sees them: <= n, not == n)

@@ -12,6 +12,7 @@ import pytest
 from dynamic_predictor.model import RobotModel
 from dynamic_predictor.online import OnlineConfig, OnlinePredictor, PredictionJob
 from dynamic_predictor.predictor import PredictorConfig
+from dynamic_predictor.trajectory_command import trajectory_command, TrajectoryPoint as Point
 
 PCFG = PredictorConfig(p=2, q=3, step=0.005)
 S = 1_000_000_000      # ns
@@ -97,38 +98,38 @@ def test_state_only_predicts_one_output_step(ur5):
     assert rs.error_q.shape == (1,) and rf.error_q.shape == (10,) and rs.error_q[0] > 0
 
 
-def test_trajectory_command_points_take_effect_at_their_times(ur5):
+def test_held_trajectory_points_take_effect_at_their_times(ur5):
+    """A trajectory held point by point applies each point from its time on."""
     from dynamic_predictor.inputs import CommandSchedule
     from dynamic_predictor.predictor import Predictor
     rng = np.random.default_rng(7)
     qj, vj = _state(ur5, rng)
     n = len(qj)
-    gains = (np.full((3, n), 200.0), np.full((3, n), 5.0))
+    names = ur5.joint_names
     q_des = qj + np.array([[0.0], [0.05], [-0.05]])
     offsets = np.array([0, 4 * MS, 12 * MS])
-    op = OnlinePredictor(ur5, PCFG, OnlineConfig(horizon=0.02, command_timeout=0.01))
-    assert op.set_command(1 * S, q_des, np.zeros((3, n)), np.zeros((3, n)), *gains,
-                          offsets_ns=offsets)
+    tc = trajectory_command(names, [Point(int(o), q) for o, q in zip(offsets, q_des)], 1 * S,
+                            1 * S, names, qj, vj, 200.0, 5.0, mode='hold')
+    op = OnlinePredictor(ur5, PCFG, OnlineConfig(horizon=0.02, trajectory_timeout=0.01))
+    assert op.set_trajectory(tc)
     res = op.step(S + 1 * MS, qj, vj)
     assert res.source == 'command'
-    # the predictor's time axis: seconds after the command's stamp
+    # the predictor's time axis: seconds after the trajectory's start (its stamp)
     np.testing.assert_array_equal(res.stamps_ns, S + 1 * MS + 5 * MS * np.arange(1, 5))
     np.testing.assert_allclose(res.times, 0.001 + 0.005 * np.arange(1, 5), rtol=0, atol=1e-15)
+    # the zero-order hold of the points, built here independently
+    gains = (np.full((3, n), 200.0), np.full((3, n), 5.0))
     sched = CommandSchedule(offsets / S, q_des, np.zeros((3, n)), np.zeros((3, n)), *gains)
     q, v = res.q[0], res.v[0]
     ref = Predictor(ur5, PCFG).predict(*op.configuration(S + MS, qj, vj)[:2], 0.02, t0=0.001,
                                        command=sched)
-    # same schedule, same solver: equal to rounding
+    # same set points, same solver: equal to rounding
     np.testing.assert_allclose(ref.at(res.times)[0], res.q, rtol=0, atol=1e-12)
     assert np.all(np.isfinite(q)) and np.all(np.isfinite(v))
     # valid until the timeout after its last point (1.012 + 0.01), stale afterwards
     assert op.step(S + 20 * MS, qj, vj).source == 'command'
     assert op.step(S + 30 * MS, qj, vj).source == 'zero'
     assert op.counters['stale_commands'] == 1
-    # decreasing offsets are refused and counted
-    assert op.set_command(2 * S, q_des, np.zeros((3, n)), np.zeros((3, n)), *gains,
-                          offsets_ns=offsets[::-1]) is None
-    assert op.counters['invalid_commands'] == 1
 
 
 def test_the_newest_command_stamped_at_or_before_the_state_applies(ur5):
@@ -189,7 +190,7 @@ def test_isolated_stamp_jumps_are_outliers_and_confirmed_ones_reset(ur5):
     assert op.prepare(t - 10 * S, qj, vj, now_ns=now) is None
     assert op.prepare(t - 10 * S + MS, qj, vj, now_ns=now) is not None
     assert op.counters['time_resets'] == 1 and op.counters['stamp_jumps'] == 2
-    assert op._commands == []           # the old line's command is gone
+    assert len(op._commands) == 0       # the old line's command is gone
     for k in range(2, 5):
         assert op.prepare(t - 10 * S + k * MS, qj, vj, now_ns=now) is not None
     # states going back a little (out of order) stay rejected
@@ -315,17 +316,16 @@ def test_first_point_then_the_rest_equals_one_solve_over_the_horizon(ur5):
 def test_horizon_is_one_solve_when_it_cannot_continue_the_first_step(ur5):
     rng = np.random.default_rng(9)
     qj, vj = _state(ur5, rng)
-    n = len(qj)
     # output step shorter than the method step: the first step is not the horizon's first
     op = OnlinePredictor(ur5, PCFG, OnlineConfig(horizon=0.02, output_step=0.0025))
     res = op.run_first(op.prepare(1 * S, qj, vj))
     assert res.complete and res.times.shape == (8,)
     # a command sample inside the first step: the horizon restarts there
-    op = OnlinePredictor(ur5, PCFG, OnlineConfig(horizon=0.02, command_timeout=0.05))
-    zeros = np.zeros((2, n))
-    assert op.set_command(1 * S, np.vstack([qj, qj + 0.01]), zeros, zeros,
-                          np.full((2, n), 200.0), np.full((2, n), 5.0),
-                          offsets_ns=np.array([0, 2 * MS]))
+    op = OnlinePredictor(ur5, PCFG, OnlineConfig(horizon=0.02))
+    names = ur5.joint_names
+    assert op.set_trajectory(trajectory_command(
+        names, [Point(0, qj), Point(2 * MS, qj + 0.01)], 1 * S, 1 * S, names, qj, vj, 200.0,
+        5.0, mode='hold'))
     res = op.run_first(op.prepare(S + MS, qj, vj))
     assert res.source == 'command' and res.complete and res.times.shape == (4,)
     # without the trajectory: always the one step
@@ -443,3 +443,102 @@ def test_diagnostics_levels_over_the_window():
     c['joint_states'] += 100
     c['predictions'] += 100
     assert w.update(4.8, c)[0] == OK             # recovers: the window forgets
+
+
+def test_max_error_withholds_states_and_trajectories_on_their_own_points(ur5):
+    """A prediction whose estimate passes max_error at any of its points is withheld, counted.
+
+    The predicted state is judged on its own point, the trajectory on all of its points;
+    the rest of the horizon stops at the first point beyond the limit. A 20 ms step at
+    2 rad/s: estimates ~1e-9 rad, growing along the horizon.
+    """
+    cfg = PredictorConfig(p=2, q=3, step=0.02)
+    qj, vj = np.array([0.2, -1.2, 1.0, -0.4, 0.3, 0.1]), np.full(6, 2.0)
+
+    def predictor(max_error):
+        return OnlinePredictor(ur5, cfg, OnlineConfig(horizon=0.08, output_step=0.02,
+                                                      torque_source='zero',
+                                                      max_error=max_error))
+    op = predictor(float('inf'))
+    full = op.step(S, qj, vj)
+    eq = full.error_q
+    assert full.times.shape == (4,) and np.all(np.diff(eq) > 0) and eq[0] > 1e-12, eq
+    assert op.statistics()['position_error_max'] == eq[0]      # the published state's
+    # between the state's estimate and the trajectory's largest: the state is published
+    op = predictor(float(np.sqrt(eq[0] * eq[-1])))
+    job = op.prepare(S, qj, vj)
+    first = op.finish(job, op.run_first(job))
+    assert first is not None and not first.complete
+    rest = op.rest_of_horizon(job, first)
+    steps = 0
+    while not rest.done:
+        rest.step()
+        steps += 1
+    k = int(np.flatnonzero(eq > op.config.max_error)[0])      # the first point beyond it
+    assert steps == k, (steps, k)                  # stopped there, the rest not solved
+    assert op.finish_rest(first, rest.result()) is None
+    assert op.counters['inaccurate_predictions'] == 1 and op.counters['predictions'] == 1
+    assert f'at point {k + 1} exceeds max_error' in op.last_error, op.last_error
+    # the same in one call (step): the whole prediction withheld
+    assert op.step(S + 20 * MS, qj, vj) is None
+    assert op.counters['inaccurate_predictions'] == 2
+    # below the state's own estimate: nothing published
+    op = predictor(0.5 * float(eq[0]))
+    job = op.prepare(S, qj, vj)
+    assert op.finish(job, op.run_first(job)) is None
+    assert op.counters['inaccurate_predictions'] == 1 and op.counters['predictions'] == 0
+    assert 'predicted state: estimated position error' in op.last_error
+    # a complete result from one solve (output step shorter than the method's step)
+    def one_solve(max_error):
+        op = OnlinePredictor(ur5, cfg, OnlineConfig(horizon=0.08, output_step=0.01,
+                                                    torque_source='zero', max_error=max_error))
+        job = op.prepare(S, qj, vj)
+        res = op.run_first(job)
+        assert res.complete and op.finish(job, res) is res
+        return op, res
+    op, res = one_solve(float('inf'))
+    assert op.accept_trajectory(res) is res
+    op, res = one_solve(float(np.sqrt(res.error_q[0] * res.error_q.max())))
+    assert res.error_q[0] < op.config.max_error < res.error_q.max(), res.error_q
+    assert op.accept_trajectory(res) is None
+    with pytest.raises(ValueError, match='max_error'):
+        OnlineConfig(max_error=0.0)
+
+
+def test_request_estimate_is_the_engines_against_a_reference():
+    """``predict_request``'s estimate: the engine's, calibrated against DOP853.
+
+    Reproduces: the request's estimate was the difference between the prediction at the
+    method's step and at half of it -- on solo12 with 1e4 N m/rad joint springs ~1e-12 rad
+    where the prediction is ~1e-6 rad off (and exactly 0 with adaptive steps).
+    """
+    import math
+    import pinocchio as pin
+    from dynamic_predictor.predictor import Predictor
+    from dynamic_predictor.reference import simulate_aba
+    model = RobotModel.from_config('solo12')
+    for j in model.joints:
+        model.set_joint_spring(j.name, stiffness=1e4, damping=0.0, rest_position=0.0)
+    cfg = PredictorConfig(p=2, q=3, integrals=2, step=0.005, recompute_rate=1e-2)
+    op = OnlinePredictor(model, cfg, OnlineConfig(horizon=0.01, max_error=math.inf))
+    rng = np.random.default_rng(3)
+    qj, vj = rng.uniform(-0.3, 0.3, 12), rng.uniform(-1.0, 1.0, 12)
+    job, reason = op.request_job(0, qj, vj, (0, 0, 0.5, 0, 0, 0, 1), (0.1, 0, 0, 0, 0.2, 0))
+    res = op.predict_request(job)
+    assert res.error_q.shape == res.error_v.shape == (2,), res
+    traj = Predictor(model, cfg).predict(job.q, job.v, 0.01)
+    eq, ev = traj.error_at([0.005, 0.01])
+    np.testing.assert_allclose(res.error_q, eq, rtol=1e-9)
+    np.testing.assert_allclose(res.error_v, ev, rtol=1e-9)
+    ref = simulate_aba(model.pin_model, job.q, job.v, [0.0, 0.005, 0.01],
+                       springs=dict(k=[1e4] * 12, d=[0.0] * 12, q_rest=[0.0] * 12),
+                       rtol=1e-10, atol=1e-10)    # 1e-10 against errors of ~1e-6
+    actual = np.array([np.abs(pin.difference(model.pin_model, a, b)).max()
+                       for a, b in zip(ref.q[1:], res.q)])
+    # the calibration's bounds (at most 10x too small) and not vacuous (measured 0.98-1.04)
+    assert np.all(actual <= 10 * res.error_q) and np.all(res.error_q <= 10 * actual), (
+        actual, res.error_q)
+    assert 'estimated position error at most' in res.message
+    # a limit below the estimate fails the request
+    op = OnlinePredictor(model, cfg, OnlineConfig(horizon=0.01, max_error=0.5 * eq.max()))
+    assert op.predict_request(job)[0] == 'inaccurate_predictions'
