@@ -29,6 +29,9 @@ checkpoints: [0.002, 0.005, 0.01, 0.02, 0.05]   # s, centres of the lead bins
 every: 1                         # one-step prediction at every sample
 horizon_every: 250               # horizon prediction at every 250th sample
 min_bin_samples: 20              # lead bins with fewer comparisons are flagged
+calibration_floor:               # actual errors at or below these do not judge the error
+  position: 1.0e-12              # estimate (rounding decides there); for a real robot's bag,
+  velocity: 1.0e-10              # its sensors' resolution and noise (rad or m, rad/s or m/s)
 time_source: header              # header stamps (0 -> bag log time) | log
 odom_max_gap: 0.02               # s, longest base-pose gap interpolated over
 trace_samples: 2000              # one-step predictions kept for the --plot traces

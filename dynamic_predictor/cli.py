@@ -216,7 +216,8 @@ def _load(args):
 LEGEND = ('errors are predicted minus recorded at the recorded sample times (position: '
           'pin.difference, rad or m; velocity: rad/s or m/s); a lead bin holds every '
           'comparison whose lead (time since the prediction start) lies in its range; '
-          'calibration ratio = actual / estimated error (<= 1: the estimate bounds the error)')
+          'calibration ratio = actual / estimated error (<= 1: the estimate bounds the error) '
+          'of the comparisons whose actual error is above the calibration floor')
 
 
 def _report(result, stream):
@@ -254,11 +255,17 @@ def _report(result, stream):
                 (f'lead bin {h["checkpoint"] * 1e3:g} ms', h['calibration'])
                 for h in result.horizon]:
             q = cal['position']
+            below = (f'{q["below_floor"]} at or below the floor {q["floor"]:.0e} not judged'
+                     if q.get('below_floor') else '')
             if q['count']:
                 out(f'calibration {label}: position error / estimate median '
                     f'{q["ratio_median"]:.2g}, p95 {q["ratio_p95"]:.2g}, max '
                     f'{q["ratio_max"]:.2g}, underestimated '
-                    f'{100 * q["fraction_underestimated"]:.1f} %')
+                    f'{100 * q["fraction_underestimated"]:.1f} % of {q["count"]} judged'
+                    + (f'; {below}' if below else ''))
+            elif below:
+                out(f'calibration {label}: nothing judged, {below} (the recording cannot '
+                    'resolve such errors)')
     elif c['predictions_one_step'] or c['predictions_horizon']:
         out('calibration: none (the predictions carry no error estimate)')
     out(f'{result.samples_per_second:.0f} samples/s, {result.real_time_factor:.3g} x real time')

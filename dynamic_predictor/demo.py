@@ -39,7 +39,9 @@ ERROR_LEGEND = ('each cell: RMS / max over all comparisons in the lead bin of |p
                 'state with the recorded inputs, compared at the recorded sample times')
 CALIBRATION_LEGEND = ('each row: actual / estimated error of the predictions in the lead bin '
                       '(max-norm over the joints; <= 1: the estimate bounds the error): '
-                      'median, p95, max, and the share of comparisons underestimated')
+                      'median, p95, max, and the share of comparisons underestimated, over '
+                      'the comparisons whose actual error is above the calibration floor '
+                      '(below it the recording cannot resolve the error: counted, not judged)')
 
 
 def error_table(summary):
@@ -73,14 +75,17 @@ def calibration_table(summary):
         (f'lead {h["checkpoint"] * 1e3:g} ms', h) for h in summary['horizon']]
     for label, h in entries:
         c = h['calibration']['position']
+        below = c.get('below_floor', 0)
         if c['count']:
             rows.append(f'  {label:<14}{c["ratio_median"]:>10.2g}{c["ratio_p95"]:>10.2g}'
-                        f'{c["ratio_max"]:>10.2g}{100 * c["fraction_underestimated"]:>12.1f} %'
-                        f'{c["count"]:>10}')
+                        f'{c["ratio_max"]:>10.2g}{100 * c["fraction_underestimated"]:>14.1f} %'
+                        f'{c["count"]:>10}{below:>13}')
+        elif below:
+            rows.append(f'  {label:<14}{"-":>10}{"-":>10}{"-":>10}{"-":>16}{0:>10}{below:>13}')
     if not rows:
         return None
-    head = (f'  {"":<14}{"median":>10}{"p95":>10}{"max":>10}{"underestimated":>14}'
-            f'{"compared":>10}')
+    head = (f'  {"":<14}{"median":>10}{"p95":>10}{"max":>10}{"underestimated":>16}'
+            f'{"judged":>10}{"below floor":>13}')
     return '\n'.join([head] + rows)
 
 

@@ -114,8 +114,9 @@ def test_report_equals_the_per_bag_replays_exactly(first, bags):
         assert row['one_step']['calibration'] == {
             w: {k: d['one_step']['calibration'][w][k] for k in row['one_step']['calibration'][w]}
             for w in ('position', 'velocity')}
-        st = merged.setdefault(res.robot, ReplayStatistics(res.coordinates, res.statistics
-                                                           .checkpoints, CFG.horizon))
+        st = merged.setdefault(res.robot, ReplayStatistics(
+            res.coordinates, res.statistics.checkpoints, CFG.horizon,
+            res.statistics.calibration_floor))
         st.merge(res.statistics)
     assert sorted(first.groups) == ['solo12', 'ur5']
     assert first.groups['ur5']['bag_names'] == ['arm__ur5_a', 'arm__ur5_b',

@@ -212,6 +212,44 @@ def test_calibration_statistics_of_known_estimates(tmp_path):
     assert one['ratio_max'] == pytest.approx(0.25, rel=1e-9)
 
 
+def test_calibration_floor_leaves_unresolved_errors_unjudged(tmp_path):
+    # position errors 1.5e-6 rad at a lead of 1 ms, 6e-6 at 2 ms, 1.35e-5 at 3 ms: a floor of
+    # 1e-5 rad leaves the first two leads unjudged; velocity errors (3e-3 rad/s per ms) all
+    # above its floor
+    bag = _accelerating_bag(tmp_path / 'b')
+    model = RobotModel.from_config('double_pendulum')
+    cfg = ReplayConfig(robot='double_pendulum', method={'name': 'test-double'},
+                       torque_source='zero', horizon=0.01, checkpoints=[0.002, 0.005],
+                       horizon_every=1, min_bin_samples=1,
+                       calibration_floor={'position': 1e-5})
+    assert cfg.calibration_floor == {'position': 1e-5, 'velocity': 1e-10}
+    res = replay(bag, cfg, predictor=EstimatingTestDouble(model, 4.0, 0.5))
+    ref = _calibration_replay(bag)
+    per_start = [h['count'] // res.counts['predictions_horizon'] for h in res.horizon]
+    for h, r, n in zip(res.horizon, ref.horizon, per_start):
+        cq, cv = h['calibration']['position'], h['calibration']['velocity']
+        assert cq['floor'] == 1e-5 and cv['floor'] == 1e-10
+        assert cq['count'] + cq['below_floor'] == h['count'] == r['calibration']['position'][
+            'count']
+        assert cv['count'] == h['count'] and cv['below_floor'] == 0
+        if h['checkpoint'] == 0.002:  # leads 1, 2, 3 ms: two of them below the floor
+            assert n == 3 and cq['below_floor'] == 2 * cq['count']
+        else:
+            assert cq['below_floor'] == 0
+        assert cq['ratio_max'] == pytest.approx(0.25, rel=1e-9)
+    one = res.one_step['calibration']['position']  # (a lead of 1 ms)
+    assert one['count'] == 0 and one['below_floor'] == res.counts['predictions_one_step']
+    assert res.calibrated  # (the predictions carried estimates)
+    summary = res.to_dict()
+    assert summary['config']['calibration_floor'] == {'position': 1e-5, 'velocity': 1e-10}
+    with pytest.raises(ValueError, match='calibration floors'):
+        res.statistics.merge(ref.statistics)
+    with pytest.raises(ValueError, match='calibration_floor'):
+        ReplayConfig(calibration_floor={'positon': 1e-5})
+    with pytest.raises(ValueError, match='calibration_floor.velocity'):
+        ReplayConfig(calibration_floor={'velocity': -1.0})
+
+
 def test_calibration_figure(tmp_path):
     from dynamic_predictor.replay.outputs import make_plots
 

@@ -3,8 +3,10 @@
 
 import numpy as np
 
+import pytest
+
 from dynamic_predictor.replay.stats import (HIST_MAX, HIST_MIN, QUANTILE_RESOLUTION,
-                                            ErrorStats, ScalarStats)
+                                            CalibrationStats, ErrorStats, ScalarStats)
 
 
 def test_error_stats_match_numpy():
@@ -97,3 +99,41 @@ def test_scalar_stats_queue_equals_add():
         a.add(v)
         b.push(v)
     assert a.summary() == b.summary()  # same order of the float sum, same bins
+
+
+def test_calibration_floor_queue_and_quantiles():
+    rng = np.random.default_rng(5)
+    n = 2 * 256 + 31  # full queue blocks and a partial one
+    actual = 10.0 ** rng.uniform(-14, -8, n)
+    estimated = actual / rng.uniform(0.2, 2.0, n)
+    estimated[::50] = np.nan  # no usable estimate
+    rows = rng.integers(0, 2, n)
+    floor = 1e-12
+    added, pushed = CalibrationStats(2, floor), CalibrationStats(2, floor)
+    added.add(rows, actual, estimated)
+    for r, a, e in zip(rows, actual, estimated):
+        pushed.push(r, a, e)
+    for g in range(2):
+        s, t = added.summary(g), pushed.summary(g)
+        assert s == t
+        mine = rows == g
+        usable = mine & np.isfinite(estimated)
+        judged = usable & (actual > floor)
+        assert s['no_estimate'] == (mine & ~usable).sum()
+        assert s['below_floor'] == (usable & ~judged).sum() > 0
+        assert s['count'] == judged.sum() > 0 and s['floor'] == floor
+        ratio = actual[judged] / estimated[judged]
+        assert s['ratio_max'] == ratio.max()
+        assert s['fraction_underestimated'] == (ratio > 1).mean()
+        # quantiles: the histogram's bin centres (half a bin), never above the exact max
+        assert s['ratio_median'] == pytest.approx(np.quantile(ratio, 0.5),
+                                                  rel=2 * QUANTILE_RESOLUTION)
+        assert s['ratio_p95'] <= s['ratio_max']
+        # the figure's joint histogram holds every comparison with an estimate
+        assert added.cells(g)[2].sum() == usable.sum()
+    state = added.to_state()
+    again = CalibrationStats.from_state(state)
+    assert again.floor == floor and again.summary(1) == added.summary(1)
+    with pytest.raises(ValueError, match='floor'):
+        again.merge(CalibrationStats(2, 0.0))
+    assert again.merge(pushed).summary(0)['below_floor'] == 2 * added.summary(0)['below_floor']

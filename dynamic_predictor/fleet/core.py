@@ -392,7 +392,8 @@ def aggregate(out, rows, min_bin_samples=1):
             g = groups[key] = {
                 'robot': robot, 'coordinates': list(st.coordinates), 'bags': 0,
                 'bag_names': [], 'statuses': {}, 'samples': 0, 'bag_seconds': 0.0,
-                'statistics': ReplayStatistics(st.coordinates, st.checkpoints, st.horizon)}
+                'statistics': ReplayStatistics(st.coordinates, st.checkpoints, st.horizon,
+                                               st.calibration_floor)}
         g['statistics'].merge(st)
         g['bags'] += 1
         g['bag_names'].append(row['name'])

@@ -164,8 +164,9 @@ def markdown(body):
               'pin.difference, rad or m; velocity: rad/s or m/s), per robot the maximum over its '
               'coordinates of the per-coordinate RMS / p95 / max over every comparison in the '
               'lead bin, the statistics of all its bags merged exactly. Calibration: actual / '
-              'estimated max-norm error of each comparison (median, p95, max; <= 1: the '
-              'estimate bounds the error) and the fraction underestimated.', '']
+              'estimated max-norm error of each comparison whose actual error is above the '
+              'calibration floor (median, p95, max; <= 1: the estimate bounds the error) and '
+              'the fraction underestimated.', '']
     for key, g in body['groups'].items():
         lines.append(f'## {key}')
         lines.append('')
@@ -360,7 +361,7 @@ def make_plots(result, out_dir):
     paths.append(p)
     for key, g in result.groups.items():
         st = g['statistics']
-        if st.one_cal_q.count.sum() or st.cal_q.count.sum():
+        if st.one_cal_q.with_estimate() or st.cal_q.with_estimate():
             safe = ''.join(ch if ch.isalnum() or ch in '._-' else '_' for ch in key)
             p = out_dir / f'calibration_{safe}.png'
             calibration_figure(st, p, title=f'{key}, {g["bags"]} bags')

@@ -287,7 +287,7 @@ def _compact(entry):
                      'p95': _max(s.get('p95_abs')), 'max': _max(s.get('max_abs'))}
     cal = entry.get('calibration') or {}
     out['calibration'] = {what: {k: (cal.get(what) or {}).get(k) for k in (
-        'count', 'no_estimate', 'ratio_median', 'ratio_p95', 'ratio_max',
+        'count', 'below_floor', 'no_estimate', 'ratio_median', 'ratio_p95', 'ratio_max',
         'fraction_underestimated')} for what in ('position', 'velocity')}
     return out
 

@@ -39,6 +39,11 @@ Schema (all keys optional; defaults in :class:`ReplayConfig`)::
     every: 1                          # one-step prediction at every k-th sample
     horizon_every: 250                # horizon prediction at every m-th sample
     min_bin_samples: 20               # lead bins with fewer comparisons are flagged
+    calibration_floor: {position: 1.0e-12, velocity: 1.0e-10}
+                                      # actual errors (max-norm; rad or m, rad/s or m/s) at
+                                      # or below these do not judge the error estimate: the
+                                      # recording cannot resolve them (counted apart,
+                                      # below_floor)
     time_source: header               # header (stamp; 0 -> log time) | log
     odom_max_gap: 0.02                # s, longest base-pose gap interpolated over
     trace_samples: 2000               # one-step traces kept for the plots
@@ -48,6 +53,7 @@ Schema (all keys optional; defaults in :class:`ReplayConfig`)::
 """
 
 from dataclasses import asdict, dataclass, field, fields, replace
+import math
 from pathlib import Path
 
 __all__ = ['ReplayConfig', 'load_config', 'make_predictor', 'PredictorUnavailable',
@@ -65,6 +71,14 @@ class PredictorUnavailable(RuntimeError):
 
 _TRAJECTORY = {'mode': 'interpolate', 'allow_partial_joints_goal': False,
                'allow_nonzero_velocity_at_trajectory_end': False}
+#: actual errors at or below these do not judge an error estimate. Position: where rounding
+#: of a prediction and of its reference decide (the floor of the engine's calibration
+#: against SciPy/MuJoCo references); velocity: 100x that -- the bundled bags' fastest modes
+#: (~100-2000 rad/s) turn a position error into a velocity error that much larger, and
+#: rounding of the stiff forces of their plants (springs, ground contact) reaches ~1e-12
+#: rad/s over a 20 ms prediction (measured on the contact bags, where a SciPy DOP853
+#: reference at rtol 1e-13, the recording and the predictor differ by that much).
+_CALIBRATION_FLOOR = {'position': 1e-12, 'velocity': 1e-10}
 
 
 def _default_topics():
@@ -101,6 +115,7 @@ class ReplayConfig:
     every: int = 1
     horizon_every: int = 250
     min_bin_samples: int = 20
+    calibration_floor: dict = field(default_factory=lambda: dict(_CALIBRATION_FLOOR))
     time_source: str = 'header'
     odom_max_gap: float = 0.02
     trace_samples: int = 2000
@@ -142,6 +157,22 @@ class ReplayConfig:
             raise ValueError(f'tf_frames: unknown keys {unknown}; known: parent, child')
         frames.update(self.tf_frames or {})
         self.tf_frames = frames
+        floor = dict(_CALIBRATION_FLOOR)
+        unknown = sorted(set(self.calibration_floor or {}) - set(floor))
+        if unknown:
+            raise ValueError(f'calibration_floor: unknown keys {unknown}; known: position, '
+                             'velocity')
+        floor.update(self.calibration_floor or {})
+        for key, value in floor.items():
+            try:
+                floor[key] = float(value)
+            except (TypeError, ValueError):
+                raise ValueError(f'calibration_floor.{key} must be a number, got '
+                                 f'{value!r}') from None
+            if not (math.isfinite(floor[key]) and floor[key] >= 0.0):
+                raise ValueError(f'calibration_floor.{key} must be finite and >= 0, got '
+                                 f'{value!r}')
+        self.calibration_floor = floor
         if self.command_joints is not None and self.command_joints != 'model':
             if isinstance(self.command_joints, str):  # (a comma-separated list)
                 self.command_joints = [j.strip() for j in self.command_joints.split(',')
@@ -173,7 +204,7 @@ class ReplayConfig:
     def replace(self, **changes):
         """Return a copy with ``changes`` applied (None values are ignored)."""
         changes = {k: v for k, v in changes.items() if v is not None}
-        for key in ('topics', 'tf_frames', 'trajectory'):
+        for key in ('topics', 'tf_frames', 'trajectory', 'calibration_floor'):
             if key in changes:
                 merged = dict(getattr(self, key))
                 merged.update(changes[key])

@@ -71,7 +71,11 @@ Error estimates: a prediction that carries one (``Trajectory.error_at(times)``, 
 result's or ``StepBatch``'s ``error_q`` / ``error_v``: estimated max-norm errors of q and v)
 enters calibration statistics beside its actual error (the same max-norms): per lead bin the
 ratio actual / estimated (median, p95, max) and the fraction of comparisons whose actual
-error exceeded the estimate. The estimates enter at one place: :func:`horizon_estimate` and
+error exceeded the estimate, of the comparisons whose actual error is above
+``calibration_floor`` (position, velocity); those at or below it are counted
+(``below_floor``) but do not judge the estimate -- there the recording cannot resolve the
+error (rounding, a simulation's own accuracy, a sensor's resolution), and a ratio would
+measure the recording. The estimates enter at one place: :func:`horizon_estimate` and
 :func:`step_estimate`.
 
 The applied torque reported at ``t_{i+1}`` (``PredictionRecord.one_step``, the output bag's
@@ -369,7 +373,8 @@ class ReplayResult:
     def calibrated(self):
         """True when the predictions carried error estimates (calibration statistics)."""
         st = self.statistics
-        return bool(st is not None and (st.one_cal_q.count.sum() or st.cal_q.count.sum()))
+        return bool(st is not None and (st.one_cal_q.with_estimate()
+                                        or st.cal_q.with_estimate()))
 
     def to_dict(self, state=True):
         """Return a JSON-ready dict (NaN/inf become None); traces are left out.
@@ -712,7 +717,9 @@ class _Replayer:
             coords[j.idx_v] = j.name
         self.coords = coords
         self.cps = list(config.checkpoints)
-        self.st = ReplayStatistics(coords, self.cps, config.horizon)
+        floor = config.calibration_floor
+        self.st = ReplayStatistics(coords, self.cps, config.horizon,
+                                   (floor['position'], floor['velocity']))
         self.counts = dict.fromkeys(COUNTERS, 0)
         self.invalid_reasons = {}
         self.failures = []
@@ -1577,8 +1584,8 @@ class _Replayer:
                 st.one_pos.push(dq1)
                 st.one_vel.push(dv1)
                 if est1 is not None:
-                    st.one_cal_q.add([0], [np.max(np.abs(dq1))], [est1[0]])
-                    st.one_cal_v.add([0], [np.max(np.abs(dv1))], [est1[1]])
+                    st.one_cal_q.push(0, np.abs(dq1).max(), est1[0])
+                    st.one_cal_v.push(0, np.abs(dv1).max(), est1[1])
                 else:
                     st.one_cal_q.no_estimate[0] += 1
                     st.one_cal_v.no_estimate[0] += 1

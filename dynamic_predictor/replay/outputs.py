@@ -202,7 +202,9 @@ def calibration_figure(statistics, path, title=''):
     a point at (estimated error, actual error) -- the cells of the calibration statistics'
     joint histogram, marker area growing with the count -- coloured by lead bin (the one
     step in black), log-log, with the line ``actual = estimated``: points above it are
-    comparisons whose error the estimate did not bound.
+    comparisons whose error the estimate did not bound. Comparisons at or below the
+    calibration floor (grey band) do not judge the estimate and are not in the legend's
+    ratios.
     """
     import matplotlib
 
@@ -226,9 +228,10 @@ def calibration_figure(statistics, path, title=''):
                 continue
             e, a, n = e[good], a[good], n[good]
             s = cal.summary(row)
-            ax.scatter(e, a, s=8 + 12 * np.log10(n), color=color, alpha=0.6,
-                       label=f'{label}: p95 ratio {s["ratio_p95"]:.2g}, '
-                             f'under {100 * s["fraction_underestimated"]:.1f} %')
+            text = (f'{label}: p95 ratio {s["ratio_p95"]:.2g}, under '
+                    f'{100 * s["fraction_underestimated"]:.1f} %' if s['count']
+                    else f'{label}: none above the floor')
+            ax.scatter(e, a, s=8 + 12 * np.log10(n), color=color, alpha=0.6, label=text)
             lo, hi = min(lo, e.min(), a.min()), max(hi, e.max(), a.max())
         ax.set_xscale('log')
         ax.set_yscale('log')
@@ -236,8 +239,11 @@ def calibration_figure(statistics, path, title=''):
         ax.set_ylabel(f'actual {what} error (max-norm)')
         ax.grid(True, which='both', alpha=0.3)
     if lo < hi:
-        for ax in axes:
+        for ax, floor in zip(axes, st.calibration_floor):
             ax.plot([lo / 2, hi * 2], [lo / 2, hi * 2], 'r--', lw=1, label='actual = estimated')
+            if floor > 0:
+                ax.axhspan(min(lo / 2, floor), floor, color='0.5', alpha=0.15, lw=0,
+                           label=f'at or below the floor {floor:.0e}: not judged')
             ax.legend(fontsize=6)
     fig.suptitle(textwrap.shorten(f'error estimate calibration: {title}', 150), fontsize=8)
     fig.tight_layout()

@@ -103,6 +103,14 @@ def _unfloats(x, shape):
     return np.array([float(v) for v in x], dtype=float).reshape(shape)
 
 
+def _at_most(quantile, top):
+    """Return a histogram quantile (its bin's centre), at most the exact max ``top``.
+
+    A quantile in the overflow bin stays inf (above the histogram's range: not resolved).
+    """
+    return np.where(np.isinf(quantile), quantile, np.minimum(quantile, top))
+
+
 def _check_same(a, b, *names):
     for n in names:
         if getattr(a, n) != getattr(b, n):
@@ -287,8 +295,9 @@ class ErrorStats:
             return {'count': 0, 'rmse': nan, 'mean_abs': nan, 'bias': nan, 'median_abs': nan,
                     'p95_abs': nan, 'max_abs': nan}
         sl = slice(row * self.ncols, (row + 1) * self.ncols)
-        med = self.hist.quantile(0.5)[sl]
-        p95 = self.hist.quantile(0.95)[sl]
+        top = self.max_abs[row]
+        med = _at_most(self.hist.quantile(0.5)[sl], top)
+        p95 = _at_most(self.hist.quantile(0.95)[sl], top)
         return {
             'count': n,
             'rmse': np.sqrt(self.sum_sq[row] / n).tolist(),
@@ -448,23 +457,52 @@ class CalibrationStats:
 
     :meth:`add` takes, for each comparison of a prediction with the recording, the actual
     error (a scalar: the max-norm over coordinates, the norm the estimate bounds) and the
-    estimated one. Kept per group: the number of comparisons with a usable estimate
-    (finite, > 0) and without (``no_estimate``), the number where the actual error exceeded
-    the estimate (``underestimated``), a histogram of ``actual / estimated`` (median, p95;
-    ``RATIO_MIN``..``RATIO_MAX``, resolution as the error histograms) with its exact max,
-    and a coarse joint histogram of ``(estimated, actual)`` (``JOINT_BINS_PER_DECADE`` bins
-    per decade) for the calibration figure. All of it adds up exactly under :meth:`merge`.
+    estimated one (:meth:`push`: one comparison, queued and added in blocks). A comparison
+    *judges* the estimate when its estimate is usable (finite, > 0) and its actual error
+    exceeds ``floor``: below the floor the recording cannot resolve the error (rounding of
+    the prediction and of the recording, or the recording's own accuracy), and the ratio
+    would measure the recording, not the estimate. Kept per group: the number of judged
+    comparisons (``count``), of those below the floor (``below_floor``) and without a usable
+    estimate (``no_estimate``), the number of judged ones whose actual error exceeded the
+    estimate (``underestimated``), a histogram of their ``actual / estimated``
+    (``RATIO_MIN``..``RATIO_MAX``, resolution as the error histograms) with its exact max,
+    and a coarse joint histogram of ``(estimated, actual)`` of every comparison with a usable
+    estimate (``JOINT_BINS_PER_DECADE`` bins per decade) for the calibration figure. All of
+    it adds up exactly under :meth:`merge` (of statistics with the same floor).
     """
 
-    def __init__(self, nrows):
+    def __init__(self, nrows, floor=0.0):
         self.nrows = nrows
+        self.floor = float(floor)
+        if not (self.floor >= 0.0 and math.isfinite(self.floor)):
+            raise ValueError(f'calibration floor must be finite and >= 0, got {floor!r}')
         self.count = np.zeros(nrows, dtype=np.int64)
         self.no_estimate = np.zeros(nrows, dtype=np.int64)
+        self.below_floor = np.zeros(nrows, dtype=np.int64)
         self.underestimated = np.zeros(nrows, dtype=np.int64)
         self.max_ratio = np.zeros(nrows)
         self.ratio = LogHistogram(nrows, _RATIO_BINS)
         nb = _JOINT_BINS.n + 2
         self.joint = np.zeros((nrows, nb, nb), dtype=np.int64)  # [row, estimated, actual]
+        self._queue = np.empty((3, BLOCK))  # rows, actual, estimated of pushed comparisons
+        self._queued = 0
+
+    def push(self, row, actual, estimated):
+        """Queue one comparison of group ``row`` (added with the next block)."""
+        n = self._queued
+        q = self._queue
+        q[0, n], q[1, n], q[2, n] = row, actual, estimated
+        self._queued = n + 1
+        if n + 1 == BLOCK:
+            self.flush()
+
+    def flush(self):
+        """Add the queued comparisons."""
+        n = self._queued
+        if n:
+            self._queued = 0
+            q = self._queue[:, :n].copy()
+            self.add(q[0].astype(np.intp), q[1], q[2])
 
     def add(self, rows, actual, estimated):
         """Add comparisons: ``actual[i]`` vs ``estimated[i]`` into group ``rows[i]``."""
@@ -477,19 +515,27 @@ class CalibrationStats:
             rows, actual, estimated = rows[ok], actual[ok], estimated[ok]
         if not rows.size:
             return
+        nb = _JOINT_BINS.n + 2
+        flat = (rows * nb + _JOINT_BINS.index(estimated)) * nb + _JOINT_BINS.index(actual)
+        np.add.at(self.joint.reshape(-1), flat, 1)
+        judged = actual > self.floor
+        if not judged.all():
+            np.add.at(self.below_floor, rows[~judged], 1)
+            rows, actual, estimated = rows[judged], actual[judged], estimated[judged]
+            if not rows.size:
+                return
         ratio = actual / estimated
         np.add.at(self.count, rows, 1)
         np.add.at(self.underestimated, rows, (actual > estimated).astype(np.int64))
         np.maximum.at(self.max_ratio, rows, ratio)
         self.ratio.add_at(rows, ratio)
-        nb = _JOINT_BINS.n + 2
-        flat = (rows * nb + _JOINT_BINS.index(estimated)) * nb + _JOINT_BINS.index(actual)
-        self.joint.reshape(-1)[:] += np.bincount(flat, minlength=self.joint.size)
 
     def merge(self, other):
-        """Add the statistics of ``other`` (same shape); return self."""
-        _check_same(self, other, 'nrows')
-        for key in ('count', 'no_estimate', 'underestimated', 'joint'):
+        """Add the statistics of ``other`` (same shape and floor); return self."""
+        _check_same(self, other, 'nrows', 'floor')
+        self.flush()
+        other.flush()
+        for key in ('count', 'no_estimate', 'below_floor', 'underestimated', 'joint'):
             getattr(self, key)[...] += getattr(other, key)
         np.maximum(self.max_ratio, other.max_ratio, out=self.max_ratio)
         self.ratio.merge(other.ratio)
@@ -497,8 +543,10 @@ class CalibrationStats:
 
     def to_state(self):
         """Return a JSON-ready state (:meth:`from_state` rebuilds it)."""
-        return {'nrows': self.nrows, 'count': self.count.tolist(),
+        self.flush()
+        return {'nrows': self.nrows, 'floor': self.floor, 'count': self.count.tolist(),
                 'no_estimate': self.no_estimate.tolist(),
+                'below_floor': self.below_floor.tolist(),
                 'underestimated': self.underestimated.tolist(),
                 'max_ratio': _floats(self.max_ratio), 'ratio': _sparse(self.ratio.counts),
                 'joint': _sparse(self.joint)}
@@ -506,9 +554,10 @@ class CalibrationStats:
     @classmethod
     def from_state(cls, state):
         """Rebuild from :meth:`to_state`'s output."""
-        out = cls(state['nrows'])
+        out = cls(state['nrows'], state.get('floor', 0.0))
         for key in ('count', 'no_estimate', 'underestimated'):
             getattr(out, key)[:] = state[key]
+        out.below_floor[:] = state.get('below_floor', 0)
         out.max_ratio[:] = _unfloats(state['max_ratio'], (out.nrows,))
         out.ratio.counts[:] = _dense(state['ratio'])
         out.joint[:] = _dense(state['joint'])
@@ -517,26 +566,37 @@ class CalibrationStats:
     def summary(self, row):
         """Return the calibration summary of group ``row``.
 
-        ``count``, ``no_estimate``, ratio ``median`` / ``p95`` / ``max`` (actual over
-        estimated) and ``fraction_underestimated`` (actual > estimated).
+        ``count`` (judged comparisons), ``below_floor``, ``no_estimate``, ``floor``, ratio
+        ``median`` / ``p95`` / ``max`` (actual over estimated; a quantile is its histogram
+        bin's centre, at most the max) and ``fraction_underestimated`` (actual > estimated)
+        of the judged comparisons.
         """
+        self.flush()
         n = int(self.count[row])
-        out = {'count': n, 'no_estimate': int(self.no_estimate[row])}
+        out = {'count': n, 'below_floor': int(self.below_floor[row]),
+               'no_estimate': int(self.no_estimate[row]), 'floor': self.floor}
         if n == 0:
             out.update(ratio_median=math.nan, ratio_p95=math.nan, ratio_max=math.nan,
                        fraction_underestimated=math.nan)
             return out
-        out.update(ratio_median=float(self.ratio.quantile(0.5)[row]),
-                   ratio_p95=float(self.ratio.quantile(0.95)[row]),
-                   ratio_max=float(self.max_ratio[row]),
+        top = self.max_ratio[row]
+        out.update(ratio_median=float(_at_most(self.ratio.quantile(0.5)[row], top)),
+                   ratio_p95=float(_at_most(self.ratio.quantile(0.95)[row], top)),
+                   ratio_max=float(top),
                    fraction_underestimated=float(self.underestimated[row] / n))
         return out
+
+    def with_estimate(self):
+        """Comparisons with a usable estimate, judged or below the floor (all groups)."""
+        self.flush()
+        return int(self.count.sum() + self.below_floor.sum())
 
     def cells(self, row):
         """Occupied cells of the joint histogram: ``(estimated, actual, count)`` arrays.
 
         Cell values are the geometric bin centres (0 for underflow, inf for overflow).
         """
+        self.flush()
         e_idx, a_idx = np.nonzero(self.joint[row])
         value = np.vectorize(_JOINT_BINS.value, otypes=[float])
         if not e_idx.size:
@@ -586,21 +646,25 @@ class ReplayStatistics:
     every recorded sample time within the horizon, each comparison in its lead bin.
     Calibration statistics (:class:`CalibrationStats`) of the position (max-norm over the
     coordinates of ``pin.difference``) and velocity errors, per lead bin and for the one
-    step. ``counts``: the replay's counters (:func:`merge_counts` adds them).
+    step, each judging the estimate above its floor (``calibration_floor``: position,
+    velocity; :class:`CalibrationStats`). ``counts``: the replay's counters
+    (:func:`merge_counts` adds them).
     """
 
-    def __init__(self, coordinates, checkpoints, horizon):
+    def __init__(self, coordinates, checkpoints, horizon, calibration_floor=(0.0, 0.0)):
         self.coordinates = list(coordinates)
         self.checkpoints = [float(c) for c in checkpoints]
         self.horizon = float(horizon)
+        fq, fv = (float(x) for x in calibration_floor)
+        self.calibration_floor = (fq, fv)
         self.edges = lead_bin_edges(self.checkpoints, self.horizon)
         n, nb = len(self.coordinates), len(self.checkpoints)
         self.one_pos, self.one_vel = ErrorStats(n), ErrorStats(n)
         self.one_lead = LeadStats(1)
         self.pos, self.vel = ErrorStats(n, nb), ErrorStats(n, nb)
         self.lead = LeadStats(nb)
-        self.one_cal_q, self.one_cal_v = CalibrationStats(1), CalibrationStats(1)
-        self.cal_q, self.cal_v = CalibrationStats(nb), CalibrationStats(nb)
+        self.one_cal_q, self.one_cal_v = CalibrationStats(1, fq), CalibrationStats(1, fv)
+        self.cal_q, self.cal_v = CalibrationStats(nb, fq), CalibrationStats(nb, fv)
         self.time_one, self.time_h = ScalarStats(), ScalarStats()
         self.work = {}
         self.counts = {}
@@ -632,6 +696,9 @@ class ReplayStatistics:
             raise ValueError('cannot merge replay statistics of different coordinates or '
                              f'lead bins: {self.coordinates} {self.checkpoints} vs '
                              f'{other.coordinates} {other.checkpoints}')
+        if other.calibration_floor != self.calibration_floor:
+            raise ValueError('cannot merge replay statistics of different calibration floors: '
+                             f'{self.calibration_floor} vs {other.calibration_floor}')
         for part in self._PARTS:
             getattr(self, part).merge(getattr(other, part))
         _merge_work(self.work, other.work)
@@ -642,7 +709,8 @@ class ReplayStatistics:
         """Return a JSON-ready state (:meth:`from_state` rebuilds what merges the same)."""
         out = {'format': 'dynamic_predictor.replay.statistics/1',
                'coordinates': self.coordinates, 'checkpoints': self.checkpoints,
-               'horizon': self.horizon, 'counts': self.counts,
+               'horizon': self.horizon, 'calibration_floor': list(self.calibration_floor),
+               'counts': self.counts,
                'work': {k: {n: [t, m if math.isfinite(m) else repr(m), c]
                             for n, (t, m, c) in v.items()} for k, v in self.work.items()}}
         for part in self._PARTS:
@@ -652,7 +720,8 @@ class ReplayStatistics:
     @classmethod
     def from_state(cls, state):
         """Rebuild from :meth:`to_state`'s output."""
-        out = cls(state['coordinates'], state['checkpoints'], state['horizon'])
+        out = cls(state['coordinates'], state['checkpoints'], state['horizon'],
+                  state.get('calibration_floor', (0.0, 0.0)))
         for part in cls._PARTS:
             setattr(out, part, type(getattr(out, part)).from_state(state[part]))
         out.work = {k: {n: [t, float(m), c] for n, (t, m, c) in v.items()}
