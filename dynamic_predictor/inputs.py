@@ -147,6 +147,14 @@ class FunctionCommand:
         return tau_ff + kp * (q_des - q) + kd * (v_des - v)
 
 
+def _gains(gain, n):
+    """One gain per joint (a copy): ``gain`` a scalar or ``n`` values."""
+    gain = np.asarray(gain, dtype=float)
+    if gain.shape == (n,):
+        return gain.copy()
+    return np.broadcast_to(gain, (n,)).copy()
+
+
 def _horner(c, s):
     """``sum_k c[k] s**k`` by Horner's rule; ``s`` a float or a Taylor jet."""
     out = c[-1]
@@ -168,23 +176,42 @@ class PiecewisePolynomial:
     """
 
     def __init__(self, breaks, coeffs, outside=None):
+        # (checks as ndarray methods: a trajectory message builds three of these, the replay
+        # one per recorded message)
         breaks = np.asarray(breaks, dtype=float).reshape(-1)
         coeffs = np.asarray(coeffs, dtype=float)
         if coeffs.ndim == 2:
             coeffs = coeffs[:, :, None]
         if breaks.size < 2 or coeffs.ndim != 3 or coeffs.shape[0] != breaks.size - 1:
             raise ValueError('need m + 1 breaks and coefficients of shape (m, degree + 1, n)')
-        if not (np.all(np.isfinite(breaks)) and np.all(np.isfinite(coeffs))):
+        if not (np.isfinite(breaks).all() and np.isfinite(coeffs).all()):
             raise ValueError('breaks and coefficients must be finite')
-        if np.any(np.diff(breaks) <= 0.0):
+        if not (breaks[1:] > breaks[:-1]).all():
             raise ValueError('breaks must be strictly increasing')
         self.breaks = breaks
         self.coeffs = coeffs
         if outside is None:
             outside = (coeffs[0, 0], _horner(coeffs[-1], breaks[-1] - breaks[-2]))
-        self._outside = tuple(np.asarray(v, dtype=float).reshape(1, -1) for v in outside)
-        if any(v.shape != (1, self.n) or not np.all(np.isfinite(v)) for v in self._outside):
-            raise ValueError(f'outside values must be two finite arrays of {self.n}')
+        n = coeffs.shape[2]
+        lo, hi = (np.asarray(v, dtype=float).reshape(1, -1) for v in outside)
+        if lo.shape != (1, n) or hi.shape != (1, n) or not (
+                np.isfinite(lo).all() and np.isfinite(hi).all()):
+            raise ValueError(f'outside values must be two finite arrays of {n}')
+        self._outside = (lo, hi)
+
+    @classmethod
+    def _checked(cls, breaks, coeffs, lo, hi):
+        """Build from arrays the caller has checked: what ``__init__`` would test holds.
+
+        ``breaks`` (m+1,) float, finite, strictly increasing; ``coeffs`` (m, d+1, n) float,
+        finite; ``lo``, ``hi`` (n,) finite (the values held outside). For
+        :func:`dynamic_predictor.trajectory_command.trajectory_command`, which validates every
+        number of a message before it builds the set points of a held trajectory.
+        """
+        self = cls.__new__(cls)
+        self.breaks, self.coeffs = breaks, coeffs
+        self._outside = (lo.reshape(1, -1), hi.reshape(1, -1))
+        return self
 
     @property
     def n(self):
@@ -297,9 +324,9 @@ class CommandSpline:
         for name, pp in (('v_des', self.v_des_pp), ('tau_ff', self.tau_ff_pp)):
             if pp is not None and (not isinstance(pp, PiecewisePolynomial) or pp.n != self.n):
                 raise ValueError(f'{name} must be a PiecewisePolynomial over {self.n} joints')
-        self.kp = np.broadcast_to(np.asarray(kp, dtype=float), (self.n,)).copy()
-        self.kd = np.broadcast_to(np.asarray(kd, dtype=float), (self.n,)).copy()
-        if not (np.all(np.isfinite(self.kp)) and np.all(np.isfinite(self.kd))):
+        self.kp = _gains(kp, self.n)
+        self.kd = _gains(kd, self.n)
+        if not (np.isfinite(self.kp).all() and np.isfinite(self.kd).all()):
             raise ValueError('gains must be finite')
 
     def signals(self):

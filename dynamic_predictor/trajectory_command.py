@@ -271,12 +271,12 @@ def _per_joint(gain, m, name):
 
 
 def _state(values, m, name):
-    arr = np.asarray(values, dtype=float)
+    arr = np.array(values, dtype=float)
     if arr.shape != (m,):
         raise ValueError(f'{name}: shape {arr.shape}, expected ({m},)')
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise ValueError(f'{name}: non-finite values')
-    return arr.copy()
+    return arr
 
 
 def _joint_columns(joint_names, model_joints, allow_partial):
@@ -317,7 +317,7 @@ def _field(values, n, name, i, required):
     if arr.size != n:
         raise InvalidTrajectory(f'JointTrajectory: point {i}: {arr.size} {name} for {n} '
                                 'joint names')
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise InvalidTrajectory(f'JointTrajectory: point {i}: non-finite {name}')
     return arr
 
@@ -378,13 +378,14 @@ def _held(times, start_ns, q, v, eff, has_eff, kp, kd):
     """Each point held from its time to the next; point 0 before, the last one after."""
     breaks = _breaks(times, start_ns)
     if breaks.size == 1:
-        breaks = np.r_[breaks, breaks[0] + SINGLE_PIECE_S]
+        breaks = np.array([breaks[0], breaks[0] + SINGLE_PIECE_S])
         pieces = slice(0, 1)
     else:
         pieces = slice(0, -1)
 
-    def held(values):
-        return PiecewisePolynomial(breaks, values[pieces][:, None, :], (values[0], values[-1]))
+    def held(values):  # (breaks and values validated: finite, breaks increasing)
+        return PiecewisePolynomial._checked(breaks, values[pieces][:, None, :], values[0],
+                                            values[-1])
 
     return CommandSpline(held(q), held(v), held(eff) if has_eff else None, kp, kd)
 
