@@ -573,12 +573,14 @@ Engine::Attempt Engine::attempt(const PredictRequest& req, int piece, double t, 
         std::chrono::duration<double>(std::chrono::steady_clock::now() - t_start).count();
   }
   // The first step of a prediction has no local error to set Newton's tolerance by (later
-  // steps take the last one's): where its own turns out far below what Newton was asked for,
-  // Newton goes on to a fraction of it and the step is estimated again -- else, over a chain
-  // of one-step predictions, what Newton leaves would dominate their error.
+  // steps take the last one's). A prediction that continues an earlier one (e0 given: a
+  // chain of one-step predictions) is such a first step every time: where the step's own
+  // error turns out far below what Newton was asked for, Newton goes on to a fraction of it
+  // and the step is estimated again -- else what Newton leaves would dominate the chain's
+  // error. (It is in the estimate either way: the companion starts from the base iterate.)
   const double polish_tol =
       std::max(c_.newton_local_fraction * at.err_norm, c_.newton_rounding / req.rtol);
-  if (!have_prev_ && cur_ != nullptr && polish_tol < newton_tol_used_) {
+  if (!have_prev_ && req.e0 != nullptr && cur_ != nullptr && polish_tol < newton_tol_used_) {
     const Newton res = newton(base_, &cur_->base, false, c_.max_iter, polish_tol, w);
     if (res.converged) {
       build(base_, base_.x.data());
@@ -654,7 +656,7 @@ void Engine::output(const PredictRequest& req, int piece, double t, PredictResul
     return;
   }
   std::vector<double> a(n, std::numeric_limits<double>::quiet_NaN());
-  if (req.accelerations) {
+  if (req.accelerations && (req.start_acceleration || !out.t.empty())) {
     // E(q, v, a) = M a + rest, linear in a: a = -M^{-1} E(q, v, 0)
     std::vector<double> X(n, 0.0), E(n), ma(static_cast<std::size_t>(n) * n);
     set_step(1.0);

@@ -127,6 +127,7 @@ struct PredictRequest {
   StepCallback extra;      ///< empty: none
   long max_steps = 1000000;
   bool accelerations = true;  ///< ABA accelerations at the outputs
+  bool start_acceleration = true;  ///< ... including the start (a one-step prediction: no)
   const double* e0 = nullptr; ///< global error at the start (2nv, chart at q0) or nullptr: 0
   bool dense = false;         ///< the error test also at each step's mid-point (dense output)
   /// largest estimated position error (max-norm, rad or m) of an output: the prediction stops,

@@ -389,7 +389,7 @@ void register_engine(py::module_& m) {
              double newton_tol, bool full_newton, Arr breaks, Arr B, Arr A, Arr stiffness,
              Arr damping, Arr kp, Arr kd, py::object extra, long max_steps,
              bool accelerations, std::optional<Arr> error0, bool dense, double max_error,
-             bool control) {
+             bool control, bool start_acceleration) {
             const int nv = e.core->n();
             if (k.core->nv() != nv) throw std::invalid_argument("kernel nv mismatch");
             check_shape(q0, {e.nq}, "q0");
@@ -415,6 +415,7 @@ void register_engine(py::module_& m) {
             r.full_newton = full_newton;
             r.max_steps = max_steps;
             r.accelerations = accelerations;
+            r.start_acceleration = start_acceleration;
             r.dense = dense;
             r.max_error = max_error;
             r.control = control;
@@ -470,7 +471,7 @@ void register_engine(py::module_& m) {
           py::arg("kd"), py::arg("extra"), py::arg("max_steps"), py::arg("accelerations"),
           py::arg("error0") = py::none(), py::arg("dense") = false,
           py::arg("max_error") = std::numeric_limits<double>::infinity(),
-          py::arg("control") = true,
+          py::arg("control") = true, py::arg("start_acceleration") = true,
           "Predict from (q0, v0) over [t0, t_end]; see dynamic_predictor/predictor/engine.py.");
 }
 

@@ -128,13 +128,15 @@ class Engine:
         self._impl.clear_lu_cache()
 
     def run(self, kernel_impl, q0, v0, t0, t1, pieces, step=None, accelerations=True,
-            max_steps=1_000_000, error0=None):
+            max_steps=1_000_000, error0=None, start_acceleration=True):
         """Predict over ``[t0, t1]``; returns the engine's result dict.
 
         ``pieces``: :class:`~dynamic_predictor.predictor.inputs.InputPieces`; ``step``:
         the output step (fixed mode) or ``None`` (adaptive, the configuration's);
         ``error0``: the signed error vector (2 nv) the start state already carries (a chained
-        prediction continues the previous one's ``error_end``), default zero.
+        prediction continues the previous one's ``error_end``), default zero;
+        ``start_acceleration``: False leaves the acceleration at ``t0`` NaN (a one-step
+        prediction reads only its end: one mass-matrix solve less).
         """
         cfg = self.config
         adaptive = step is None
@@ -146,7 +148,7 @@ class Engine:
             pieces.B, pieces.A, pieces.stiffness, pieces.damping, pieces.kp, pieces.kd,
             pieces.extra, int(max_steps), bool(accelerations), error0, bool(
                 adaptive if cfg.dense_control is None else cfg.dense_control),
-            float(cfg.max_error), bool(cfg.error_control))
+            float(cfg.max_error), bool(cfg.error_control), bool(start_acceleration))
 
     def run_rows(self, kernel_impl, Q0, V0, T0, DT, pieces):
         """One output step of ``DT[i]`` from every row ``(Q0[i], V0[i])`` at ``T0[i]``.

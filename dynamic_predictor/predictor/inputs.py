@@ -239,8 +239,10 @@ def encode_inputs(model, act, t0, t1, torque=None, command=None):
         rows = max(rows, torque.degree + 1)
     if isinstance(command, CommandSpline):
         rows = max([rows] + [pp.degree + 1 for pp in command.signals() if pp is not None])
-    kp = np.repeat(np.asarray(model.kp, dtype=float)[None], m, axis=0)
-    kd = np.repeat(np.asarray(model.kd, dtype=float)[None], m, axis=0)
+    kp = np.empty((m, nv))
+    kp[:] = model.kp
+    kd = np.empty((m, nv))
+    kd[:] = model.kd
     A = np.zeros((m, rows, nv))
     if isinstance(command, CommandSchedule):
         i = _held_index(command.times, T)
@@ -268,7 +270,8 @@ def encode_inputs(model, act, t0, t1, torque=None, command=None):
     extra = None
     if callable_torque is not None or callable_command is not None:
         extra = StepSeries(nv, act, callable_torque, callable_command)
-    if not (np.all(np.isfinite(A)) and np.all(np.isfinite(kp)) and np.all(np.isfinite(kd))):
+    if (torque is not None or command is not None) and not (
+            np.isfinite(A).all() and np.isfinite(kp).all() and np.isfinite(kd).all()):
         raise ValueError('inputs contain NaN or Inf')
     return InputPieces(breaks, B, A, model.stiffness + kp, model.damping + kd, kp, kd, extra)
 

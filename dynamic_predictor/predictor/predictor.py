@@ -16,6 +16,7 @@ also estimates every prediction's error. The model is only read: gains and sprin
 the model and the inputs at each call, so one model can serve predictors in several threads.
 """
 
+import math
 import time
 import warnings
 
@@ -66,15 +67,15 @@ class Predictor:
         if q0.shape != (m.nq,) or v0.shape != (m.nv,):
             raise ValueError(f'q0 must have {m.nq} and v0 {m.nv} entries, got '
                              f'{q0.size} and {v0.size}')
-        if not (np.all(np.isfinite(q0)) and np.all(np.isfinite(v0))):
+        if not (np.isfinite(q0).all() and np.isfinite(v0).all()):
             raise ValueError('q0/v0 contain NaN or Inf')
         if m.floating_base:
-            norm = np.linalg.norm(q0[3:7])
+            norm = math.sqrt(q0[3:7] @ q0[3:7])
             if not abs(norm - 1.0) < QUATERNION_NORM_TOL:
                 raise ValueError(f'base quaternion has norm {norm:.6g}, not 1')
         return q0, v0
 
-    def _run(self, q0, v0, t0, t1, torque, command, step, error0=None):
+    def _run(self, q0, v0, t0, t1, torque, command, step, error0=None, start_acceleration=True):
         pieces = encode_inputs(self.model, self._act_idx, t0, t1, torque, command)
         self.kernel._sync()
         start = time.perf_counter()
@@ -83,7 +84,7 @@ class Predictor:
             if error0.shape != (2 * self.model.nv,) or not np.all(np.isfinite(error0)):
                 raise ValueError(f'error0 must be {2 * self.model.nv} finite values')
         res = self.engine.run(self.kernel._impl, q0, v0, t0, t1, pieces, step=step,
-                              error0=error0)
+                              error0=error0, start_acceleration=start_acceleration)
         info = dict(res['work'])
         del info['kernel_seconds']        # a timing (Engine.counters keeps the total)
         info['max_error_norm'] = res['max_error_norm']
@@ -126,7 +127,7 @@ class Predictor:
             raise ValueError('dt must be positive')
         step = None if self.config.step is None else float(dt)
         res, _, info = self._run(q0, v0, float(t0), float(t0 + dt), torque, command, step,
-                                 error0)
+                                 error0, start_acceleration=False)
         return self._step_result(res, info, float(t0 + dt))
 
     def _step_result(self, res, info, t1):
