@@ -1,7 +1,7 @@
 // SPDX-License-Identifier: Apache-2.0
 //
-// Helpers shared by the pybind11 bindings of the kernel (bindings.cpp) and of the compiled
-// HOP stepper (stepper_bindings.cpp).
+// Helpers shared by the pybind11 bindings of the kernel (bindings.cpp) and of the engine
+// (engine_bindings.cpp).
 #pragma once
 
 #include <pybind11/numpy.h>

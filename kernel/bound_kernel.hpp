@@ -2,8 +2,8 @@
 //
 // The Python-bound kernel object (dynamic_predictor.model._kernel.TaylorRnea): the Taylor
 // RNEA core plus Pinocchio's nq and the lock that serialises calls sharing its work arrays.
-// Declared here (not in bindings.cpp) so that the compiled HOP stepper's bindings
-// (stepper_bindings.cpp) can take the same object as an argument.
+// Declared here (not in bindings.cpp) so that the engine's bindings (engine_bindings.cpp)
+// can take the same object as an argument.
 #pragma once
 
 #include <memory>

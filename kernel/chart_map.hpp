@@ -1,8 +1,8 @@
 // SPDX-License-Identifier: Apache-2.0
 //
 // The chart -> Pinocchio map of dynamic_predictor/model/chart.py and
-// RobotModel.chart_to_pin (dynamic_predictor/model/robot_model.py), for the end state of the
-// compiled one-step path (HopStepper.run_step, stepper_bindings.cpp).
+// RobotModel.chart_to_pin (dynamic_predictor/model/robot_model.py), for the engine's outputs
+// and chart moves (engine.cpp, engine_estimate.cpp).
 //
 // Conventions (chart.py):
 //   revolute / prismatic joints: q = q0 + x;

@@ -11,6 +11,7 @@
 
 #include <chrono>
 #include <cstdint>
+#include <limits>
 #include <memory>
 #include <mutex>
 #include <optional>
@@ -128,66 +129,321 @@ struct BoundEngine {
   int nq = 0;
 };
 
+// The engine's constants from the Python side's dict (dynamic_predictor/predictor/engine.py);
+// a key left out keeps engine.hpp's default.
+EngineConstants constants_of(const py::dict& constants) {
+  EngineConstants c;
+  auto geti = [&](const char* k, int& v) {
+    if (constants.contains(k)) v = constants[k].cast<int>();
+  };
+  auto getd = [&](const char* k, double& v) {
+    if (constants.contains(k)) v = constants[k].cast<double>();
+  };
+  geti("max_iter", c.max_iter);
+  getd("max_rate", c.max_rate);
+  getd("first_update_factor", c.first_update_factor);
+  geti("full_iter_factor", c.full_iter_factor);
+  getd("recompute_rate", c.recompute_rate);
+  getd("newton_local_fraction", c.newton_local_fraction);
+  getd("newton_rounding", c.newton_rounding);
+  geti("lu_key_digits", c.lu_key_digits);
+  getd("safety", c.safety);
+  getd("min_factor", c.min_factor);
+  getd("max_factor", c.max_factor);
+  getd("keep_band", c.keep_band);
+  getd("newton_fail_factor", c.newton_fail_factor);
+  geti("max_sub_levels", c.max_sub_levels);
+  getd("break_merge", c.break_merge);
+  getd("t_end_tol", c.t_end_tol);
+  getd("tail_ratio", c.tail_ratio);
+  getd("tail_floor", c.tail_floor);
+  getd("partials_drift", c.partials_drift);
+  getd("estimate_floor", c.estimate_floor);
+  if (c.lu_key_digits < 1 || c.lu_key_digits > 17)
+    throw std::invalid_argument("lu_key_digits must be in [1, 17]");
+  return c;
+}
+
+// The chart layout (chart_map.hpp) from the model's index arrays, checked.
+ChartLayout layout_of(int nq, int nv, bool floating, const IdxArr& lin_q, const IdxArr& lin_v,
+                      const IdxArr& cont_q, const IdxArr& cont_v, const IdxArr& act) {
+  ChartLayout L;
+  L.nq = nq;
+  L.nv = nv;
+  L.floating = floating;
+  L.lin_q = to_index(lin_q, nq, "lin_q");
+  L.lin_v = to_index(lin_v, nv, "lin_v");
+  L.cont_q = to_index(cont_q, nq - 1, "cont_q");
+  L.cont_v = to_index(cont_v, nv, "cont_v");
+  L.act = to_index(act, nv, "act");
+  if (L.lin_q.size() != L.lin_v.size() || L.cont_q.size() != L.cont_v.size())
+    throw std::invalid_argument("chart layout: index arrays of unequal length");
+  if (floating && (nq < 7 || nv < 6))
+    throw std::invalid_argument("chart layout: a free-flyer needs nq >= 7, nv >= 6");
+  L.set = true;
+  return L;
+}
+
+BoundEngine make_engine(int nv, const py::object& base, const Arr& base_binom,
+                        const py::object& comp, const Arr& comp_binom, const py::dict& constants,
+                        int nq, bool floating, const IdxArr& lin_q, const IdxArr& lin_v,
+                        const IdxArr& cont_q, const IdxArr& cont_v, const IdxArr& act) {
+  BoundEngine e;
+  e.nq = nq;
+  e.core = std::make_unique<Engine>(
+      nv, method_of(base, base_binom), method_of(comp, comp_binom), constants_of(constants),
+      layout_of(nq, nv, floating, lin_q, lin_v, cont_q, cont_v, act));
+  return e;
+}
+
+// The input pieces of a request (dynamic_predictor.predictor.inputs.InputPieces), checked
+// against the model's nv: m pieces of `rows` polynomial rows. The arrays must outlive the
+// request (they are the caller's arguments).
+InputPieces pieces_of(int nv, const Arr& breaks, const Arr& B, const Arr& A,
+                      const Arr& stiffness, const Arr& damping, const Arr& kp, const Arr& kd) {
+  check_shape(breaks, {-1}, "breaks");
+  const py::ssize_t m = breaks.shape(0) - 1;
+  if (m < 1) throw std::invalid_argument("breaks: need at least two");
+  check_shape(B, {m, -1, nv}, "B");
+  const py::ssize_t rows = B.shape(1);
+  check_shape(A, {m, rows, nv}, "A");
+  for (const Arr* a : {&stiffness, &damping, &kp, &kd}) check_shape(*a, {m, nv}, "gains");
+  InputPieces in;
+  in.m = static_cast<int>(m);
+  in.rows = static_cast<int>(rows);
+  in.breaks = breaks.data();
+  in.B = B.data();
+  in.A = A.data();
+  in.stiffness = stiffness.data();
+  in.damping = damping.data();
+  in.kp = kp.data();
+  in.kd = kd.data();
+  return in;
+}
+
+// Run `f` with the GIL released and the engine and kernel locked (one prediction at a time
+// on each; other Python threads go on).
+template <class F>
+auto unlocked(BoundEngine& e, BoundKernel& k, F&& f) {
+  py::gil_scoped_release rel;
+  std::lock_guard<std::mutex> g1(*e.lock);
+  std::lock_guard<std::mutex> g2(*k.lock);
+  return f();
+}
+
+py::object step_map(BoundEngine& e, BoundKernel& k, const Arr& q0, const Arr& v0, double h,
+                    double rtol, double atol, double newton_tol, const Arr& breaks,
+                    const Arr& B, const Arr& A, const Arr& stiffness, const Arr& damping,
+                    const Arr& kp, const Arr& kd) {
+  const int nv = e.core->n();
+  check_shape(q0, {e.nq}, "q0");
+  check_shape(v0, {nv}, "v0");
+  PredictRequest r;
+  r.in = pieces_of(nv, breaks, B, A, stiffness, damping, kp, kd);
+  r.q0 = q0.data();
+  r.v0 = v0.data();
+  r.t0 = breaks.data()[0];
+  r.t_end = r.t0 + h;
+  r.h = h;
+  r.rtol = rtol;
+  r.atol = atol;
+  r.newton_tol = newton_tol;
+  const std::vector<double> phi = unlocked(e, k, [&] { return e.core->step_map(*k.core, r); });
+  if (phi.empty()) return py::none();
+  return array_of(phi, {2 * nv, 2 * nv});
+}
+
+py::dict feedforward(BoundEngine& e, BoundKernel& k, const Arr& q0, const Arr& v0,
+                     const Arr& q_target, const Arr& v_target, double t0, double dt, int n_sub,
+                     const Arr& breaks, const Arr& B, const Arr& A, const Arr& stiffness,
+                     const Arr& damping, const Arr& kp, const Arr& kd, const py::object& extra,
+                     int max_iter, double tol, double divergence) {
+  const int nv = e.core->n();
+  check_shape(q0, {e.nq}, "q0");
+  check_shape(v0, {nv}, "v0");
+  const py::ssize_t na = q_target.size();
+  check_shape(q_target, {na}, "q_target");
+  check_shape(v_target, {na}, "v_target");
+  FeedforwardRequest r;
+  r.in = pieces_of(nv, breaks, B, A, stiffness, damping, kp, kd);
+  r.q0 = q0.data();
+  r.v0 = v0.data();
+  r.q_target = q_target.data();
+  r.v_target = v_target.data();
+  r.t0 = t0;
+  r.dt = dt;
+  r.n_sub = n_sub;
+  r.max_iter = max_iter;
+  r.tol = tol;
+  r.divergence = divergence;
+  r.extra = python_callback(extra, nv);
+  const FeedforwardResult res =
+      unlocked(e, k, [&] { return e.core->feedforward(*k.core, r); });
+  py::dict out;
+  out["ok"] = res.ok;
+  out["message"] = res.message;
+  out["c"] = array_of(res.c, {2, na});
+  out["mismatch_q"] = array_of(res.mismatch_q, {na});
+  out["mismatch_v"] = array_of(res.mismatch_v, {na});
+  out["iterations"] = res.iterations;
+  out["work"] = counters_dict(res.work);
+  return out;
+}
+
+py::dict predict_rows(BoundEngine& e, BoundKernel& k, const Arr& Q0, const Arr& V0,
+                      const Arr& T0, const Arr& DT, double rtol, double atol, double newton_tol,
+                      bool full_newton, const Arr& breaks, const Arr& B, const Arr& A,
+                      const Arr& stiffness, const Arr& damping, const Arr& kp, const Arr& kd,
+                      double max_error, bool control) {
+  const int nv = e.core->n(), nq = e.nq;
+  check_shape(T0, {-1}, "t0");
+  const py::ssize_t N = T0.shape(0);
+  check_shape(Q0, {N, nq}, "q0");
+  check_shape(V0, {N, nv}, "v0");
+  check_shape(DT, {N}, "dt");
+  const InputPieces in = pieces_of(nv, breaks, B, A, stiffness, damping, kp, kd);
+  Arr q({N, static_cast<py::ssize_t>(nq)}), v({N, static_cast<py::ssize_t>(nv)}),
+      a({N, static_cast<py::ssize_t>(nv)}), tau({N, static_cast<py::ssize_t>(nv)}),
+      eq(std::vector<py::ssize_t>{N}), ev(std::vector<py::ssize_t>{N}),
+      evec({N, static_cast<py::ssize_t>(2 * nv)}), secs(std::vector<py::ssize_t>{N});
+  std::vector<char> ok(N, 0);
+  std::vector<std::string> msg(N);
+  std::vector<EngineCounters> work(N);
+  unlocked(e, k, [&] {
+    for (py::ssize_t i = 0; i < N; ++i) {
+      const auto t_start = std::chrono::steady_clock::now();
+      PredictRequest r;
+      r.in = in;
+      r.q0 = Q0.data() + i * nq;
+      r.v0 = V0.data() + i * nv;
+      r.t0 = T0.data()[i];
+      r.t_end = r.t0 + DT.data()[i];
+      r.h = DT.data()[i];
+      r.rtol = rtol;
+      r.atol = atol;
+      r.newton_tol = newton_tol;
+      r.full_newton = full_newton;
+      r.max_error = max_error;
+      r.control = control;
+      r.start_acceleration = false;  // each row reads only its end
+      PredictResult res = e.core->predict(*k.core, r);
+      ok[i] = res.ok;
+      msg[i] = res.message;
+      work[i] = res.work;
+      const std::size_t last = res.t.size() - 1;
+      if (res.ok) {
+        std::copy(res.q.begin() + last * nq, res.q.end(), q.mutable_data() + i * nq);
+        std::copy(res.v.begin() + last * nv, res.v.end(), v.mutable_data() + i * nv);
+        std::copy(res.a.begin() + last * nv, res.a.end(), a.mutable_data() + i * nv);
+        std::copy(res.tau.begin() + last * nv, res.tau.end(), tau.mutable_data() + i * nv);
+        eq.mutable_data()[i] = res.err_q[last];
+        ev.mutable_data()[i] = res.err_v[last];
+        std::copy(res.e_end.begin(), res.e_end.end(), evec.mutable_data() + i * 2 * nv);
+      }
+      const std::chrono::duration<double> dt = std::chrono::steady_clock::now() - t_start;
+      secs.mutable_data()[i] = dt.count();
+    }
+    return 0;
+  });
+  py::dict out;
+  py::list messages;
+  std::vector<py::ssize_t> shape{N};
+  py::array_t<bool> okv(shape);
+  for (py::ssize_t i = 0; i < N; ++i) {
+    okv.mutable_data()[i] = ok[i] != 0;
+    messages.append(msg[i]);
+  }
+  out["ok"] = okv;
+  out["message"] = messages;
+  out["q"] = q;
+  out["v"] = v;
+  out["a"] = a;
+  out["tau"] = tau;
+  out["error_q"] = eq;
+  out["error_v"] = ev;
+  out["error_vector"] = evec;
+  out["seconds"] = secs;
+  for (const auto& field : kCounterFields) {
+    py::array_t<long> col(shape);
+    for (py::ssize_t i = 0; i < N; ++i) col.mutable_data()[i] = work[i].*(field.member);
+    out[field.name] = col;
+  }
+  return out;
+}
+
+py::dict result_dict(const PredictResult& res, int nq, int nv) {
+  const py::ssize_t no = static_cast<py::ssize_t>(res.t.size());
+  const py::ssize_t ns = static_cast<py::ssize_t>(res.s_t0.size());
+  py::dict out;
+  out["ok"] = res.ok;
+  out["message"] = res.message;
+  out["t"] = array_of(res.t, {no});
+  out["q"] = array_of(res.q, {no, nq});
+  out["v"] = array_of(res.v, {no, nv});
+  out["a"] = array_of(res.a, {no, nv});
+  out["tau"] = array_of(res.tau, {no, nv});
+  out["error_q"] = array_of(res.err_q, {no});
+  out["error_v"] = array_of(res.err_v, {no});
+  out["step_t0"] = array_of(res.s_t0, {ns});
+  out["step_h"] = array_of(res.s_h, {ns});
+  out["step_centre"] = array_of(res.s_qc, {ns, nq});
+  out["step_coeffs"] = array_of(res.s_coeffs, {ns, res.coeff_rows, 2 * nv});
+  out["step_error0"] = array_of(res.s_err0, {ns, 2 * nv});
+  out["step_local_error"] = array_of(res.s_lerr, {ns, res.lerr_rows, 2 * nv});
+  out["error_end"] = array_of(res.e_end, {2 * nv});
+  out["max_error_norm"] = res.max_err_norm;
+  out["max_root_distance"] = res.max_root_distance;
+  out["work"] = counters_dict(res.work);
+  return out;
+}
+
+py::dict predict(BoundEngine& e, BoundKernel& k, const Arr& q0, const Arr& v0, double t0,
+                 double t_end, bool adaptive, double h, double max_step, double rtol,
+                 double atol, double newton_tol, bool full_newton, const Arr& breaks,
+                 const Arr& B, const Arr& A, const Arr& stiffness, const Arr& damping,
+                 const Arr& kp, const Arr& kd, const py::object& extra, long max_steps,
+                 bool accelerations, const std::optional<Arr>& error0, bool dense,
+                 double max_error, bool control, bool start_acceleration) {
+  const int nv = e.core->n();
+  if (k.core->nv() != nv) throw std::invalid_argument("kernel nv mismatch");
+  check_shape(q0, {e.nq}, "q0");
+  check_shape(v0, {nv}, "v0");
+  PredictRequest r;
+  r.in = pieces_of(nv, breaks, B, A, stiffness, damping, kp, kd);
+  r.q0 = q0.data();
+  r.v0 = v0.data();
+  r.t0 = t0;
+  r.t_end = t_end;
+  r.adaptive = adaptive;
+  r.h = h;
+  r.max_step = max_step;
+  r.rtol = rtol;
+  r.atol = atol;
+  r.newton_tol = newton_tol;
+  r.full_newton = full_newton;
+  r.max_steps = max_steps;
+  r.accelerations = accelerations;
+  r.start_acceleration = start_acceleration;
+  r.dense = dense;
+  r.max_error = max_error;
+  r.control = control;
+  if (error0) {
+    check_shape(*error0, {2 * nv}, "error0");
+    r.e0 = error0->data();
+  }
+  r.extra = python_callback(extra, nv);
+  const PredictResult res = unlocked(e, k, [&] { return e.core->predict(*k.core, r); });
+  return result_dict(res, e.nq, nv);
+}
+
 }  // namespace
 
 void register_engine(py::module_& m) {
   py::class_<BoundEngine>(m, "Engine", "The prediction engine (kernel/engine.hpp).")
-      .def(py::init([](int nv, py::object base, Arr base_binom, py::object comp, Arr comp_binom,
-                       py::dict constants, int nq, bool floating, IdxArr lin_q, IdxArr lin_v,
-                       IdxArr cont_q, IdxArr cont_v, IdxArr act) {
-             EngineConstants c;
-             auto geti = [&](const char* k, int& v) {
-               if (constants.contains(k)) v = constants[k].cast<int>();
-             };
-             auto getd = [&](const char* k, double& v) {
-               if (constants.contains(k)) v = constants[k].cast<double>();
-             };
-             geti("max_iter", c.max_iter);
-             getd("max_rate", c.max_rate);
-             getd("first_update_factor", c.first_update_factor);
-             geti("full_iter_factor", c.full_iter_factor);
-             getd("recompute_rate", c.recompute_rate);
-             getd("newton_local_fraction", c.newton_local_fraction);
-             getd("newton_rounding", c.newton_rounding);
-             geti("lu_key_digits", c.lu_key_digits);
-             getd("safety", c.safety);
-             getd("min_factor", c.min_factor);
-             getd("max_factor", c.max_factor);
-             getd("keep_band", c.keep_band);
-             getd("newton_fail_factor", c.newton_fail_factor);
-             geti("max_sub_levels", c.max_sub_levels);
-             getd("break_merge", c.break_merge);
-             getd("t_end_tol", c.t_end_tol);
-             getd("tail_ratio", c.tail_ratio);
-             getd("tail_floor", c.tail_floor);
-             getd("partials_drift", c.partials_drift);
-             getd("estimate_floor", c.estimate_floor);
-             if (c.lu_key_digits < 1 || c.lu_key_digits > 17)
-               throw std::invalid_argument("lu_key_digits must be in [1, 17]");
-             ChartLayout L;
-             L.nq = nq;
-             L.nv = nv;
-             L.floating = floating;
-             L.lin_q = to_index(lin_q, nq, "lin_q");
-             L.lin_v = to_index(lin_v, nv, "lin_v");
-             L.cont_q = to_index(cont_q, nq - 1, "cont_q");
-             L.cont_v = to_index(cont_v, nv, "cont_v");
-             L.act = to_index(act, nv, "act");
-             if (L.lin_q.size() != L.lin_v.size() || L.cont_q.size() != L.cont_v.size())
-               throw std::invalid_argument("chart layout: index arrays of unequal length");
-             if (floating && (nq < 7 || nv < 6))
-               throw std::invalid_argument("chart layout: a free-flyer needs nq >= 7, nv >= 6");
-             L.set = true;
-             BoundEngine e;
-             e.nq = nq;
-             e.core = std::make_unique<Engine>(nv, method_of(base, base_binom),
-                                               method_of(comp, comp_binom), c, std::move(L));
-             return e;
-           }),
-           py::arg("nv"), py::arg("base"), py::arg("base_binom"), py::arg("companion"),
-           py::arg("companion_binom"), py::arg("constants"), py::arg("nq"),
-           py::arg("floating_base"), py::arg("lin_q"), py::arg("lin_v"), py::arg("cont_q"),
-           py::arg("cont_v"), py::arg("act"))
+      .def(py::init(&make_engine), py::arg("nv"), py::arg("base"), py::arg("base_binom"),
+           py::arg("companion"), py::arg("companion_binom"), py::arg("constants"),
+           py::arg("nq"), py::arg("floating_base"), py::arg("lin_q"), py::arg("lin_v"),
+           py::arg("cont_q"), py::arg("cont_v"), py::arg("act"))
       .def_property_readonly("nv", [](const BoundEngine& e) { return e.core->n(); })
       .def_property_readonly("counters",
                              [](const BoundEngine& e) { return counters_dict(e.core->totals()); })
@@ -198,281 +454,23 @@ void register_engine(py::module_& m) {
              std::lock_guard<std::mutex> guard(*e.lock);
              e.core->clear_lu_cache();
            })
-      .def(
-          "step_map",
-          [](BoundEngine& e, BoundKernel& k, Arr q0, Arr v0, double h, double rtol, double atol,
-             double newton_tol, Arr breaks, Arr B, Arr A, Arr stiffness, Arr damping, Arr kp,
-             Arr kd) {
-            const int nv = e.core->n();
-            PredictRequest r;
-            r.q0 = q0.data();
-            r.v0 = v0.data();
-            r.t0 = breaks.data()[0];
-            r.t_end = r.t0 + h;
-            r.h = h;
-            r.rtol = rtol;
-            r.atol = atol;
-            r.newton_tol = newton_tol;
-            r.in.m = static_cast<int>(breaks.shape(0) - 1);
-            r.in.rows = static_cast<int>(B.shape(1));
-            r.in.breaks = breaks.data();
-            r.in.B = B.data();
-            r.in.A = A.data();
-            r.in.stiffness = stiffness.data();
-            r.in.damping = damping.data();
-            r.in.kp = kp.data();
-            r.in.kd = kd.data();
-            std::vector<double> phi;
-            {
-              py::gil_scoped_release rel;
-              std::lock_guard<std::mutex> g1(*e.lock);
-              std::lock_guard<std::mutex> g2(*k.lock);
-              phi = e.core->step_map(*k.core, r);
-            }
-            if (phi.empty()) return py::object(py::none());
-            return py::object(array_of(phi, {2 * nv, 2 * nv}));
-          },
-          "The linearised map of one step (chart of its start) or None; for tests.")
-      .def(
-          "feedforward",
-          [](BoundEngine& e, BoundKernel& k, Arr q0, Arr v0, Arr q_target, Arr v_target,
-             double t0, double dt, int n_sub, Arr breaks, Arr B, Arr A, Arr stiffness,
-             Arr damping, Arr kp, Arr kd, py::object extra, int max_iter, double tol,
-             double divergence) {
-            const int nv = e.core->n();
-            check_shape(q0, {e.nq}, "q0");
-            check_shape(v0, {nv}, "v0");
-            const py::ssize_t na = q_target.size();
-            check_shape(q_target, {na}, "q_target");
-            check_shape(v_target, {na}, "v_target");
-            const py::ssize_t m = breaks.shape(0) - 1;
-            check_shape(B, {m, -1, nv}, "B");
-            FeedforwardRequest r;
-            r.q0 = q0.data();
-            r.v0 = v0.data();
-            r.q_target = q_target.data();
-            r.v_target = v_target.data();
-            r.t0 = t0;
-            r.dt = dt;
-            r.n_sub = n_sub;
-            r.max_iter = max_iter;
-            r.tol = tol;
-            r.divergence = divergence;
-            r.in.m = static_cast<int>(m);
-            r.in.rows = static_cast<int>(B.shape(1));
-            r.in.breaks = breaks.data();
-            r.in.B = B.data();
-            r.in.A = A.data();
-            r.in.stiffness = stiffness.data();
-            r.in.damping = damping.data();
-            r.in.kp = kp.data();
-            r.in.kd = kd.data();
-            r.extra = python_callback(extra, nv);
-            FeedforwardResult res;
-            {
-              py::gil_scoped_release rel;
-              std::lock_guard<std::mutex> g1(*e.lock);
-              std::lock_guard<std::mutex> g2(*k.lock);
-              res = e.core->feedforward(*k.core, r);
-            }
-            py::dict out;
-            out["ok"] = res.ok;
-            out["message"] = res.message;
-            out["c"] = array_of(res.c, {2, na});
-            out["mismatch_q"] = array_of(res.mismatch_q, {na});
-            out["mismatch_v"] = array_of(res.mismatch_v, {na});
-            out["iterations"] = res.iterations;
-            out["work"] = counters_dict(res.work);
-            return out;
-          },
-          "The feed-forward torque c0 + c1 (t - t0) reaching the target (see engine.hpp).")
-      .def(
-          "predict_rows",
-          [](BoundEngine& e, BoundKernel& k, Arr Q0, Arr V0, Arr T0, Arr DT, double rtol,
-             double atol, double newton_tol, bool full_newton, Arr breaks, Arr B, Arr A,
-             Arr stiffness, Arr damping, Arr kp, Arr kd, double max_error, bool control) {
-            const int nv = e.core->n(), nq = e.nq;
-            check_shape(T0, {-1}, "t0");
-            const py::ssize_t N = T0.shape(0);
-            check_shape(Q0, {N, nq}, "q0");
-            check_shape(V0, {N, nv}, "v0");
-            check_shape(DT, {N}, "dt");
-            const py::ssize_t m = breaks.shape(0) - 1;
-            check_shape(B, {m, -1, nv}, "B");
-            const py::ssize_t rows = B.shape(1);
-            check_shape(A, {m, rows, nv}, "A");
-            for (const Arr* a : {&stiffness, &damping, &kp, &kd}) check_shape(*a, {m, nv}, "gains");
-            Arr q({N, static_cast<py::ssize_t>(nq)}), v({N, static_cast<py::ssize_t>(nv)}),
-                a({N, static_cast<py::ssize_t>(nv)}), tau({N, static_cast<py::ssize_t>(nv)}),
-                eq(std::vector<py::ssize_t>{N}), ev(std::vector<py::ssize_t>{N}),
-                evec({N, static_cast<py::ssize_t>(2 * nv)}), secs(std::vector<py::ssize_t>{N});
-            std::vector<char> ok(N, 0);
-            std::vector<std::string> msg(N);
-            std::vector<EngineCounters> work(N);
-            {
-              py::gil_scoped_release rel;
-              std::lock_guard<std::mutex> g1(*e.lock);
-              std::lock_guard<std::mutex> g2(*k.lock);
-              for (py::ssize_t i = 0; i < N; ++i) {
-                const auto t_start = std::chrono::steady_clock::now();
-                PredictRequest r;
-                r.q0 = Q0.data() + i * nq;
-                r.v0 = V0.data() + i * nv;
-                r.t0 = T0.data()[i];
-                r.t_end = r.t0 + DT.data()[i];
-                r.h = DT.data()[i];
-                r.rtol = rtol;
-                r.atol = atol;
-                r.newton_tol = newton_tol;
-                r.full_newton = full_newton;
-                r.max_error = max_error;
-                r.control = control;
-                r.in.m = static_cast<int>(m);
-                r.in.rows = static_cast<int>(rows);
-                r.in.breaks = breaks.data();
-                r.in.B = B.data();
-                r.in.A = A.data();
-                r.in.stiffness = stiffness.data();
-                r.in.damping = damping.data();
-                r.in.kp = kp.data();
-                r.in.kd = kd.data();
-                PredictResult res = e.core->predict(*k.core, r);
-                ok[i] = res.ok;
-                msg[i] = res.message;
-                work[i] = res.work;
-                const std::size_t last = res.t.size() - 1;
-                if (res.ok) {
-                  std::copy(res.q.begin() + last * nq, res.q.end(), q.mutable_data() + i * nq);
-                  std::copy(res.v.begin() + last * nv, res.v.end(), v.mutable_data() + i * nv);
-                  std::copy(res.a.begin() + last * nv, res.a.end(), a.mutable_data() + i * nv);
-                  std::copy(res.tau.begin() + last * nv, res.tau.end(),
-                            tau.mutable_data() + i * nv);
-                  eq.mutable_data()[i] = res.err_q[last];
-                  ev.mutable_data()[i] = res.err_v[last];
-                  std::copy(res.e_end.begin(), res.e_end.end(), evec.mutable_data() + i * 2 * nv);
-                }
-                const std::chrono::duration<double> dt = std::chrono::steady_clock::now() - t_start;
-                secs.mutable_data()[i] = dt.count();
-              }
-            }
-            py::dict out;
-            py::list messages;
-            std::vector<py::ssize_t> shape{N};
-            py::array_t<bool> okv(shape);
-            for (py::ssize_t i = 0; i < N; ++i) {
-              okv.mutable_data()[i] = ok[i] != 0;
-              messages.append(msg[i]);
-            }
-            out["ok"] = okv;
-            out["message"] = messages;
-            out["q"] = q;
-            out["v"] = v;
-            out["a"] = a;
-            out["tau"] = tau;
-            out["error_q"] = eq;
-            out["error_v"] = ev;
-            out["error_vector"] = evec;
-            out["seconds"] = secs;
-            for (const auto& field : kCounterFields) {
-              py::array_t<long> col(shape);
-              for (py::ssize_t i = 0; i < N; ++i) col.mutable_data()[i] = work[i].*(field.member);
-              out[field.name] = col;
-            }
-            return out;
-          },
-          "One fixed step of DT[i] from each row (Q0[i], V0[i]) at T0[i] on shared input "
-          "pieces; per-row end states, error estimates, messages and work (GIL released).")
-      .def(
-          "predict",
-          [](BoundEngine& e, BoundKernel& k, Arr q0, Arr v0, double t0, double t_end,
-             bool adaptive, double h, double max_step, double rtol, double atol,
-             double newton_tol, bool full_newton, Arr breaks, Arr B, Arr A, Arr stiffness,
-             Arr damping, Arr kp, Arr kd, py::object extra, long max_steps,
-             bool accelerations, std::optional<Arr> error0, bool dense, double max_error,
-             bool control, bool start_acceleration) {
-            const int nv = e.core->n();
-            if (k.core->nv() != nv) throw std::invalid_argument("kernel nv mismatch");
-            check_shape(q0, {e.nq}, "q0");
-            check_shape(v0, {nv}, "v0");
-            check_shape(breaks, {-1}, "breaks");
-            const py::ssize_t m = breaks.shape(0) - 1;
-            if (m < 1) throw std::invalid_argument("breaks: need at least two");
-            check_shape(B, {m, -1, nv}, "B");
-            const py::ssize_t rows = B.shape(1);
-            check_shape(A, {m, rows, nv}, "A");
-            for (const Arr* a : {&stiffness, &damping, &kp, &kd}) check_shape(*a, {m, nv}, "gains");
-            PredictRequest r;
-            r.q0 = q0.data();
-            r.v0 = v0.data();
-            r.t0 = t0;
-            r.t_end = t_end;
-            r.adaptive = adaptive;
-            r.h = h;
-            r.max_step = max_step;
-            r.rtol = rtol;
-            r.atol = atol;
-            r.newton_tol = newton_tol;
-            r.full_newton = full_newton;
-            r.max_steps = max_steps;
-            r.accelerations = accelerations;
-            r.start_acceleration = start_acceleration;
-            r.dense = dense;
-            r.max_error = max_error;
-            r.control = control;
-            if (error0) {
-              check_shape(*error0, {2 * nv}, "error0");
-              r.e0 = error0->data();
-            }
-            r.in.m = static_cast<int>(m);
-            r.in.rows = static_cast<int>(rows);
-            r.in.breaks = breaks.data();
-            r.in.B = B.data();
-            r.in.A = A.data();
-            r.in.stiffness = stiffness.data();
-            r.in.damping = damping.data();
-            r.in.kp = kp.data();
-            r.in.kd = kd.data();
-            r.extra = python_callback(extra, nv);
-            PredictResult res;
-            {
-              py::gil_scoped_release rel;
-              std::lock_guard<std::mutex> g1(*e.lock);
-              std::lock_guard<std::mutex> g2(*k.lock);
-              res = e.core->predict(*k.core, r);
-            }
-            const py::ssize_t no = static_cast<py::ssize_t>(res.t.size());
-            const py::ssize_t ns = static_cast<py::ssize_t>(res.s_t0.size());
-            py::dict out;
-            out["ok"] = res.ok;
-            out["message"] = res.message;
-            out["t"] = array_of(res.t, {no});
-            out["q"] = array_of(res.q, {no, e.nq});
-            out["v"] = array_of(res.v, {no, nv});
-            out["a"] = array_of(res.a, {no, nv});
-            out["tau"] = array_of(res.tau, {no, nv});
-            out["error_q"] = array_of(res.err_q, {no});
-            out["error_v"] = array_of(res.err_v, {no});
-            out["step_t0"] = array_of(res.s_t0, {ns});
-            out["step_h"] = array_of(res.s_h, {ns});
-            out["step_centre"] = array_of(res.s_qc, {ns, e.nq});
-            out["step_coeffs"] = array_of(res.s_coeffs, {ns, res.coeff_rows, 2 * nv});
-            out["step_error0"] = array_of(res.s_err0, {ns, 2 * nv});
-            out["step_local_error"] = array_of(res.s_lerr, {ns, res.lerr_rows, 2 * nv});
-            out["error_end"] = array_of(res.e_end, {2 * nv});
-            out["max_error_norm"] = res.max_err_norm;
-            out["max_root_distance"] = res.max_root_distance;
-            out["work"] = counters_dict(res.work);
-            return out;
-          },
-          py::arg("kernel"), py::arg("q0"), py::arg("v0"), py::arg("t0"), py::arg("t_end"),
-          py::arg("adaptive"), py::arg("h"), py::arg("max_step"), py::arg("rtol"),
-          py::arg("atol"), py::arg("newton_tol"), py::arg("full_newton"), py::arg("breaks"),
-          py::arg("B"), py::arg("A"), py::arg("stiffness"), py::arg("damping"), py::arg("kp"),
-          py::arg("kd"), py::arg("extra"), py::arg("max_steps"), py::arg("accelerations"),
-          py::arg("error0") = py::none(), py::arg("dense") = false,
-          py::arg("max_error") = std::numeric_limits<double>::infinity(),
-          py::arg("control") = true, py::arg("start_acceleration") = true,
-          "Predict from (q0, v0) over [t0, t_end]; see dynamic_predictor/predictor/engine.py.");
+      .def("step_map", &step_map,
+           "The linearised map of one step (chart of its start) or None; for tests.")
+      .def("feedforward", &feedforward,
+           "The feed-forward torque c0 + c1 (t - t0) reaching the target (see engine.hpp).")
+      .def("predict_rows", &predict_rows,
+           "One fixed step of DT[i] from each row (Q0[i], V0[i]) at T0[i] on shared input "
+           "pieces; per-row end states, error estimates, messages and work (GIL released).")
+      .def("predict", &predict, py::arg("kernel"), py::arg("q0"), py::arg("v0"),
+           py::arg("t0"), py::arg("t_end"), py::arg("adaptive"), py::arg("h"),
+           py::arg("max_step"), py::arg("rtol"), py::arg("atol"), py::arg("newton_tol"),
+           py::arg("full_newton"), py::arg("breaks"), py::arg("B"), py::arg("A"),
+           py::arg("stiffness"), py::arg("damping"), py::arg("kp"), py::arg("kd"),
+           py::arg("extra"), py::arg("max_steps"), py::arg("accelerations"),
+           py::arg("error0") = py::none(), py::arg("dense") = false,
+           py::arg("max_error") = std::numeric_limits<double>::infinity(),
+           py::arg("control") = true, py::arg("start_acceleration") = true,
+           "Predict from (q0, v0) over [t0, t_end]; see dynamic_predictor/predictor/engine.py.");
 }
 
 }  // namespace dp_kernel

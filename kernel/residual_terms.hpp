@@ -1,7 +1,7 @@
 // SPDX-License-Identifier: Apache-2.0
 //
 // The state-linear and applied-torque terms of the robot residual, shared by the Python
-// bindings (bindings.cpp) and the compiled HOP stepper (hop_stepper.cpp):
+// bindings (bindings.cpp) and the engine (engine.cpp):
 //
 //   E[k] = RNEA[k] + stiffness * (theta0 * [k == 0] + X[k]) + damping * V[k] - B[k]
 //
