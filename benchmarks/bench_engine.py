@@ -984,7 +984,7 @@ def report(res, out_dir, quick):
 
 
 def verdicts(res):
-    """One line per target of the engine issue's performance section: met, or by how much not."""
+    """One line per performance target: met, or by how much not."""
     hold_lines, all_lines = [], []
     for r in res['hold']:
         for row in r['targets']:
