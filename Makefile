@@ -13,7 +13,7 @@ INTERFACE_SOURCES := $(wildcard dynamic_predictor_interfaces/msg/*.msg dynamic_p
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 PYTEST_ARGS ?=
 
-.PHONY: setup demo test lint bench lock kernel clean distclean
+.PHONY: setup demo test lint docs bench lock kernel clean distclean
 
 setup: $(STAMPS)/project kernel
 
@@ -42,6 +42,11 @@ test: setup
 lint: setup
 	$(PY) -m ruff check .
 
+# Check the documentation from the repository alone: links, paths, the index (no set-up needed).
+docs:
+	python3 scripts/check_docs.py
+
+# Every benchmark (long: the full runs) into benchmarks/results/, then BENCHMARKS.md from them.
 bench: setup
 	$(PY) benchmarks/run_all.py
 

@@ -200,17 +200,14 @@ HEADLINES = [
 ]
 
 
-def head_commit():
-    """Short commit of the checkout that assembles the page."""
-    out = subprocess.run(['git', '-C', str(ROOT), 'rev-parse', '--short', 'HEAD'],
-                         capture_output=True, text=True)
-    return out.stdout.strip() or 'unknown'
+def assemble(results=RESULTS, out=ROOT / 'BENCHMARKS.md'):
+    """Write BENCHMARKS.md: the headline ratios of the result files present, with provenance.
 
-
-def assemble():
-    """Write BENCHMARKS.md: the headline ratios of the result files present, with provenance."""
-    texts = {name: (RESULTS / result).read_text() for name, (_, result) in BENCHMARKS.items()
-             if (RESULTS / result).exists()}
+    The page is a function of the result files alone (no date, no commit of its own), so a
+    test can check that the committed page is the one its tables give.
+    """
+    texts = {name: (results / result).read_text() for name, (_, result) in BENCHMARKS.items()
+             if (results / result).exists()}
     parts = ['# Benchmarks', '',
              'Headline ratios of the full tables in `benchmarks/results/`. `make bench` '
              '(`python benchmarks/run_all.py`) reruns every benchmark, regenerating those '
@@ -232,11 +229,10 @@ def assemble():
         parts.append(f'- **{title}**: {value}. {meaning[0].upper() + meaning[1:]}. '
                      f'[{BENCHMARKS[name][1]}](benchmarks/results/{BENCHMARKS[name][1]}); '
                      f'commit {prov["commit"]}, {prov["machine"]}; `{command}`.')
-    head = head_commit()
     parts += ['', '## Where each table comes from', '',
-              f'This page was assembled on commit {head}. A table measured on another commit '
-              'measures the code of that commit; `--quick` marks a short run (fewer repeats, '
-              'shorter problems).', '',
+              'Each table measures the code of its commit; where that is not the commit you '
+              'read, `make bench` measures the code as it is. `--quick` marks a short run '
+              '(fewer repeats, shorter problems).', '',
               '| table | commit | date | machine | command |', '|---|---|---|---|---|']
     missing = []
     for name, (script, result) in BENCHMARKS.items():
@@ -249,7 +245,7 @@ def assemble():
                      f'{prov["date"]} | {prov["machine"]} | `{command}` |')
     if missing:
         parts += ['', 'Not run yet: ' + ', '.join(missing) + '.']
-    (ROOT / 'BENCHMARKS.md').write_text('\n'.join(parts) + '\n')
+    out.write_text('\n'.join(parts) + '\n')
 
 
 def main():

@@ -1,6 +1,7 @@
 # SPDX-License-Identifier: Apache-2.0
 """Code style: ruff (ament-like settings, ruff.toml) and a licence header on each source file."""
 
+import re
 import subprocess
 
 from conftest import PYTHON, ROOT
@@ -32,3 +33,38 @@ def test_licence_header_on_every_source_file():
         if wanted not in head:
             missing.append(str(path.relative_to(ROOT)))
     assert not missing, f'files without "{HEADER}" in their first two lines: {missing}'
+
+
+#: what the repository must not point at: files outside it and the tracker of its history
+OUTSIDE_REFERENCES = re.compile(
+    r"\.\./shared|/work/|\bnotes/|\bissues? #?\d+|\bthe issue's\b|\bthe team\b|\bbriefing\b",
+    re.IGNORECASE)
+#: the text files held to it: documentation, configuration, build files, scripts, C++ sources,
+#: result tables (Python sources are not scanned)
+REFERENCE_CHECKED = ('.md', '.yaml', '.yml', '.txt', '.in', '.cfg', '.toml', '.xml', '.sh',
+                     '.cpp', '.hpp', '.h', '.msg', '.srv', '.json', 'Makefile', 'CMakeLists.txt',
+                     '.ci/run')
+
+
+def _outside_references(paths):
+    hits = []
+    for path in paths:
+        for number, line in enumerate(path.read_text(errors='replace').splitlines(), 1):
+            if OUTSIDE_REFERENCES.search(line):
+                hits.append(f'{path.relative_to(ROOT)}:{number}: {line.strip()[:120]}')
+    return hits
+
+
+def test_no_reference_outside_the_repository():
+    """Docs, configs, build files and results speak of the repository itself, no other files."""
+    hits = _outside_references(source_files(REFERENCE_CHECKED))
+    assert not hits, 'references to files outside the repository or to issues:\n' + \
+        '\n'.join(hits)
+
+
+def test_outside_reference_pattern():
+    for text in ('see ../shared/notes/x.md', 'as in issue 5', "the issue's criterion",
+                 "the team's note", '/work/main/README.md'):
+        assert OUTSIDE_REFERENCES.search(text), text
+    for text in ('issue tracking systems', 'a notes.mcap file', 'Apache License'):
+        assert not OUTSIDE_REFERENCES.search(text), text
