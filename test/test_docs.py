@@ -73,3 +73,16 @@ def test_assembly_names_a_table_it_cannot_read(tmp_path):
     with pytest.raises(SystemExit, match=r'engine\.md.*bench_engine\.py'):
         run_all.assemble(results=tmp_path, out=tmp_path / 'BENCHMARKS.md')
     assert not (tmp_path / 'BENCHMARKS.md').exists()
+
+
+def test_readme_python_example_runs(tmp_path):
+    """The README's Python API example runs as written and its prediction succeeds."""
+    from conftest import PYTHON
+
+    text = (ROOT / 'README.md').read_text()
+    block = text.split('```python\n', 1)[1].split('```', 1)[0]
+    script = tmp_path / 'example.py'
+    script.write_text(block + '\nassert traj.success and r.success and r2.success\n')
+    out = subprocess.run([PYTHON, str(script)], cwd=tmp_path, capture_output=True, text=True,
+                         timeout=300)
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
