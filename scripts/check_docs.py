@@ -2,8 +2,8 @@
 # SPDX-License-Identifier: Apache-2.0
 """Check the documentation from the repository alone (``make docs``; standard library only).
 
-The documentation is the Markdown of ``README.md``, ``BENCHMARKS.md`` and ``docs/*.md``, read
-as it is on GitHub. Checked:
+The documentation is the Markdown of ``README.md``, ``BENCHMARKS.md``, ``docs/*.md`` and every
+other ``*.md`` of the repository, read as it is on GitHub. Checked:
 
 * every relative link and image target resolves to a file or directory of the repository
   (anchors and ``http(s)://``/``mailto:`` links are not followed);
@@ -20,6 +20,7 @@ Exit status 1 with one line per problem, 0 when all is well.
 
 import pathlib
 import re
+import subprocess
 import sys
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -33,13 +34,35 @@ EXTERNAL = ('http://', 'https://', 'mailto:')
 TOP_DIRS = ('bags', 'benchmarks', 'config', 'docs', 'dynamic_predictor', 'kernel', 'launch',
             'scripts', 'test')
 PLACEHOLDER = re.compile(r'[<>*{}]|\.\.\.')
+#: directories that hold no documentation: environments, build and run outputs
+SKIP_DIRS = {'.venv', '.git', 'build', 'install', 'log', 'colcon_ws', '.pytest_cache',
+             '.ruff_cache', 'demo_out', 'node_modules'}
+
+
+def _markdown_files(root):
+    """The repository's Markdown files: git's tracked and not ignored ones (so that the outputs
+    of a run in the checkout are not read), every one under ``root`` outside a git checkout."""
+    try:
+        out = subprocess.run(['git', 'ls-files', '--cached', '--others', '--exclude-standard',
+                              '--', '*.md'], cwd=root, capture_output=True, text=True,
+                             check=True).stdout.split()
+        if (root / '.git').exists():
+            return [root / f for f in out]
+    except (OSError, subprocess.CalledProcessError):
+        pass
+    return list(root.rglob('*.md'))
 
 
 def pages(root=ROOT):
-    """The documentation pages (``docs/_*.md`` are notes for the pages' authors, not pages)."""
-    found = [root / 'README.md', root / 'BENCHMARKS.md'] + sorted(
-        p for p in (root / 'docs').glob('*.md') if not p.name.startswith('_'))
-    return [p for p in found if p.exists()]
+    """The documentation: README.md, BENCHMARKS.md, docs/*.md, then every other Markdown file
+    of the repository (``kernel/README.md``, result tables, ...). ``docs/_*.md`` are notes for
+    the pages' authors, not pages."""
+    main = [root / 'README.md', root / 'BENCHMARKS.md'] + sorted((root / 'docs').glob('*.md'))
+    rest = sorted(p for p in _markdown_files(root)
+                  if not SKIP_DIRS.intersection(p.relative_to(root).parts[:-1])
+                  and p.parent != root / 'docs' and p.parent != root)
+    return [p for p in main + rest if p.exists() and not
+            (p.parent == root / 'docs' and p.name.startswith('_'))]
 
 
 def _prose_lines(text):
