@@ -175,15 +175,16 @@ def _replay(text):
 
 
 def _fleet(text):
-    rows = _table(text, 'Fleet replay', 'bags/s')
+    rows = _table(text, 'Fleet replay', 'samples/s')
     parts = []
     for overlap in dict.fromkeys(r['config'] for r in rows if 'LocalCluster' in r['how']):
-        rate = {r['how']: _num(r['bags/s']) for r in rows if r['config'] == overlap}
+        # samples/s: the same ratio as bags/s (the same bags), printed to more digits
+        rate = {r['how']: _num(r['samples/s']) for r in rows if r['config'] == overlap}
         one, two = rate.get('LocalCluster, 1 worker'), rate.get('LocalCluster, 2 workers')
         if one and two:
             parts.append(f'{two / one:.2f} ({overlap})')
-    return (', '.join(parts), 'bags/s on 2 Dask LocalCluster workers / on 1 worker, on a '
-            '2-core machine shared with other work')
+    return (', '.join(parts), 'throughput on 2 Dask LocalCluster workers / on 1 worker (2 is '
+            'ideal on 2 free cores; the machine was shared with other work)')
 
 
 HEADLINES = [
