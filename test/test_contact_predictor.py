@@ -9,17 +9,17 @@ rtol = atol = 1e-11 on ``pin.aba`` + ``contact_generalized_force``; they agree t
 plant applied -- and the robot config ``solo12_ground`` with its ``contact`` section.
 
 Methods. solo12_stand: p = 3, q = 4, g = 3 (order 7, L-stable) at a fixed h = 0.25 ms (4 steps
-per 1 ms command sample, so steps never straddle a command), with the contact step limiter
-(:mod:`dynamic_predictor.contact_limiter`: sub-steps where the law's series radius is small).
+per 1 ms command sample, so steps never straddle a command); the engine's error control cuts a
+step into sub-steps where its local error estimate exceeds the tolerance (near touch-down).
 solo12_trot: the same method with adaptive steps (rtol 1e-9): its touch-downs at ~0.87 m/s
 sweep the softplus argument delta / eps by ~2.2 per 0.25 ms step, close to the series' radius
-of convergence (|x| < sqrt(x0^2 + pi^2) around the step start's argument x0). Without the
-limiter fixed steps are inaccurate or fail there; with it, fixed 1 ms steps reach ~4e-7
-(p2q3g2) -- test/test_contact_fixed_step.py.
+of convergence (|x| < sqrt(x0^2 + pi^2) around the step start's argument x0), where the
+estimate, not a fixed step, decides the step size; fixed 1 ms steps through the same
+transitions: test/test_contact_fixed_step.py.
 
 Tolerances, from measured errors (max-norm of ``pin.difference`` at the 100 Hz reference
-samples, 2026-12-16): stand 5.7e-11 m/rad and 4.0e-8 (velocity), bound 10x (without the
-limiter: 2.2e-8 and 5.1e-6, the touch-down transient truncated at order 7 with h = 0.25 ms);
+samples, 2026-12-16): stand 5.7e-11 m/rad and 4.0e-8 (velocity), bound 10x (plain fixed
+steps: 2.2e-8 and 5.1e-6, the touch-down transient truncated at order 7 with h = 0.25 ms);
 trot 7.4e-12 and 4.4e-10, bound ~13x. For
 scale: in stance the penetration is the law's static answer m g / (n k) = 0.31 mm (4 feet), so
 a contact force wrong by 0.01 % already shifts it by 3e-8 m -- any wrong contact term fails.

@@ -33,7 +33,8 @@ def test_global_error_slope(p, q, g_is_p):
         hs.append(T / n)
         errs.append(np.abs(r.y - exact(r.t)).max())  # state Y only (all it carries)
     slope = np.polyfit(np.log(hs), np.log(errs), 1)[0]
-    # the criterion: within +-0.3 of p + q
+    # the observed order within +-0.3 of p + q: the spread of a least-squares slope over
+    # this range of steps (measured 0.02-0.15) with margin
     assert abs(slope - (p + q)) <= 0.3, (slope, errs)
 
 

@@ -79,7 +79,7 @@ def test_pairing_converges_at_order_p_plus_q():
                       rtol=1e-13, atol=1e-15)
         errs.append(np.abs(r.y[:, -1] - exact).max())
     slope = np.polyfit(np.log(hs), np.log(errs), 1)[0]
-    assert abs(slope - 5) <= 0.3, (slope, errs)  # the issue's +-0.3 criterion
+    assert abs(slope - 5) <= 0.3, (slope, errs)  # order p + q, +-0.3 as above
 
 
 @pytest.mark.parametrize('g', [0, 2])

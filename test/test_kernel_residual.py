@@ -51,7 +51,7 @@ def test_order0_equals_pin_rnea_plus_compliance(name):
         scale = np.max(np.abs(ref))
         worst = max(worst, np.max(np.abs(E[0] - ref)) / scale)
     # same quantities by two O(n) recursions: round-off of a few ulps per body times depth;
-    # measured <= 1e-15 without springs; 1e-14 relative to the largest torque is the goal
+    # measured <= 1e-15 without springs; 1e-14 relative to the largest torque leaves 10x of it
     assert worst <= 1e-14
 
 
