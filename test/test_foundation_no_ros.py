@@ -8,7 +8,7 @@ from conftest import child_env, PYTHON, ROOT
 
 # Every module of these packages is imported with ROS blocked.
 NUMERICAL_PACKAGES = ['dynamic_predictor.core', 'dynamic_predictor.model',
-                      'dynamic_predictor.reference']
+                      'dynamic_predictor.msgs', 'dynamic_predictor.reference']
 BLOCKED = ['rclpy', 'rcl_interfaces', 'rosidl_runtime_py', 'builtin_interfaces', 'std_msgs',
            'sensor_msgs', 'trajectory_msgs', 'nav_msgs', 'diagnostic_msgs', 'geometry_msgs',
            'dynamic_predictor_interfaces', 'rosbags', 'mcap_ros2']

@@ -4,7 +4,8 @@
 import numpy as np
 import pytest
 
-from dynamic_predictor.ros.conversions import InvalidInput, odometry_fields_from_cdr
+from dynamic_predictor.msgs.codecs import odometry_fields_from_cdr
+from dynamic_predictor.msgs.conversions import InvalidInput
 
 
 def _odometry(rng, frame_id, child_frame_id):
@@ -91,7 +92,7 @@ def test_odometry_encoder_round_trips_through_rclpy():
     """The node's serialized predicted odometry reads back as the message it stands for."""
     from rclpy.serialization import deserialize_message
     from nav_msgs.msg import Odometry
-    from dynamic_predictor.ros.conversions import OdometryEncoder
+    from dynamic_predictor.msgs.codecs import OdometryEncoder
     rng = np.random.default_rng(14)
     for a in range(9):            # every alignment of the doubles after the two strings
         for b in (0, 1, 4, 9):
@@ -112,7 +113,7 @@ def test_prediction_error_encoder_round_trips_through_rclpy():
     """The node's serialized error estimates read back as the message they stand for."""
     from rclpy.serialization import deserialize_message
     from dynamic_predictor_interfaces.msg import PredictionError
-    from dynamic_predictor.ros.conversions import PredictionErrorEncoder
+    from dynamic_predictor.msgs.codecs import PredictionErrorEncoder
     rng = np.random.default_rng(15)
     encode = PredictionErrorEncoder()
     for fid_len in range(9):          # every alignment of the doubles after the frame id
@@ -132,7 +133,7 @@ def test_prediction_error_encoder_round_trips_through_rclpy():
 
 def test_stamp_conversions_are_exact():
     from builtin_interfaces.msg import Time
-    from dynamic_predictor.ros.conversions import ns_to_stamp_fields, stamp_to_ns
+    from dynamic_predictor.msgs.conversions import ns_to_stamp_fields, stamp_to_ns
     for ns in (0, 1, 999_999_999, 1_000_000_000, 1_797_598_144_651_462_655):
         sec, nanosec = ns_to_stamp_fields(ns)
         assert stamp_to_ns(Time(sec=sec, nanosec=nanosec)) == ns and 0 <= nanosec < 10**9
@@ -149,7 +150,7 @@ def test_joint_state_encoder_round_trips_through_rclpy(names):
     """
     from rclpy.serialization import deserialize_message
     from sensor_msgs.msg import JointState
-    from dynamic_predictor.ros.conversions import JointStateDecoder, JointStateEncoder
+    from dynamic_predictor.msgs.codecs import JointStateDecoder, JointStateEncoder
     rng = np.random.default_rng(len(names))
     n = len(names)
     encode, decode = JointStateEncoder(names), JointStateDecoder()
@@ -174,7 +175,7 @@ def test_joint_command_decoder_equals_the_deserialized_message():
     """JointStateDecoder(FastJointCommand): the node's reader of raw JointCommands."""
     from rclpy.serialization import deserialize_message, serialize_message
     from dynamic_predictor_interfaces.msg import JointCommand
-    from dynamic_predictor.ros.conversions import FastJointCommand, JointStateDecoder
+    from dynamic_predictor.msgs.codecs import FastJointCommand, JointStateDecoder
     rng = np.random.default_rng(5)
     decode = JointStateDecoder(FastJointCommand)
     fields = ('position', 'velocity', 'kp', 'kd', 'effort_ff')

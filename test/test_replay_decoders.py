@@ -15,11 +15,11 @@ import struct
 import numpy as np
 import pytest
 
-from dynamic_predictor.replay.bagio import (BagSource, BagWriter, FastJointTrajectory,
-                                            FastOdometry, JointTrajectoryDecoder,
-                                            OdometryDecoder, joint_trajectory_msg,
+from dynamic_predictor.msgs.codecs import (FastJointTrajectory, FastOdometry,
+                                           JointTrajectoryDecoder, OdometryDecoder)
+from dynamic_predictor.msgs.conversions import base_state_from_arrays, odometry_to_base_state
+from dynamic_predictor.replay.bagio import (BagSource, BagWriter, joint_trajectory_msg,
                                             make_typestore, odometry_msg)
-from dynamic_predictor.ros.conversions import base_state_from_arrays, odometry_to_base_state
 
 ODOM = 'nav_msgs/msg/Odometry'
 TRAJ = 'trajectory_msgs/msg/JointTrajectory'

@@ -10,15 +10,16 @@ import pytest
 
 from dynamic_predictor.model import RobotModel
 from dynamic_predictor.replay import ReplayConfig, replay
+from dynamic_predictor.msgs.codecs import JointStateDecoder
+from dynamic_predictor.msgs.conversions import (ConfigurationMap, InvalidInput,
+                                                JointStateMatcher, joint_command_to_arrays,
+                                                joint_state_to_arrays, odometry_to_base_state)
 from dynamic_predictor.replay.bagio import (JOINT_COMMAND, JOINT_COMMAND_MSG, BagWriter,
-                                            JointStateDecoder, joint_command_msg,
-                                            joint_state_msg, make_typestore, odometry_msg)
+                                            joint_command_msg, joint_state_msg, make_typestore,
+                                            odometry_msg)
 from dynamic_predictor.replay.outputs import (PREDICTED_JOINT_STATES, PREDICTED_ODOM,
                                               PREDICTED_TRAJECTORY, PredictionBagSink,
                                               write_summary)
-from dynamic_predictor.ros.conversions import (ConfigurationMap, InvalidInput,
-                                               JointStateMatcher, joint_command_to_arrays,
-                                               joint_state_to_arrays, odometry_to_base_state)
 
 ROOT = Path(__file__).resolve().parents[1]
 T0_NS = 1_767_225_600_000_000_000  # 2026-01-01: float seconds would resolve only 0.24 us

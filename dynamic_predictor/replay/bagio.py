@@ -13,7 +13,8 @@ non-seeking reader materializes every record of a chunk and its index; ``rosbags
 package reads the summary (topics, time range) when there is one. SQLite 3 rosbag2
 directories are read with ``AnyReader``. Messages are deserialized with a ``rosbags``
 typestore (ROS 2 Jazzy) extended with every message definition stored in the bag and with
-``dynamic_predictor_interfaces/msg/JointCommand``; JointState by :class:`JointStateDecoder`.
+``dynamic_predictor_interfaces/msg/JointCommand``; the common types by the rosbags-free
+decoders of :mod:`dynamic_predictor.msgs.codecs`.
 
 Writing
 -------
@@ -31,10 +32,8 @@ import numpy as np
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 import yaml
 
-from dynamic_predictor.ros.conversions import (ODOM_TWIST_OFFSET, CdrHeader as _Header,
-                                               CdrStamp as _Stamp, cdr_string as _cdr_string,
-                                               JointStateDecoder,
-                                               odometry_cdr_layout)
+from dynamic_predictor.msgs.codecs import fast_decoders
+from dynamic_predictor.msgs.conversions import seconds_to_stamp_fields
 
 __all__ = ['BagError', 'BagSource', 'BagWriter', 'JOINT_COMMAND', 'make_typestore',
            'ros2_type_name']
@@ -90,331 +89,6 @@ def _register_schema(store, name, encoding, text):
             if sub not in store.types:
                 types.update(get_types_from_msg(body, sub))
     store.register(types)
-
-
-class _Xyz:
-    __slots__ = ('x', 'y', 'z')
-
-    def __init__(self, x, y, z):
-        self.x, self.y, self.z = x, y, z
-
-
-class _Xyzw:
-    __slots__ = ('x', 'y', 'z', 'w')
-
-    def __init__(self, x, y, z, w):
-        self.x, self.y, self.z, self.w = x, y, z, w
-
-
-class _Pose:
-    __slots__ = ('position', 'orientation')
-
-    def __init__(self, position, orientation):
-        self.position, self.orientation = position, orientation
-
-
-class _Twist:
-    __slots__ = ('linear', 'angular')
-
-    def __init__(self, linear, angular):
-        self.linear, self.angular = linear, angular
-
-
-class _PoseWithCovariance:
-    __slots__ = ('pose', 'covariance')
-
-    def __init__(self, pose, covariance):
-        self.pose, self.covariance = pose, covariance
-
-
-class _TwistWithCovariance:
-    __slots__ = ('twist', 'covariance')
-
-    def __init__(self, twist, covariance):
-        self.twist, self.covariance = twist, covariance
-
-
-class FastOdometry:
-    """A decoded nav_msgs/Odometry (same field names; covariances are read-only arrays).
-
-    ``pose`` and ``twist`` are built from the message bytes when first read;
-    :meth:`pose_twist` gives the pose ``[x, y, z, qx, qy, qz, qw]`` and the twist
-    ``[vx, vy, vz, wx, wy, wz]`` as read-only arrays without building them.
-    """
-
-    __slots__ = ('header', 'child_frame_id', '_data', '_pos', '_pose', '_twist')
-
-    def pose_twist(self):
-        """Return ``(pose (7), twist (6))``: read-only float64 views of the message bytes."""
-        data, pos = self._data, self._pos
-        return (np.frombuffer(data, dtype='<f8', count=7, offset=pos),
-                np.frombuffer(data, dtype='<f8', count=6, offset=pos + ODOM_TWIST_OFFSET))
-
-    @property
-    def pose(self):
-        """geometry_msgs/PoseWithCovariance."""
-        if self._pose is None:
-            v = _ODOM.unpack_from(self._data, self._pos)
-            self._pose = _PoseWithCovariance(
-                _Pose(_Xyz(v[0], v[1], v[2]), _Xyzw(v[3], v[4], v[5], v[6])),
-                np.frombuffer(self._data, dtype='<f8', count=36, offset=self._pos + 56))
-        return self._pose
-
-    @property
-    def twist(self):
-        """geometry_msgs/TwistWithCovariance."""
-        if self._twist is None:
-            v = _ODOM.unpack_from(self._data, self._pos)
-            self._twist = _TwistWithCovariance(
-                _Twist(_Xyz(v[43], v[44], v[45]), _Xyz(v[46], v[47], v[48])),
-                np.frombuffer(self._data, dtype='<f8', count=36, offset=self._pos + 392))
-        return self._twist
-
-
-class FastJointTrajectory:
-    """A decoded trajectory_msgs/JointTrajectory (same field names; read-only arrays)."""
-
-    __slots__ = ('header', 'joint_names', 'points')
-
-
-class FastJointTrajectoryPoint:
-    """A decoded trajectory_msgs/JointTrajectoryPoint."""
-
-    __slots__ = ('positions', 'velocities', 'accelerations', 'effort', 'time_from_start')
-
-
-def _cdr_doubles(data, pos):
-    """Return ``(array, end)`` of a CDR ``float64[]`` at ``pos`` (a read-only view)."""
-    pos = 4 + ((pos - 4 + 3) & ~3)
-    (k,) = struct.unpack_from('<I', data, pos)
-    pos += 4
-    if k:
-        pos = 4 + ((pos - 4 + 7) & ~7)
-        if pos + 8 * k > len(data):
-            raise ValueError('CDR sequence runs past the message')
-    return np.frombuffer(data, dtype='<f8', count=k, offset=pos), pos + 8 * k
-
-
-def _check_end(data, pos):
-    """Raise unless the decoded fields fill the message (else: not the definition assumed)."""
-    if not 0 <= len(data) - pos < 8:
-        raise ValueError(f'{len(data) - pos} bytes after the decoded fields')
-
-
-_ODOM = struct.Struct('<85d')
-
-
-class OdometryDecoder:
-    """Decode little-endian CDR ``nav_msgs/msg/Odometry`` without building rosbags objects.
-
-    Returns a :class:`FastOdometry` or None for data it does not handle (big-endian, a
-    message that is not exactly the ROS 2 definition), so that the caller falls back to the
-    typestore. Equality with the typestore's result is tested in test_replay_decoders.py.
-    """
-
-    def __call__(self, data):
-        """Return a :class:`FastOdometry` or None."""
-        layout = odometry_cdr_layout(data)
-        if layout is None:
-            return None
-        sec, nanosec, frame_id, child, pos = layout
-        end = pos + _ODOM.size
-        _check_end(data, end)
-        msg = FastOdometry()
-        msg.header = _Header(_Stamp(sec, nanosec), frame_id)
-        msg.child_frame_id = child
-        msg._data, msg._pos = data, pos
-        msg._pose = msg._twist = None
-        return msg
-
-
-class JointTrajectoryDecoder:
-    """Decode little-endian CDR ``trajectory_msgs/msg/JointTrajectory`` (rosbags-free).
-
-    As :class:`JointStateDecoder`: the joint names are decoded once and reused while the bytes
-    of the name list repeat; None for data it does not handle (big-endian, a message that is
-    not exactly the ROS 2 definition). Equality with the typestore's result is tested in
-    test_replay_decoders.py.
-    """
-
-    def __init__(self):
-        self._name_bytes = None
-        self._names = None
-
-    def __call__(self, data):
-        """Return a :class:`FastJointTrajectory` or None."""
-        if len(data) < 4 or data[1] != 1:
-            return None
-        unpack = struct.unpack_from
-        sec, nanosec = unpack('<iI', data, 4)
-        frame_id, pos = _cdr_string(data, 12)
-        start = pos = 4 + ((pos - 4 + 3) & ~3)
-        cached = self._name_bytes
-        if cached is not None and data[start:start + len(cached)] == cached:
-            names = self._names
-            pos = start + len(cached)
-        else:
-            (count,) = unpack('<I', data, pos)
-            pos += 4
-            if count > len(data):
-                raise ValueError('implausible joint_names length')
-            names = []
-            for _ in range(count):
-                name, pos = _cdr_string(data, pos)
-                names.append(name)
-            self._name_bytes = bytes(data[start:pos])
-            self._names = names
-        pos = 4 + ((pos - 4 + 3) & ~3)
-        (count,) = unpack('<I', data, pos)
-        pos += 4
-        if count > len(data):
-            raise ValueError('implausible points length')
-        points = []
-        for _ in range(count):
-            pt = FastJointTrajectoryPoint()
-            pt.positions, pos = _cdr_doubles(data, pos)
-            pt.velocities, pos = _cdr_doubles(data, pos)
-            pt.accelerations, pos = _cdr_doubles(data, pos)
-            pt.effort, pos = _cdr_doubles(data, pos)
-            pos = 4 + ((pos - 4 + 3) & ~3)
-            pt.time_from_start = _Stamp(*unpack('<iI', data, pos))
-            pos += 8
-            points.append(pt)
-        _check_end(data, pos)
-        msg = FastJointTrajectory()
-        msg.header = _Header(_Stamp(sec, nanosec), frame_id)
-        msg.joint_names = list(names)
-        msg.points = points
-        return msg
-
-
-class FastFloat64MultiArray:
-    """A decoded std_msgs/Float64MultiArray.
-
-    ``data`` (read-only array); ``layout`` holds ``dim`` (a list of ``(label, size,
-    stride)``) and ``data_offset``.
-    """
-
-    __slots__ = ('layout', 'data')
-
-
-class _Layout:
-    __slots__ = ('dim', 'data_offset')
-
-
-def _align(pos, n):
-    """CDR alignment of ``pos`` (after the 4-byte encapsulation header) to ``n`` bytes."""
-    return 4 + ((pos - 4 + n - 1) & ~(n - 1))
-
-
-class Float64MultiArrayDecoder:
-    """Decode little-endian CDR ``std_msgs/msg/Float64MultiArray`` (rosbags-free).
-
-    None for big-endian data. Equality with the typestore's result: test_replay_decoders.py.
-    """
-
-    def __call__(self, data):
-        if len(data) < 4 or data[1] != 1:
-            return None
-        unpack = struct.unpack_from
-        (count,) = unpack('<I', data, 4)
-        if count > len(data):
-            raise ValueError('implausible layout.dim length')
-        pos = 8
-        dims = []
-        for _ in range(count):
-            label, pos = _cdr_string(data, pos)
-            pos = _align(pos, 4)
-            size, stride = unpack('<II', data, pos)
-            pos += 8
-            dims.append((label, size, stride))
-        pos = _align(pos, 4)
-        (offset,) = unpack('<I', data, pos)
-        values, pos = _cdr_doubles(data, pos + 4)
-        _check_end(data, pos)
-        msg = FastFloat64MultiArray()
-        msg.layout = _Layout()
-        msg.layout.dim, msg.layout.data_offset = dims, offset
-        msg.data = values
-        return msg
-
-
-class FastTransformStamped:
-    """A decoded geometry_msgs/TransformStamped (``transform`` built when first read).
-
-    :meth:`pose` gives ``[x, y, z, qx, qy, qz, qw]`` without building it.
-    """
-
-    __slots__ = ('header', 'child_frame_id', '_data', '_pos', '_transform')
-
-    def pose(self):
-        """Return the translation and rotation as a read-only float64 array of 7."""
-        return np.frombuffer(self._data, dtype='<f8', count=7, offset=self._pos)
-
-    @property
-    def transform(self):
-        """geometry_msgs/Transform."""
-        if self._transform is None:
-            v = struct.unpack_from('<7d', self._data, self._pos)
-            self._transform = _Transform(_Xyz(v[0], v[1], v[2]), _Xyzw(v[3], v[4], v[5], v[6]))
-        return self._transform
-
-
-class _Transform:
-    __slots__ = ('translation', 'rotation')
-
-    def __init__(self, translation, rotation):
-        self.translation, self.rotation = translation, rotation
-
-
-class FastTFMessage:
-    """A decoded tf2_msgs/TFMessage: ``transforms``, a list of :class:`FastTransformStamped`."""
-
-    __slots__ = ('transforms',)
-
-
-class TFMessageDecoder:
-    """Decode little-endian CDR ``tf2_msgs/msg/TFMessage`` (rosbags-free).
-
-    None for big-endian data. Equality with the typestore's result: test_replay_decoders.py.
-    """
-
-    def __call__(self, data):
-        if len(data) < 4 or data[1] != 1:
-            return None
-        unpack = struct.unpack_from
-        (count,) = unpack('<I', data, 4)
-        if count > len(data):
-            raise ValueError('implausible transforms length')
-        pos = 8
-        out = []
-        for _ in range(count):
-            pos = _align(pos, 4)
-            sec, nanosec = unpack('<iI', data, pos)
-            frame_id, pos = _cdr_string(data, pos + 8)
-            child, pos = _cdr_string(data, _align(pos, 4))
-            pos = _align(pos, 8)
-            if pos + 56 > len(data):
-                raise ValueError('transform runs past the message')
-            tr = FastTransformStamped()
-            tr.header = _Header(_Stamp(sec, nanosec), frame_id)
-            tr.child_frame_id = child
-            tr._data, tr._pos, tr._transform = data, pos, None
-            out.append(tr)
-            pos += 56
-        _check_end(data, pos)
-        msg = FastTFMessage()
-        msg.transforms = out
-        return msg
-
-
-def fast_decoders():
-    """Return the rosbags-free decoders by message type (each returns None to decline)."""
-    return {'sensor_msgs/msg/JointState': JointStateDecoder(),
-            'nav_msgs/msg/Odometry': OdometryDecoder(),
-            'trajectory_msgs/msg/JointTrajectory': JointTrajectoryDecoder(),
-            'std_msgs/msg/Float64MultiArray': Float64MultiArrayDecoder(),
-            'tf2_msgs/msg/TFMessage': TFMessageDecoder()}
 
 
 MCAP_MAGIC = b'\x89MCAP0\r\n'
@@ -969,8 +643,6 @@ class BagWriter:
 # ------------------------------------------------------------------------------------------
 def _time(store, t):
     """builtin_interfaces/Time of ``t``: float seconds, or an ``int`` of nanoseconds (exact)."""
-    from dynamic_predictor.ros.conversions import seconds_to_stamp_fields
-
     if isinstance(t, (int, np.integer)):
         sec, nanosec = divmod(int(t), 1_000_000_000)
     else:
@@ -1020,8 +692,6 @@ def joint_trajectory_msg(store, t, names, points):
     ``points``: sequence of ``(time_from_start, positions, velocities, accelerations,
     effort)`` (any array may be empty).
     """
-    from dynamic_predictor.ros.conversions import seconds_to_stamp_fields
-
     T = store.types
     out = []
     for tfs, pos, vel, acc, eff in points:

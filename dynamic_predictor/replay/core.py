@@ -129,11 +129,12 @@ import pinocchio as pin
 
 from dynamic_predictor.inputs import (CommandSchedule, CommandSpline, PiecewisePolynomial,
                                       TorqueSchedule)
-from dynamic_predictor.ros.conversions import (
+from dynamic_predictor.msgs.codecs import FastOdometry, FastTransformStamped
+from dynamic_predictor.msgs.conversions import (
     base_state_from_arrays, ConfigurationMap, InvalidInput, joint_command_to_arrays,
     JointStateMatcher, odometry_to_base_state)
 
-from .bagio import JOINT_COMMAND, BagSource, FastOdometry, FastTransformStamped
+from .bagio import JOINT_COMMAND, BagSource
 from .config import ReplayConfig, make_predictor
 from .robot import read_controller_joints, resolve_robot, RobotChoice, RobotNotFound
 from .stats import QUANTILE_RESOLUTION, ReplayStatistics

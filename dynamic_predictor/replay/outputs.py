@@ -21,7 +21,7 @@ import time
 
 import numpy as np
 
-from dynamic_predictor.ros.conversions import ConfigurationMap
+from dynamic_predictor.msgs.conversions import ConfigurationMap
 
 from .bagio import BagWriter, joint_state_msg, joint_trajectory_msg, odometry_msg
 

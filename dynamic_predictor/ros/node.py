@@ -37,7 +37,7 @@ time line at once. Commands: the newest one stamped at or before the state (up t
 ``command_tolerance`` after it) applies while it is fresh.
 
 The numerics live in :class:`dynamic_predictor.online.OnlinePredictor`; this node only
-converts messages (:mod:`dynamic_predictor.ros.conversions`), publishes and reports. The
+converts messages (:mod:`dynamic_predictor.msgs`), publishes and reports. The
 managed variant :class:`ManagedDynamicPredictorNode` (``dynamic_predictor_managed_node``) is
 the same node under the ROS 2 lifecycle: configure loads the model and creates the topics,
 activate starts predicting, deactivate stops, cleanup releases everything.
@@ -90,10 +90,12 @@ from dynamic_predictor.online import (DiagnosticsWindow, FEEDFORWARD_MODES, LEVE
 from dynamic_predictor.predictor import PredictorConfig
 from dynamic_predictor.trajectory_command import (InvalidTrajectory, MODES as TRAJECTORY_MODES,
                                                   trajectory_command, TrajectoryPoint)
-from dynamic_predictor.ros.conversions import (
-    FastJointCommand, InvalidInput, joint_command_to_arrays, joint_state_to_arrays,
-    JointStateDecoder, JointStateEncoder, JointStateMatcher, ns_to_stamp_fields,
-    odometry_fields_from_cdr, OdometryEncoder, PredictionErrorEncoder, stamp_to_ns)
+from dynamic_predictor.msgs.codecs import (
+    FastJointCommand, JointStateDecoder, JointStateEncoder, odometry_fields_from_cdr,
+    OdometryEncoder, PredictionErrorEncoder)
+from dynamic_predictor.msgs.conversions import (
+    InvalidInput, joint_command_to_arrays, joint_state_to_arrays, JointStateMatcher,
+    ns_to_stamp_fields, stamp_to_ns)
 
 PREDICTION_THREADS = ('receiver', 'inline', 'worker')
 MODEL_SOURCES = ('robot', 'robot_description', 'topic')
