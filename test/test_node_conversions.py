@@ -48,8 +48,9 @@ def test_odometry_fields_from_cdr_refuses_what_it_does_not_read():
     data = serialize_message(_odometry(np.random.default_rng(12), 'odom', 'base_link'))
     big_endian = bytes([0, 0]) + bytes(data[2:])
     assert odometry_fields_from_cdr(big_endian) is None
-    assert odometry_fields_from_cdr(b'') is None
-    with pytest.raises(InvalidInput, match='truncated'):
+    with pytest.raises(InvalidInput, match='shorter than the 4-byte encapsulation header'):
+        odometry_fields_from_cdr(b'')
+    with pytest.raises(InvalidInput, match='Odometry: the message ends inside pose and twist'):
         odometry_fields_from_cdr(bytes(data[:100]))
 
 
@@ -193,3 +194,40 @@ def test_joint_command_decoder_equals_the_deserialized_message():
             assert (got.header.stamp.sec, got.header.stamp.nanosec) == (7, 123456789)
             for f in fields:
                 np.testing.assert_array_equal(getattr(got, f), np.asarray(getattr(want, f)))
+
+
+def test_node_counts_malformed_raw_messages_and_keeps_predicting(ros_context):
+    """Malformed bytes on the raw subscriptions: counted invalid with the decoder's reason."""
+    import rclpy
+    from dynamic_predictor.msgs.codecs import JointStateEncoder
+    from dynamic_predictor.ros.node import DynamicPredictorNode
+    node = DynamicPredictorNode(context=ros_context, parameter_overrides=[
+        rclpy.parameter.Parameter('robot', value='ur5'),
+        rclpy.parameter.Parameter('prediction_thread', value='inline')])
+    try:
+        published = []
+        node._pub_state.publish = published.append
+        names = list(node.model.joint_names)
+        good = JointStateEncoder(names)(0, 0, 'base', np.zeros(len(names)),
+                                        np.zeros(len(names)), [])
+        end = good.index(b'base\0') + 4                       # the frame id's NUL
+        malformed = {'bytes after the last field': good + bytes(9),
+                     'without its terminating NUL': good[:end] + b'x' + good[end + 1:],
+                     'the message ends inside': good[:-3],
+                     'is not an encapsulation identifier': b'\x01' + good[1:],
+                     'run past the end': good[:24] + b'\xff\xff\xff\x00' + good[28:]}
+        node._predict_and_publish(good)
+        c = node.online.counters
+        assert c['predictions'] == 1 and len(published) == 1, (c, node.online.last_error)
+        for k, (reason, data) in enumerate(malformed.items(), start=1):
+            node._predict_and_publish(data)
+            assert c['invalid_joint_states'] == k, reason
+            assert node.online.last_error.startswith('joint_states: JointState: ')
+            assert reason in node.online.last_error
+        node._predict_and_publish(good)                        # and goes on
+        assert c['predictions'] == 2 and len(published) == 2
+        node._on_joint_command(b'\x00\x01\x00\x00' + bytes(7))
+        assert c['invalid_commands'] == 1
+        assert node.online.last_error.startswith('JointCommand: the message ends inside')
+    finally:
+        node.destroy_node()

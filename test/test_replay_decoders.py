@@ -119,7 +119,7 @@ def test_decoders_decline_what_they_do_not_handle():
             with pytest.raises(DECLINED):
                 dec(raw[:cut])
         with pytest.raises(DECLINED):                           # a longer definition
-            dec(raw + bytes(16))
+            dec(raw + bytes(9))
 
 
 def test_bag_stream_uses_the_decoders(tmp_path):

@@ -122,6 +122,8 @@ def _damaged_bag(tmp_path, run, names, k, where):
         data[rec] ^= 0x40           # the record's opcode: no MCAP record starts here
     elif where == 'names_length':
         data[rec + 31 + 20 + 3] ^= 0x10   # the high byte of the name count: 2 -> 2**28 + 2
+    elif where == 'frame_id_nul':
+        data[rec + 31 + 16] = ord('x')    # the NUL of the empty frame id: a string without it
     elif where == 'zeros':
         data[rec:rec + 64] = bytes(64)    # 64 zero bytes over the record's head and data
     out = tmp_path / f'damaged_{where}.mcap'
@@ -131,6 +133,7 @@ def _damaged_bag(tmp_path, run, names, k, where):
 
 @pytest.mark.parametrize('where, counter', [('opcode', 'resyncs'),
                                             ('names_length', 'undecodable_messages'),
+                                            ('frame_id_nul', 'undecodable_messages'),
                                             ('zeros', 'resyncs')])
 def test_damaged_message_in_an_unchecked_chunk_is_skipped_and_counted(tmp_path, ur5, where,
                                                                       counter):

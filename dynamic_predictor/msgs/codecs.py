@@ -1,86 +1,41 @@
 # SPDX-License-Identifier: Apache-2.0
-"""Serialized (little-endian CDR) messages <-> Python objects, without rclpy or rosbags.
+"""Serialized messages (little-endian CDR) <-> Python objects, without rclpy or rosbags.
 
-Decoders return lightweight objects with the field names of the ROS message classes (arrays
-are read-only views of the bytes) or None for an encoding they do not read (big-endian), so
-that the caller falls back to a full deserializer; encoders return the bytes
-``rclpy.serialization.serialize_message`` would give. One implementation for the node (raw
-subscriptions and publishers) and the replay (bag records).
+Decoders return light objects with the field names of the ROS message classes (arrays are
+read-only views of the bytes), or None for big-endian CDR, which the caller's full
+deserializer reads; data that does not hold the definition raises
+:class:`~.cdr.MalformedMessage` (a ``ValueError`` naming the type and what is wrong).
+Encoders return the bytes ``rclpy.serialization.serialize_message`` gives (up to padding
+bytes, which rclpy leaves uninitialised). One implementation for the node (raw
+subscriptions and serialized publishing) and the replay (bag records); each is tested
+against rclpy's (de)serialization and fuzzed in test_msgs_codecs.py.
 """
 
 import struct
 
 import numpy as np
 
-from .cdr import (align as _align, CdrHeader, CdrStamp, cdr_doubles as _cdr_doubles,
-                  cdr_string, check_end as _check_end, pad as _cdr_pad)
-from .conversions import InvalidInput, NS_PER_S
+from .cdr import (CdrReader, MalformedMessage, message_start, pad,
+                  put_doubles, put_header, put_string, StringListCache)
+from .conversions import NS_PER_S
 
-_Header, _Stamp, _cdr_string = CdrHeader, CdrStamp, cdr_string
-
-
-
-#: bytes from ``pose.pose`` to ``twist.twist`` in a serialized nav_msgs/Odometry (the pose's
-#: 7 doubles and its 36 covariance doubles)
-ODOM_TWIST_OFFSET = 8 * (7 + 36)
-
-
-def odometry_cdr_layout(data):
-    """Header and field offset of a serialized nav_msgs/Odometry (little-endian plain CDR).
-
-    ``data``: the message as serialized by the RMW or stored in a bag (4-byte encapsulation
-    header, then CDR). Returns ``(sec, nanosec, frame_id, child_frame_id, pos)`` with ``pos``
-    the offset of ``pose.pose`` (``twist.twist`` is ``ODOM_TWIST_OFFSET`` further), or None
-    for an encoding it does not read (the caller then deserializes the message in full). The
-    one reader of these bytes for the node (:func:`odometry_fields_from_cdr`) and the replay
-    (:class:`OdometryDecoder`).
-
-    Raises
-    ------
-    InvalidInput
-        On data too short for its string lengths, or a string without its NUL.
-    """
-    if len(data) < 4 or data[0] != 0 or data[1] != 1:   # the encapsulation header
-        return None
-    try:
-        sec, nanosec = struct.unpack_from('<iI', data, 4)
-        frame_id, pos = cdr_string(data, 12)
-        child, pos = cdr_string(data, pos)
-    except struct.error as exc:
-        raise InvalidInput(f'Odometry: truncated message ({len(data)} bytes)') from exc
-    return sec, nanosec, frame_id, child, 4 + ((pos - 4 + 7) & ~7)   # 8-aligned doubles
+__all__ = ['FastFloat64MultiArray', 'FastJointCommand', 'FastJointState',
+           'FastJointTrajectory', 'FastJointTrajectoryPoint', 'FastOdometry',
+           'FastTFMessage', 'FastTransformStamped', 'Float64MultiArrayDecoder',
+           'JointStateDecoder', 'JointStateEncoder', 'JointTrajectoryDecoder',
+           'MalformedMessage', 'ODOM_TWIST_OFFSET', 'OdometryDecoder', 'OdometryEncoder',
+           'PredictionErrorEncoder', 'TFMessageDecoder', 'fast_decoders',
+           'odometry_fields_from_cdr']
 
 
-def odometry_fields_from_cdr(data):
-    """Read the fields a base state needs from a serialized nav_msgs/Odometry (no rclpy).
-
-    Returns ``(sec, nanosec, frame_id, child_frame_id, pose, twist)`` -- the header, ``pose.
-    pose`` as ``(px, py, pz, qx, qy, qz, qw)`` and ``twist.twist`` as ``(vx, vy, vz, wx, wy,
-    wz)`` -- or None for an encoding :func:`odometry_cdr_layout` does not read. Building the
-    nested rclpy message costs ~55 us; this a few.
-
-    Raises
-    ------
-    InvalidInput
-        On data too short for its fields.
-    """
-    layout = odometry_cdr_layout(data)
-    if layout is None:
-        return None
-    sec, nanosec, frame_id, child, pos = layout
-    try:
-        pose = struct.unpack_from('<7d', data, pos)
-        twist = struct.unpack_from('<6d', data, pos + ODOM_TWIST_OFFSET)
-    except struct.error as exc:
-        raise InvalidInput(f'Odometry: truncated message ({len(data)} bytes)') from exc
-    return sec, nanosec, frame_id, child, pose, twist
-
-
-
+# ------------------------------------------------------------------------------------------
+# sensor_msgs/JointState and dynamic_predictor_interfaces/JointCommand
+# ------------------------------------------------------------------------------------------
 class FastJointState:
     """A decoded sensor_msgs/JointState (same field names; arrays are read-only views)."""
 
     __slots__ = ('header', 'name', 'position', 'velocity', 'effort')
+    TYPE = 'JointState'
     FIELDS = ('position', 'velocity', 'effort')
 
 
@@ -88,170 +43,137 @@ class FastJointCommand:
     """A decoded dynamic_predictor_interfaces/JointCommand (same field names)."""
 
     __slots__ = ('header', 'name', 'position', 'velocity', 'kp', 'kd', 'effort_ff')
+    TYPE = 'JointCommand'
     FIELDS = ('position', 'velocity', 'kp', 'kd', 'effort_ff')
 
 
 class JointStateDecoder:
-    """Decode little-endian CDR ``sensor_msgs/msg/JointState`` without building message objects.
+    """Decode ``sensor_msgs/msg/JointState`` without building message objects.
 
-    About 4x faster than the generic deserializer on 1 kHz streams: the joint names are
-    decoded once and reused while the bytes of the name list repeat. Returns None for data
-    it does not handle (big-endian), so that the caller falls back to the typestore.
-    Equality with the typestore's result is tested in test_replay_io.py; the node reads its
-    joint_states with it too (raw subscription). ``JointStateDecoder(FastJointCommand)``
-    decodes ``JointCommand`` (the same layout: header, names, float64 arrays), tested in
-    test_node_conversions.py.
+    About 4x faster than the generic deserializers on 1 kHz streams: the joint names are
+    decoded once and reused while the bytes of the name list repeat
+    (:class:`~.cdr.StringListCache`). ``JointStateDecoder(FastJointCommand)`` decodes
+    ``JointCommand`` (the same layout: header, names, float64 arrays). Returns None for
+    big-endian CDR; raises :class:`~.cdr.MalformedMessage` on malformed data.
     """
 
     def __init__(self, kind=FastJointState):
         self._kind = kind
-        self._name_bytes = None
-        self._names = None
+        self._names = StringListCache()
 
     def __call__(self, data):
         """Return a :class:`FastJointState` (or the ``kind`` given) or None."""
-        if len(data) < 4 or data[1] != 1:
+        kind = self._kind
+        r = CdrReader.open(data, kind.TYPE)
+        if r is None:
             return None
-        unpack = struct.unpack_from
-        sec, nanosec, n = unpack('<iII', data, 4)
-        pos = 16
-        frame_id = bytes(data[pos:pos + n - 1]).decode() if n else ''
-        pos += n
-        pos = 4 + ((pos - 4 + 3) & ~3)
-        start = pos
-        cached = self._name_bytes
-        if cached is not None and data[start:start + len(cached)] == cached:
-            names = self._names
-            pos = start + len(cached)
-        else:
-            (count,) = unpack('<I', data, pos)
-            pos += 4
-            names = []
-            for _ in range(count):
-                pos = 4 + ((pos - 4 + 3) & ~3)
-                (ln,) = unpack('<I', data, pos)
-                pos += 4
-                names.append(bytes(data[pos:pos + ln - 1]).decode())
-                pos += ln
-            self._name_bytes = bytes(data[start:pos])
-            self._names = names
-        msg = self._kind()
-        for field in self._kind.FIELDS:
-            pos = 4 + ((pos - 4 + 3) & ~3)
-            (k,) = unpack('<I', data, pos)
-            pos += 4
-            if k:
-                pos = 4 + ((pos - 4 + 7) & ~7)
-            setattr(msg, field, np.frombuffer(data, dtype='<f8', count=k, offset=pos))
-            pos += 8 * k
-        msg.header = CdrHeader(CdrStamp(sec, nanosec), frame_id)
-        msg.name = list(names)
+        msg = kind()
+        msg.header = r.header()
+        msg.name = self._names.read(r, 'name')
+        for field in kind.FIELDS:
+            setattr(msg, field, r.doubles(field))
+        r.finish()
         return msg
 
 
-
-
 class JointStateEncoder:
-    """Serialize ``sensor_msgs/msg/JointState`` of fixed joint names (little-endian CDR).
+    """Serialize ``sensor_msgs/msg/JointState`` of fixed joint names.
 
     ``JointStateEncoder(names)(sec, nanosec, frame_id, position, velocity, effort)`` returns
-    the bytes ``rclpy.serialization.serialize_message`` gives for that message (tested in
-    test_node_conversions.py), for ``Publisher.publish(bytes)``: the node's predicted state
-    is published so, without building the Python message and converting it to C. The name
+    the serialized message, for ``Publisher.publish(bytes)``: the node's predicted state is
+    published so, without building the Python message and converting it to C. The name
     list is encoded once; ``position``, ``velocity``, ``effort`` are float arrays of
     ``len(names)`` entries (or empty).
     """
 
     def __init__(self, names):
         self.names = list(names)
-        block = bytearray(b'\0\1\0\0')     # the names start 4-aligned: their bytes are fixed
+        block = message_start()      # the names start 4-aligned: their bytes are fixed
         block += struct.pack('<I', len(self.names))
         for name in self.names:
-            _cdr_pad(block, 4)
-            raw = name.encode()
-            block += struct.pack('<I', len(raw) + 1) + raw + b'\0'
+            put_string(block, name)
         self._names = bytes(block[4:])
 
     def __call__(self, sec, nanosec, frame_id, position, velocity, effort):
         """Return the serialized message (bytes)."""
-        fid = frame_id.encode()
-        out = bytearray(b'\0\1\0\0')
-        out += struct.pack('<iII', sec, nanosec, len(fid) + 1)
-        out += fid
-        out += b'\0'
-        _cdr_pad(out, 4)
+        out = message_start()
+        put_header(out, sec, nanosec, frame_id)
+        pad(out, 4)
         out += self._names
         for values in (position, velocity, effort):
-            _cdr_pad(out, 4)
-            arr = np.asarray(values, dtype='<f8')
-            out += struct.pack('<I', arr.size)
-            if arr.size:
-                _cdr_pad(out, 8)
-                out += arr.tobytes()
+            put_doubles(out, values)
         return bytes(out)
 
 
+# ------------------------------------------------------------------------------------------
+# dynamic_predictor_interfaces/PredictionError
+# ------------------------------------------------------------------------------------------
 class PredictionErrorEncoder:
-    """Serialize ``dynamic_predictor_interfaces/msg/PredictionError`` (little-endian CDR).
+    """Serialize ``dynamic_predictor_interfaces/msg/PredictionError``.
 
     ``PredictionErrorEncoder()(sec, nanosec, frame_id, offsets_ns, position_error,
-    velocity_error)`` returns the bytes of the message with that header, ``time_from_start =
-    offsets_ns`` (integer nanoseconds, non-negative) and the two error arrays (floats, one
-    per point), for ``Publisher.publish(bytes)`` (tested against rclpy's deserialization in
-    test_node_conversions.py): the node publishes one with every predicted state.
+    velocity_error)`` returns the message with that header, ``time_from_start = offsets_ns``
+    (integer nanoseconds, non-negative) and the two error arrays (floats, one per point),
+    for ``Publisher.publish(bytes)``: the node publishes one with every predicted state.
     """
 
     def __call__(self, sec, nanosec, frame_id, offsets_ns, position_error, velocity_error):
         """Return the serialized message (bytes)."""
-        fid = frame_id.encode()
-        out = bytearray(b'\0\1\0\0')
-        out += struct.pack('<iII', sec, nanosec, len(fid) + 1)
-        out += fid
-        out += b'\0'
-        _cdr_pad(out, 4)
+        out = message_start()
+        put_header(out, sec, nanosec, frame_id)
+        pad(out, 4)
         offsets = [divmod(int(t), NS_PER_S) for t in offsets_ns]
         out += struct.pack(f'<I{2 * len(offsets)}i', len(offsets),
                            *(x for pair in offsets for x in pair))
         for values in (position_error, velocity_error):
-            _cdr_pad(out, 4)
-            arr = np.asarray(values, dtype='<f8')
-            out += struct.pack('<I', arr.size)
-            if arr.size:
-                _cdr_pad(out, 8)
-                out += arr.tobytes()
+            put_doubles(out, values)
         return bytes(out)
 
 
-class OdometryEncoder:
-    """Serialize ``nav_msgs/msg/Odometry`` (little-endian CDR) of fixed frame ids.
+# ------------------------------------------------------------------------------------------
+# nav_msgs/Odometry
+# ------------------------------------------------------------------------------------------
+#: bytes from ``pose.pose`` to ``twist.twist`` in a serialized nav_msgs/Odometry (the pose's
+#: 7 doubles and its 36 covariance doubles)
+ODOM_TWIST_OFFSET = 8 * (7 + 36)
+_ODOM = struct.Struct('<85d')   # pose (7), its covariance (36), twist (6), its covariance (36)
 
-    ``OdometryEncoder(frame_id, child_frame_id)(sec, nanosec, pose, twist)`` returns the bytes
-    of the message with ``pose.pose = pose`` (``x, y, z, qx, qy, qz, qw``), ``twist.twist =
-    twist`` (``vx, vy, vz, wx, wy, wz``) and zero covariances, for ``Publisher.publish(bytes)``
-    (tested against rclpy's deserialization in test_node_conversions.py): building the nested
-    Python message costs more than the rest of a prediction's publishing.
+
+def _odometry_layout(data):
+    """Return ``(header, child_frame_id, pos)`` of serialized Odometry, or None (big-endian).
+
+    ``pos``: the offset of ``pose.pose``; the 85 doubles after it fill the message.
     """
+    r = CdrReader.open(data, 'Odometry')
+    if r is None:
+        return None
+    header = r.header()
+    child = r.string('child_frame_id')
+    pos = r.fixed_doubles(_ODOM.size // 8, 'pose and twist')
+    r.finish()
+    return header, child, pos
 
-    def __init__(self, frame_id, child_frame_id):
-        self.frame_id, self.child_frame_id = frame_id, child_frame_id
-        head = bytearray(b'\0\1\0\0') + bytes(8)          # header.stamp filled per call
-        for text in (frame_id, child_frame_id):
-            _cdr_pad(head, 4)
-            raw = text.encode()
-            head += struct.pack('<I', len(raw) + 1) + raw + b'\0'
-        _cdr_pad(head, 8)
-        self._head = bytes(head)
-        self._zeros36 = bytes(8 * 36)
 
-    def __call__(self, sec, nanosec, pose, twist):
-        """Return the serialized message (bytes)."""
-        out = bytearray(self._head)
-        struct.pack_into('<iI', out, 4, sec, nanosec)
-        out += np.asarray(pose, dtype='<f8').tobytes()
-        out += self._zeros36
-        out += np.asarray(twist, dtype='<f8').tobytes()
-        out += self._zeros36
-        return bytes(out)
+def odometry_fields_from_cdr(data):
+    """Read the fields a base state needs from a serialized nav_msgs/Odometry.
+
+    Returns ``(sec, nanosec, frame_id, child_frame_id, pose, twist)`` -- the header, ``pose.
+    pose`` as ``(px, py, pz, qx, qy, qz, qw)`` and ``twist.twist`` as ``(vx, vy, vz, wx, wy,
+    wz)`` -- or None for big-endian CDR. Building the nested rclpy message costs ~55 us;
+    this a few.
+
+    Raises
+    ------
+    MalformedMessage
+        On data that is not a serialized Odometry.
+    """
+    layout = _odometry_layout(data)
+    if layout is None:
+        return None
+    header, child, pos = layout
+    return (header.stamp.sec, header.stamp.nanosec, header.frame_id, child,
+            struct.unpack_from('<7d', data, pos),
+            struct.unpack_from('<6d', data, pos + ODOM_TWIST_OFFSET))
 
 
 class _Xyz:
@@ -333,6 +255,54 @@ class FastOdometry:
         return self._twist
 
 
+class OdometryDecoder:
+    """Decode ``nav_msgs/msg/Odometry`` into a :class:`FastOdometry` (None: big-endian)."""
+
+    def __call__(self, data):
+        """Return a :class:`FastOdometry` or None."""
+        layout = _odometry_layout(data)
+        if layout is None:
+            return None
+        msg = FastOdometry()
+        msg.header, msg.child_frame_id, msg._pos = layout
+        msg._data = data
+        msg._pose = msg._twist = None
+        return msg
+
+
+class OdometryEncoder:
+    """Serialize ``nav_msgs/msg/Odometry`` of fixed frame ids.
+
+    ``OdometryEncoder(frame_id, child_frame_id)(sec, nanosec, pose, twist)`` returns the
+    message with ``pose.pose = pose`` (``x, y, z, qx, qy, qz, qw``), ``twist.twist = twist``
+    (``vx, vy, vz, wx, wy, wz``) and zero covariances, for ``Publisher.publish(bytes)``:
+    building the nested Python message costs more than the rest of a prediction's
+    publishing.
+    """
+
+    def __init__(self, frame_id, child_frame_id):
+        self.frame_id, self.child_frame_id = frame_id, child_frame_id
+        head = message_start()
+        put_header(head, 0, 0, frame_id)             # header.stamp filled per call
+        put_string(head, child_frame_id)
+        pad(head, 8)
+        self._head = bytes(head)
+        self._zeros36 = bytes(8 * 36)
+
+    def __call__(self, sec, nanosec, pose, twist):
+        """Return the serialized message (bytes)."""
+        out = bytearray(self._head)
+        struct.pack_into('<iI', out, 4, sec, nanosec)
+        out += np.asarray(pose, dtype='<f8').tobytes()
+        out += self._zeros36
+        out += np.asarray(twist, dtype='<f8').tobytes()
+        out += self._zeros36
+        return bytes(out)
+
+
+# ------------------------------------------------------------------------------------------
+# trajectory_msgs/JointTrajectory
+# ------------------------------------------------------------------------------------------
 class FastJointTrajectory:
     """A decoded trajectory_msgs/JointTrajectory (same field names; read-only arrays)."""
 
@@ -345,94 +315,45 @@ class FastJointTrajectoryPoint:
     __slots__ = ('positions', 'velocities', 'accelerations', 'effort', 'time_from_start')
 
 
-
-_ODOM = struct.Struct('<85d')
-
-
-class OdometryDecoder:
-    """Decode little-endian CDR ``nav_msgs/msg/Odometry`` without building rosbags objects.
-
-    Returns a :class:`FastOdometry` or None for data it does not handle (big-endian, a
-    message that is not exactly the ROS 2 definition), so that the caller falls back to the
-    typestore. Equality with the typestore's result is tested in test_replay_decoders.py.
-    """
-
-    def __call__(self, data):
-        """Return a :class:`FastOdometry` or None."""
-        layout = odometry_cdr_layout(data)
-        if layout is None:
-            return None
-        sec, nanosec, frame_id, child, pos = layout
-        end = pos + _ODOM.size
-        _check_end(data, end)
-        msg = FastOdometry()
-        msg.header = _Header(_Stamp(sec, nanosec), frame_id)
-        msg.child_frame_id = child
-        msg._data, msg._pos = data, pos
-        msg._pose = msg._twist = None
-        return msg
+#: the smallest serialized JointTrajectoryPoint: four empty arrays and a Duration
+_MIN_POINT_BYTES = 4 * 4 + 8
 
 
 class JointTrajectoryDecoder:
-    """Decode little-endian CDR ``trajectory_msgs/msg/JointTrajectory`` (rosbags-free).
+    """Decode ``trajectory_msgs/msg/JointTrajectory`` (None: big-endian).
 
-    As :class:`JointStateDecoder`: the joint names are decoded once and reused while the bytes
-    of the name list repeat; None for data it does not handle (big-endian, a message that is
-    not exactly the ROS 2 definition). Equality with the typestore's result is tested in
-    test_replay_decoders.py.
+    As :class:`JointStateDecoder`: the joint names are decoded once and reused while the
+    bytes of the name list repeat.
     """
 
     def __init__(self):
-        self._name_bytes = None
-        self._names = None
+        self._names = StringListCache()
 
     def __call__(self, data):
         """Return a :class:`FastJointTrajectory` or None."""
-        if len(data) < 4 or data[1] != 1:
+        r = CdrReader.open(data, 'JointTrajectory')
+        if r is None:
             return None
-        unpack = struct.unpack_from
-        sec, nanosec = unpack('<iI', data, 4)
-        frame_id, pos = _cdr_string(data, 12)
-        start = pos = 4 + ((pos - 4 + 3) & ~3)
-        cached = self._name_bytes
-        if cached is not None and data[start:start + len(cached)] == cached:
-            names = self._names
-            pos = start + len(cached)
-        else:
-            (count,) = unpack('<I', data, pos)
-            pos += 4
-            if count > len(data):
-                raise ValueError('implausible joint_names length')
-            names = []
-            for _ in range(count):
-                name, pos = _cdr_string(data, pos)
-                names.append(name)
-            self._name_bytes = bytes(data[start:pos])
-            self._names = names
-        pos = 4 + ((pos - 4 + 3) & ~3)
-        (count,) = unpack('<I', data, pos)
-        pos += 4
-        if count > len(data):
-            raise ValueError('implausible points length')
-        points = []
-        for _ in range(count):
-            pt = FastJointTrajectoryPoint()
-            pt.positions, pos = _cdr_doubles(data, pos)
-            pt.velocities, pos = _cdr_doubles(data, pos)
-            pt.accelerations, pos = _cdr_doubles(data, pos)
-            pt.effort, pos = _cdr_doubles(data, pos)
-            pos = 4 + ((pos - 4 + 3) & ~3)
-            pt.time_from_start = _Stamp(*unpack('<iI', data, pos))
-            pos += 8
-            points.append(pt)
-        _check_end(data, pos)
         msg = FastJointTrajectory()
-        msg.header = _Header(_Stamp(sec, nanosec), frame_id)
-        msg.joint_names = list(names)
+        msg.header = r.header()
+        msg.joint_names = self._names.read(r, 'joint_names')
+        points = []
+        for i in range(r.length('points', _MIN_POINT_BYTES)):
+            pt = FastJointTrajectoryPoint()
+            pt.positions = r.doubles(f'points[{i}].positions')
+            pt.velocities = r.doubles(f'points[{i}].velocities')
+            pt.accelerations = r.doubles(f'points[{i}].accelerations')
+            pt.effort = r.doubles(f'points[{i}].effort')
+            pt.time_from_start = r.stamp(f'points[{i}].time_from_start')
+            points.append(pt)
+        r.finish()
         msg.points = points
         return msg
 
 
+# ------------------------------------------------------------------------------------------
+# std_msgs/Float64MultiArray
+# ------------------------------------------------------------------------------------------
 class FastFloat64MultiArray:
     """A decoded std_msgs/Float64MultiArray.
 
@@ -447,39 +368,34 @@ class _Layout:
     __slots__ = ('dim', 'data_offset')
 
 
-class Float64MultiArrayDecoder:
-    """Decode little-endian CDR ``std_msgs/msg/Float64MultiArray`` (rosbags-free).
+#: the smallest serialized MultiArrayDimension: an empty label, size and stride
+_MIN_DIM_BYTES = 4 + 4 + 4
 
-    None for big-endian data. Equality with the typestore's result: test_replay_decoders.py.
-    """
+
+class Float64MultiArrayDecoder:
+    """Decode ``std_msgs/msg/Float64MultiArray`` (None: big-endian)."""
 
     def __call__(self, data):
-        """Return the decoded message or None."""
-        if len(data) < 4 or data[1] != 1:
+        """Return a :class:`FastFloat64MultiArray` or None."""
+        r = CdrReader.open(data, 'Float64MultiArray')
+        if r is None:
             return None
-        unpack = struct.unpack_from
-        (count,) = unpack('<I', data, 4)
-        if count > len(data):
-            raise ValueError('implausible layout.dim length')
-        pos = 8
         dims = []
-        for _ in range(count):
-            label, pos = _cdr_string(data, pos)
-            pos = _align(pos, 4)
-            size, stride = unpack('<II', data, pos)
-            pos += 8
-            dims.append((label, size, stride))
-        pos = _align(pos, 4)
-        (offset,) = unpack('<I', data, pos)
-        values, pos = _cdr_doubles(data, pos + 4)
-        _check_end(data, pos)
+        for i in range(r.length('layout.dim', _MIN_DIM_BYTES)):
+            label = r.string(f'layout.dim[{i}].label')
+            dims.append((label, r.uint32(f'layout.dim[{i}].size'),
+                         r.uint32(f'layout.dim[{i}].stride')))
         msg = FastFloat64MultiArray()
         msg.layout = _Layout()
-        msg.layout.dim, msg.layout.data_offset = dims, offset
-        msg.data = values
+        msg.layout.dim, msg.layout.data_offset = dims, r.uint32('layout.data_offset')
+        msg.data = r.doubles('data')
+        r.finish()
         return msg
 
 
+# ------------------------------------------------------------------------------------------
+# tf2_msgs/TFMessage
+# ------------------------------------------------------------------------------------------
 class FastTransformStamped:
     """A decoded geometry_msgs/TransformStamped (``transform`` built when first read).
 
@@ -514,47 +430,36 @@ class FastTFMessage:
     __slots__ = ('transforms',)
 
 
-class TFMessageDecoder:
-    """Decode little-endian CDR ``tf2_msgs/msg/TFMessage`` (rosbags-free).
+#: the smallest serialized TransformStamped: stamp, two empty strings, 7 doubles
+_MIN_TRANSFORM_BYTES = 8 + 4 + 4 + 56
 
-    None for big-endian data. Equality with the typestore's result: test_replay_decoders.py.
-    """
+
+class TFMessageDecoder:
+    """Decode ``tf2_msgs/msg/TFMessage`` (None: big-endian)."""
 
     def __call__(self, data):
-        """Return the decoded message or None."""
-        if len(data) < 4 or data[1] != 1:
+        """Return a :class:`FastTFMessage` or None."""
+        r = CdrReader.open(data, 'TFMessage')
+        if r is None:
             return None
-        unpack = struct.unpack_from
-        (count,) = unpack('<I', data, 4)
-        if count > len(data):
-            raise ValueError('implausible transforms length')
-        pos = 8
         out = []
-        for _ in range(count):
-            pos = _align(pos, 4)
-            sec, nanosec = unpack('<iI', data, pos)
-            frame_id, pos = _cdr_string(data, pos + 8)
-            child, pos = _cdr_string(data, _align(pos, 4))
-            pos = _align(pos, 8)
-            if pos + 56 > len(data):
-                raise ValueError('transform runs past the message')
+        for i in range(r.length('transforms', _MIN_TRANSFORM_BYTES)):
             tr = FastTransformStamped()
-            tr.header = _Header(_Stamp(sec, nanosec), frame_id)
-            tr.child_frame_id = child
-            tr._data, tr._pos, tr._transform = data, pos, None
+            tr.header = r.header(f'transforms[{i}].header')
+            tr.child_frame_id = r.string(f'transforms[{i}].child_frame_id')
+            tr._pos = r.fixed_doubles(7, f'transforms[{i}].transform')
+            tr._data, tr._transform = data, None
             out.append(tr)
-            pos += 56
-        _check_end(data, pos)
+        r.finish()
         msg = FastTFMessage()
         msg.transforms = out
         return msg
 
 
 def fast_decoders():
-    """Return the rosbags-free decoders by message type (each returns None to decline)."""
+    """Return the decoders by ROS 2 message type name (each returns None to decline)."""
     return {'sensor_msgs/msg/JointState': JointStateDecoder(),
             'nav_msgs/msg/Odometry': OdometryDecoder(),
             'trajectory_msgs/msg/JointTrajectory': JointTrajectoryDecoder(),
             'std_msgs/msg/Float64MultiArray': Float64MultiArrayDecoder(),
             'tf2_msgs/msg/TFMessage': TFMessageDecoder()}
-

@@ -512,14 +512,9 @@ class BagSource:
                             topic, name = ch
                             if topic not in topics:
                                 continue
-                            msg = None
                             decode = fast.get(name)
-                            try:
-                                if decode is not None:
-                                    try:
-                                        msg = decode(data)
-                                    except (struct.error, ValueError, UnicodeDecodeError):
-                                        msg = None  # (the typestore decides)
+                            try:    # (a decoder declines an encoding it does not read: None)
+                                msg = decode(data) if decode is not None else None
                                 if msg is None:
                                     msg = deserialize(data, name)
                             except Exception as err:  # a damaged message: skipped, counted

@@ -832,10 +832,12 @@ class _PredictorNodeCore:
             msg = self._decode_jcmd(data)
             if msg is None:              # an encoding the decoder does not read
                 msg = deserialize_message(data, JointCommand)
-        except Exception as exc:         # struct.error, ValueError, rclpy's RMWError
+        except Exception as exc:         # MalformedMessage (names the type), rclpy's RMWError
+            text = (str(exc) if isinstance(exc, InvalidInput)
+                    else f'JointCommand: cannot deserialize: {exc}')
             with self._lock:
                 if self._active:
-                    self.online.invalid_command(f'JointCommand: cannot deserialize: {exc}')
+                    self.online.invalid_command(text)
                     self._log_error()
             return
         with self._lock:
@@ -1014,9 +1016,9 @@ class _PredictorNodeCore:
             msg = self._decode_js(data)
             if msg is None:              # an encoding the decoder does not read
                 msg = deserialize_message(data, JointState)
-        except InvalidInput:
+        except InvalidInput:             # MalformedMessage: the text says what is wrong
             raise
-        except Exception as exc:         # struct.error, ValueError, rclpy's RMWError
+        except Exception as exc:         # rclpy's RMWError
             raise InvalidInput(f'cannot deserialize: {exc}') from exc
         return msg
 
