@@ -104,8 +104,9 @@ class CdrReader:
 
     def uint32(self, field):
         """Read a ``uint32`` (4-aligned)."""
-        pos = align(self.pos, 4)
-        self._need(pos, 4, field)
+        pos = 4 + ((self.pos - 1) & ~3)                          # align(pos, 4)
+        if pos + 4 > self.size:
+            self._need(pos, 4, field)
         self.pos = pos + 4
         return _U32.unpack_from(self.data, pos)[0]
 
@@ -157,13 +158,25 @@ class CdrReader:
 
     def doubles(self, field):
         """Read a ``float64[]`` as a read-only array viewing the message bytes."""
-        k = self.length(field, 8)
-        start = self.pos
-        pos = align(start, 8) if k else start
-        self._need(pos, 8 * k, field)
-        self._track_slack(start, pos)
+        # (the hot path of 1 kHz joint states: uint32, length and slack checks written out)
+        data, size = self.data, self.size
+        pos = 4 + ((self.pos - 1) & ~3)                          # align(pos, 4)
+        if pos + 4 > size:
+            self._need(pos, 4, field)
+        (k,) = _U32.unpack_from(data, pos)
+        start = pos + 4
+        if k:
+            if 8 * k > size - start:
+                raise self.error(f'{field}: {k} elements of at least 8 bytes run past the '
+                                 f'end of the message (byte {start} of {size})')
+            pos = 4 + ((start + 3) & ~7)                         # align(start, 8)
+            self._need(pos, 8 * k, field)
+        else:
+            pos = start
+        est = start + self.slack                                  # (see _track_slack)
+        self.slack += 4 + ((est + 3) & ~7) - est - (pos - start)
         self.pos = pos + 8 * k
-        return np.frombuffer(self.data, dtype='<f8', count=k, offset=pos)
+        return np.frombuffer(data, dtype='<f8', count=k, offset=pos)
 
     def fixed_doubles(self, n, field):
         """Skip ``n`` consecutive ``float64`` (8-aligned); return the offset of the first."""

@@ -235,8 +235,7 @@ def iter_mcap(fh, damage=None, chunk_offsets=()):
         if op in (_OP_DATA_END, _OP_FOOTER):
             return
         if size is not None and here + 9 + length > size:
-            if op in _IN_CHUNK + (_OP_CHUNK,) and length <= 1 << 34 and not any(
-                    o > here for o in offsets):
+            if _mcap_opcode(op) and length <= 1 << 34 and not any(o > here for o in offsets):
                 raise McapStreamError(f'truncated: record of {length} bytes at byte {here}')
             jump(here, f'record of implausible length {length}')
             continue
@@ -246,8 +245,8 @@ def iter_mcap(fh, damage=None, chunk_offsets=()):
             jump(here, f'record of implausible length {length}')
             continue
         if op not in _IN_CHUNK + (_OP_CHUNK,):
-            if op == 0 or 0x0F < op < 0x80:  # not an MCAP opcode (0x80-0xFF: private
-                # records, skipped like the index records): the structure is damaged
+            if not _mcap_opcode(op):  # (0x80-0xFF: private records, skipped like the
+                # index records): the structure is damaged
                 if size is None:
                     raise McapStreamError(f'unknown record opcode {op:#x}')
                 jump(here, f'unknown record opcode {op:#x}')
@@ -307,6 +306,11 @@ def iter_mcap(fh, damage=None, chunk_offsets=()):
                     damage.resyncs += 1
                     damage.note(f'chunk at byte {here}: record at offset {pos} skipped: '
                                 f'{err}')
+
+
+def _mcap_opcode(op):
+    """Whether ``op`` opens an MCAP record: an opcode of the format, or a private one."""
+    return 0 < op <= 0x0F or op >= 0x80
 
 
 def _chunk_data(body):
