@@ -59,18 +59,17 @@ class CdrReader:
 
     ``CdrReader.open(data, what)`` checks the encapsulation header and returns a reader at
     the first field, or None for another encoding (big-endian, XCDR2: the caller's full
-    deserializer reads those);
-    ``what`` (e.g. ``'JointState'``) starts every error text. Each read advances ``pos``;
-    :meth:`finish` checks that nothing but alignment padding follows the last field.
+    deserializer reads those); ``what`` (e.g. ``'JointState'``) starts every error text.
+    Each read advances ``pos``; :meth:`finish` checks that nothing but padding follows the
+    last field.
 
     Raises
     ------
     MalformedMessage
         From any method, on data that does not hold what the definition says: the message
         ends inside a field, a sequence or string length runs past the end, a string lacks
-        its terminating NUL, holds another NUL or is not UTF-8, bytes follow the last
-        field, or the
-        encapsulation header is short or of an encoding not read here.
+        its terminating NUL, holds another NUL or is not UTF-8, bytes follow the last field,
+        or the encapsulation header is short or of an encoding not read here.
     """
 
     __slots__ = ('data', 'pos', 'size', 'what', 'slack')
