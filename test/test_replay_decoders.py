@@ -15,11 +15,11 @@ import struct
 import numpy as np
 import pytest
 
-from dynamic_predictor.replay.bagio import (BagSource, BagWriter, FastJointTrajectory,
-                                            FastOdometry, JointTrajectoryDecoder,
-                                            OdometryDecoder, joint_trajectory_msg,
+from dynamic_predictor.msgs.codecs import (FastJointTrajectory, FastOdometry,
+                                           JointTrajectoryDecoder, OdometryDecoder)
+from dynamic_predictor.msgs.conversions import base_state_from_arrays, odometry_to_base_state
+from dynamic_predictor.replay.bagio import (BagSource, BagWriter, joint_trajectory_msg,
                                             make_typestore, odometry_msg)
-from dynamic_predictor.ros.conversions import base_state_from_arrays, odometry_to_base_state
 
 ODOM = 'nav_msgs/msg/Odometry'
 TRAJ = 'trajectory_msgs/msg/JointTrajectory'
@@ -119,7 +119,7 @@ def test_decoders_decline_what_they_do_not_handle():
             with pytest.raises(DECLINED):
                 dec(raw[:cut])
         with pytest.raises(DECLINED):                           # a longer definition
-            dec(raw + bytes(16))
+            dec(raw + bytes(9))
 
 
 def test_bag_stream_uses_the_decoders(tmp_path):
