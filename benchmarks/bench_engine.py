@@ -78,10 +78,7 @@ from dynamic_predictor.reference import (AbaDynamics, JointForceLaw, MujocoRobot
 from dynamic_predictor.reference.mujoco_sim import _mujoco_warnings_to_python
 from predictor_cases import model_from_case
 
-try:  # SUNDIALS CVODE through scikit-sundae (requirements.in)
-    from sksundae.cvode import CVODE
-except ImportError:  # reported in the results, never replaced by another solver
-    CVODE = None
+from sksundae.cvode import CVODE  # SUNDIALS CVODE through scikit-sundae (requirements.in)
 
 # ---------------------------------------------------------------------------- parameters
 HOLD_RATE = 1000.0                 # Hz, the torque samples
@@ -520,9 +517,8 @@ def hold_runs(setup, quick):
         runs.append(Run('SciPy DOP853', tol, scipy_held(setup, 'DOP853', tol, tol)))
     for tol in tols[:1] if quick else RADAU_TOLS:
         runs.append(Run('SciPy Radau', tol, scipy_held(setup, 'Radau', tol, tol, jacobian=True)))
-    if CVODE is not None:
-        for tol in (1e-8,) if quick else CVODE_TOLS:
-            runs.append(Run('CVODE BDF', tol, cvode_held(setup, tol, tol)))
+    for tol in (1e-8,) if quick else CVODE_TOLS:
+        runs.append(Run('CVODE BDF', tol, cvode_held(setup, tol, tol)))
     configs = {k: HOP_CONFIGS[k] for k in ('HOP default (p2q3g2, 5 ms)', 'HOP p3q4g3 1 ms',
                                            'HOP adaptive p2q3g2')} if quick else HOP_CONFIGS
     for label, kw in configs.items():
@@ -877,8 +873,6 @@ def report(res, out_dir, quick):
              'Every time is process CPU of the integration call, BLAS pinned to one thread, '
              'runs interleaved over the repeats, medians (see the script\'s docstring). '
              'Ratios compare runs of the same problem in this run.', '']
-    if CVODE is None:
-        lines += ['CVODE: `scikit-sundae` is not installed, so CVODE BDF was not run.', '']
     lines += ['## 1 kHz held torque: CPU (ms) to reach a max position error', '',
               'Error: max over the 1 ms hold boundaries of the max-norm of `pin.difference` '
               'against DOP853 at 1e-12 restarted at every hold. *MuJoCo-best* / *HOP-best*: '
@@ -1070,8 +1064,7 @@ def run(quick=False, out_dir=RESULTS, log=print, problems=None, horizons=None):
     out_dir = pathlib.Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     repeats = 1 if quick else REPEATS
-    res = dict(header=run_header('bench_engine.py', quick), quick=quick,
-               cvode=CVODE is not None)
+    res = dict(header=run_header('bench_engine.py', quick), quick=quick)
     log('hold problems')
     chosen = None if problems is None else [p for p in PROBLEMS if p.name in problems]
     res['hold'] = hold_section(quick, repeats, log, chosen, horizons)
