@@ -151,7 +151,7 @@ def _calibration_cost(text):
     rows = _table(text, 'What the estimate costs', 'estimate')
     vals = [_num(r['estimate'].strip('*')) for r in rows]
     return (f'{_span(vals, ".0f")} %', 'CPU share of the error estimate in a fixed-step '
-            'prediction (' + ', '.join(r['case'] for r in rows) + ')')
+            'prediction (' + ', '.join(dict.fromkeys(r['case'] for r in rows)) + ')')
 
 
 def _node(text):
