@@ -273,19 +273,19 @@ def run_config(robot, executor, rate, duration, domain, tmp, params=()):
 
 
 def in_process_cost(robot, mode, n=1500, warmup=300):
-    """Wall time per joint-state message through the node's callback, in one process.
+    """Wall time per joint-state message through the node's receiver, in one process.
 
-    No DDS round trip: the node object is driven directly (``_on_joint_state`` with the
-    serialized message, the inline path -- the receiver thread runs the same code after its
-    wait -- with a real publisher), so this is the node's own cost per message, less noisy
-    than the latency; with the trajectory, the whole callback includes the rest of the
-    horizon (the receiver mode runs it step by step between inputs). *command*: a
-    JointCommand (the latency runs' targets and gains) through its callback before each joint
-    state; the whole callback then includes the feed-forward's solve (the receiver mode runs
-    it in a process of its own). Returns medians in microseconds: to the predicted state
-    published, the whole callback, the solve of the predicted state (``solve_time`` of the
-    first output point) and, for a floating base, the odometry callback sent before each
-    joint state; and the median number of (sub-)steps of that solve.
+    No DDS round trip: the node's receiver is driven directly (its threads not started;
+    ``Receiver.on_joint_state`` with the serialized message, then ``Receiver.work`` rounds
+    until it is idle), with real publishers, so this is the node's own cost per message, less
+    noisy than the latency; with the trajectory, the whole includes the rest of the horizon
+    (in the node computed one step per round between inputs). *command*: a JointCommand (the
+    latency runs' targets and gains) through its callback before each joint state; its
+    feed-forward is handed to the feed-forward thread (not started here: not timed). Returns
+    medians in microseconds: to the predicted state published, the whole, the solve of the
+    predicted state (``solve_time`` of the first output point) and, for a floating base, the
+    odometry callback sent before each joint state; and the median number of (sub-)steps of
+    that solve.
     """
     import rclpy
     from rclpy.context import Context
@@ -297,18 +297,18 @@ def in_process_cost(robot, mode, n=1500, warmup=300):
     from dynamic_predictor.ros.node import DynamicPredictorNode
     ctx = Context()
     rclpy.init(context=ctx, domain_id=90 + os.getpid() % 10)
-    node = DynamicPredictorNode(context=ctx, parameter_overrides=[
+    node = DynamicPredictorNode(threads=False, context=ctx, parameter_overrides=[
         rclpy.parameter.Parameter('robot', value=robot),
-        rclpy.parameter.Parameter('prediction_thread', value='inline'),
         rclpy.parameter.Parameter('publish.predicted_trajectory', value=mode == 'trajectory')])
+    receiver = node.receiver
     try:
         names = list(node.model.joint_names)
-        publish, marks = node._pub_state.publish, []
+        publish, marks = node.outputs.state.publish, []
 
         def publish_marked(msg):
             marks.append(time.perf_counter())
             publish(msg)
-        node._pub_state.publish = publish_marked
+        node.outputs.state.publish = publish_marked
         online = node.online
         solve, steps = [], []
         run_first = online.run_first
@@ -330,14 +330,14 @@ def in_process_cost(robot, mode, n=1500, warmup=300):
                 od.pose.pose.orientation.w = 1.0
                 data = serialize_message(od)      # the node subscribes odometry raw
                 t0 = time.perf_counter()
-                node._on_odometry(data)
+                receiver.on_odometry(data)
                 odom.append(time.perf_counter() - t0)
             if mode == 'command':                 # as in the latency runs
                 cmd = JointCommand(name=names, position=[0.12] * len(names),
                                    velocity=[0.0] * len(names), kp=[50.0] * len(names),
                                    kd=[1.0] * len(names), effort_ff=[0.0] * len(names))
                 cmd.header.stamp.sec, cmd.header.stamp.nanosec = sec, nanosec
-                node._on_joint_command(serialize_message(cmd))      # subscribed raw too
+                receiver.on_joint_command(serialize_message(cmd))      # subscribed raw too
             msg = JointState(name=names, position=[0.1] * len(names),
                              velocity=[0.0] * len(names))
             msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nanosec
@@ -345,7 +345,9 @@ def in_process_cost(robot, mode, n=1500, warmup=300):
             data = serialize_message(msg)          # the node subscribes joint states raw
             marks.clear()
             t0 = time.perf_counter()
-            node._on_joint_state(data)
+            receiver.on_joint_state(data)
+            while receiver.work(0.0):
+                pass
             t1 = time.perf_counter()
             if marks:
                 to_state.append(marks[0] - t0)
@@ -373,6 +375,11 @@ def main():
                         help='input rates in Hz (default 250 500 1000; quick: 250)')
     parser.add_argument('--duration', type=float,
                         help='seconds of input per process (default 3; quick: 1)')
+    parser.add_argument('--param', action='append', default=[], metavar='NAME:=VALUE',
+                        help='a node parameter for every node run (repeatable), e.g. '
+                        'max_error:=1e-4')
+    parser.add_argument('--latency-only', action='store_true',
+                        help='skip the in-process cost table')
     args = parser.parse_args()
     robots = args.robots or (['ur5'] if args.quick else ['ur5', 'solo12'])
     executors = args.executors or (['single'] if args.quick else ['single', 'events'])
@@ -385,12 +392,13 @@ def main():
             for executor in executors:
                 for rate in rates:
                     for r in run_config(robot, executor, rate, duration, domain,
-                                        pathlib.Path(tmp)):
+                                        pathlib.Path(tmp), params=args.param):
                         rows.append(r)
                         print(r, flush=True)
-    costs = [in_process_cost(robot, mode, n=600 if args.quick else 1500,
-                             warmup=100 if args.quick else 300)
-             for robot in robots for mode in MODES]
+    costs = [] if args.latency_only else [
+        in_process_cost(robot, mode, n=600 if args.quick else 1500,
+                        warmup=100 if args.quick else 300)
+        for robot in robots for mode in MODES]
     for c in costs:
         print(c, flush=True)
     out = pathlib.Path(args.out)
@@ -403,10 +411,10 @@ def main():
         f'`{commit}`, {os.cpu_count()} cores, {duration:.0f} s of input per process and '
         'configuration. Latency: joint_states published -> prediction (or republished '
         'message) received, in the publishing process, matched by frame_id. Node: default '
-        'method (p=2, q=3, g=2, h=5 ms), predictions in the node\'s receiver thread '
-        '(`prediction_thread: receiver`, the default: it waits on the joint_states, joint '
-        'command and odometry readers itself, outside the executor, and computes the rest of '
-        'the horizon one step at a time between inputs). Outputs *state*: '
+        'method (p=2, q=3, g=2, h=5 ms), predictions in the node\'s receiver thread (an '
+        'events executor of its own takes the joint_states, joint command and odometry '
+        'messages, outside the node\'s executor; the rest of the horizon is computed one '
+        'step at a time between inputs). Outputs *state*: '
         '`~/predicted_joint_states` only (`publish.predicted_trajectory:=false`: one 5 ms '
         'step per input); *trajectory*: '
         'also `~/predicted_trajectory` over the default 50 ms horizon (10 steps per input; '
@@ -465,16 +473,17 @@ def main():
               + ', '.join(f'{r["received"]}/{r["sent"]}' for r in rows
                           if r['kind'] == 'republish') + ').', '',
               '### Cost per message in-process', '',
-              'The node object driven directly, one process, no DDS round trip (real '
-              'publishers): median wall time of the joint_states callback per message, to '
-              'the predicted state published and in all, and of the solve behind the '
+              'The node\'s receiver driven directly, one process, no DDS round trip (real '
+              'publishers): median wall time per joint state (its callback and the receiver '
+              'rounds until idle), to the predicted state published and in all, and of the '
+              'solve behind the '
               'predicted state (`predict_step`) with its number of (sub-)steps (the engine '
               'splits a 5 ms step until its local error estimate meets the tolerance); for '
               'the floating base also the odometry callback that precedes each joint state in '
               'the latency runs. *command*: a JointCommand through its callback before each '
-              'joint state, as in the latency runs; the whole callback includes the '
-              'feed-forward solve (in the latency runs it runs in the feed-forward process).',
-              '', '| robot | outputs | to state published (us) | whole callback (us) | '
+              'joint state, as in the latency runs; its feed-forward is solved in the '
+              'feed-forward process (not timed here).',
+              '', '| robot | outputs | to state published (us) | whole, horizon included (us) | '
               'predict_step (us) | steps per predict_step | node Python to the state (us) | '
               'odometry callback (us) |',
               '|---|---|---|---|---|---|---|---|']

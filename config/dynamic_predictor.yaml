@@ -61,8 +61,7 @@
     service:
       max_horizon: 2.0          # s: longer ~/predict requests are refused
       max_points: 2000
-    executor: single            # single | events
-    prediction_thread: receiver   # receiver (own thread, outside the executor) | inline | worker
+    executor: single            # single | events: the node's own executor (the receiver spins an events executor)
     diagnostics_period: 1.0     # s, in [0.1, 1.0]
     diagnostics_window: 5.0     # s: the level says what happened in this window
     diagnostics_warn_ratio: 0.05  # WARN above this share of dropped/invalid/stale/failed joint states

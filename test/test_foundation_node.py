@@ -86,10 +86,9 @@ def test_parameters_file_lists_every_parameter_with_its_default():
     """config/dynamic_predictor.yaml: every declared parameter, at the node's default."""
     import pathlib
 
-    from rclpy.parameter import Parameter
     import yaml
 
-    from dynamic_predictor.ros.node import PARAMETERS
+    from dynamic_predictor.ros.parameters import PARAMETERS
 
     root = pathlib.Path(__file__).resolve().parents[1]
     params = yaml.safe_load((root / 'config' / 'dynamic_predictor.yaml').read_text())
@@ -101,8 +100,6 @@ def test_parameters_file_lists_every_parameter_with_its_default():
             else:
                 yield prefix + key, value
     listed = dict(flat(params['/**']['ros__parameters']))
-    assert sorted(listed) == sorted(PARAMETERS)
-    for name, (default, *_) in PARAMETERS.items():
-        # a typed empty list is declared by its type and listed as []
-        want = [] if isinstance(default, Parameter.Type) else default
-        assert listed[name] == want, (name, listed[name], want)
+    assert sorted(listed) == sorted(spec.name for spec in PARAMETERS)
+    for spec in PARAMETERS:
+        assert listed[spec.name] == spec.default, (spec.name, listed[spec.name], spec.default)

@@ -494,13 +494,18 @@ def test_invalid_parameter_change_is_refused(ur5_node, ros_context):
     assert os.path.exists(node.params_file)
 
 
-@pytest.mark.parametrize('thread', ['receiver', 'inline', 'worker'])
-def test_messages_faster_than_predictions_drop_the_oldest(tmp_path, ros_context,
-                                                          ros_domain_id, thread):
-    # A 0.5 s horizon at 1 ms steps takes far longer than the 1 ms between messages.
+def test_fast_messages_are_predicted_or_counted_as_dropped(tmp_path, ros_context,
+                                                          ros_domain_id):
+    """Inputs far faster than predictions, over DDS: each one taken is predicted or dropped.
+
+    A 0.5 s horizon at 1 ms steps takes far longer than the 1 ms between messages. How many
+    are dropped depends on the machine (test_receiver_predicts_the_newest_state_... fixes it);
+    what holds always: every prediction counted was published, and predictions plus drops
+    never exceed what was sent (the sensor-data QoS may lose a few before the node sees them).
+    """
     node = NodeProcess(tmp_path, ros_domain_id, {
         'robot': 'ur5', 'horizon': 0.5, 'output_step': 0.05, 'method.step': 0.001,
-        'diagnostics_period': 0.1, 'prediction_thread': thread})
+        'diagnostics_period': 0.1})
     node.wait_ready()
     peer = Peer(ros_context)
     try:
@@ -511,17 +516,14 @@ def test_messages_faster_than_predictions_drop_the_oldest(tmp_path, ros_context,
         for k in range(n):
             peer.js.publish(joint_state(names, 1.0 + 1e-3 * k, [0.1] * 6, [0.0] * 6))
             time.sleep(0.001)
-        assert peer.spin_until(lambda: int(peer.counters().get('dropped_joint_states', 0)) > 0
-                               and peer.counters().get('predictions') == str(
-                                   len(peer.got['state'])), 30.0), peer.counters()
+        assert peer.spin_until(lambda: int(peer.counters().get('predictions', 0)) >= 1, 30.0)
         # every message the node took is counted by now; nothing more arrives (diagnostics
         # every 0.1 s: 0.5 s is five unchanged reports)
         peer.wait_settled(('joint_states', 'predictions', 'dropped_joint_states'))
+        assert peer.spin_until(lambda: peer.counters().get('predictions') == str(
+            len(peer.got['state'])), 10.0), (peer.counters(), len(peer.got['state']))
         c = peer.counters()
-        # every message the node received was predicted or dropped-and-counted (the DDS
-        # sensor-data QoS may lose a few before the node sees them: <= n, not == n)
-        assert int(c['predictions']) + int(c['dropped_joint_states']) <= n
-        assert int(c['dropped_joint_states']) > 0 and int(c['predictions']) >= 1
+        assert int(c['predictions']) + int(c['dropped_joint_states']) <= n, c
     finally:
         peer.close()
         assert node.stop() == 0
@@ -561,58 +563,61 @@ def test_spring_and_horizon_parameters_take_effect(tmp_path, ros_context, ros_do
         assert node.stop() == 0
 
 
-@pytest.mark.parametrize('executor_kind', ['single', 'events'])
-def test_inline_predicts_the_newest_queued_state_and_counts_the_others(ros_context,
-                                                                        executor_kind):
-    """States queued while the executor was busy: the newest is predicted, the rest counted."""
+def receiver_node(context, **params):
+    """A node whose receiver is driven by the test: no threads, inputs fed to its callbacks.
+
+    Its predicted states and trajectories are collected instead of published: returns
+    ``(node, states, trajectories)`` (states as JointState messages).
+    """
     import rclpy
-    from rclpy.qos import qos_profile_sensor_data
+    from rclpy.serialization import deserialize_message
     from sensor_msgs.msg import JointState
     from dynamic_predictor.ros.node import DynamicPredictorNode
-    node = DynamicPredictorNode(context=ros_context, parameter_overrides=[
-        rclpy.parameter.Parameter('robot', value='ur5'),
-        rclpy.parameter.Parameter('prediction_thread', value='inline'),
-        rclpy.parameter.Parameter('publish.predicted_trajectory', value=False)])
-    helper = rclpy.create_node('test_peer', context=ros_context)
-    if executor_kind == 'events':
-        from rclpy.experimental import EventsExecutor
-        executor = EventsExecutor(context=ros_context)
-    else:
-        executor = rclpy.executors.SingleThreadedExecutor(context=ros_context)
-    executor.add_node(node)
-    executor.add_node(helper)
+    overrides = [rclpy.parameter.Parameter('robot', value='ur5')] + [
+        rclpy.parameter.Parameter(k.replace('__', '.'), value=v) for k, v in params.items()]
+    node = DynamicPredictorNode(threads=False, context=context, parameter_overrides=overrides)
+    states, trajectories = [], []
+    node.outputs.state.publish = lambda data: states.append(
+        deserialize_message(data, JointState))
+    node.outputs.trajectory.publish = trajectories.append
+    return node, states, trajectories
+
+
+def serialized_state(names, t, q, frame_id):
+    from rclpy.serialization import serialize_message
+    msg = joint_state(names, t, q, [0.0] * len(names))
+    msg.header.frame_id = frame_id
+    return serialize_message(msg)
+
+
+def test_receiver_predicts_the_newest_state_of_a_round_and_counts_the_others(ros_context):
+    """States taken in one round of the receiver: the newest predicted, the rest dropped.
+
+    The inputs are fed to the receiver's callback (what its executor calls for every message
+    waiting in the reader) and the round run by the test: the counts are exact.
+    """
+    node, states, _ = receiver_node(ros_context, publish__predicted_trajectory=False)
     try:
-        assert node.get_parameter('prediction_thread').value == 'inline'
-        got = []
-        helper.create_subscription(JointState, '/dynamic_predictor/predicted_joint_states',
-                                   got.append, 100)
-        pub = helper.create_publisher(JointState, 'joint_states', qos_profile_sensor_data)
-        out_pub = node._pub_state
-        deadline = time.monotonic() + DISCOVERY_TIMEOUT
-        while (pub.get_subscription_count() == 0 or out_pub.get_subscription_count() == 0) \
-                and time.monotonic() < deadline:
-            executor.spin_once(timeout_sec=0.05)
         names = node.model.joint_names
         n = 8
-        # published without spinning: all n wait in the node's reader (depth 100) at once
         for k in range(n):
-            msg = joint_state(names, 3.0 + 0.001 * k, [0.1 * k] * 6, [0.0] * 6)
-            msg.header.frame_id = str(k)
-            pub.publish(msg)
-        time.sleep(0.5)
-        deadline = time.monotonic() + 10.0
-        while not got and time.monotonic() < deadline:
-            executor.spin_once(timeout_sec=0.05)
-        for _ in range(20):     # anything else would arrive now
-            executor.spin_once(timeout_sec=0.02)
+            node.receiver.on_joint_state(serialized_state(names, 3.0 + 0.001 * k, [0.1 * k] * 6,
+                                                          str(k)))
+        assert node.receiver.work(0.0) is True
+        assert node.receiver.work(0.0) is False          # nothing left to do
         c = node.online.counters
-        assert [m.header.frame_id for m in got] == [str(n - 1)], [m.header.frame_id for m in got]
+        assert [m.header.frame_id for m in states] == [str(n - 1)]
         assert c['predictions'] == 1 and c['joint_states'] == 1, c
-        node._publish_diagnostics()
-        assert c['dropped_joint_states'] == n - 1, c
+        np.testing.assert_allclose(states[0].position, 0.1 * (n - 1), atol=0.05)
+        status = diagnostics_values(node)
+        assert status['dropped_joint_states'] == str(n - 1), status
+        assert status['predictions'] == '1', status
+        # the next round: one more state, predicted; the drops stay
+        node.receiver.on_joint_state(serialized_state(names, 3.0 + 0.001 * n, [0.0] * 6, 'x'))
+        node.receiver.work(0.0)
+        assert [m.header.frame_id for m in states] == [str(n - 1), 'x']
+        assert diagnostics_values(node)['dropped_joint_states'] == str(n - 1)
     finally:
-        executor.shutdown()
-        helper.destroy_node()
         node.destroy_node()
 
 
@@ -625,11 +630,11 @@ def test_service_and_feedforward_solve_on_models_of_their_own(ros_context):
     """
     import rclpy
     from dynamic_predictor.ros.node import DynamicPredictorNode
-    node = DynamicPredictorNode(context=ros_context, parameter_overrides=[
+    node = DynamicPredictorNode(threads=False, context=ros_context, parameter_overrides=[
         rclpy.parameter.Parameter('robot', value='ur5')])
     try:
         assert node.online.predictor.model is node.model
-        for proc in (node._request_process, node._ff_process):
+        for proc in (node.service.process, node.receiver.ff_process):
             model = proc.model
             assert model is not node.model and model.pin_model is not node.model.pin_model
             for attr in ('kp', 'kd', 'stiffness', 'damping', 'rest_position'):
@@ -640,168 +645,68 @@ def test_service_and_feedforward_solve_on_models_of_their_own(ros_context):
         node.destroy_node()
 
 
-def peer_counters(node):
-    """The counters of the node's next /diagnostics message (built, not published)."""
-    sent = []
-    publish, node._pub_diag.publish = node._pub_diag.publish, sent.append
-    try:
-        node._publish_diagnostics()
-    finally:
-        node._pub_diag.publish = publish
-    return {kv.key: kv.value for kv in sent[0].status[0].values}
-
-
-def _executor(kind, context):
-    import rclpy
-    if kind == 'events':
-        from rclpy.experimental import EventsExecutor
-        return EventsExecutor(context=context)
-    return rclpy.executors.SingleThreadedExecutor(context=context)
-
-
-def _wait_matched(executor, pairs):
-    """Spin until every (publisher, or subscription count source) is matched."""
-    deadline = time.monotonic() + DISCOVERY_TIMEOUT
-    while (any(p.get_subscription_count() == 0 for p in pairs)
-           and time.monotonic() < deadline):
-        executor.spin_once(timeout_sec=0.05)
-
-
-@pytest.mark.parametrize('executor_kind', ['single', 'events'])
-def test_receiver_predicts_the_newest_queued_state_and_counts_the_others(ros_context,
-                                                                          executor_kind):
-    """The receiver thread: states that queue while it is busy -- newest predicted, rest counted.
-
-    The thread is held busy by the node's lock (taken here), the way a long prediction holds
-    it; no executor serves its reader (the executor here spins only to deliver the output).
-    """
-    import rclpy
-    from rclpy.qos import qos_profile_sensor_data
-    from sensor_msgs.msg import JointState
-    from dynamic_predictor.ros.node import DynamicPredictorNode
-    node = DynamicPredictorNode(context=ros_context, parameter_overrides=[
-        rclpy.parameter.Parameter('robot', value='ur5'),
-        rclpy.parameter.Parameter('publish.predicted_trajectory', value=False)])
-    helper = rclpy.create_node('test_peer', context=ros_context)
-    executor = _executor(executor_kind, ros_context)
-    executor.add_node(node)
-    executor.add_node(helper)
-    try:
-        assert node.get_parameter('prediction_thread').value == 'receiver'
-        assert node._sub_js not in list(node.subscriptions)      # hidden from executors
-        got = []
-        helper.create_subscription(JointState, '/dynamic_predictor/predicted_joint_states',
-                                   got.append, 100)
-        pub = helper.create_publisher(JointState, 'joint_states', qos_profile_sensor_data)
-        _wait_matched(executor, [pub, node._pub_state])
-        names = node.model.joint_names
-        n = 8
-        with node._lock:      # the receiver takes what arrived, then waits for the lock
-            for k in range(n):
-                msg = joint_state(names, 3.0 + 0.001 * k, [0.1 * k] * 6, [0.0] * 6)
-                msg.header.frame_id = str(k)
-                pub.publish(msg)
-            time.sleep(0.5)
-        c = node.online.counters
-        deadline = time.monotonic() + 10.0
-        while time.monotonic() < deadline and not (got and got[-1].header.frame_id == str(n - 1)):
-            executor.spin_once(timeout_sec=0.05)
-        for _ in range(20):     # anything else would arrive now
-            executor.spin_once(timeout_sec=0.02)
-        ids = [m.header.frame_id for m in got]
-        node._publish_diagnostics()
-        # what it had taken when it blocked, newest first predicted; then the rest at once
-        assert ids[-1] == str(n - 1) and 1 <= len(ids) <= 2, ids
-        assert c['predictions'] == len(ids) == c['joint_states'], c
-        assert c['predictions'] + c['dropped_joint_states'] == n, c
-        np.testing.assert_allclose(got[-1].position, 0.1 * (n - 1), atol=0.05)
-    finally:
-        executor.shutdown()
-        helper.destroy_node()
-        node.destroy_node()
+def diagnostics_values(node):
+    """The key/values of the node's next /diagnostics status (built, not published)."""
+    status, _, _ = node.diagnostics.status()
+    return {kv.key: kv.value for kv in status.values}
 
 
 def test_receiver_publishes_every_state_while_the_horizon_lags(ros_context):
     """The horizon step by step between inputs: a state per input, the trajectory when it can.
 
-    A 0.5 s horizon at 1 ms steps (500 steps) takes far longer than the 2 ms between inputs:
-    every input still gets its predicted state (the receiver looks for inputs between the
-    steps); the trajectory in progress is finished, the newest input's is next, and the
-    ones overwritten before they started are counted (``skipped_trajectories``).
+    A 0.5 s horizon at 1 ms steps (500 steps). Driven round by round: the first input's
+    trajectory starts; two inputs arrive while it is computed, each gets its predicted state
+    at once; the second overwrites the first's place in the queue (its trajectory is skipped
+    and counted); when the first trajectory is done, the newest input's is computed.
     """
-    import rclpy
-    from rclpy.qos import qos_profile_sensor_data
-    from sensor_msgs.msg import JointState
-    from trajectory_msgs.msg import JointTrajectory
-    from dynamic_predictor.ros.node import DynamicPredictorNode
-    node = DynamicPredictorNode(context=ros_context, parameter_overrides=[
-        rclpy.parameter.Parameter('robot', value='ur5'),
-        rclpy.parameter.Parameter('horizon', value=0.5),
-        rclpy.parameter.Parameter('output_step', value=0.001),
-        rclpy.parameter.Parameter('method.step', value=0.001)])
-    helper = rclpy.create_node('test_peer', context=ros_context)
-    executor = _executor('single', ros_context)
-    executor.add_node(node)
-    executor.add_node(helper)
+    node, states, trajs = receiver_node(ros_context, horizon=0.5, output_step=0.001,
+                                        method__step=0.001)
+    receiver = node.receiver
     try:
-        states, trajs = [], []
-        helper.create_subscription(JointState, '/dynamic_predictor/predicted_joint_states',
-                                   states.append, 100)
-        helper.create_subscription(JointTrajectory, '/dynamic_predictor/predicted_trajectory',
-                                   trajs.append, 100)
-        pub = helper.create_publisher(JointState, 'joint_states', qos_profile_sensor_data)
-        _wait_matched(executor, [pub, node._pub_state, node._pub_traj])
         names = node.model.joint_names
-        n = 30
-        for k in range(n):
-            msg = joint_state(names, 3.0 + 0.002 * k, [0.1] * 6, [0.0] * 6)
-            msg.header.frame_id = str(k)
-            pub.publish(msg)
-            t_next = time.monotonic() + 0.002
-            while time.monotonic() < t_next:
-                executor.spin_once(timeout_sec=0.0005)
+
+        def feed(k):
+            receiver.on_joint_state(serialized_state(names, 3.0 + 0.002 * k, [0.1] * 6, str(k)))
+            assert receiver.work(0.0)
+        feed(0)                       # state 0 published, its horizon queued
+        assert receiver.work(0.0)     # trajectory 0 starts
+        for _ in range(3):
+            assert receiver.work(0.0)     # three of its steps
+        feed(1)                       # state 1 between two steps: published at once
+        feed(2)                       # state 2: its horizon replaces state 1's in the queue
+        rounds = 0
+        while receiver.work(0.0):
+            rounds += 1
         c = node.online.counters
-        deadline = time.monotonic() + 60.0
-        while time.monotonic() < deadline and not (
-                c['predictions'] == len(states)
-                and len(trajs) + node._skipped_trajectories == len(states)):
-            executor.spin_once(timeout_sec=0.05)
-        skipped = node._skipped_trajectories
-        node._publish_diagnostics()
         assert c['failed_predictions'] == 0, node.online.last_error
-        # DDS best effort may lose an input before the node sees it: predicted + dropped <= n
-        assert c['predictions'] + c['dropped_joint_states'] <= n
-        assert len(states) == c['predictions'] >= n - 5, (len(states), c)
-        assert skipped > 0 and len(trajs) + skipped == len(states), (len(trajs), skipped)
-        assert int(peer_counters(node)['skipped_trajectories']) == skipped
-        assert len(trajs[-1].points) == 500
+        assert [m.header.frame_id for m in states] == ['0', '1', '2']
+        assert c['predictions'] == 3 and c['joint_states'] == 3, c
+        assert [t.header.frame_id for t in trajs] == ['0', '2']
+        assert receiver.skipped_trajectories == 1
+        assert diagnostics_values(node)['skipped_trajectories'] == '1'
+        assert diagnostics_values(node)['dropped_joint_states'] == '0'
+        # each trajectory: 500 points, one step per round, plus its start and its end
+        assert all(len(t.points) == 500 for t in trajs)
+        assert rounds == (499 - 3) + 1 + 1 + 499 + 1, rounds
         # each trajectory starts with the state published for its input
         by_id = {m.header.frame_id: m for m in states}
         for tr in trajs:
             np.testing.assert_array_equal(tr.points[0].positions,
                                           by_id[tr.header.frame_id].position)
     finally:
-        executor.shutdown()
-        helper.destroy_node()
         node.destroy_node()
 
 
 def test_unreadable_joint_state_bytes_are_counted(ros_context):
     """Serialized joint states that do not decode: counted invalid, nothing published."""
-    import rclpy
-    from dynamic_predictor.ros.node import DynamicPredictorNode
-    node = DynamicPredictorNode(context=ros_context, parameter_overrides=[
-        rclpy.parameter.Parameter('robot', value='ur5'),
-        rclpy.parameter.Parameter('prediction_thread', value='inline')])
+    node, states, _ = receiver_node(ros_context)
     try:
-        published = []
-        node._pub_state.publish = published.append
         for data in (b'', b'\x00\x01\x00\x00\x01', b'\x00\x01\x00\x00' + bytes(7)):
-            node._predict_and_publish(data)
+            node.receiver.predict(data)
         c = node.online.counters
         assert c['invalid_joint_states'] == 3 and c['predictions'] == 0, c
         assert 'joint_states' in node.online.last_error
-        assert not published
+        assert not states
     finally:
         node.destroy_node()
 

@@ -57,8 +57,9 @@ def test_node_odometry_callback_reads_raw_messages_like_deserialized_ones(ros_co
     """The node's raw odometry callback: CDR fast path and full deserialization agree."""
     import rclpy
     from rclpy.serialization import serialize_message
-    import dynamic_predictor.ros.node as node_module
-    node = node_module.DynamicPredictorNode(context=ros_context, parameter_overrides=[
+    from dynamic_predictor.ros.node import DynamicPredictorNode
+    import dynamic_predictor.ros.receiver as receiver_module
+    node = DynamicPredictorNode(threads=False, context=ros_context, parameter_overrides=[
         rclpy.parameter.Parameter('robot', value='solo12')])
     try:
         rng = np.random.default_rng(13)
@@ -67,13 +68,13 @@ def test_node_odometry_callback_reads_raw_messages_like_deserialized_ones(ros_co
         norm = np.sqrt(o.x ** 2 + o.y ** 2 + o.z ** 2 + o.w ** 2)
         o.x, o.y, o.z, o.w = o.x / norm, o.y / norm, o.z / norm, o.w / norm
         data = serialize_message(msg)
-        node._on_odometry(data)
+        node.receiver.on_odometry(data)
         fast = node.online._odom
         assert node.online.counters['odometry'] == 1 and fast is not None, node.online.last_error
-        node._on_odometry(bytes(data[:60]))          # truncated: counted, not raised
+        node.receiver.on_odometry(bytes(data[:60]))          # truncated: counted, not raised
         assert node.online.counters['invalid_odometry'] == 1 and node.online._odom is fast
-        monkeypatch.setattr(node_module, 'odometry_fields_from_cdr', lambda data: None)
-        node._on_odometry(data)
+        monkeypatch.setattr(receiver_module, 'odometry_fields_from_cdr', lambda data: None)
+        node.receiver.on_odometry(data)
         slow = node.online._odom
         assert slow is not fast and node.online.counters['invalid_odometry'] == 1
         assert slow[0] == fast[0] == msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
@@ -81,7 +82,7 @@ def test_node_odometry_callback_reads_raw_messages_like_deserialized_ones(ros_co
         np.testing.assert_array_equal(slow[2], fast[2])
         lin = msg.twist.twist.linear
         np.testing.assert_array_equal(fast[2][:3], [lin.x, lin.y, lin.z])
-        node._on_odometry(bytes(data[:60]))          # the full deserializer refuses it too
+        node.receiver.on_odometry(bytes(data[:60]))          # the full deserializer refuses it too
         assert node.online.counters['invalid_odometry'] == 2
     finally:
         node.destroy_node()

@@ -7,7 +7,7 @@ For each measured state it
 
 1. validates the input: finite, plausible (:class:`StateLimits`: the URDF's joint limits
    with a margin, a velocity bound), a valid base state for a floating base; its stamp must
-   continue the time line (:meth:`OnlinePredictor._check_stamp`: not far in the future, not
+   continue the time line (:meth:`OnlinePredictor.prepare`: not far in the future, not
    going backwards; a jump is taken only when the next state confirms it, otherwise it is an
    outlier),
 2. picks the torque the model applies (``torque_source``): ``command`` -- the actuator model
@@ -28,7 +28,6 @@ input breakpoints and stamps.
 """
 
 import collections
-from dataclasses import dataclass, field
 import math
 from operator import attrgetter
 import time
@@ -37,307 +36,14 @@ import numpy as np
 import pinocchio as pin
 
 from dynamic_predictor.inputs import CommandSchedule, CommandSpline, TorqueSchedule
+from dynamic_predictor.online.config import (all_finite, COMMAND_HISTORY, COUNTERS, NS_PER_S,
+                                             OnlineConfig, SOLVE_TIME_WINDOW, to_ns)
+from dynamic_predictor.online.jobs import (OnlineResult, PredictionJob, RequestResult,
+                                           StoredCommand)
+from dynamic_predictor.online.limits import StateLimits
 from dynamic_predictor.predictor import (PredictionError, Predictor, PredictorConfig,
                                         StepResult)
 from dynamic_predictor.trajectory_command import CommandHistory
-
-NS_PER_S = 1_000_000_000
-TORQUE_SOURCES = ('auto', 'command', 'effort', 'zero')
-# tau_ff: the solved feed-forward on top of the command's PD term (a controller adds it);
-# total: that plus the PD term at the measured state (what an effort controller applies)
-FEEDFORWARD_MODES = ('tau_ff', 'total')
-QUATERNION_NORM_TOL = 1e-3   # |q| of a base quaternion must be within this of 1
-SOLVE_TIME_WINDOW = 1000     # predictions kept for solve-time statistics
-COMMAND_HISTORY = 32         # commands kept for the states that follow (newest at or before)
-# bound on |q| (rad or m) of joints without finite URDF limits (continuous joints) and on the
-# base position: an angle of 1e4 rad still has ~1e-12 rad resolution in a double
-PLAUSIBLE_POSITION = 1.0e4
-
-COUNTERS = (
-    'joint_states', 'invalid_joint_states', 'implausible_joint_states', 'stamp_backwards',
-    'stamp_future', 'stamp_jumps', 'stamp_outliers', 'time_resets', 'clock_jumps',
-    'commands', 'invalid_commands', 'stale_commands', 'commands_ahead', 'odometry',
-    'invalid_odometry', 'missing_odometry', 'predictions', 'failed_predictions',
-    'non_finite_predictions', 'implausible_predictions', 'feedforwards',
-    'feedforward_failures', 'stale_feedforwards', 'dropped_joint_states',
-    'inaccurate_predictions')
-
-
-def to_ns(seconds):
-    """Integer nanoseconds of float seconds (rounded to the nearest)."""
-    return int(round(seconds * NS_PER_S))
-
-
-def all_finite(*arrays):
-    """Return True when every entry of the float ndarrays is finite.
-
-    Fast path: one finite sum of all entries (a NaN or an infinity makes the sum NaN or
-    infinite); only a sum that overflows from large finite values needs the element-wise check.
-    """
-    total = 0.0
-    for x in arrays:
-        total += x.sum()
-    return math.isfinite(total) or all(bool(np.isfinite(x).all()) for x in arrays)
-
-
-@dataclass
-class OnlineConfig:
-    """Settings of the online predictor (validated on construction).
-
-    Seconds unless said. ``horizon``, ``output_step``: output points at ``stamp + k
-    output_step`` (``output_step`` taken to the nanosecond), ``k = 1 .. round(horizon /
-    output_step)``. ``command_timeout``: a JointCommand set point older than this is stale;
-    ``trajectory_timeout``: a trajectory is stale this long after its last point (default
-    never: joint_trajectory_controller holds the last point until the next trajectory, its
-    ``cmd_timeout`` 0); ``command_tolerance``: a command stamped up to this after a state
-    still applies to it (a controller stamps the command it computed from a state a little
-    after that state). ``max_future``: states stamped further than this ahead of the
-    receiver's clock are rejected; ``max_stamp_jump``: a stamp further than this from the
-    previous one (either way) is held until the next state confirms it; ``odom_timeout``:
-    largest distance of the base state's stamp from the joint state's. ``position_margin``
-    (rad or m) widens the URDF joint limits; the velocity bound is ``velocity_scale`` times
-    the URDF velocity limit, or ``max_velocity`` (also the bound of the base twist) where the
-    URDF gives none. ``feedforward_mode``: one of :data:`FEEDFORWARD_MODES`. ``max_error``
-    (rad or m): a prediction whose estimated position error (the engine's estimate,
-    max-norm over ``pinocchio.difference`` coordinates) exceeds this at any of its points is
-    withheld (``inaccurate_predictions``): a predicted state on its own point, a trajectory
-    on all of its points, a request's answer likewise; ``math.inf``: only the engine's own
-    limit (``PredictorConfig.max_error``).
-    """
-
-    horizon: float = 0.05
-    output_step: float = 0.005
-    torque_source: str = 'auto'
-    command_timeout: float = 0.1
-    trajectory_timeout: float = math.inf
-    command_tolerance: float = 0.001
-    max_future: float = 1.0
-    max_stamp_jump: float = 0.5
-    odom_timeout: float = 0.1
-    feedforward: bool = True
-    feedforward_mode: str = 'tau_ff'
-    trajectory: bool = True
-    position_margin: float = 0.2
-    velocity_scale: float = 2.0
-    max_velocity: float = 100.0
-    # 1 mrad (or mm): a joint encoder's order of resolution, far above what the default
-    # method's 5 ms steps reach on the bundled robots (over a 50 ms horizon: < 1e-8 on ur5
-    # and solo12, 5e-6 on solo12 with 1e4 N m/rad joint springs)
-    max_error: float = 1e-3
-
-    def __post_init__(self):
-        for name in ('horizon', 'output_step', 'command_timeout', 'max_future',
-                     'max_stamp_jump', 'odom_timeout', 'velocity_scale', 'max_velocity'):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise ValueError(f'{name} must be a positive number, got {value!r}')
-        for name in ('command_tolerance', 'position_margin'):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
-                raise ValueError(f'{name} must be a non-negative number, got {value!r}')
-        value = self.max_error
-        if not (isinstance(value, (int, float)) and value > 0):      # inf: no limit here
-            raise ValueError(f'max_error must be positive (inf: no limit), got {value!r}')
-        value = self.trajectory_timeout
-        if not (isinstance(value, (int, float)) and value >= 0):     # inf: never stale
-            raise ValueError(f'trajectory_timeout must be >= 0 (inf: never), got {value!r}')
-        if to_ns(self.output_step) < 1:
-            raise ValueError('output_step must be at least 1 ns')
-        if self.output_step > self.horizon * (1.0 + 1e-9):
-            raise ValueError('output_step must not exceed the horizon')
-        if self.torque_source not in TORQUE_SOURCES:
-            raise ValueError(f'torque_source must be one of {TORQUE_SOURCES}')
-        if self.feedforward_mode not in FEEDFORWARD_MODES:
-            raise ValueError(f'feedforward_mode must be one of {FEEDFORWARD_MODES}')
-
-
-class StateLimits:
-    """Plausibility bounds of a measured joint state (and base state) of a model.
-
-    Positions: the URDF's joint limits (Pinocchio's ``lowerPositionLimit`` /
-    ``upperPositionLimit``) widened by ``position_margin``; joints without finite limits
-    (continuous joints) within ``+-PLAUSIBLE_POSITION``. Velocities: ``velocity_scale`` times
-    the URDF velocity limit, or ``max_velocity`` where the URDF has none. The base: position
-    within ``PLAUSIBLE_POSITION``, twist components within ``max_velocity``, a unit
-    quaternion. The same checks serve the topic and the service.
-    """
-
-    def __init__(self, model, position_margin, velocity_scale, max_velocity):
-        pm = model.pin_model
-        joints = model.joints
-        self.names = list(model.joint_names)
-        iq = np.array([j.idx_q for j in joints], dtype=int)
-        iv = np.array([j.idx_v for j in joints], dtype=int)
-        cont = np.array([j.kind == 'continuous' for j in joints], dtype=bool)
-        lo, hi = pm.lowerPositionLimit[iq], pm.upperPositionLimit[iq]
-        finite = (~cont & np.isfinite(lo) & np.isfinite(hi) & (hi > lo)
-                  & (np.abs(lo) < PLAUSIBLE_POSITION) & (np.abs(hi) < PLAUSIBLE_POSITION))
-        self.lower = np.where(finite, lo - position_margin, -PLAUSIBLE_POSITION)
-        self.upper = np.where(finite, hi + position_margin, PLAUSIBLE_POSITION)
-        vl = pm.velocityLimit[iv]
-        has_v = np.isfinite(vl) & (vl > 0)
-        self.velocity = np.where(has_v, velocity_scale * vl, max_velocity)
-        self.max_velocity = float(max_velocity)
-        # the bounds as Python floats: for a dozen joints a loop over them is several times
-        # faster than numpy's comparisons and reductions (~2 us against ~15 us here), and a
-        # NaN fails every comparison, so the loop checks finiteness too
-        self._q_bounds = list(zip(self.lower.tolist(), self.upper.tolist()))
-        self._v_bounds = self.velocity.tolist()
-
-    def plausible(self, q, v):
-        """Return True when joint positions and velocities are finite and within the bounds."""
-        for x, (lo, hi) in zip(q.tolist(), self._q_bounds):
-            if not lo <= x <= hi:
-                return False
-        for x, b in zip(v.tolist(), self._v_bounds):
-            if not -b <= x <= b:
-                return False
-        return True
-
-    def check(self, q, v):
-        """Return '' for a plausible joint state (finite arrays, joint order), else the reason."""
-        if self.plausible(q, v):
-            return ''
-        bad = np.flatnonzero(~((q >= self.lower) & (q <= self.upper)))
-        if bad.size:
-            i = int(bad[0])
-            return (f'position of {self.names[i]} {q[i]:.6g} outside '
-                    f'[{self.lower[i]:.6g}, {self.upper[i]:.6g}] (joint limits with margin)')
-        i = int(np.flatnonzero(~(np.abs(v) <= self.velocity))[0])
-        return f'velocity of {self.names[i]} {v[i]:.6g} beyond {self.velocity[i]:.6g}'
-
-    def check_predicted(self, joint_q):
-        """Return '' when predicted joint positions (rows) stay within the bounds, else why.
-
-        A prediction that leaves the joint range by more than the margin within its horizon
-        is not the robot's motion (a diverged solve that Newton still called converged).
-        """
-        if joint_q.shape[0] == 1:
-            for x, (lo, hi) in zip(joint_q[0].tolist(), self._q_bounds):
-                if not lo <= x <= hi:
-                    break
-            else:
-                return ''
-        elif (joint_q >= self.lower).all() and (joint_q <= self.upper).all():
-            return ''
-        k, i = (int(x[0]) for x in np.nonzero((joint_q < self.lower) | (joint_q > self.upper)))
-        return (f'predicted position of {self.names[i]} {joint_q[k, i]:.6g} (point {k + 1}) '
-                f'outside [{self.lower[i]:.6g}, {self.upper[i]:.6g}]: the solve diverged')
-
-    def base_state(self, pose, twist):
-        """Return ``(q_base (7), v_base (6), "")`` of a pose and twist, or ``(None, None, why)``.
-
-        ``pose = [x, y, z, qx, qy, qz, qw]`` (the base in the world frame), ``twist = [vx,
-        vy, vz, wx, wy, wz]`` (in the base frame, REP 105 / nav_msgs/Odometry), as Pinocchio's
-        free-flyer ``q`` and ``v``. The quaternion must have norm 1 within
-        ``QUATERNION_NORM_TOL``; it is normalized.
-        """
-        try:       # plain floats: a node reads them from the message bytes (~10 us less)
-            x, y, z, qx, qy, qz, qw = (float(c) for c in pose)
-            twist = [float(c) for c in twist]
-        except (TypeError, ValueError):
-            return None, None, 'base state: need a pose of 7 and a twist of 6 values'
-        if len(twist) != 6:
-            return None, None, 'base state: need a pose of 7 and a twist of 6 values'
-        norm = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
-        if not all(math.isfinite(c) for c in (x, y, z, norm, *twist)):
-            return None, None, 'base state: non-finite pose or twist'
-        if not abs(norm - 1.0) <= QUATERNION_NORM_TOL:
-            return None, None, f'base state: quaternion norm {norm:.6g} is not 1'
-        p, w = PLAUSIBLE_POSITION, self.max_velocity
-        if not (all(-p <= c <= p for c in (x, y, z)) and all(-w <= c <= w for c in twist)):
-            return None, None, (f'base state: position beyond {p:g} m or twist beyond {w:g}')
-        return (np.array((x, y, z, qx / norm, qy / norm, qz / norm, qw / norm)),
-                np.array(twist), '')
-
-
-@dataclass
-class OnlineResult:
-    """One prediction: output points and what produced them.
-
-    ``stamp_ns``: the input's stamp; ``stamps_ns`` (m,) the output points' stamps
-    (``stamp_ns + k output_step``, exact integers); ``times`` the same instants on the
-    predictor's time axis (seconds relative to the job's reference, :class:`PredictionJob`).
-    """
-
-    stamp_ns: int
-    stamps_ns: np.ndarray      # (m,) int64
-    times: np.ndarray          # (m,) float, predictor time axis
-    q: np.ndarray              # (m, nq) Pinocchio positions
-    v: np.ndarray              # (m, nv)
-    a: np.ndarray              # (m, nv) accelerations at the output points
-    tau: np.ndarray            # (m, nv) joint torque the model applied
-    joint_q: np.ndarray        # (m, n_joints) in model.joint_names order
-    joint_v: np.ndarray
-    joint_a: np.ndarray
-    joint_tau: np.ndarray
-    source: str                # torque source used
-    feedforward: np.ndarray | None
-    solve_time: float
-    info: dict = field(default_factory=dict)
-    complete: bool = True      # False: the first output point only, the horizon still to come
-    error_q: np.ndarray | None = None   # (m,) estimated position error at the output points
-    error_v: np.ndarray | None = None   # (m,) estimated velocity error
-    error_vector: np.ndarray | None = None  # signed estimate at the last point (chains on)
-
-
-@dataclass
-class PredictionJob:
-    """A validated state and the inputs to predict with (:meth:`OnlinePredictor.prepare`).
-
-    ``stamp_ns``: the state's stamp; ``t0``: the same instant on the predictor's time axis,
-    seconds after ``ref_ns`` (the stamp of the command in effect, else ``stamp_ns``: then 0).
-    ``commanded``: a command is stored (applying or not: stale or stamped ahead); what the
-    feed-forward output publishes for a state without one applying depends on it.
-    """
-
-    stamp_ns: int
-    ref_ns: int
-    t0: float
-    q: np.ndarray              # Pinocchio configuration (nq)
-    v: np.ndarray              # Pinocchio velocity (nv)
-    q_joints: np.ndarray       # measured joint positions and rates (model joint order)
-    v_joints: np.ndarray
-    source: str                # torque source: 'command', 'effort' or 'zero'
-    torque: object             # TorqueSchedule or None
-    command: object            # CommandSchedule or None
-    commanded: bool = False
-
-
-@dataclass
-class StoredCommand:
-    """A validated command and when it is in effect.
-
-    ``key_ns``: from when it applies (a JointCommand: its stamp; a trajectory: its receipt,
-    as joint_trajectory_controller takes a trajectory over when it receives it); ``command``:
-    a :class:`CommandSchedule` (JointCommand set points) or a
-    :class:`~dynamic_predictor.inputs.CommandSpline` (a trajectory,
-    :func:`dynamic_predictor.trajectory_command.trajectory_command`) on the time axis of
-    seconds after ``ref_ns``, built once for every state it serves; ``end_ns``: its last set
-    point, held after it; stale ``timeout_ns`` after that (None: never, held until replaced).
-    """
-
-    key_ns: int
-    ref_ns: int
-    end_ns: int
-    timeout_ns: int | None
-    command: object
-
-
-@dataclass
-class RequestResult:
-    """A prediction over a horizon for one request (:meth:`OnlinePredictor.predict_request`)."""
-
-    stamps_ns: np.ndarray      # (m,) int64 stamps of the points
-    q: np.ndarray              # (m, nq) Pinocchio positions (the base first for a free flyer)
-    v: np.ndarray              # (m, nv)
-    joint_q: np.ndarray        # (m, n_joints)
-    joint_v: np.ndarray
-    joint_a: np.ndarray
-    joint_tau: np.ndarray
-    error_q: np.ndarray        # (m,) estimated position error per point (the engine's)
-    error_v: np.ndarray        # (m,) estimated velocity error per point
-    message: str
 
 
 class OnlinePredictor:
@@ -402,10 +108,15 @@ class OnlinePredictor:
         self.last_state = other.last_state
 
     # ------------------------------------------------------------------ inputs
-    def _fail(self, counter, message):
+    def fail(self, counter, message):
+        """Count a failure under ``counter`` (one of :data:`COUNTERS`), say why; None."""
         self.counters[counter] += 1
         self.last_error = message
         return None
+
+    def set_dropped(self, count):
+        """Record the front end's total of joint states dropped before their prediction."""
+        self.counters['dropped_joint_states'] = int(count)
 
     def set_command(self, stamp_ns, q_des, v_des, tau_ff, kp, kd):
         """Store a validated set point (arrays in ``model.joint_names`` order), a JointCommand.
@@ -421,7 +132,7 @@ class OnlinePredictor:
         arrays = [np.asarray(x, dtype=float).reshape(1, -1) for x in (q_des, v_des, tau_ff,
                                                                       kp, kd)]
         if any(a.shape != (1, n) for a in arrays) or not all_finite(*arrays):
-            return self._fail('invalid_commands', 'command: wrong lengths or non-finite values')
+            return self.fail('invalid_commands', 'command: wrong lengths or non-finite values')
         stamp_ns = int(stamp_ns)
         self._commands.add(StoredCommand(stamp_ns, stamp_ns, stamp_ns, self._timeout_ns,
                                          CommandSchedule(np.zeros(1), *arrays)))
@@ -442,26 +153,26 @@ class OnlinePredictor:
     def invalid_command(self, message):
         """Count a command rejected by the message layer."""
         self.counters['commands'] += 1
-        return self._fail('invalid_commands', message)
+        return self.fail('invalid_commands', message)
 
     def set_odometry(self, stamp_ns, pose, twist):
         """Validate and store the base state (:meth:`StateLimits.base_state`)."""
         self.counters['odometry'] += 1
         q_base, v_base, reason = self.limits.base_state(pose, twist)
         if q_base is None:
-            return self._fail('invalid_odometry', f'odometry: {reason}')
+            return self.fail('invalid_odometry', f'odometry: {reason}')
         self._odom = (int(stamp_ns), q_base, v_base)
         return True
 
     def invalid_odometry(self, message):
         """Count an odometry message rejected by the message layer."""
         self.counters['odometry'] += 1
-        return self._fail('invalid_odometry', message)
+        return self.fail('invalid_odometry', message)
 
     def invalid_joint_state(self, message):
         """Count a joint state rejected by the message layer."""
         self.counters['joint_states'] += 1
-        return self._fail('invalid_joint_states', message)
+        return self.fail('invalid_joint_states', message)
 
     # ------------------------------------------------------------------ time
     def reset_time(self, counter='clock_jumps', keep=None):
@@ -617,15 +328,15 @@ class OnlinePredictor:
             effort = np.asarray(effort, dtype=float)
         bad = self.check_joint_state(q_joints, v_joints, effort)
         if bad:
-            return self._fail(*bad)
+            return self.fail(*bad)
         bad = self._check_stamp(stamp_ns, now_ns)
         if bad:
-            return self._fail(*bad)
+            return self.fail(*bad)
         self._last_ns = stamp_ns
         self.last_state = (stamp_ns, q_joints, v_joints)
         q, v, err = self.configuration(stamp_ns, q_joints, v_joints)
         if q is None:
-            return self._fail('missing_odometry', err)
+            return self.fail('missing_odometry', err)
         source, data = self._torque_source(stamp_ns, effort)
         torque = command = None
         ref_ns = stamp_ns
@@ -788,10 +499,10 @@ class OnlinePredictor:
         result is judged on all of its points by :meth:`accept_trajectory`.
         """
         if not isinstance(outcome, OnlineResult):
-            return self._fail(*outcome)
+            return self.fail(*outcome)
         reason = self.inaccurate(outcome.error_q[:1], 'predicted state')
         if reason:
-            return self._fail('inaccurate_predictions', reason)
+            return self.fail('inaccurate_predictions', reason)
         self.counters['predictions'] += 1
         self._solve_times.append(outcome.solve_time)
         self._state_errors.append(float(outcome.error_q[0]))
@@ -808,7 +519,7 @@ class OnlinePredictor:
         """
         reason = self.inaccurate(result.error_q, 'predicted trajectory')
         if reason:
-            return self._fail('inaccurate_predictions', reason)
+            return self.fail('inaccurate_predictions', reason)
         return result
 
     def finish_rest(self, first, outcome):
@@ -819,7 +530,7 @@ class OnlinePredictor:
         (:meth:`accept_trajectory`). Returns the complete result or None.
         """
         if not isinstance(outcome, OnlineResult):
-            return self._fail(*outcome)
+            return self.fail(*outcome)
         if self.accept_trajectory(outcome) is None:
             return None
         if self._solve_times:
@@ -871,7 +582,7 @@ class OnlinePredictor:
     def finish_feedforward(self, outcome):
         """Record the outcome of :meth:`feedforward`; the torque or None."""
         if isinstance(outcome, tuple):
-            return self._fail(*outcome)
+            return self.fail(*outcome)
         self.counters['feedforwards'] += 1
         return outcome
 
@@ -1095,188 +806,3 @@ class RestOfHorizon:
             joint_a=a[:, online.iv], joint_tau=tau[:, online.iv], source=self.job.source,
             feedforward=None, solve_time=first.solve_time + self._elapsed, info=info,
             error_q=err_q, error_v=err_v, error_vector=self._error_vector)
-
-
-# ----------------------------------------------------------------------------------------
-# Diagnostics over a sliding window
-# ----------------------------------------------------------------------------------------
-OK, WARN, ERROR, STALE = 0, 1, 2, 3      # the levels of diagnostic_msgs/DiagnosticStatus
-LEVEL_NAMES = {OK: 'OK', WARN: 'WARN', ERROR: 'ERROR', STALE: 'STALE'}
-# counters whose rate (per joint state arriving) makes the level WARN, by what they say
-PROBLEMS = {
-    'dropped': ('dropped_joint_states',),
-    'invalid': ('invalid_joint_states', 'implausible_joint_states', 'stamp_backwards',
-                'stamp_future', 'stamp_jumps', 'missing_odometry'),
-    'stale commands': ('stale_commands', 'commands_ahead'),
-    'failed': ('failed_predictions', 'non_finite_predictions', 'implausible_predictions'),
-    'inaccurate': ('inaccurate_predictions',),
-}
-
-
-class DiagnosticsWindow:
-    """The level of the node's health from its counters over the last ``window`` seconds.
-
-    :meth:`update` takes the (cumulative) counters at an instant; the level is computed from
-    their increase since the snapshot ``window`` seconds earlier -- what happens now, not what
-    happened once:
-
-    * ``STALE``: no joint state arrived in the window;
-    * ``ERROR``: joint states arrived and none was predicted (published);
-    * ``WARN``: the share of arriving joint states that were dropped, invalid, predicted with
-      a stale command, failed or withheld as inaccurate (each kind of :data:`PROBLEMS` on
-      its own) is above ``warn_ratio``, or feed-forwards failed;
-    * ``OK`` otherwise.
-
-    The message says why, with the counts of the window.
-    """
-
-    def __init__(self, window, warn_ratio):
-        if not (window > 0 and 0 < warn_ratio <= 1):
-            raise ValueError('window must be positive and warn_ratio in (0, 1]')
-        self.window = float(window)
-        self.warn_ratio = float(warn_ratio)
-        self._snapshots = collections.deque()
-
-    def update(self, now, counters):
-        """Return ``(level, message, window_counts)`` with the counters at ``now`` (seconds)."""
-        snaps = self._snapshots
-        snaps.append((now, dict(counters)))
-        # the baseline: the newest snapshot at least `window` old (else the oldest one)
-        while len(snaps) > 1 and snaps[1][0] <= now - self.window:
-            snaps.popleft()
-        t_base, base = snaps[0]
-        span = max(now - t_base, 0.0)
-        d = {k: counters.get(k, 0) - base.get(k, 0) for k in counters}
-        arrived = d.get('joint_states', 0) + d.get('dropped_joint_states', 0)
-        published = d.get('predictions', 0)
-        if span <= 0.0:      # the first update: nothing to compare with yet
-            return OK, 'starting', d
-        if arrived == 0:
-            return STALE, f'no joint state in the last {span:.1f} s', d
-        if published == 0:
-            reasons = sorted(((v, k) for k, v in d.items() if v > 0 and k not in (
-                'joint_states', 'commands', 'odometry')), reverse=True)[:3]
-            why = ', '.join(f'{k} {v}' for v, k in reasons) or 'no reason counted'
-            return ERROR, (f'{arrived} joint states in the last {span:.1f} s, none predicted '
-                           f'({why})'), d
-        warnings = []
-        for name, keys in PROBLEMS.items():
-            n = sum(d.get(k, 0) for k in keys)
-            if n > self.warn_ratio * arrived:
-                warnings.append(f'{name} {n}/{arrived}')
-        if d.get('feedforward_failures', 0) > 0:
-            warnings.append(f'feed-forward failures {d["feedforward_failures"]}')
-        rate = published / span
-        if warnings:
-            return WARN, (f'in the last {span:.1f} s: ' + ', '.join(warnings)
-                          + f' (predicting {rate:.0f}/s)'), d
-        return OK, f'predicting {rate:.0f} joint states/s', d
-
-
-# ----------------------------------------------------------------------------------------
-# Work in a process of its own
-# ----------------------------------------------------------------------------------------
-PROCESS_POLL = 0.1     # s between checks that the worker process is alive
-PROCESS_NICE = 10      # niceness of the worker processes
-PROCESS_CACHE = 8      # online predictors (one per configuration) kept by a worker process
-
-
-class ModelProcess:
-    """Solves of :class:`OnlinePredictor` in a process of its own.
-
-    :meth:`OnlinePredictor.feedforward` or :meth:`OnlinePredictor.predict_request`.
-
-    These are Python-heavy solves (milliseconds to seconds); in a thread beside a
-    latency-critical one (the node's receiver) they hold the GIL for most of that time and
-    every hand-over of the GIL delays the other thread. In a process of their own they share
-    nothing but the CPUs. The process (``multiprocessing`` spawn context: no fork of a process
-    running DDS threads) is started at the first :meth:`solve`, with a copy of the model, at
-    niceness ``PROCESS_NICE`` (below the predictions and the controller); each request
-    carries the configurations, so parameter changes apply. One request at a time (the
-    caller's thread waits, GIL released, for the answer). ``failure``: the counter a failure
-    of the process itself is reported in.
-    """
-
-    def __init__(self, model, failure='feedforward_failures'):
-        self.model = model
-        self.failure = failure
-        self._proc = self._conn = None
-
-    def solve(self, kind, predictor_config, config, job):
-        """Return what ``OnlinePredictor.<kind>(job)`` returns (``kind`` in :data:`SOLVES`).
-
-        A failure of the process itself (it ended, or cannot be started) is returned as a
-        ``(failure, reason)`` pair; the next call starts a new process.
-        """
-        try:
-            if self._proc is None or not self._proc.is_alive():
-                self._start()
-            self._conn.send((kind, predictor_config, config, job))
-            while not self._conn.poll(PROCESS_POLL):      # GIL released while it waits
-                if not self._proc.is_alive():
-                    raise EOFError(f'ended with exit code {self._proc.exitcode}')
-            return self._conn.recv()
-        except (EOFError, OSError) as exc:
-            self.close()
-            return self.failure, f'{kind} process: {exc!r}'
-
-    def _start(self):
-        import multiprocessing
-        ctx = multiprocessing.get_context('spawn')
-        self._conn, child = ctx.Pipe()
-        self._proc = ctx.Process(target=_model_server, args=(child, self.model, self.failure),
-                                 name='dynamic_predictor_worker', daemon=True)
-        self._proc.start()
-        child.close()
-
-    def close(self, timeout=5.0):
-        """End the process (if started)."""
-        proc, conn, self._proc, self._conn = self._proc, self._conn, None, None
-        if proc is None:
-            return
-        try:
-            conn.send(None)
-        except (OSError, ValueError):
-            pass
-        proc.join(timeout)
-        if proc.is_alive():
-            proc.terminate()
-            proc.join(timeout)
-        conn.close()
-
-
-SOLVES = ('feedforward', 'predict_request')
-
-
-def _model_server(conn, model, failure):
-    """Serve :class:`ModelProcess` requests in its process: requests in, outcomes out."""
-    import os
-    import signal
-    signal.signal(signal.SIGINT, signal.SIG_IGN)      # the parent ends it (close, or exit)
-    try:
-        os.nice(PROCESS_NICE)
-    except OSError:
-        pass
-    online = collections.OrderedDict()
-    while True:
-        try:
-            item = conn.recv()
-        except (EOFError, OSError):
-            return
-        if item is None:
-            return
-        kind, predictor_config, config, job = item
-        key = repr((predictor_config, config))
-        op = online.pop(key, None)
-        if op is None:
-            op = OnlinePredictor(model, predictor_config, config)
-        online[key] = op
-        while len(online) > PROCESS_CACHE:
-            online.popitem(last=False)
-        try:
-            if kind not in SOLVES:
-                raise ValueError(f'unknown request {kind!r}')
-            out = getattr(op, kind)(job)
-        except Exception as exc:        # reported to the caller, the process keeps serving
-            out = (failure, f'{kind}: {exc!r}')
-        conn.send(out)
