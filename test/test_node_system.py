@@ -112,7 +112,10 @@ def test_a_command_stamped_after_its_state_still_applies(tmp_path, ros_context,
             peer.js.publish(state_ns(UR5, t, Q_UR5, [0.0] * 6, [0.0] * 6))
             peer.spin(0.02)
         assert peer.spin_until(lambda: len(peer.got['state']) >= n - 2, 10.0), peer.counters()
-        peer.wait_counter('predictions', len(peer.got['state']))
+        # every prediction counted has arrived (a state may still be on its way when the
+        # counters of the previous diagnostics are read)
+        assert peer.spin_until(lambda: peer.counters().get('predictions') == str(
+            len(peer.got['state']) + 1), 10.0), (peer.counters(), len(peer.got['state']))
         c = peer.counters()
         assert c['stale_commands'] == '0' and c['commands_ahead'] == '1', c
         # every prediction applied the command: its PD torque (2-10 N m here), never the

@@ -11,9 +11,23 @@ diagnostics period: no QoS event handler waits beside the inputs.
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rclpy.qos import qos_check_compatible, QoSCompatibility
+from rclpy.qos import (DurabilityPolicy, qos_check_compatible, QoSCompatibility,
+                       ReliabilityPolicy)
 
 from dynamic_predictor.online import DiagnosticsWindow, LEVEL_NAMES, OK
+
+
+def incompatible_policy(publisher, subscription):
+    """Return the name of the first QoS policy that keeps ``publisher`` from ``subscription``."""
+    if (publisher.reliability == ReliabilityPolicy.BEST_EFFORT
+            and subscription.reliability == ReliabilityPolicy.RELIABLE):
+        return 'RELIABILITY'
+    if (publisher.durability == DurabilityPolicy.VOLATILE
+            and subscription.durability == DurabilityPolicy.TRANSIENT_LOCAL):
+        return 'DURABILITY'
+    if publisher.deadline > subscription.deadline:
+        return 'DEADLINE'
+    return 'LIVELINESS'
 
 
 class IncompatibleQos:
@@ -42,10 +56,11 @@ class IncompatibleQos:
                     continue
                 self._seen.add(key)
                 new += 1
+                node = f"{info.node_namespace.rstrip('/')}/{info.node_name}"
                 self.node.get_logger().warn(
-                    f"a publisher on '{topic}' ({info.node_namespace.rstrip('/')}/"
-                    f'{info.node_name}) offers QoS this input cannot match: {reason}; no '
-                    'messages from it are received')
+                    f"publisher(s) on '{topic}' offer QoS this input cannot match "
+                    f"({incompatible_policy(info.qos_profile, qos)}: {reason.strip('; ')}; "
+                    f'from {node}): no messages from them are received')
         self.count += new
         return new
 
