@@ -621,26 +621,28 @@ def test_receiver_predicts_the_newest_state_of_a_round_and_counts_the_others(ros
         node.destroy_node()
 
 
-def test_service_and_feedforward_solve_on_models_of_their_own(ros_context):
-    """The service's and the feed-forward's processes get copies of the model.
+def test_service_and_feedforward_processes_solve_with_the_configured_model(ros_context):
+    """The service's and the feed-forward's processes get the model as configured.
 
-    A prediction sets its model's gains to those of its command while it runs; the service
-    and the feed-forward run beside the predictions, so none may share the model (equal
-    parameters, distinct objects; each process receives its copy by pickling).
+    The springs of the parameters are applied to the model before the processes take it (it
+    is pickled to each process when that starts): a ``~/predict`` answer and a feed-forward
+    are computed with the springs the predictions use.
     """
+    import pickle
+
     import rclpy
     from dynamic_predictor.ros.node import DynamicPredictorNode
     node = DynamicPredictorNode(threads=False, context=ros_context, parameter_overrides=[
-        rclpy.parameter.Parameter('robot', value='ur5')])
+        rclpy.parameter.Parameter('robot', value='ur5'),
+        rclpy.parameter.Parameter('springs.stiffness', value=[50.0])])
     try:
         assert node.online.predictor.model is node.model
+        iv = [j.idx_v for j in node.model.joints]
+        np.testing.assert_array_equal(node.model.stiffness[iv], 50.0)
         for proc in (node.service.process, node.receiver.ff_process):
-            model = proc.model
-            assert model is not node.model and model.pin_model is not node.model.pin_model
+            sent = pickle.loads(pickle.dumps(proc.model))      # what the process receives
             for attr in ('kp', 'kd', 'stiffness', 'damping', 'rest_position'):
-                got, want = getattr(model, attr), getattr(node.model, attr)
-                assert got is not want
-                np.testing.assert_array_equal(got, want)
+                np.testing.assert_array_equal(getattr(sent, attr), getattr(node.model, attr))
     finally:
         node.destroy_node()
 

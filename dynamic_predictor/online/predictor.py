@@ -56,8 +56,8 @@ class OnlinePredictor:
         # The horizon after the first step (run_rest, RestOfHorizon) and the feed-forward run
         # on predictors of their own: the one-step predictor's Jacobian/LU caches stay those
         # of the previous first step. (A front end that runs the feed-forward beside the
-        # predictions uses ModelProcess: a prediction sets its model's PD gains to its
-        # command's while it runs.)
+        # predictions uses ModelProcess: a solve of milliseconds in a thread beside the
+        # predictions would hold the GIL they need.)
         self._rest_predictor = None
         self._rest_pin_data = None
         self._ff_predictor = None

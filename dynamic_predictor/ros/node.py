@@ -18,7 +18,6 @@ Run: ``dynamic_predictor_node --ros-args --params-file config/dynamic_predictor.
 (or ``python -m dynamic_predictor.ros.node``).
 """
 
-import copy
 from dataclasses import dataclass
 import signal
 import sys
@@ -42,7 +41,8 @@ from dynamic_predictor.online import ModelProcess, NS_PER_S, OnlinePredictor, to
 from dynamic_predictor.ros import parameters
 from dynamic_predictor.ros.diagnostics import Diagnostics
 from dynamic_predictor.ros.outputs import Outputs
-from dynamic_predictor.ros.receiver import make_executor, PublishFlags, Receiver
+from dynamic_predictor.ros.receiver import (CLOSE_TIMEOUT_S, LOG_THROTTLE_S, make_executor,
+                                            PublishFlags, RECEIVE_TIMEOUT_S, Receiver)
 from dynamic_predictor.ros.service import PredictService, trajectory_points
 from dynamic_predictor.trajectory_command import InvalidTrajectory, trajectory_command
 from dynamic_predictor.ros.conversions import stamp_to_ns
@@ -56,14 +56,14 @@ from dynamic_predictor.ros.conversions import stamp_to_ns
 # mostly wait: the feed-forward's and the service's solves run in processes of their own.
 SWITCH_INTERVAL = 2e-5             # s
 # ~/command as joint_trajectory_controller subscribes its trajectories (reliable, volatile)
-TRAJECTORY_QOS = QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST,
+TRAJECTORY_DEPTH = 10
+TRAJECTORY_QOS = QoSProfile(depth=TRAJECTORY_DEPTH, history=HistoryPolicy.KEEP_LAST,
                             reliability=ReliabilityPolicy.RELIABLE,
                             durability=DurabilityPolicy.VOLATILE)
 # /robot_description as robot_state_publisher publishes it (reliable, transient local)
 DESCRIPTION_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
                              reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
-JOIN_TIMEOUT_S = 5.0               # s a thread or process is given to end on cleanup
 URDF_ON_COMMAND_LINE = 2           # exit status: rcl cannot parse the command line
 START_UP_ERROR = 1                 # exit status: invalid parameters, no model, ...
 CLI_ERROR_CHARS = 200              # of rcl's message about an unparsable command line
@@ -171,11 +171,10 @@ class _PredictorNodeCore:
         self.online = self._make_online(values)
         self.outputs = Outputs(self, model, values, ff_index, ff_names)
         executor = values['executor']
-        # The feed-forward and the service solve in processes of their own, each on a copy
-        # of the model taken now: a prediction sets its model's PD gains to its command's
-        # while it runs (Predictor), so no two solvers may share one.
-        self.receiver = Receiver(self, values, ModelProcess(copy.deepcopy(model)))
-        self.service = PredictService(self, executor, copy.deepcopy(model))
+        # The feed-forward and the service solve in processes of their own, each with the
+        # model as configured here (springs applied), pickled to the process when it starts.
+        self.receiver = Receiver(self, values, ModelProcess(model))
+        self.service = PredictService(self, executor, model)
         no_events = SubscriptionEventCallbacks(use_default_callbacks=False)
         self._sub_command = self.create_subscription(
             JointTrajectory, values['topics.command'], self._on_trajectory_command,
@@ -227,8 +226,8 @@ class _PredictorNodeCore:
             return
         self.active = False
         self._request_stop()
-        self.receiver.close(JOIN_TIMEOUT_S)
-        self.service.close(JOIN_TIMEOUT_S)
+        self.receiver.close(CLOSE_TIMEOUT_S)
+        self.service.close(CLOSE_TIMEOUT_S)
         self.destroy_subscription(self._sub_command)
         for pub in self.outputs.all():
             self.destroy_publisher(pub)
@@ -249,7 +248,7 @@ class _PredictorNodeCore:
 
     def log_error(self):
         """Log the online predictor's last error (throttled)."""
-        self.get_logger().warn(self.online.last_error, throttle_duration_sec=1.0)
+        self.get_logger().warn(self.online.last_error, throttle_duration_sec=LOG_THROTTLE_S)
 
     def snapshot(self):
         """Return what a request is served with; call with ``lock`` held."""
@@ -436,7 +435,7 @@ def _run(node_class, args=None):
         executor.add_node(node)
         # spin_once with a timeout: EventsExecutor.spin() without one ignores signals
         while not stop.is_set() and rclpy.ok():
-            executor.spin_once(timeout_sec=0.1)
+            executor.spin_once(timeout_sec=RECEIVE_TIMEOUT_S)
     except ExternalShutdownException:
         pass
     except Exception as err:   # start-up errors: clear message, non-zero exit status

@@ -38,6 +38,8 @@ from dynamic_predictor.ros.conversions import (FastJointCommand, InvalidInput,
 
 RECEIVE_TIMEOUT_S = 0.1     # the node's threads look for a stop this often (s)
 ERROR_BACKOFF_S = 0.01      # after an unexpected error in a thread, before its next round (s)
+LOG_THROTTLE_S = 1.0        # the same kind of warning is logged at most this often (s)
+CLOSE_TIMEOUT_S = 5.0       # a thread or process is given this long to end on close (s)
 # Reader history of joint_states and JointCommand (best effort: accepts best-effort and
 # reliable publishers): each round takes every queued message (commands all, in order; of the
 # joint states the newest), so the depth bounds what can be counted while a prediction holds
@@ -174,7 +176,7 @@ class Receiver:
         self._stop.set()
         self._ff_box.close()
 
-    def close(self, timeout=5.0):
+    def close(self, timeout=CLOSE_TIMEOUT_S):
         """Stop the threads, then release the executor, the node and the process."""
         self.request_stop()
         for t in self._threads:

@@ -20,8 +20,8 @@ from dynamic_predictor.online import ModelProcess, NS_PER_S, StoredCommand
 from dynamic_predictor.ros.conversions import (InvalidInput, joint_state_to_arrays,
                                                ns_to_stamp_fields, stamp_to_ns)
 from dynamic_predictor.ros.outputs import trajectory_msg
-from dynamic_predictor.ros.receiver import (ERROR_BACKOFF_S, hidden_node, make_executor,
-                                            RECEIVE_TIMEOUT_S)
+from dynamic_predictor.ros.receiver import (CLOSE_TIMEOUT_S, ERROR_BACKOFF_S, hidden_node,
+                                            LOG_THROTTLE_S, make_executor, RECEIVE_TIMEOUT_S)
 from dynamic_predictor.trajectory_command import trajectory_command, TrajectoryPoint
 
 COUNTERS = ('requests', 'invalid_requests', 'failed_requests')
@@ -62,7 +62,7 @@ class PredictService:
         """Ask the thread to end (within RECEIVE_TIMEOUT_S)."""
         self._stop.set()
 
-    def close(self, timeout=5.0):
+    def close(self, timeout=CLOSE_TIMEOUT_S):
         """Stop the thread, then release the executor, the node and the process."""
         self._stop.set()
         if self._thread is not None:
@@ -79,7 +79,8 @@ class PredictService:
             except Exception as exc:    # a shut-down context ends the thread; else report
                 if self._stop.is_set() or not core.context.ok():
                     return
-                core.get_logger().error(f'~/predict: {exc!r}', throttle_duration_sec=1.0)
+                core.get_logger().error(f'~/predict: {exc!r}',
+                                        throttle_duration_sec=LOG_THROTTLE_S)
                 self._stop.wait(ERROR_BACKOFF_S)
 
     def on_request(self, request, response):
@@ -102,7 +103,8 @@ class PredictService:
         if counter:
             with core.lock:
                 self.counters[counter] += 1
-            core.get_logger().warn(f'~/predict: {response.message}', throttle_duration_sec=1.0)
+            core.get_logger().warn(f'~/predict: {response.message}',
+                                   throttle_duration_sec=LOG_THROTTLE_S)
         return response
 
     def _serve(self, request, response, snap):
