@@ -45,7 +45,7 @@ from dynamic_predictor.ros.receiver import (CLOSE_TIMEOUT_S, LOG_THROTTLE_S, mak
                                             PublishFlags, RECEIVE_TIMEOUT_S, Receiver)
 from dynamic_predictor.ros.service import PredictService, trajectory_points
 from dynamic_predictor.trajectory_command import InvalidTrajectory, trajectory_command
-from dynamic_predictor.ros.conversions import stamp_to_ns
+from dynamic_predictor.msgs.conversions import stamp_to_ns
 
 # GIL switch interval of the node process (console script): a thread that wants the GIL waits
 # at most about this long for one computing in Python (default 5 ms). The receiver thread

@@ -13,8 +13,9 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from dynamic_predictor.online import NS_PER_S
-from dynamic_predictor.ros.conversions import (JointStateEncoder, ns_to_stamp_fields,
-                                               OdometryEncoder, PredictionErrorEncoder)
+from dynamic_predictor.msgs.codecs import (JointStateEncoder, OdometryEncoder,
+                                           PredictionErrorEncoder)
+from dynamic_predictor.msgs.conversions import ns_to_stamp_fields
 
 DIAGNOSTICS_DEPTH = 10     # /diagnostics history (diagnostic_aggregator subscribes reliably)
 
@@ -41,7 +42,7 @@ class Outputs:
     """The publishers of one configured node and what each prediction publishes on them.
 
     Predicted states, errors and the stamped feed-forward go out serialized
-    (``Publisher.publish(bytes)``, :mod:`~dynamic_predictor.ros.conversions`' encoders): no
+    (``Publisher.publish(bytes)``, :mod:`~dynamic_predictor.msgs.codecs`' encoders): no
     Python message is built and converted for them.
     """
 

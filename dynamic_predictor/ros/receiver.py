@@ -31,10 +31,10 @@ from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 
 from dynamic_predictor.online import NS_PER_S
-from dynamic_predictor.ros.conversions import (FastJointCommand, InvalidInput,
-                                               joint_command_to_arrays, JointStateDecoder,
-                                               JointStateMatcher, odometry_fields_from_cdr,
-                                               stamp_to_ns)
+from dynamic_predictor.msgs.codecs import (FastJointCommand, JointStateDecoder,
+                                           odometry_fields_from_cdr)
+from dynamic_predictor.msgs.conversions import (InvalidInput, joint_command_to_arrays,
+                                                JointStateMatcher, stamp_to_ns)
 
 RECEIVE_TIMEOUT_S = 0.1     # the node's threads look for a stop this often (s)
 ERROR_BACKOFF_S = 0.01      # after an unexpected error in a thread, before its next round (s)
@@ -251,10 +251,12 @@ class Receiver:
             msg = self._decode_jcmd(data)
             if msg is None:              # an encoding the decoder does not read
                 msg = deserialize_message(data, JointCommand)
-        except Exception as exc:         # struct.error, ValueError, rclpy's RMWError
+        except Exception as exc:         # MalformedMessage (names the type), rclpy's RMWError
+            text = (str(exc) if isinstance(exc, InvalidInput)
+                    else f'JointCommand: cannot deserialize: {exc}')
             with core.lock:
                 if core.active:
-                    core.online.invalid_command(f'JointCommand: cannot deserialize: {exc}')
+                    core.online.invalid_command(text)
                     core.log_error()
             return
         with core.lock:
@@ -310,9 +312,9 @@ class Receiver:
             msg = self._decode_js(data)
             if msg is None:              # an encoding the decoder does not read
                 msg = deserialize_message(data, JointState)
-        except InvalidInput:
+        except InvalidInput:             # MalformedMessage: the text says what is wrong
             raise
-        except Exception as exc:         # struct.error, ValueError, rclpy's RMWError
+        except Exception as exc:         # rclpy's RMWError
             raise InvalidInput(f'cannot deserialize: {exc}') from exc
         return msg
 

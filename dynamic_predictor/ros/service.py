@@ -17,8 +17,8 @@ from nav_msgs.msg import Odometry
 import numpy as np
 
 from dynamic_predictor.online import ModelProcess, NS_PER_S, StoredCommand
-from dynamic_predictor.ros.conversions import (InvalidInput, joint_state_to_arrays,
-                                               ns_to_stamp_fields, stamp_to_ns)
+from dynamic_predictor.msgs.conversions import (InvalidInput, joint_state_to_arrays,
+                                                ns_to_stamp_fields, stamp_to_ns)
 from dynamic_predictor.ros.outputs import trajectory_msg
 from dynamic_predictor.ros.receiver import (CLOSE_TIMEOUT_S, ERROR_BACKOFF_S, hidden_node,
                                             LOG_THROTTLE_S, make_executor, RECEIVE_TIMEOUT_S)
