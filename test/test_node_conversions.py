@@ -202,12 +202,11 @@ def test_node_counts_malformed_raw_messages_and_keeps_predicting(ros_context):
     import rclpy
     from dynamic_predictor.msgs.codecs import JointStateEncoder
     from dynamic_predictor.ros.node import DynamicPredictorNode
-    node = DynamicPredictorNode(context=ros_context, parameter_overrides=[
-        rclpy.parameter.Parameter('robot', value='ur5'),
-        rclpy.parameter.Parameter('prediction_thread', value='inline')])
+    node = DynamicPredictorNode(threads=False, context=ros_context, parameter_overrides=[
+        rclpy.parameter.Parameter('robot', value='ur5')])
     try:
         published = []
-        node._pub_state.publish = published.append
+        node.outputs.state.publish = published.append
         names = list(node.model.joint_names)
         good = JointStateEncoder(names)(0, 0, 'base', np.zeros(len(names)),
                                         np.zeros(len(names)), [])
@@ -217,17 +216,17 @@ def test_node_counts_malformed_raw_messages_and_keeps_predicting(ros_context):
                      'the message ends inside': good[:-3],
                      'is not an encapsulation identifier': b'\x01' + good[1:],
                      'run past the end': good[:24] + b'\xff\xff\xff\x00' + good[28:]}
-        node._predict_and_publish(good)
+        node.receiver.predict(good)
         c = node.online.counters
         assert c['predictions'] == 1 and len(published) == 1, (c, node.online.last_error)
         for k, (reason, data) in enumerate(malformed.items(), start=1):
-            node._predict_and_publish(data)
+            node.receiver.predict(data)
             assert c['invalid_joint_states'] == k, reason
             assert node.online.last_error.startswith('joint_states: JointState: ')
             assert reason in node.online.last_error
-        node._predict_and_publish(good)                        # and goes on
+        node.receiver.predict(good)                        # and goes on
         assert c['predictions'] == 2 and len(published) == 2
-        node._on_joint_command(b'\x00\x01\x00\x00' + bytes(7))
+        node.receiver.on_joint_command(b'\x00\x01\x00\x00' + bytes(7))
         assert c['invalid_commands'] == 1
         assert node.online.last_error.startswith('JointCommand: the message ends inside')
     finally:
