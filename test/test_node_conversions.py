@@ -59,8 +59,9 @@ def test_node_odometry_callback_reads_raw_messages_like_deserialized_ones(ros_co
     """The node's raw odometry callback: CDR fast path and full deserialization agree."""
     import rclpy
     from rclpy.serialization import serialize_message
-    import dynamic_predictor.ros.node as node_module
-    node = node_module.DynamicPredictorNode(context=ros_context, parameter_overrides=[
+    from dynamic_predictor.ros.node import DynamicPredictorNode
+    import dynamic_predictor.ros.receiver as receiver_module
+    node = DynamicPredictorNode(threads=False, context=ros_context, parameter_overrides=[
         rclpy.parameter.Parameter('robot', value='solo12')])
     try:
         rng = np.random.default_rng(13)
@@ -69,13 +70,13 @@ def test_node_odometry_callback_reads_raw_messages_like_deserialized_ones(ros_co
         norm = np.sqrt(o.x ** 2 + o.y ** 2 + o.z ** 2 + o.w ** 2)
         o.x, o.y, o.z, o.w = o.x / norm, o.y / norm, o.z / norm, o.w / norm
         data = serialize_message(msg)
-        node._on_odometry(data)
+        node.receiver.on_odometry(data)
         fast = node.online._odom
         assert node.online.counters['odometry'] == 1 and fast is not None, node.online.last_error
-        node._on_odometry(bytes(data[:60]))          # truncated: counted, not raised
+        node.receiver.on_odometry(bytes(data[:60]))          # truncated: counted, not raised
         assert node.online.counters['invalid_odometry'] == 1 and node.online._odom is fast
-        monkeypatch.setattr(node_module, 'odometry_fields_from_cdr', lambda data: None)
-        node._on_odometry(data)
+        monkeypatch.setattr(receiver_module, 'odometry_fields_from_cdr', lambda data: None)
+        node.receiver.on_odometry(data)
         slow = node.online._odom
         assert slow is not fast and node.online.counters['invalid_odometry'] == 1
         assert slow[0] == fast[0] == msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
@@ -83,7 +84,7 @@ def test_node_odometry_callback_reads_raw_messages_like_deserialized_ones(ros_co
         np.testing.assert_array_equal(slow[2], fast[2])
         lin = msg.twist.twist.linear
         np.testing.assert_array_equal(fast[2][:3], [lin.x, lin.y, lin.z])
-        node._on_odometry(bytes(data[:60]))          # the full deserializer refuses it too
+        node.receiver.on_odometry(bytes(data[:60]))          # the full deserializer refuses it too
         assert node.online.counters['invalid_odometry'] == 2
     finally:
         node.destroy_node()
@@ -201,12 +202,11 @@ def test_node_counts_malformed_raw_messages_and_keeps_predicting(ros_context):
     import rclpy
     from dynamic_predictor.msgs.codecs import JointStateEncoder
     from dynamic_predictor.ros.node import DynamicPredictorNode
-    node = DynamicPredictorNode(context=ros_context, parameter_overrides=[
-        rclpy.parameter.Parameter('robot', value='ur5'),
-        rclpy.parameter.Parameter('prediction_thread', value='inline')])
+    node = DynamicPredictorNode(threads=False, context=ros_context, parameter_overrides=[
+        rclpy.parameter.Parameter('robot', value='ur5')])
     try:
         published = []
-        node._pub_state.publish = published.append
+        node.outputs.state.publish = published.append
         names = list(node.model.joint_names)
         good = JointStateEncoder(names)(0, 0, 'base', np.zeros(len(names)),
                                         np.zeros(len(names)), [])
@@ -216,17 +216,17 @@ def test_node_counts_malformed_raw_messages_and_keeps_predicting(ros_context):
                      'the message ends inside': good[:-3],
                      'is not an encapsulation identifier': b'\x01' + good[1:],
                      'run past the end': good[:24] + b'\xff\xff\xff\x00' + good[28:]}
-        node._predict_and_publish(good)
+        node.receiver.predict(good)
         c = node.online.counters
         assert c['predictions'] == 1 and len(published) == 1, (c, node.online.last_error)
         for k, (reason, data) in enumerate(malformed.items(), start=1):
-            node._predict_and_publish(data)
+            node.receiver.predict(data)
             assert c['invalid_joint_states'] == k, reason
             assert node.online.last_error.startswith('joint_states: JointState: ')
             assert reason in node.online.last_error
-        node._predict_and_publish(good)                        # and goes on
+        node.receiver.predict(good)                        # and goes on
         assert c['predictions'] == 2 and len(published) == 2
-        node._on_joint_command(b'\x00\x01\x00\x00' + bytes(7))
+        node.receiver.on_joint_command(b'\x00\x01\x00\x00' + bytes(7))
         assert c['invalid_commands'] == 1
         assert node.online.last_error.startswith('JointCommand: the message ends inside')
     finally:
