@@ -810,7 +810,12 @@ PredictResult Engine::predict(TaylorRnea& core, const PredictRequest& req) {
         if (at.tail) ++w.tail_rejected;
         const bool bad = !at.solved || (req.control && at.err_norm > 1.0);
         if (bad && level < max_level) {
-          ++level;
+          // as many levels finer as the local error ~ h^(P+1) says it needs (at least one;
+          // one for a failed solve, whose error says nothing)
+          int finer = 1;
+          if (at.solved && std::isfinite(at.err_norm))
+            finer = static_cast<int>(std::ceil(std::log2(at.err_norm / c_.safety) / (P_ + 1)));
+          level += std::max(1, std::min(finer, max_level - level));
           ++w.rejected;
           split = true;
           continue;
