@@ -300,7 +300,22 @@ def _state(values, m, name):
 
 def _joint_columns(joint_names, model_joints, allow_partial):
     """Model column of each message joint, and the model columns the message lacks."""
-    names = list(joint_names)
+    key = (tuple(joint_names), tuple(model_joints), bool(allow_partial))
+    cached = _COLUMNS.get(key)
+    if cached is None:
+        cached = _columns(*key)
+        if len(_COLUMNS) >= _COLUMNS_CACHE:
+            _COLUMNS.pop(next(iter(_COLUMNS)))
+        _COLUMNS[key] = cached
+    return cached
+
+
+#: joint orders already mapped to model columns (a recording repeats one or a few orders)
+_COLUMNS = {}
+_COLUMNS_CACHE = 64
+
+
+def _columns(names, model_joints, allow_partial):
     if not names:
         raise InvalidTrajectory('JointTrajectory: no joint names')
     seen, duplicates = set(), []
@@ -320,11 +335,18 @@ def _joint_columns(joint_names, model_joints, allow_partial):
         raise InvalidTrajectory(
             f'JointTrajectory: joints {[model_joints[j] for j in missing]} are missing '
             '(a partial goal; allow_partial_joints_goal is off)')
-    return np.array([index[name] for name in names], dtype=int), np.array(missing, dtype=int)
+    cols = np.array([index[name] for name in names], dtype=int)
+    cols.flags.writeable = False  # (shared by every message with this joint order)
+    gone = np.array(missing, dtype=int)
+    gone.flags.writeable = False
+    return cols, gone
 
 
 def _field(values, n, name, i, required):
-    """Point ``i``'s field as an array of ``n``, or None when empty (and allowed)."""
+    """Point ``i``'s field as an array of ``n``, or None when empty (and allowed).
+
+    Finiteness is checked by :func:`_points` over all points at once.
+    """
     try:
         arr = np.asarray(values, dtype=float)
     except (TypeError, ValueError):
@@ -336,8 +358,6 @@ def _field(values, n, name, i, required):
     if arr.size != n:
         raise InvalidTrajectory(f'JointTrajectory: point {i}: {arr.size} {name} for {n} '
                                 'joint names')
-    if not np.isfinite(arr).all():
-        raise InvalidTrajectory(f'JointTrajectory: point {i}: non-finite {name}')
     return arr
 
 
@@ -355,8 +375,9 @@ def _points(points, cols, missing, q_now, m):
     q, v, a, eff = (np.zeros((P, m)) for _ in range(4))
     has_v, has_a = np.zeros(P, dtype=bool), np.zeros(P, dtype=bool)
     has_eff = False
+    fields = len(TrajectoryPoint._fields)
     for i, point in enumerate(points):
-        if len(point) != len(TrajectoryPoint._fields):
+        if len(point) != fields:
             raise InvalidTrajectory(f'JointTrajectory: point {i} is not '
                                     f'{TrajectoryPoint._fields}')
         t_ns, pos, vel, acc, effort = point
@@ -369,7 +390,6 @@ def _points(points, cols, missing, q_now, m):
                                     f'at point {i} ({tfs[-1]} ns then {t_ns} ns)')
         tfs.append(t_ns)
         q[i, cols] = _field(pos, n, 'positions', i, required=True)
-        q[i, missing] = q_now[missing]
         for arr, flags, values, name in ((v, has_v, vel, 'velocities'),
                                          (a, has_a, acc, 'accelerations')):
             field = _field(values, n, name, i, required=False)
@@ -383,6 +403,17 @@ def _points(points, cols, missing, q_now, m):
         if field is not None:
             eff[i, cols] = field
             has_eff = True
+    # every number at once (the filled columns are the current state's: finite); the first
+    # point and field with a non-finite value named
+    if not (np.isfinite(q).all() and np.isfinite(v).all() and np.isfinite(a).all()
+            and np.isfinite(eff).all()):
+        for i in range(P):
+            for arr, name in ((q, 'positions'), (v, 'velocities'), (a, 'accelerations'),
+                              (eff, 'effort')):
+                if not np.isfinite(arr[i]).all():
+                    raise InvalidTrajectory(f'JointTrajectory: point {i}: non-finite {name}')
+    if missing.size:
+        q[:, missing] = q_now[missing]
     return tfs, q, v, a, eff, has_v, has_a, has_eff
 
 
