@@ -48,7 +48,7 @@ sys.path.insert(0, str(ROOT))
 
 from dynamic_predictor.replay import (load_config, load_robot, make_predictor,  # noqa: E402
                                       replay)
-from dynamic_predictor.replay.core import STEP_BATCH  # noqa: E402
+from dynamic_predictor.replay.batches import STEP_BATCH  # noqa: E402
 
 BAGS = {'ur5_stiff_pd': 'config/replay_ur5_stiff_pd.yaml',
         'solo12_float_pd': 'config/replay_solo12_float_pd.yaml'}

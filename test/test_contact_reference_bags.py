@@ -112,7 +112,7 @@ def test_replay_harness_reads_the_contact_bags():
     A SciPy predictor stands in for HOP (whose kernel lacks contact terms before the
     contact-kernel merge); only the reading is tested, not the prediction errors.
     """
-    from dynamic_predictor.replay import core
+    from dynamic_predictor.replay import replay
     from dynamic_predictor.replay.config import load_config, load_robot
 
     cfg = load_config(CONFIG, max_samples=30)
@@ -122,7 +122,7 @@ def test_replay_harness_reads_the_contact_bags():
     assert meta['contact']['points'] == [[p.frame, list(p.offset)]
                                          for p in model.contact.points]
     assert meta['kp'] == model.kp[6:].tolist() and meta['kd'] == model.kd[6:].tolist()
-    result = core.replay(BAGS / 'solo12_trot_pd', cfg.replace(method={'name': 'dop853'}))
+    result = replay(BAGS / 'solo12_trot_pd', cfg.replace(method={'name': 'dop853'}))
     assert result.complete, result.error
     counts = result.counts
     assert counts['samples'] == counts['commands'] == counts['odometry'] == 30

@@ -25,7 +25,7 @@ from dynamic_predictor.fleet import find_bags, load, make_plots, run_fleet, writ
 from dynamic_predictor.fleet.core import local_cluster
 from dynamic_predictor.fleet.report import compare, leads
 from dynamic_predictor.replay import load_config, replay, ReplayStatistics
-from dynamic_predictor.replay.core import _json_ready
+from dynamic_predictor.replay.result import json_ready as _json_ready
 import fleet_cases
 from fleet_cases import ALL, NOT_A_BAG, REPLAYED, UNKNOWN_ROBOT
 

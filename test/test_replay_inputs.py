@@ -11,7 +11,7 @@ import pytest
 from dynamic_predictor.model import RobotModel
 from dynamic_predictor.replay import ReplayConfig, ReplayStatistics, replay
 from dynamic_predictor.replay.bagio import BagWriter, joint_state_msg
-from dynamic_predictor.replay.core import tf_twist
+from dynamic_predictor.replay.intake import tf_twist
 
 from replay_cases import GRID, ns, SIM_DT
 

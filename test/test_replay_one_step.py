@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from dynamic_predictor.replay import load_config, load_robot, make_predictor, replay
-from dynamic_predictor.replay.core import STEP_BATCH
+from dynamic_predictor.replay.batches import STEP_BATCH
 
 ROOT = Path(__file__).resolve().parents[1]
 BAG = ROOT / 'bags' / 'solo12_float_pd'

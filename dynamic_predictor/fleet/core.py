@@ -142,7 +142,7 @@ class FleetResult:
 
     def to_dict(self, state=True):
         """Return a JSON-ready dict; ``state``: the groups' ``statistics_state`` included."""
-        from dynamic_predictor.replay.core import _json_ready
+        from dynamic_predictor.replay.result import json_ready as _json_ready
 
         groups = {}
         for key, g in self.groups.items():

@@ -577,7 +577,7 @@ def compare_markdown(cmp):
 
 def write_comparison(new, old, out):
     """Compare two runs' bodies; write ``compare.json`` and ``compare.md`` into ``out``."""
-    from dynamic_predictor.replay.core import _json_ready
+    from dynamic_predictor.replay.result import json_ready as _json_ready
 
     cmp = _json_ready(compare(new, old))
     out = Path(out)

@@ -3,14 +3,19 @@
 
 Layers (evo style): :mod:`dynamic_predictor.cli` parses arguments and does the glue (output
 directory, bag writer, summary, plots, progress bar); :func:`replay` is the pure function
-returning a :class:`ReplayResult`. No rclpy here: bags are read and written with ``rosbags``
+returning a :class:`ReplayResult`. Modules: :mod:`.replayer` (:func:`replay`, the
+streaming loop), :mod:`.intake` (stamps, reorder window, base states), :mod:`.schedules` (the
+recorded inputs of a prediction), :mod:`.batches` (one-step batches), :mod:`.accounting`
+(counters, failures, the comparisons entered into the statistics), :mod:`.stats`,
+:mod:`.result`, :mod:`.outputs` (bag writer sink, plots), :mod:`.config`, :mod:`.robot`. No rclpy here: bags are read and written with ``rosbags``
 (and ``mcap`` for streaming reads).
 """
 
 from .bagio import BagError, BagSource, BagWriter
 from .config import (PredictorUnavailable, ReplayConfig, load_config, load_robot,
                      make_predictor)
-from .core import PredictionRecord, prepare, ReplayInputError, ReplayResult, replay
+from .replayer import prepare, replay, ReplayInputError
+from .result import PredictionRecord, ReplayResult
 from .stats import merge_counts, ReplayStatistics
 
 __all__ = ['BagError', 'BagSource', 'BagWriter', 'PredictionRecord', 'PredictorUnavailable',
