@@ -7,8 +7,9 @@ returning a :class:`ReplayResult`. Modules: :mod:`.replayer` (:func:`replay`, th
 streaming loop), :mod:`.intake` (stamps, reorder window, base states), :mod:`.schedules` (the
 recorded inputs of a prediction), :mod:`.batches` (one-step batches), :mod:`.accounting`
 (counters, failures, the comparisons entered into the statistics), :mod:`.stats`,
-:mod:`.result`, :mod:`.outputs` (bag writer sink, plots), :mod:`.config`, :mod:`.robot`. No rclpy here: bags are read and written with ``rosbags``
-(and ``mcap`` for streaming reads).
+:mod:`.result`, :mod:`.outputs` (bag writer sink, plots), :mod:`.config`, :mod:`.robot`.
+No rclpy here: bags are read and written with ``rosbags`` (and ``mcap`` for streaming
+reads).
 """
 
 from .bagio import BagError, BagSource, BagWriter
