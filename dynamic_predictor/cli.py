@@ -280,8 +280,8 @@ def _report(result, stream):
 
 def run_replay(args):
     """Glue of ``replay``: config, output directory, sink, summary, plots; return exit code."""
-    from dynamic_predictor.replay import (BagError, PredictorUnavailable, ReplayInputError,
-                                          make_predictor, prepare, replay)
+    from dynamic_predictor.replay import (BagError, make_predictor, prepare, replay,
+                                          ReplayInputError)
     from dynamic_predictor.replay.outputs import (PredictionBagSink, ProgressBar, make_plots,
                                                   write_summary)
 
@@ -305,7 +305,7 @@ def run_replay(args):
     except (BagError, ReplayInputError) as err:
         print(f'dynamic-predictor replay: {err}', file=sys.stderr)
         return EXIT_ERROR
-    except (PredictorUnavailable, ValueError, OSError) as err:
+    except (ValueError, OSError, ImportError) as err:  # (ImportError: the predictor missing)
         print(f'dynamic-predictor replay: {err}', file=sys.stderr)
         return EXIT_ERROR
     if out is not None:

@@ -97,6 +97,8 @@ def main(argv=None):
     parser.add_argument('--out', type=Path, default=Path('demo_out'))
     parser.add_argument('--every', type=int, default=None,
                         help='predict at every K-th sample (default: the config)')
+    parser.add_argument('--max-samples', type=int, default=None,
+                        help='replay the first N joint-state samples only (default: all)')
     args = parser.parse_args(argv)
     from dynamic_predictor import cli
     from dynamic_predictor.replay import load_config, load_robot
@@ -108,6 +110,8 @@ def main(argv=None):
                    str(args.out), '--force', '--plot']
     if args.every:
         replay_args += ['--every', str(args.every)]
+    if args.max_samples:
+        replay_args += ['--max-samples', str(args.max_samples)]
     status = cli.main(replay_args)
     summary_path = args.out / 'summary.json'
     if not summary_path.exists():

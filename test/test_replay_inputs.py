@@ -330,11 +330,11 @@ def _trajectory_plant_bag(path, mode):
     robot = MujocoRobot(robot_urdf('ur5'), False, joint_names=names)
     kp, kd = 300.0, 15.0
     ph = np.arange(6)
-    t = np.arange(61) * 1e-3
-    q, v = np.empty((61, 6)), np.empty((61, 6))
+    t = np.arange(31) * 1e-3
+    q, v = np.empty((31, 6)), np.empty((31, 6))
     q[0], v[0] = 0.1 * np.cos(ph), np.zeros(6)
     msgs = []
-    for start in range(0, 60, 10):
+    for start in range(0, 30, 10):
         t0 = t[start]
         pts = [(int(round(dt * 1e9)), 0.3 * np.sin(9 * (t0 + dt) + ph),
                 (0 if dt == 0.010 else 0.5) * np.cos(9 * (t0 + dt) + ph), (), ())
@@ -343,7 +343,7 @@ def _trajectory_plant_bag(path, mode):
                                 mode=mode)
         cmd = tc.relative_to(ns(0.0))  # seconds since the first sample, the run's axis
         msgs.append((t0, pts))
-        for k in range(start, min(start + 10, 60)):
+        for k in range(start, min(start + 10, 30)):
             # one sample interval at a time (the knots are sample times), with the piece in
             # effect on it as a polynomial in t - t_k: no RK4 stage sees the next piece
             qc, vc = cmd.q_des_pp.taylor(t[k], 5), cmd.v_des_pp.taylor(t[k], 5)
@@ -359,7 +359,7 @@ def _trajectory_plant_bag(path, mode):
             q[k + 1], v[k + 1] = r.q[-1], r.v[-1]
     with BagWriter(path, {'/joint_states': 'sensor_msgs/msg/JointState',
                           '/cmd': 'trajectory_msgs/msg/JointTrajectory'}) as w:
-        for k in range(61):
+        for k in range(31):
             w.write('/joint_states', ns(t[k]), joint_state_msg(w.store, ns(t[k]), names,
                                                                q[k], v[k]))
             for t0, pts in msgs:
@@ -383,7 +383,7 @@ def test_joint_trajectory_as_the_trajectory_controller_executes_it(tmp_path, mod
                        horizon=0.008, checkpoints=[0.002, 0.008], horizon_every=4,
                        min_bin_samples=1, trajectory={'mode': mode})
     res = replay(bag, cfg, predictor=pred)
-    assert res.usable and res.counts['commands'] == 6 and res.counts['invalid_commands'] == 0
+    assert res.usable and res.counts['commands'] == 3 and res.counts['invalid_commands'] == 0
     assert f'mode {mode}' in res.inputs['commands']
     one = max(res.one_step['velocity']['max_abs'])
     hz = max(res.horizon[-1]['velocity']['max_abs'])

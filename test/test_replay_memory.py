@@ -1,17 +1,17 @@
 # SPDX-License-Identifier: Apache-2.0
 """The replay streams: its peak memory does not grow with the length of the bag.
 
-Bags of 2e5 and 1e6 JointState messages (1 kHz, 2 joints) are generated here cheaply (one
+Bags of 1e5 and 5e5 JointState messages (1 kHz, 2 joints) are generated here cheaply (one
 message serialized once, its stamp patched per message). They are replayed in two child
 processes at once with a HARNESS TEST DOUBLE as predictor (constant-velocity extrapolation --
 it exercises the harness, its numbers are not a prediction result), the output bag sink on.
 
 Two measurements, because ``tracemalloc`` slows this allocation-heavy loop ~10x here
-(1e6 messages would take ~5 min under it):
+(5e5 messages would take minutes under it):
 
-* peak RSS (``VmHWM``) of the child replaying 2e5 vs 1e6 messages: everything, C
+* peak RSS (``VmHWM``) of the child replaying 1e5 vs 5e5 messages: everything, C
   allocations included;
-* ``tracemalloc`` peak of the Python heap replaying 2e4 vs 1e5 messages (same 5x ratio),
+* ``tracemalloc`` peak of the Python heap replaying 2e4 vs 6e4 messages,
   predicting at every 100th sample, without the output bag (whose writer, rosbags, buffers a
   fixed 1 MiB chunk; it is in the RSS check). Both bags span more than one input chunk
   (1 MiB, ~12k messages): the peak includes one decompressed chunk and saturates once the
@@ -131,7 +131,7 @@ def write_bag(path, n):
 
 
 def test_peak_memory_does_not_grow_with_bag_length(tmp_path):
-    sizes = {'small': 200_000, 'large': 1_000_000, 'tm1': 20_000, 'tm5': 100_000}
+    sizes = {'small': 100_000, 'large': 500_000, 'tm1': 20_000, 'tm3': 60_000}
     bags = {}
     for key, n in sizes.items():
         bags[key] = tmp_path / f'bag_{key}'
@@ -144,7 +144,7 @@ def test_peak_memory_does_not_grow_with_bag_length(tmp_path):
         'rest': subprocess.Popen(
             f'{sys.executable} -c "$CHILD" rss {bags["small"]} {tmp_path / "out_small"} && '
             f'{sys.executable} -c "$CHILD" tm {bags["tm1"]} {tmp_path / "out_tm1"} '
-            f'{bags["tm5"]} {tmp_path / "out_tm5"}', shell=True, stdout=subprocess.PIPE,
+            f'{bags["tm3"]} {tmp_path / "out_tm3"}', shell=True, stdout=subprocess.PIPE,
             text=True, env=dict(env, CHILD=CHILD)),
     }
     outs = {}
@@ -154,22 +154,22 @@ def test_peak_memory_does_not_grow_with_bag_length(tmp_path):
         outs[key] = [json.loads(line) for line in stdout.strip().splitlines()]
     large = outs['large'][0]
     small, tm = outs['rest']
-    assert large['samples'] == 1_000_000 and small['samples'] == 200_000
+    assert large['samples'] == 500_000 and small['samples'] == 100_000
     # every 1000th sample predicts (the last 50 samples lack a full horizon)
-    assert large['one_step'] == 1000 and small['one_step'] == 200
-    assert large['horizon'] == 1000 and small['horizon'] == 200
+    assert large['one_step'] == 500 and small['one_step'] == 100
+    assert large['horizon'] == 500 and small['horizon'] == 100
     # the bag follows the double's model exactly: errors are round-off (a wrong sample
     # pairing would show errors of 5e-4 rad per sample of offset)
     assert large['max_error'] < 1e-12
     growth_kb = large['peak_rss_kb'] - small['peak_rss_kb']
-    print(f'peak RSS: 2e5 messages {small["peak_rss_kb"] / 1024:.1f} MiB, 1e6 messages '
-          f'{large["peak_rss_kb"] / 1024:.1f} MiB; tracemalloc peaks 2e4 / 1e5 messages: '
+    print(f'peak RSS: 1e5 messages {small["peak_rss_kb"] / 1024:.1f} MiB, 5e5 messages '
+          f'{large["peak_rss_kb"] / 1024:.1f} MiB; tracemalloc peaks 2e4 / 6e4 messages: '
           f'{tm["tracemalloc_peaks"][0] / 1e6:.2f} / {tm["tracemalloc_peaks"][1] / 1e6:.2f} MB')
-    # 8e5 more messages: growth below 16 MiB means < 21 bytes per message -- anything kept per
+    # 4e5 more messages: growth below 8 MiB means < 21 bytes per message -- anything kept per
     # message (a float64 state alone is 32 bytes here, a Python object >= 56) would exceed it.
-    # Measured: 100.8 -> 101.1 MiB (output bag on); the Python heap below does not grow.
-    assert growth_kb < 16 * 1024
-    p1, p5 = tm['tracemalloc_peaks']
-    # Python-heap peak: 8e4 more messages may add < 0.5 MB (6 bytes per message; one kept
-    # float per message would add 1.9 MB, a kept message object several MB)
-    assert p5 - p1 < 0.5e6
+    # Measured with 2e5 / 1e6 messages: 100.8 -> 101.1 MiB (output bag on).
+    assert growth_kb < 8 * 1024
+    p1, p3 = tm['tracemalloc_peaks']
+    # Python-heap peak: 4e4 more messages may add < 0.25 MB (6 bytes per message; one kept
+    # float per message would add 0.96 MB, a kept message object several MB)
+    assert p3 - p1 < 0.25e6

@@ -13,8 +13,8 @@ import pinocchio as pin
 import pytest
 
 from dynamic_predictor.model import RobotModel
-from dynamic_predictor.replay import (BagError, PredictorUnavailable, ReplayConfig,
-                                      ReplayInputError, make_predictor, replay)
+from dynamic_predictor.replay import (BagError, make_predictor, replay, ReplayConfig,
+                                      ReplayInputError)
 from dynamic_predictor.replay.bagio import BagWriter, joint_state_msg, odometry_msg
 
 NAMES = ['joint1', 'joint2']  # the double pendulum's joints
@@ -319,21 +319,25 @@ def test_method_selection():
         make_predictor(m, {'name': 'hop', 'rtol': 1e-8})
 
 
-def test_hop_unavailable_only_when_the_predictor_module_is_missing(monkeypatch):
+def test_a_missing_hop_predictor_is_an_error(monkeypatch, tmp_path):
     import sys
     import types
 
     m = model()
-    # the module itself missing (a partial install): the clear error naming the baseline
+    # the module missing (a partial install): its ImportError, naming it, from make_predictor
+    # and from replay() -- no replay runs without the predictor it was asked for
     monkeypatch.setitem(sys.modules, 'dynamic_predictor.predictor', None)
-    with pytest.raises(PredictorUnavailable, match='not installed.*dop853'):
+    with pytest.raises(ImportError, match='dynamic_predictor.predictor'):
         make_predictor(m, {'name': 'hop'})
+    bag = write_bag(tmp_path / 'b', 20)
+    with pytest.raises(ImportError, match='dynamic_predictor.predictor'):
+        replay(bag, cfg(method={'name': 'hop', 'p': 2, 'q': 3, 'integrals': 0,
+                                'step': 0.001}))
     # the module present but broken (here: no Predictor in it): that import error, unchanged
     monkeypatch.setitem(sys.modules, 'dynamic_predictor.predictor',
                         types.ModuleType('dynamic_predictor.predictor'))
-    with pytest.raises(ImportError, match="cannot import name 'Predictor'") as err:
+    with pytest.raises(ImportError, match="cannot import name 'Predictor'"):
         make_predictor(m, {'name': 'hop'})
-    assert not isinstance(err.value, PredictorUnavailable)
 
 
 def test_config_rejects_unknown_keys(tmp_path):

@@ -168,8 +168,8 @@ def replay_bag(task):
     run id), ``outputs`` (``predictions``, ``plots``: booleans). Never raises for a bad bag:
     the row's status says what happened.
     """
-    from dynamic_predictor.replay import (BagError, PredictorUnavailable, ReplayConfig,
-                                          ReplayInputError, make_predictor, prepare, replay)
+    from dynamic_predictor.replay import (BagError, make_predictor, prepare, replay,
+                                          ReplayConfig, ReplayInputError)
     from dynamic_predictor.replay.outputs import PredictionBagSink, make_plots, write_summary
 
     start, cpu0 = time.perf_counter(), time.process_time()
@@ -201,7 +201,7 @@ def replay_bag(task):
             predictor = make_predictor(model, cfg.method)
         except BagError as err:
             return not_replayed('unreadable', err)
-        except (ReplayInputError, PredictorUnavailable, ValueError, OSError) as err:
+        except (ReplayInputError, ValueError, OSError) as err:
             return not_replayed('unreplayable', err)
         outputs = {'summary': SUMMARY}
         sink = PredictionBagSink(bag_dir / 'predictions', model) if want.get('predictions') \

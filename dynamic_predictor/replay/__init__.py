@@ -13,13 +13,12 @@ reads).
 """
 
 from .bagio import BagError, BagSource, BagWriter
-from .config import (PredictorUnavailable, ReplayConfig, load_config, load_robot,
-                     make_predictor)
+from .config import load_config, load_robot, make_predictor, ReplayConfig
 from .replayer import prepare, replay, ReplayInputError
 from .result import PredictionRecord, ReplayResult
 from .stats import merge_counts, ReplayStatistics
 
-__all__ = ['BagError', 'BagSource', 'BagWriter', 'PredictionRecord', 'PredictorUnavailable',
+__all__ = ['BagError', 'BagSource', 'BagWriter', 'PredictionRecord',
            'ReplayConfig', 'ReplayInputError', 'ReplayResult', 'ReplayStatistics',
            'load_config', 'load_robot', 'make_predictor', 'merge_counts', 'prepare',
            'replay']

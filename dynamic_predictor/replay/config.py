@@ -56,17 +56,13 @@ from dataclasses import asdict, dataclass, field, fields, replace
 import math
 from pathlib import Path
 
-__all__ = ['ReplayConfig', 'load_config', 'make_predictor', 'PredictorUnavailable',
-           'TORQUE_SOURCES', 'HOLDS', 'BASE_POSES']
+__all__ = ['ReplayConfig', 'load_config', 'make_predictor', 'TORQUE_SOURCES', 'HOLDS',
+           'BASE_POSES']
 
 TORQUE_SOURCES = ('command', 'effort', 'zero')
 HOLDS = ('zero', 'first_order')
 BASE_POSES = ('auto', 'odom', 'tf')
 _SCIPY = {'dop853': 'DOP853', 'radau': 'Radau', 'rk45': 'RK45', 'bdf': 'BDF', 'lsoda': 'LSODA'}
-
-
-class PredictorUnavailable(RuntimeError):
-    """The configured predictor cannot be built here."""
 
 
 _TRAJECTORY = {'mode': 'interpolate', 'allow_partial_joints_goal': False,
@@ -261,27 +257,19 @@ def make_predictor(model, method):
 
     ``{name: hop, p, q, integrals, step}`` -> ``dynamic_predictor.predictor.Predictor`` (imported
     lazily); ``{name: dop853 | radau | rk45 | bdf | lsoda, rtol, atol, max_step}`` ->
-    :class:`~dynamic_predictor.baseline.ScipyPredictor`.
+    :class:`~dynamic_predictor.baseline.ScipyPredictor`. A predictor that cannot be imported
+    is an error (its ``ImportError`` propagates: it names the missing module).
 
     Raises
     ------
-    PredictorUnavailable
-        For ``hop`` when the module ``dynamic_predictor.predictor`` itself is missing (any
-        other import error of the predictor propagates unchanged: it names the real cause).
     ValueError
         For an unknown method name or parameter.
     """
     spec = dict(method)
     name = str(spec.pop('name')).lower()
     if name == 'hop':
-        try:
-            from dynamic_predictor.predictor import Predictor, PredictorConfig
-        except ModuleNotFoundError as err:
-            if err.name != 'dynamic_predictor.predictor':
-                raise  # a dependency of the predictor is missing: its own error says which
-            raise PredictorUnavailable(
-                'dynamic_predictor.predictor is not installed (a partial install); use '
-                'method {name: dop853} (config/replay_dop853.yaml)') from None
+        from dynamic_predictor.predictor import Predictor, PredictorConfig
+
         allowed = {'p', 'q', 'integrals', 'step'}
         bad = sorted(set(spec) - allowed)
         if bad:
