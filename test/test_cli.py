@@ -140,7 +140,12 @@ def test_every_config_runs(config, ur5_bag, tmp_path):
             '--horizon', '0.005', '--out', out, '--quiet')
     assert r.returncode == 0, r.stderr
     d = json.loads((out / 'summary.json').read_text())
-    assert d['method']['name'] == yaml.safe_load(config.read_text())['method']['name']
+    method = yaml.safe_load(config.read_text())['method']['name']
+    assert d['method']['name'] == method
+    # the predictor that ran is the one the config names (a missing one is an error, exit 1)
+    expected = ('dynamic_predictor.predictor.predictor.Predictor(' if method == 'hop'
+                else 'ScipyPredictor(')
+    assert expected in d['predictor'], d['predictor']
     assert d['complete'] and d['counts']['samples'] == 200
     assert d['counts']['predictions_one_step'] + d['counts']['failed_one_step'] == 10
     assert d['one_step']['position']['count'] == d['counts']['predictions_one_step']

@@ -239,3 +239,55 @@ def test_zero_order_hold_of_effort_matters(tmp_path):
     g = max(good.horizon[-1]['velocity']['max_abs'])
     b = max(bad.horizon[-1]['velocity']['max_abs'])
     assert b > 1e3 * g  # ~1e-9 vs the effect of a 2 ms input shift (~1e-4 rad/s)
+
+
+def test_hop_replay_of_the_bundled_bag_against_mujoco_and_dop853():
+    """The HOP replay of ``bags/ur5_stiff_pd`` against two independent references.
+
+    The recording is MuJoCo's (RK4 at 1e-5 s, each 500 Hz command held; it agrees with a
+    DOP853 solution of the same run to 5.8e-13 rad, ``bags/ur5_stiff_pd.json``), and SciPy
+    DOP853 at rtol = atol = 1e-12 predicts from the same recorded states with the same
+    inputs. Both must find the same HOP errors, and HOP's error estimates must bound them
+    as the engine's calibration says (actual / estimated <= 3 at p95, <= 10 at most).
+    """
+    from pathlib import Path
+
+    from dynamic_predictor.replay import load_config, load_robot, make_predictor
+
+    root = Path(__file__).resolve().parents[1]
+    bag = root / 'bags' / 'ur5_stiff_pd'
+    cfg = load_config(root / 'config' / 'replay_ur5_stiff_pd.yaml', max_samples=120)
+    model = load_robot(cfg)
+    runs = {}
+    for name, pred in (('hop', make_predictor(model, cfg.method)),
+                       ('dop853', ScipyPredictor(model, rtol=1e-12, atol=1e-12))):
+        records = []
+        res = replay(bag, cfg, predictor=pred, sink=records.append)
+        assert res.counts['failed_one_step'] == res.counts['failed_horizon'] == 0
+        runs[name] = (res, records)
+    hop, hop_rec = runs['hop']
+    dop, dop_rec = runs['dop853']
+    assert hop.counts['predictions_one_step'] == dop.counts['predictions_one_step'] == 119
+    assert hop.counts['predictions_horizon'] == dop.counts['predictions_horizon'] > 5
+    # the reference agrees with the recording: DOP853 at 1e-12 from the recorded state with
+    # the replay's inputs lands on MuJoCo's next sample to its own and the recording's
+    # accuracy (1e-11 rad: 10x the per-step error of either)
+    assert max(dop.one_step['position']['max_abs']) < 1e-11
+    assert max(dop.horizon[-1]['position']['max_abs']) < 1e-11
+    # HOP against DOP853, prediction by prediction: the same errors as against the recording
+    # (to the references' 1e-11), and errors that the 1 ms steps leave on this stiff plant
+    one_hop = np.array([r.one_step[1] for r in hop_rec if r.one_step is not None])
+    one_dop = np.array([r.one_step[1] for r in dop_rec if r.one_step is not None])
+    d_one = np.abs(one_hop - one_dop).max(axis=0)
+    np.testing.assert_allclose(d_one, hop.one_step['position']['max_abs'], rtol=0, atol=1e-11)
+    hz_hop = np.concatenate([r.horizon[1] for r in hop_rec if r.horizon is not None])
+    hz_dop = np.concatenate([r.horizon[1] for r in dop_rec if r.horizon is not None])
+    d_hz = np.abs(hz_hop - hz_dop).max()
+    assert abs(d_hz - max(max(h['position']['max_abs']) for h in hop.horizon)) < 1e-11
+    assert 1e-11 < d_one.max() < 1e-7  # (HOP's own error: resolved by both references)
+    # the estimates: every comparison judged (errors above the 1e-12 floor), bounded as the
+    # engine's calibration against SciPy / MuJoCo references claims
+    for h in [hop.one_step] + hop.horizon:
+        c = h['calibration']['position']
+        assert c['no_estimate'] == 0 and c['count'] == h['position']['count'] > 0
+        assert c['ratio_p95'] <= 3.0 and c['ratio_max'] <= 10.0

@@ -88,8 +88,11 @@ def _assert_same_results(a, b, records_a=None, records_b=None):
 def test_batch_and_step_paths_equal_the_predict_path(horizon, checkpoints):
     # two full batches and a partial one
     n = 2 * STEP_BATCH + 44
-    cfg = load_config(CONFIG, every=1, horizon_every=1, horizon=horizon, checkpoints=checkpoints,
-                      max_samples=n, trace_samples=50)
+    # a horizon at every 4th sample (at every one when it is the one step): horizons among
+    # the batches' rows, fewer solves
+    cfg = load_config(CONFIG, every=1, horizon_every=1 if horizon == 0.001 else 4,
+                      horizon=horizon, checkpoints=checkpoints, max_samples=n,
+                      trace_samples=50)
     model = load_robot(cfg)
     rec = {'batch': [], 'step': [], 'generic': []}
     batch = replay(BAG, cfg, predictor=make_predictor(model, cfg.method),
@@ -240,8 +243,10 @@ def test_overlap_gives_the_same_results(horizon, checkpoints, fail_every):
     # the predictor is called in the same order as without the thread (horizon predictions
     # and the re-predictions of failed rows wait for the batch in flight), so every number
     # is the same -- bit for bit
-    base = load_config(CONFIG, every=1, horizon_every=1, horizon=horizon, checkpoints=checkpoints,
-                       max_samples=400, trace_samples=50)
+    # two batches (STEP_BATCH = 256), a horizon at every 3rd sample when it is not the one step
+    base = load_config(CONFIG, every=1, horizon_every=1 if horizon == 0.001 else 3,
+                       horizon=horizon, checkpoints=checkpoints, max_samples=300,
+                       trace_samples=50)
     model = load_robot(base)
     out = {}
     for overlap in (False, True):
@@ -265,7 +270,7 @@ def test_overlap_gives_the_same_results(horizon, checkpoints, fail_every):
             for p, r in zip(u or (), w or ()):
                 np.testing.assert_array_equal(p, r)
     if fail_every:
-        assert a.counts['failed_one_step'] > 30
+        assert a.counts['failed_one_step'] > 25  # (every 9th of 299 rows, per batch)
 
 
 def test_overlap_must_be_a_boolean():

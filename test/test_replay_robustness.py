@@ -123,7 +123,7 @@ def test_truncated_bag_reports_error_and_keeps_what_was_read(tmp_path):
     assert res.to_dict()['complete'] is False
 
 
-def test_corrupt_compressed_bag_stops_with_error(tmp_path):
+def test_corrupt_compressed_chunk_is_skipped_and_the_rest_replayed(tmp_path):
     from mcap.reader import make_reader
 
     bag = write_bag(tmp_path / 'b', 30_000, compression='zstd')
@@ -136,9 +136,14 @@ def test_corrupt_compressed_bag_stops_with_error(tmp_path):
     bad = tmp_path / 'bad.mcap'
     bad.write_bytes(bytes(data))
     res = replay(bad, cfg(every=100), predictor=ConstantVelocityTestDouble(model()))
-    assert not res.complete
-    assert res.error
-    assert 0 < res.counts['samples'] < 30_000
+    assert not res.complete and 'decompression failed' in res.error
+    # exactly the second chunk's messages are lost (one message per millisecond of log time)
+    lost = (chunks[1].message_end_time - chunks[1].message_start_time) // 1_000_000 + 1
+    assert 0 < lost < 30_000
+    c = res.counts
+    assert c['samples'] == 30_000 - lost and c['damaged_chunks'] == 1
+    # the hole is a gap: no prediction across it (one would be off by |V| x the hole, > 1 rad)
+    assert c['gaps'] == 1
     assert max(res.one_step['position']['max_abs']) < 1e-12
 
 
