@@ -372,7 +372,8 @@ def _points(points, cols, missing, q_now, m):
         raise InvalidTrajectory('JointTrajectory: no points')
     n, P = len(cols), len(points)
     tfs = []
-    q, v, a, eff = (np.zeros((P, m)) for _ in range(4))
+    fields_pm = np.zeros((4, P, m))             # positions, velocities, accelerations, effort
+    q, v, a, eff = fields_pm
     has_v, has_a = np.zeros(P, dtype=bool), np.zeros(P, dtype=bool)
     has_eff = False
     fields = len(TrajectoryPoint._fields)
@@ -405,8 +406,7 @@ def _points(points, cols, missing, q_now, m):
             has_eff = True
     # every number at once (the filled columns are the current state's: finite); the first
     # point and field with a non-finite value named
-    if not (np.isfinite(q).all() and np.isfinite(v).all() and np.isfinite(a).all()
-            and np.isfinite(eff).all()):
+    if not np.isfinite(fields_pm).all():
         for i in range(P):
             for arr, name in ((q, 'positions'), (v, 'velocities'), (a, 'accelerations'),
                               (eff, 'effort')):
