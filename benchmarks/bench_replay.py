@@ -35,6 +35,7 @@ Usage: python benchmarks/bench_replay.py [--quick] [--every K] [--repeat N]
 import argparse
 import dataclasses
 import datetime
+import os
 import pathlib
 import platform
 import subprocess
@@ -93,12 +94,17 @@ def git_commit():
 
 
 def run_case(bag, cfg, predictor, repeat=1):
-    walls = []
+    walls, cpus = [], []
+    load = os.getloadavg()[0]
     for _ in range(repeat):
         start = time.perf_counter()
+        main0, all0 = time.thread_time(), time.process_time()
         res = replay(ROOT / 'bags' / bag, cfg, predictor=predictor)
         total = time.perf_counter() - start
+        main = time.thread_time() - main0
+        cpus.append((main, time.process_time() - all0 - main))
         walls.append(res.wall_time)
+    best = walls.index(min(walls))
     median = sorted(walls)[len(walls) // 2]
     wall = min(walls)  # streaming + predictions (best run); opening the bag is `startup`
     c = res.counts
@@ -121,6 +127,11 @@ def run_case(bag, cfg, predictor, repeat=1):
         'one_step_predictions': c['predictions_one_step'], 'commands': c['commands'],
         'span': span,
         'horizon_predictions': c['predictions_horizon'],
+        # CPU seconds of the best run: the main thread (reading, inputs, statistics) and the
+        # others (the worker thread's predictions with overlap); the larger one bounds the
+        # wall time when two cores are free
+        'cpu_main': cpus[best][0], 'cpu_worker': cpus[best][1],
+        'load': (load, os.getloadavg()[0]),
     }
 
 
@@ -256,14 +267,23 @@ def write_md(args, rows):
             f'model of the bag\'s config; best and median of {args.repeat} runs. '
             '*comparisons per lead bin*: every recorded sample within a horizon is compared.',
             '',
-            '| bag | x real time (best) | x real time (median) | one-step predictions | '
+            '*CPU*: CPU seconds of the best run in the main thread (reading, decoding, inputs, '
+            'statistics) and in the worker thread (the predictions, with `overlap`); bag time '
+            'over the larger one is the x real time two free cores would allow. *load*: the '
+            '1-minute load average before and after the runs (2 cores).',
+            '',
+            '| bag | x real time (best) | x real time (median) | CPU main / worker [s] | '
+            'bound: x real time on 2 free cores | load | one-step predictions | '
             'horizon predictions | comparisons per lead bin | max one-step pos. error | '
             'RMS pos. error at H |',
-            '|---|---|---|---|---|---|---|---|',
+            '|---|---|---|---|---|---|---|---|---|---|---|',
         ]
         for r in defaults:
             lines.append(
                 f'| {r["bag"]} | {r["x_real_time"]:.2f} | {r["x_real_time_median"]:.2f} | '
+                f'{r["cpu_main"]:.3f} / {r["cpu_worker"]:.3f} | '
+                f'{r["span"] / max(r["cpu_main"], r["cpu_worker"]):.1f} | '
+                f'{r["load"][0]:.1f} / {r["load"][1]:.1f} | '
                 f'{r["one_step_predictions"]} | {r["horizon_predictions"]} | '
                 f'{", ".join(str(b) for b in r["bins"])} | {r["one_err"]:.2e} | '
                 f'{r["hz_err"]:.2e} |')

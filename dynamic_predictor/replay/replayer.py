@@ -124,18 +124,17 @@ import numpy as np
 import pinocchio as pin
 
 from dynamic_predictor.ros.conversions import (
-    base_state_from_arrays, ConfigurationMap, InvalidInput, joint_command_to_arrays,
-    JointStateMatcher, odometry_to_base_state)
+    ConfigurationMap)
 
 from .accounting import Accounting, horizon_estimate, step_estimate
-from .bagio import BagSource, FastOdometry, FastTransformStamped
+from .bagio import BagSource
 from .batches import Deferred, Pending, STEP_BATCH, StepBatchJob
 from .config import make_predictor, ReplayConfig
-from .intake import (BaseStates, COMMAND_TYPES, EPS_T, FLOAT64_ARRAY, JOINT_STATE,
-                     JOINT_TRAJECTORY, ODOMETRY, Reorder, Sample, stamp_ns, TF_MESSAGE, TfBase)
+from .intake import (COMMAND_TYPES, EPS_T, Intake, JOINT_STATE, JOINT_TRAJECTORY, ODOMETRY,
+                     ReplayInputError, TF_MESSAGE)
 from .result import describe_predictor, PredictionRecord, ReplayResult
-from .robot import read_controller_joints, resolve_robot, RobotChoice, RobotNotFound
-from .schedules import constant_pieces, held_entries, Inputs, SplineInputs, Unrepresentable
+from .robot import resolve_robot, RobotChoice, RobotNotFound
+from .schedules import Inputs, SplineInputs, Unrepresentable
 
 __all__ = ['replay', 'prepare', 'Replayer', 'ReplayInputError']
 
@@ -144,10 +143,6 @@ __all__ = ['replay', 'prepare', 'Replayer', 'ReplayInputError']
 GAP_FACTOR = 10.0
 #: recent sample intervals whose median defines a gap
 _GAP_HISTORY = 15
-
-
-class ReplayInputError(ValueError):
-    """The bag cannot be replayed with this configuration (missing topics, joints, ...)."""
 
 
 # ------------------------------------------------------------------ the replay
@@ -178,25 +173,11 @@ class Replayer:
         self.acc = Accounting(m, config, coords, ConfigurationMap(m))
         self.counts = self.acc.counts
         self.window = deque()
-        self.pending = deque()
         self.inputs = Inputs(config, m, self.window, self.counts)
-        self.last_state = None        # (t, q, v, effort) of the last joint state, joint order
-        self.command_index = None     # Float64MultiArray data -> velocity coordinates
-        self.last_command_t = -math.inf
-        self.odom = BaseStates(config.odom_max_gap) if m.floating_base else None
-        self.base_kind = None         # 'odom' | 'tf': the base-pose source in use
-        self.tf_base = TfBase()
-        self.tf_child = None
-        self.last_t = -math.inf
         self.first_t = None
-        self.origin_ns = None
         self.intervals = deque(maxlen=_GAP_HISTORY)
-        self.names_checked = None
-        self.matcher = JointStateMatcher(self.joints)
-        self.cmap = self.acc.cmap
-        self.reorder = Reorder(config.reorder_window)
-        self.kp = np.asarray(m.kp, dtype=float)[self.act_v]
-        self.kd = np.asarray(m.kd, dtype=float)[self.act_v]
+        self.intake = Intake(config, m, self.acc, self.inputs, self.robot_choice,
+                             self.add_sample)
         self._predict_step = getattr(predictor, 'predict_step', None)
         # one steps in batches (a Predictor's predict_steps); rows wait in step_queue. A
         # first-order hold is polynomial: predict_steps would take every row on its own
@@ -210,319 +191,22 @@ class Replayer:
         self.last_job = None  # the horizon last submitted to the worker
         self.worker = None
 
-    # ------------------------------------------------------------------ message intake
-    def _seconds(self, ns):
-        """Seconds since the replay's time origin (the first message's stamp).
-
-        Stamps are subtracted as integers: float seconds since 1970 resolve only ~0.2 us.
-        """
-        if self.origin_ns is None:
-            self.origin_ns = ns
-        return (ns - self.origin_ns) * 1e-9
-
-    def intake(self, kind, msgtype, msg, log_ns):
-        """Stamp a message and put it into the reorder window; dispatch what is ready."""
-        ts = self.cfg.time_source
-        if kind == 'tf':
-            tr = self._base_transform(msg)
-            if tr is None:
-                self.counts['tf_without_base'] += 1
-                return
-            ns = stamp_ns(tr.header.stamp, log_ns, ts)
-            payload = (tr, log_ns)
-        elif kind == 'cmd' and msgtype == FLOAT64_ARRAY:
-            ns = int(log_ns)  # (no header)
-            payload = (msg, msgtype, log_ns)
-        else:
-            ns = stamp_ns(msg.header.stamp, log_ns, ts)
-            payload = (msg, msgtype, log_ns)
-        t = self._seconds(ns)
-        status = self.reorder.push(t, kind, payload)
-        if status == 'late':
-            self._late(t, kind, payload)
-        elif status == 'reordered':
-            self.counts['reordered'] += 1
-        for item in self.reorder.ready():
-            self._dispatch(*item)
-
-    def flush_intake(self):
-        """Dispatch every event still in the reorder window (the end of the bag)."""
-        for item in self.reorder.ready(final=True):
-            self._dispatch(*item)
-
-    def _late(self, t, kind, payload):
-        if kind == 'js':
-            self.counts['joint_states'] += 1
-            self.counts['out_of_order'] += 1
-        elif kind == 'cmd':
-            self.counts['late_commands'] += 1
-            self._dispatch(t, kind, payload)  # (in effect from now on)
-        else:
-            self.counts['late_base_poses'] += 1
-
-    def _dispatch(self, t, kind, payload):
-        limit = self.cfg.max_samples
-        if limit is not None and self.counts['samples'] >= limit:
-            return  # (released after the last sample replayed: no prediction needs it)
-        if kind == 'js':
-            self.on_joint_state(t, *payload)
-        elif kind == 'cmd':
-            self.on_command(t, *payload)
-        elif kind == 'odom':
-            self.on_odometry(t, payload[0])
-        else:
-            self.on_tf(t, payload[0])
-
-    def on_joint_state(self, t, msg, msgtype, log_ns):
-        """Take a JointState: checked, matched to the model's joints, then a sample."""
-        c = self.counts
-        c['joint_states'] += 1
-        if self.names_checked != msg.name:  # (a list, as names_checked; else checked anew)
-            missing = [j for j in self.joints if j not in set(msg.name)]
-            if missing and c['samples']:
-                # after good samples: a damaged message (bags without CRCs) or a foreign
-                # publisher -- unusable, counted, not fatal
-                self.acc.invalid('joints missing')
-                self.acc.note('joint_state', None, f'joints missing: {missing}')
-                return
-            if missing:
-                raise ReplayInputError(
-                    f'joint names of {self.cfg.topics["joint_states"]} do not match the model '
-                    f'{self.model.name!r} ({self.robot_choice.note}): missing {missing}; the '
-                    f'message has {list(msg.name)}')
-            self.names_checked = list(msg.name)
-        try:
-            qj, vj, eff = self.matcher(msg.name, msg.position, msg.velocity, msg.effort)
-        except InvalidInput as err:
-            text = str(err)
-            if 'non-finite' in text:
-                c['nan_samples'] += 1
-            else:
-                self.acc.invalid(text.split(':')[-1].strip() if ':' in text else text)
-            return
-        if vj is None:
-            self.acc.invalid('no velocities (JointState.velocity empty)')
-            return
-        if self.cfg.torque_source == 'effort' and eff is None:
-            self.acc.invalid('no efforts (JointState.effort empty; torque_source: effort)')
-            return
-        if t <= self.last_t + EPS_T:
-            c['duplicate_samples' if t >= self.last_t - EPS_T else 'out_of_order'] += 1
-            return
-        self.last_t = t
-        self.last_state = (t, qj, vj, eff)
-        self.pending.append((t, qj, vj, eff, log_ns))
-        self._resolve()
-
-    def on_odometry(self, t, msg):
-        """Take an Odometry message as a base state."""
-        if self.base_kind is None:
-            self.base_kind = 'odom'
-        elif self.base_kind != 'odom':
-            return
-        self.counts['odometry'] += 1
-        try:
-            if isinstance(msg, FastOdometry):  # the fields straight from the message bytes
-                qb, vb = base_state_from_arrays(*msg.pose_twist())
-            else:
-                qb, vb = odometry_to_base_state(msg.pose.pose.position,
-                                                msg.pose.pose.orientation,
-                                                msg.twist.twist.linear, msg.twist.twist.angular)
-        except InvalidInput:
-            return
-        if not self.odom.add(t, qb, vb):
-            self.counts['late_base_poses'] += 1
-        self._resolve()
-
-    def _base_transform(self, msg):
-        """Return the transform of the base (``tf_frames``) in a TFMessage, or None."""
-        parent = self.cfg.tf_frames['parent']
-        child = self.tf_child
-        for tr in msg.transforms:
-            p, c = tr.header.frame_id.lstrip('/'), tr.child_frame_id.lstrip('/')
-            if p == parent and c == child:
-                return tr
-        return None
-
-    def on_tf(self, t, tr):
-        """Take the base's /tf transform (its twist once the next one arrives)."""
-        if self.base_kind is None:
-            self.base_kind = 'tf'
-        elif self.base_kind != 'tf':
-            return
-        self.counts['tf_base_poses'] += 1
-        if isinstance(tr, FastTransformStamped):
-            pose = tr.pose()
-        else:
-            r, q = tr.transform.translation, tr.transform.rotation
-            pose = np.array([r.x, r.y, r.z, q.x, q.y, q.z, q.w], dtype=float)
-        try:
-            out = self.tf_base.add(t, pose)
-        except InvalidInput:
-            return
-        if out is not None:
-            if not self.odom.add(*out):
-                self.counts['late_base_poses'] += 1
-            self._resolve()
-
-    def _effort_command_joints(self):
-        """Velocity coordinates of the data of Float64MultiArray commands, in their order."""
-        cfg = self.cfg
-        topic = cfg.topics['command']
-        joints = cfg.command_joints
-        if joints == 'model':
-            joints = list(self.joints)
-        elif joints is None and cfg.controllers is not None:
-            controller = topic.strip('/').split('/')[-2] if topic.count('/') >= 2 else ''
-            try:
-                joints, interface = read_controller_joints(cfg.controllers, controller)
-            except (OSError, ValueError) as err:
-                raise ReplayInputError(f'{topic}: {err}') from None
-            if interface not in (None, 'effort'):
-                raise ReplayInputError(
-                    f'{topic}: controller {controller!r} commands the {interface} interface; '
-                    'the replay applies Float64MultiArray commands as efforts only')
-        elif joints is None:
-            raise ReplayInputError(
-                f'{topic} carries std_msgs/Float64MultiArray commands, which name no joints: '
-                'give their order with --command-joints j1,j2,... (command_joints:, or '
-                "'model' for the model's order) or --controllers <ros2_control parameters "
-                'YAML>')
-        unknown = [j for j in joints if j not in self.joints]
-        if unknown:
-            raise ReplayInputError(f'{topic}: command joints {unknown} are not in the model '
-                                   f'{self.model.name!r} (its joints: {self.joints})')
-        if len(set(joints)) != len(joints):
-            raise ReplayInputError(f'{topic}: command joints repeat: {joints}')
-        order = {n: i for i, n in enumerate(self.joints)}
-        return self.act_v[[order[j] for j in joints]]
-
-    def on_command(self, t, msg, msgtype, log_ns):
-        """Take a command message: an entry in effect from its stamp until the next one."""
-        if msgtype == JOINT_TRAJECTORY:
-            self.on_trajectory(t, msg, log_ns)
-            return
-        if msgtype == FLOAT64_ARRAY:
-            if self.command_index is None:
-                self.command_index = self._effort_command_joints()
-            self.inputs.kind = 'effort'
-            data = np.asarray(msg.data, dtype=float)
-            if data.size != self.command_index.size or not np.all(np.isfinite(data)):
-                self.counts['invalid_commands'] += 1
-                return
-            cmd = np.zeros(self.nv)
-            cmd[self.command_index] = data
-        else:
-            self.inputs.kind = 'actuator'
-            try:
-                cmd = joint_command_to_arrays(msg.name, msg.position, msg.velocity, msg.kp,
-                                              msg.kd, msg.effort_ff, self.joints)
-            except InvalidInput as err:
-                if 'not in the model' in str(err):
-                    raise ReplayInputError(
-                        f'{self.cfg.topics["command"]}: {err} (model {self.model.name!r})'
-                    ) from None
-                self.counts['invalid_commands'] += 1
-                return
-        if t < self.last_command_t:
-            self.counts['out_of_order_commands'] += 1
-            return
-        self.last_command_t = t
-        self.counts['commands'] += 1
-        # a command is in effect from its stamp until the next one
-        self.inputs.replace_from(t)
-        self.inputs.add(t, cmd)
-
-    def on_trajectory(self, t, msg, log_ns):
-        """Take a JointTrajectory as ros2_control's joint_trajectory_controller executes it.
-
-        :func:`dynamic_predictor.trajectory_command.trajectory_command` (the node's own
-        semantics) turns it into set points from the recorded state at its receipt -- the
-        last joint-state sample at or before it; the receipt is the message's time on the
-        replay's clock (its stamp, or the log time for a stamp of 0 or ``time_source:
-        log``, when the trajectory also starts at receipt). It takes over at its receipt:
-        the command entries from then on are replaced by its own -- the constant pieces of a
-        held trajectory as entries of the zero-order hold, a spline as one entry.
-        """
-        from dynamic_predictor.trajectory_command import (InvalidTrajectory,
-                                                          trajectory_command)
-
-        self.inputs.kind = 'actuator'
-        self.inputs.msgtype = JOINT_TRAJECTORY
-        c = self.counts
-        if t < self.last_command_t:
-            c['out_of_order_commands'] += 1
-            return
-        if self.last_state is None:
-            c['commands_before_state'] += 1  # (no state to start the trajectory from)
-            return
-        header = msg.header.stamp
-        stamp_ns = (0 if self.cfg.time_source == 'log'
-                    else header.sec * 1_000_000_000 + header.nanosec)
-        receipt_ns = self.origin_ns + int(round(t * 1e9))
-        points = [(p.time_from_start.sec * 1_000_000_000 + p.time_from_start.nanosec,
-                   p.positions, p.velocities, p.accelerations, p.effort) for p in msg.points]
-        _, qj, vj, eff = self.last_state
-        opts = self.cfg.trajectory
-        try:
-            tc = trajectory_command(
-                msg.joint_names, points, stamp_ns, receipt_ns, self.joints, qj, vj, self.kp,
-                self.kd, current_effort=eff, mode=opts['mode'],
-                allow_partial_joints_goal=opts['allow_partial_joints_goal'],
-                allow_nonzero_velocity_at_trajectory_end=opts[
-                    'allow_nonzero_velocity_at_trajectory_end'])
-        except InvalidTrajectory as err:
-            text = str(err)
-            if 'not in the model' in text:
-                raise ReplayInputError(f'{self.cfg.topics["command"]}: {text} (model '
-                                       f'{self.model.name!r})') from None
-            self.acc.invalid_command(t, text)
-            return
-        self.last_command_t = t
-        c['commands'] += 1
-        self.inputs.replace_from(t)
-        if constant_pieces(tc.command):
-            for x, cmd in held_entries(tc, self.origin_ns, t, self.nj):
-                self.inputs.add(x, cmd)
-        else:
-            self.inputs.add(t, tc.relative_to(self.origin_ns))  # seconds since the origin
-
-    def _resolve(self, final=False):
-        """Turn pending joint states into samples (with the base state for a floating base)."""
-        limit = self.cfg.max_samples
-        while self.pending:
-            if limit is not None and self.counts['samples'] >= limit:
-                self.pending.clear()  # (beyond max_samples)
-                return
-            t, qj, vj, eff, log_ns = self.pending[0]
-            qb = vb = None
-            if self.odom is not None:
-                res = self.odom.lookup(t)
-                if isinstance(res, str):
-                    if res == 'wait' and not final:
-                        return
-                    self.pending.popleft()
-                    self.counts['unsynced_samples'] += 1
-                    continue
-                qb, vb = res
-            self.pending.popleft()
-            q = self.cmap.to_q(qj, qb)
-            v = self.cmap.to_v(vj, vb)
-            s = Sample(t, q, v, eff, self.counts['samples'], log_ns)
-            self.counts['samples'] += 1
-            if self.first_t is None:
-                self.first_t = t
-            elif self.window:
-                prev = self.window[-1]
-                if t - prev.t > self.cfg.horizon + EPS_T and t - prev.t > self._gap_limit():
-                    prev.gap_after = True  # no prediction across it
-                    self.counts['gaps'] += 1
-                else:
-                    self.intervals.append(t - prev.t)
-            self.window.append(s)
-            self._process(final=False)
-
     # ------------------------------------------------------------------ predictions
+    def add_sample(self, s):
+        """Take the next sample into the window (a gap before it marked) and predict."""
+        t = s.t
+        if self.first_t is None:
+            self.first_t = t
+        elif self.window:
+            prev = self.window[-1]
+            if t - prev.t > self.cfg.horizon + EPS_T and t - prev.t > self._gap_limit():
+                prev.gap_after = True  # no prediction across it
+                self.counts['gaps'] += 1
+            else:
+                self.intervals.append(t - prev.t)
+        self.window.append(s)
+        self._process(final=False)
+
     def _process(self, final):
         H = self.cfg.horizon
         w = self.window
@@ -844,7 +528,7 @@ class Replayer:
             h_rec = self.acc.horizon(t0, row.targets, None if same else row.horizon, res,
                                      one_errors)
         if self.sink is not None and (one_rec is not None or h_rec is not None):
-            self.sink(PredictionRecord(t0, row.head.log_ns, one_rec, h_rec, self.origin_ns))
+            self.sink(PredictionRecord(t0, row.head.log_ns, one_rec, h_rec, self.intake.origin_ns))
 
     # ------------------------------------------------------------------ run
     def run(self):
@@ -865,7 +549,7 @@ class Replayer:
         wanted = {topics['joint_states']: 'js'}
         if cfg.torque_source == 'command':
             wanted[topics['command']] = 'cmd'
-        if self.odom is not None:
+        if self.intake.odom is not None:
             present = self.source.topics
             base = cfg.base_pose
             if base == 'auto' and present is not None:  # (neither: both reported missing)
@@ -878,7 +562,7 @@ class Replayer:
                 wanted[topics['odom']] = 'odom'
             if base in ('auto', 'tf'):
                 wanted[topics['tf']] = 'tf'
-                self.tf_child = cfg.tf_frames.get('child') or self._root_link()
+                self.intake.tf_child = cfg.tf_frames.get('child') or self._root_link()
         return wanted
 
     def _root_link(self):
@@ -909,7 +593,7 @@ class Replayer:
             if msgtype not in expected[kind]:
                 raise ReplayInputError(f'{topic} has type {msgtype}, expected '
                                        f'{" or ".join(expected[kind])}')
-            self.intake(kind, msgtype, msg, log_ns)
+            self.intake.push(kind, msgtype, msg, log_ns)
             if self.progress is not None and span is not None:
                 frac = (log_ns - span[0]) / (span[1] - span[0])
                 if frac >= next_report:
@@ -918,10 +602,10 @@ class Replayer:
                     next_report = frac + 0.001
             if max_samples is not None and self.counts['samples'] >= max_samples:
                 break
-        self.flush_intake()
+        self.intake.flush()
         if src.topics is None:
             self._check_topics(src.topics_seen, wanted, partial=not src.complete)
-        self._resolve(final=True)
+        self.intake.resolve(final=True)
         self._process(final=True)
         self._flush_steps()
         self._drain()
@@ -966,7 +650,7 @@ class Replayer:
             warnings.append(reason)
         elif self.counts['predictions_horizon']:
             warnings.extend(st.bin_warnings(cfg.min_bin_samples))
-        last = self.last_t if self.counts['samples'] else math.nan
+        last = self.intake.last_t if self.counts['samples'] else math.nan
         inputs = {'hold': cfg.hold, 'torque_source': cfg.torque_source}
         if cfg.torque_source == 'command':
             inputs['commands'] = {'actuator': 'actuator set points (JointCommand)',
@@ -977,14 +661,14 @@ class Replayer:
                 inputs['commands'] = (f'actuator set points (JointTrajectory as '
                                       f'joint_trajectory_controller, mode {opts["mode"]})')
                 inputs['trajectory'] = dict(opts)
-            if self.command_index is not None:
-                inputs['command_joints'] = [self.coords[i] for i in self.command_index]
-        if self.odom is not None:
+            if self.intake.command_index is not None:
+                inputs['command_joints'] = [self.coords[i] for i in self.intake.command_index]
+        if self.intake.odom is not None:
+            child = self.intake.tf_child
             inputs['base_pose'] = {'odom': f'{cfg.topics["odom"]} (nav_msgs/Odometry)',
                                    'tf': f'{cfg.topics["tf"]} {cfg.tf_frames["parent"]} -> '
-                                         f'{self.tf_child} (twist by central differences on '
-                                         'SE(3))',
-                                   None: 'none read'}[self.base_kind]
+                                         f'{child} (twist by central differences on SE(3))',
+                                   None: 'none read'}[self.intake.base_kind]
         rc = self.robot_choice
         return ReplayResult(
             robot=self.model.name, method=dict(method), predictor=describe_predictor(self.pred),
@@ -999,7 +683,7 @@ class Replayer:
             one_step=summary['one_step'], horizon=summary['horizon'],
             solve_time=summary['solve_time'], work=summary['work'],
             time_span=(self.first_t if self.first_t is not None else math.nan, last),
-            time_origin_ns=self.origin_ns,
+            time_origin_ns=self.intake.origin_ns,
             wall_time=wall, traces=tr, failures=self.acc.failures)
 
 
