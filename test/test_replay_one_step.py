@@ -88,11 +88,8 @@ def _assert_same_results(a, b, records_a=None, records_b=None):
 def test_batch_and_step_paths_equal_the_predict_path(horizon, checkpoints):
     # two full batches and a partial one
     n = 2 * STEP_BATCH + 44
-    # a horizon at every 4th sample (at every one when it is the one step): horizons among
-    # the batches' rows, fewer solves
-    cfg = load_config(CONFIG, every=1, horizon_every=1 if horizon == 0.001 else 4,
-                      horizon=horizon, checkpoints=checkpoints, max_samples=n,
-                      trace_samples=50)
+    cfg = load_config(CONFIG, every=1, horizon_every=1, horizon=horizon, checkpoints=checkpoints,
+                      max_samples=n, trace_samples=50)
     model = load_robot(cfg)
     rec = {'batch': [], 'step': [], 'generic': []}
     batch = replay(BAG, cfg, predictor=make_predictor(model, cfg.method),
