@@ -4,7 +4,8 @@
 import numpy as np
 import pytest
 
-from dynamic_predictor.ros.conversions import InvalidInput, odometry_fields_from_cdr
+from dynamic_predictor.msgs.codecs import odometry_fields_from_cdr
+from dynamic_predictor.msgs.conversions import InvalidInput
 
 
 def _odometry(rng, frame_id, child_frame_id):
@@ -47,8 +48,9 @@ def test_odometry_fields_from_cdr_refuses_what_it_does_not_read():
     data = serialize_message(_odometry(np.random.default_rng(12), 'odom', 'base_link'))
     big_endian = bytes([0, 0]) + bytes(data[2:])
     assert odometry_fields_from_cdr(big_endian) is None
-    assert odometry_fields_from_cdr(b'') is None
-    with pytest.raises(InvalidInput, match='truncated'):
+    with pytest.raises(InvalidInput, match='shorter than the 4-byte encapsulation header'):
+        odometry_fields_from_cdr(b'')
+    with pytest.raises(InvalidInput, match='Odometry: the message ends inside pose and twist'):
         odometry_fields_from_cdr(bytes(data[:100]))
 
 
@@ -91,7 +93,7 @@ def test_odometry_encoder_round_trips_through_rclpy():
     """The node's serialized predicted odometry reads back as the message it stands for."""
     from rclpy.serialization import deserialize_message
     from nav_msgs.msg import Odometry
-    from dynamic_predictor.ros.conversions import OdometryEncoder
+    from dynamic_predictor.msgs.codecs import OdometryEncoder
     rng = np.random.default_rng(14)
     for a in range(9):            # every alignment of the doubles after the two strings
         for b in (0, 1, 4, 9):
@@ -112,7 +114,7 @@ def test_prediction_error_encoder_round_trips_through_rclpy():
     """The node's serialized error estimates read back as the message they stand for."""
     from rclpy.serialization import deserialize_message
     from dynamic_predictor_interfaces.msg import PredictionError
-    from dynamic_predictor.ros.conversions import PredictionErrorEncoder
+    from dynamic_predictor.msgs.codecs import PredictionErrorEncoder
     rng = np.random.default_rng(15)
     encode = PredictionErrorEncoder()
     for fid_len in range(9):          # every alignment of the doubles after the frame id
@@ -132,7 +134,7 @@ def test_prediction_error_encoder_round_trips_through_rclpy():
 
 def test_stamp_conversions_are_exact():
     from builtin_interfaces.msg import Time
-    from dynamic_predictor.ros.conversions import ns_to_stamp_fields, stamp_to_ns
+    from dynamic_predictor.msgs.conversions import ns_to_stamp_fields, stamp_to_ns
     for ns in (0, 1, 999_999_999, 1_000_000_000, 1_797_598_144_651_462_655):
         sec, nanosec = ns_to_stamp_fields(ns)
         assert stamp_to_ns(Time(sec=sec, nanosec=nanosec)) == ns and 0 <= nanosec < 10**9
@@ -149,7 +151,7 @@ def test_joint_state_encoder_round_trips_through_rclpy(names):
     """
     from rclpy.serialization import deserialize_message
     from sensor_msgs.msg import JointState
-    from dynamic_predictor.ros.conversions import JointStateDecoder, JointStateEncoder
+    from dynamic_predictor.msgs.codecs import JointStateDecoder, JointStateEncoder
     rng = np.random.default_rng(len(names))
     n = len(names)
     encode, decode = JointStateEncoder(names), JointStateDecoder()
@@ -174,7 +176,7 @@ def test_joint_command_decoder_equals_the_deserialized_message():
     """JointStateDecoder(FastJointCommand): the node's reader of raw JointCommands."""
     from rclpy.serialization import deserialize_message, serialize_message
     from dynamic_predictor_interfaces.msg import JointCommand
-    from dynamic_predictor.ros.conversions import FastJointCommand, JointStateDecoder
+    from dynamic_predictor.msgs.codecs import FastJointCommand, JointStateDecoder
     rng = np.random.default_rng(5)
     decode = JointStateDecoder(FastJointCommand)
     fields = ('position', 'velocity', 'kp', 'kd', 'effort_ff')
@@ -192,3 +194,40 @@ def test_joint_command_decoder_equals_the_deserialized_message():
             assert (got.header.stamp.sec, got.header.stamp.nanosec) == (7, 123456789)
             for f in fields:
                 np.testing.assert_array_equal(getattr(got, f), np.asarray(getattr(want, f)))
+
+
+def test_node_counts_malformed_raw_messages_and_keeps_predicting(ros_context):
+    """Malformed bytes on the raw subscriptions: counted invalid with the decoder's reason."""
+    import rclpy
+    from dynamic_predictor.msgs.codecs import JointStateEncoder
+    from dynamic_predictor.ros.node import DynamicPredictorNode
+    node = DynamicPredictorNode(context=ros_context, parameter_overrides=[
+        rclpy.parameter.Parameter('robot', value='ur5'),
+        rclpy.parameter.Parameter('prediction_thread', value='inline')])
+    try:
+        published = []
+        node._pub_state.publish = published.append
+        names = list(node.model.joint_names)
+        good = JointStateEncoder(names)(0, 0, 'base', np.zeros(len(names)),
+                                        np.zeros(len(names)), [])
+        end = good.index(b'base\0') + 4                       # the frame id's NUL
+        malformed = {'bytes after the last field': good + bytes(9),
+                     'without its terminating NUL': good[:end] + b'x' + good[end + 1:],
+                     'the message ends inside': good[:-3],
+                     'is not an encapsulation identifier': b'\x01' + good[1:],
+                     'run past the end': good[:24] + b'\xff\xff\xff\x00' + good[28:]}
+        node._predict_and_publish(good)
+        c = node.online.counters
+        assert c['predictions'] == 1 and len(published) == 1, (c, node.online.last_error)
+        for k, (reason, data) in enumerate(malformed.items(), start=1):
+            node._predict_and_publish(data)
+            assert c['invalid_joint_states'] == k, reason
+            assert node.online.last_error.startswith('joint_states: JointState: ')
+            assert reason in node.online.last_error
+        node._predict_and_publish(good)                        # and goes on
+        assert c['predictions'] == 2 and len(published) == 2
+        node._on_joint_command(b'\x00\x01\x00\x00' + bytes(7))
+        assert c['invalid_commands'] == 1
+        assert node.online.last_error.startswith('JointCommand: the message ends inside')
+    finally:
+        node.destroy_node()

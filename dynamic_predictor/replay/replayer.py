@@ -123,8 +123,7 @@ import time
 import numpy as np
 import pinocchio as pin
 
-from dynamic_predictor.ros.conversions import (
-    ConfigurationMap)
+from dynamic_predictor.msgs.conversions import ConfigurationMap
 
 from .accounting import Accounting, horizon_estimate, step_estimate
 from .bagio import BagSource
