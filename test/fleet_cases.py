@@ -60,7 +60,7 @@ def _damage(mcap, stamp_ns):
 @functools.lru_cache(maxsize=None)
 def fleet_dir(base):
     """Make the fleet directory under ``base`` (a str); return its path."""
-    from dynamic_predictor.replay.bagio import BagWriter, joint_state_msg
+    from dynamic_predictor.replay.writer import BagWriter, joint_state_msg
 
     mb = make_bags_module()
     Path(base).mkdir(parents=True, exist_ok=True)

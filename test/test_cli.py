@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 import yaml
 
-from dynamic_predictor.replay.bagio import (BagWriter, float64_multi_array_msg, joint_state_msg,
-                                            joint_trajectory_msg)
+from dynamic_predictor.replay.writer import (BagWriter, float64_multi_array_msg, joint_state_msg,
+                                              joint_trajectory_msg)
 
 ROOT = Path(__file__).resolve().parents[1]
 EXE = Path(sys.executable).parent / 'dynamic-predictor'
@@ -201,7 +201,7 @@ def test_robot_from_robot_description(tmp_path, dop_config):
     """No --robot, no bundled robot with these joints: the URDF of /robot_description."""
     from replay_cases import ns, TWO_LINK_URDF, two_link_run
 
-    from dynamic_predictor.replay.bagio import string_msg
+    from dynamic_predictor.replay.writer import string_msg
 
     urdf = tmp_path / 'arm.urdf'
     urdf.write_text(TWO_LINK_URDF)
@@ -308,7 +308,7 @@ def test_floating_base_from_tf(tmp_path, dop_config):
     from replay_cases import ns, solo12_run
 
     from dynamic_predictor.model import RobotModel
-    from dynamic_predictor.replay.bagio import odometry_msg, tf_message_msg, transform_stamped
+    from dynamic_predictor.replay.writer import odometry_msg, tf_message_msg, transform_stamped
 
     t, q, v, tau = solo12_run(80)
     names = RobotModel.from_config('solo12').joint_names

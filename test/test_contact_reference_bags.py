@@ -26,7 +26,7 @@ START_NS = 1_767_225_600 * 10**9  # scripts/make_bags.py START_NS
 
 
 def _read(path):
-    from dynamic_predictor.replay.bagio import BagSource
+    from dynamic_predictor.replay.reader import BagSource
 
     src = BagSource(path)
     out = {}

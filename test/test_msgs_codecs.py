@@ -29,10 +29,10 @@ from dynamic_predictor.msgs.codecs import (FastJointCommand, Float64MultiArrayDe
                                            JointTrajectoryDecoder, OdometryDecoder,
                                            OdometryEncoder, PredictionErrorEncoder,
                                            TFMessageDecoder, odometry_fields_from_cdr)
-from dynamic_predictor.replay.bagio import (float64_multi_array_msg, joint_command_msg,
-                                            joint_state_msg, joint_trajectory_msg,
-                                            make_typestore, odometry_msg, tf_message_msg,
-                                            transform_stamped)
+from dynamic_predictor.replay.reader import make_typestore
+from dynamic_predictor.replay.writer import (float64_multi_array_msg, joint_command_msg,
+                                             joint_state_msg, joint_trajectory_msg, odometry_msg,
+                                             tf_message_msg, transform_stamped)
 
 STORE = make_typestore()
 #: the refusals where a decoder is stricter than rclpy, which reads these bytes: a string

@@ -18,8 +18,8 @@ from dynamic_predictor.baseline import ScipyPredictor
 from dynamic_predictor.model import RobotModel
 from dynamic_predictor.reference import MujocoRobot, robot_urdf, simulate_mujoco
 from dynamic_predictor.replay import ReplayConfig, replay
-from dynamic_predictor.replay.bagio import (BagWriter, joint_command_msg, joint_state_msg,
-                                            joint_trajectory_msg, odometry_msg)
+from dynamic_predictor.replay.writer import (BagWriter, joint_command_msg, joint_state_msg,
+                                             joint_trajectory_msg, odometry_msg)
 
 DT = 0.002          # s, sample period of the recorded bags (500 Hz)
 SIM_DT = 2.5e-5     # s, MuJoCo RK4 step (Richardson with 2 * SIM_DT)

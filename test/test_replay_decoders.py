@@ -18,8 +18,8 @@ import pytest
 from dynamic_predictor.msgs.codecs import (FastJointTrajectory, FastOdometry,
                                            JointTrajectoryDecoder, OdometryDecoder)
 from dynamic_predictor.msgs.conversions import base_state_from_arrays, odometry_to_base_state
-from dynamic_predictor.replay.bagio import (BagSource, BagWriter, joint_trajectory_msg,
-                                            make_typestore, odometry_msg)
+from dynamic_predictor.replay.reader import BagSource, make_typestore
+from dynamic_predictor.replay.writer import BagWriter, joint_trajectory_msg, odometry_msg
 
 ODOM = 'nav_msgs/msg/Odometry'
 TRAJ = 'trajectory_msgs/msg/JointTrajectory'

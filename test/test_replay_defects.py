@@ -15,8 +15,7 @@ import pytest
 from dynamic_predictor.baseline import ScipyPredictor
 from dynamic_predictor.model import RobotModel
 from dynamic_predictor.replay import ReplayConfig, replay
-from dynamic_predictor.replay.bagio import (BagWriter, float64_multi_array_msg,
-                                            joint_state_msg)
+from dynamic_predictor.replay.writer import BagWriter, float64_multi_array_msg, joint_state_msg
 
 from replay_cases import ns, ur5_run
 
@@ -108,7 +107,7 @@ def _message_offset(data, payload):
 def _damaged_bag(tmp_path, run, names, k, where):
     """The bag with effort commands, and its joint state ``k`` damaged (uncompressed, CRC 0:
     rosbags writes none, so nothing but the structure can tell)."""
-    from dynamic_predictor.replay.bagio import make_typestore
+    from dynamic_predictor.replay.reader import make_typestore
 
     bag = _write(tmp_path / 'clean', run, names, commands=True)
     mcap = next(bag.glob('*.mcap'))

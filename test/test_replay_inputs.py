@@ -10,7 +10,7 @@ import pytest
 
 from dynamic_predictor.model import RobotModel
 from dynamic_predictor.replay import ReplayConfig, ReplayStatistics, replay
-from dynamic_predictor.replay.bagio import BagWriter, joint_state_msg
+from dynamic_predictor.replay.writer import BagWriter, joint_state_msg
 from dynamic_predictor.replay.intake import tf_twist
 
 from replay_cases import GRID, ns, SIM_DT
@@ -51,7 +51,7 @@ def _continuous_pd_bag(path, n=41):
     """A UR5 whose PD actuator followed CONTINUOUS set points, commanded by their 500 Hz
     samples (JointCommand messages): what hold: first_order is for."""
     from dynamic_predictor.reference import MujocoRobot, robot_urdf, simulate_mujoco
-    from dynamic_predictor.replay.bagio import joint_command_msg
+    from dynamic_predictor.replay.writer import joint_command_msg
 
     model = RobotModel.from_config('ur5')
     names = model.joint_names
@@ -322,7 +322,7 @@ def _trajectory_plant_bag(path, mode):
     start segment from the current state), the last one at rest.
     """
     from dynamic_predictor.reference import MujocoRobot, robot_urdf, simulate_mujoco
-    from dynamic_predictor.replay.bagio import joint_trajectory_msg
+    from dynamic_predictor.replay.writer import joint_trajectory_msg
     from dynamic_predictor.trajectory_command import trajectory_command
 
     model = RobotModel.from_config('ur5')

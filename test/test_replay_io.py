@@ -14,9 +14,9 @@ from dynamic_predictor.msgs.codecs import JointStateDecoder
 from dynamic_predictor.msgs.conversions import (ConfigurationMap, InvalidInput,
                                                 JointStateMatcher, joint_command_to_arrays,
                                                 joint_state_to_arrays, odometry_to_base_state)
-from dynamic_predictor.replay.bagio import (JOINT_COMMAND, JOINT_COMMAND_MSG, BagWriter,
-                                            joint_command_msg, joint_state_msg, make_typestore,
-                                            odometry_msg)
+from dynamic_predictor.replay.reader import JOINT_COMMAND, JOINT_COMMAND_MSG, make_typestore
+from dynamic_predictor.replay.writer import (BagWriter, joint_command_msg, joint_state_msg,
+                                             odometry_msg)
 from dynamic_predictor.replay.outputs import (PREDICTED_JOINT_STATES, PREDICTED_ODOM,
                                               PREDICTED_TRAJECTORY, PredictionBagSink,
                                               write_summary)

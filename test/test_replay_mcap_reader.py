@@ -1,5 +1,5 @@
 # SPDX-License-Identifier: Apache-2.0
-"""The replay's hand-written MCAP reader (bagio.iter_mcap) against the ``mcap`` package's.
+"""The replay's hand-written MCAP reader (reader.iter_mcap) against the ``mcap`` package's.
 
 Bags written by the project's writer (rosbags, uncompressed and zstd chunks, no CRCs) and by
 ``mcap``'s own writer (zstd, lz4 and uncompressed chunks with CRCs; no chunks at all) are read
@@ -16,9 +16,10 @@ import io
 import numpy as np
 import pytest
 
-from dynamic_predictor.replay.bagio import (BagWriter, iter_mcap, joint_state_msg,
-                                            make_typestore, McapStreamError, odometry_msg,
-                                            ros2_type_name)
+from dynamic_predictor.replay.reader import (iter_mcap, make_typestore, McapStreamError,
+                                              ros2_type_name)
+
+from dynamic_predictor.replay.writer import BagWriter, joint_state_msg, odometry_msg
 
 STORE = make_typestore()
 JS, ODOM = 'sensor_msgs/msg/JointState', 'nav_msgs/msg/Odometry'

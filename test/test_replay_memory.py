@@ -26,7 +26,9 @@ import sys
 
 import numpy as np
 
-from dynamic_predictor.replay.bagio import joint_state_msg, make_typestore
+from dynamic_predictor.replay.reader import make_typestore
+
+from dynamic_predictor.replay.writer import joint_state_msg
 
 CHILD = r'''
 import json, sys, tracemalloc

@@ -185,8 +185,7 @@ def _late_command_bag(path, n=60, late=(20, 41)):
     replacing the last 2 points of the previous one); the commands stamped ``late[0]`` and
     ``late[1]`` ms are logged 4 samples late, after rows that used the points they replace
     were predicted. Smooth made-up motion: the two paths are compared, not the errors."""
-    from dynamic_predictor.replay.bagio import (BagWriter, joint_state_msg,
-                                                joint_trajectory_msg)
+    from dynamic_predictor.replay.writer import BagWriter, joint_state_msg, joint_trajectory_msg
 
     names = load_robot(load_config(ROOT / 'config' / 'replay_ur5_stiff_pd.yaml')).joint_names
     ph = np.arange(6)

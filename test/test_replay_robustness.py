@@ -15,7 +15,7 @@ import pytest
 from dynamic_predictor.model import RobotModel
 from dynamic_predictor.replay import (BagError, make_predictor, replay, ReplayConfig,
                                       ReplayInputError)
-from dynamic_predictor.replay.bagio import BagWriter, joint_state_msg, odometry_msg
+from dynamic_predictor.replay.writer import BagWriter, joint_state_msg, odometry_msg
 
 NAMES = ['joint1', 'joint2']  # the double pendulum's joints
 V = np.array([0.5, -0.25])
@@ -151,7 +151,7 @@ def test_corrupt_message_bytes_in_an_uncompressed_bag_are_counted(tmp_path):
     # rosbags writes chunk CRCs of 0 (not computed): damage inside an uncompressed bag can
     # be told only from the structure. 64 zero bytes over one message record (its header and
     # the start of its data): that message is lost and counted, the read goes on past it
-    from dynamic_predictor.replay.bagio import make_typestore
+    from dynamic_predictor.replay.reader import make_typestore
 
     bag = write_bag(tmp_path / 'b', 30_000)
     data = bytearray(mcap_of(bag).read_bytes())
@@ -359,7 +359,7 @@ def test_config_rejects_unknown_keys(tmp_path):
 def test_sqlite3_rosbag2_directory(tmp_path):
     from rosbags.rosbag2 import StoragePlugin, Writer
 
-    from dynamic_predictor.replay.bagio import make_typestore
+    from dynamic_predictor.replay.reader import make_typestore
 
     store = make_typestore()
     path = tmp_path / 'sq'

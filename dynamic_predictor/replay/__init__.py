@@ -12,7 +12,8 @@ No rclpy here: bags are read and written with ``rosbags`` (and ``mcap`` for stre
 reads).
 """
 
-from .bagio import BagError, BagSource, BagWriter
+from .reader import BagError, BagSource
+from .writer import BagWriter
 from .config import load_config, load_robot, make_predictor, ReplayConfig
 from .replayer import prepare, replay, ReplayInputError
 from .result import PredictionRecord, ReplayResult

@@ -21,7 +21,7 @@ from dynamic_predictor.msgs.conversions import (
     base_state_from_arrays, InvalidInput, joint_command_to_arrays, JointStateMatcher,
     odometry_to_base_state)
 
-from .bagio import JOINT_COMMAND
+from .reader import JOINT_COMMAND
 from .robot import read_controller_joints
 
 __all__ = ['COMMAND_TYPES', 'EPS_T', 'FLOAT64_ARRAY', 'JOINT_STATE', 'JOINT_TRAJECTORY',

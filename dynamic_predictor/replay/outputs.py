@@ -23,7 +23,7 @@ import numpy as np
 
 from dynamic_predictor.msgs.conversions import ConfigurationMap
 
-from .bagio import BagWriter, joint_state_msg, joint_trajectory_msg, odometry_msg
+from .writer import BagWriter, joint_state_msg, joint_trajectory_msg, odometry_msg
 
 __all__ = ['PredictionBagSink', 'ProgressBar', 'write_summary', 'make_plots', 'versions',
            'PREDICTED_JOINT_STATES', 'PREDICTED_TRAJECTORY', 'PREDICTED_ODOM']

@@ -89,7 +89,7 @@ takes its place); a joint state later than that is dropped and counted (``out_of
 a command still applied from the time it was read (``late_commands``); a duplicate stamp is
 dropped (``duplicate_samples``). A sample followed by a gap longer than ``max(H, 10 x`` the
 median of the recent sample intervals``)`` gets no prediction across it (``gaps``). What the
-bag reader skipped (messages that did not decode, damaged chunks; :class:`~.bagio.BagSource`)
+bag reader skipped (messages that did not decode, damaged chunks; :class:`~.reader.BagSource`)
 is counted too. Every counter that is not zero is a warning, in ``summary.json`` and on the
 console; a bag without any usable sample gives ``usable = False`` and a ``reason``.
 
@@ -126,7 +126,7 @@ import pinocchio as pin
 from dynamic_predictor.msgs.conversions import ConfigurationMap
 
 from .accounting import Accounting, horizon_estimate, step_estimate
-from .bagio import BagSource
+from .reader import BagSource
 from .batches import Deferred, Pending, STEP_BATCH, StepBatchJob
 from .config import make_predictor, ReplayConfig
 from .intake import (COMMAND_TYPES, EPS_T, Intake, JOINT_STATE, JOINT_TRAJECTORY, ODOMETRY,

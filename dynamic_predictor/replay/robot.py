@@ -65,7 +65,7 @@ def _strip(frame):
 
 
 def scan_bag(source, topics):
-    """Read the start of ``source`` (a :class:`~.bagio.BagSource`) for :class:`BagScan`.
+    """Read the start of ``source`` (a :class:`~.reader.BagSource`) for :class:`BagScan`.
 
     ``topics``: the replay's topic mapping (``joint_states``, ``tf``, ``robot_description``).
     Stops as soon as everything present in the bag has been seen.
@@ -154,7 +154,7 @@ def resolve_robot(config, source):
 
     from .config import load_robot
 
-    from .bagio import BagSource
+    from .reader import BagSource
 
     robot = str(config.robot)
     if robot != 'auto':
