@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 import yaml
 
-from dynamic_predictor.replay.bagio import (BagWriter, float64_multi_array_msg, joint_state_msg,
-                                            joint_trajectory_msg)
+from dynamic_predictor.replay.writer import (BagWriter, float64_multi_array_msg, joint_state_msg,
+                                              joint_trajectory_msg)
 
 ROOT = Path(__file__).resolve().parents[1]
 EXE = Path(sys.executable).parent / 'dynamic-predictor'
@@ -140,7 +140,12 @@ def test_every_config_runs(config, ur5_bag, tmp_path):
             '--horizon', '0.005', '--out', out, '--quiet')
     assert r.returncode == 0, r.stderr
     d = json.loads((out / 'summary.json').read_text())
-    assert d['method']['name'] == yaml.safe_load(config.read_text())['method']['name']
+    method = yaml.safe_load(config.read_text())['method']['name']
+    assert d['method']['name'] == method
+    # the predictor that ran is the one the config names (a missing one is an error, exit 1)
+    expected = ('dynamic_predictor.predictor.predictor.Predictor(' if method == 'hop'
+                else 'ScipyPredictor(')
+    assert expected in d['predictor'], d['predictor']
     assert d['complete'] and d['counts']['samples'] == 200
     assert d['counts']['predictions_one_step'] + d['counts']['failed_one_step'] == 10
     assert d['one_step']['position']['count'] == d['counts']['predictions_one_step']
@@ -196,7 +201,7 @@ def test_robot_from_robot_description(tmp_path, dop_config):
     """No --robot, no bundled robot with these joints: the URDF of /robot_description."""
     from replay_cases import ns, TWO_LINK_URDF, two_link_run
 
-    from dynamic_predictor.replay.bagio import string_msg
+    from dynamic_predictor.replay.writer import string_msg
 
     urdf = tmp_path / 'arm.urdf'
     urdf.write_text(TWO_LINK_URDF)
@@ -303,7 +308,7 @@ def test_floating_base_from_tf(tmp_path, dop_config):
     from replay_cases import ns, solo12_run
 
     from dynamic_predictor.model import RobotModel
-    from dynamic_predictor.replay.bagio import odometry_msg, tf_message_msg, transform_stamped
+    from dynamic_predictor.replay.writer import odometry_msg, tf_message_msg, transform_stamped
 
     t, q, v, tau = solo12_run(80)
     names = RobotModel.from_config('solo12').joint_names

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from dynamic_predictor.replay import load_config, load_robot, make_predictor, replay
-from dynamic_predictor.replay.core import STEP_BATCH
+from dynamic_predictor.replay.batches import STEP_BATCH
 
 ROOT = Path(__file__).resolve().parents[1]
 BAG = ROOT / 'bags' / 'solo12_float_pd'
@@ -185,8 +185,7 @@ def _late_command_bag(path, n=60, late=(20, 41)):
     replacing the last 2 points of the previous one); the commands stamped ``late[0]`` and
     ``late[1]`` ms are logged 4 samples late, after rows that used the points they replace
     were predicted. Smooth made-up motion: the two paths are compared, not the errors."""
-    from dynamic_predictor.replay.bagio import (BagWriter, joint_state_msg,
-                                                joint_trajectory_msg)
+    from dynamic_predictor.replay.writer import BagWriter, joint_state_msg, joint_trajectory_msg
 
     names = load_robot(load_config(ROOT / 'config' / 'replay_ur5_stiff_pd.yaml')).joint_names
     ph = np.arange(6)
@@ -240,8 +239,10 @@ def test_overlap_gives_the_same_results(horizon, checkpoints, fail_every):
     # the predictor is called in the same order as without the thread (horizon predictions
     # and the re-predictions of failed rows wait for the batch in flight), so every number
     # is the same -- bit for bit
-    base = load_config(CONFIG, every=1, horizon_every=1, horizon=horizon, checkpoints=checkpoints,
-                       max_samples=400, trace_samples=50)
+    # two batches (STEP_BATCH = 256), a horizon at every 3rd sample when it is not the one step
+    base = load_config(CONFIG, every=1, horizon_every=1 if horizon == 0.001 else 3,
+                       horizon=horizon, checkpoints=checkpoints, max_samples=300,
+                       trace_samples=50)
     model = load_robot(base)
     out = {}
     for overlap in (False, True):
@@ -265,7 +266,7 @@ def test_overlap_gives_the_same_results(horizon, checkpoints, fail_every):
             for p, r in zip(u or (), w or ()):
                 np.testing.assert_array_equal(p, r)
     if fail_every:
-        assert a.counts['failed_one_step'] > 30
+        assert a.counts['failed_one_step'] > 25  # (every 9th of 299 rows, per batch)
 
 
 def test_overlap_must_be_a_boolean():

@@ -13,9 +13,9 @@ import pinocchio as pin
 import pytest
 
 from dynamic_predictor.model import RobotModel
-from dynamic_predictor.replay import (BagError, PredictorUnavailable, ReplayConfig,
-                                      ReplayInputError, make_predictor, replay)
-from dynamic_predictor.replay.bagio import BagWriter, joint_state_msg, odometry_msg
+from dynamic_predictor.replay import (BagError, make_predictor, replay, ReplayConfig,
+                                      ReplayInputError)
+from dynamic_predictor.replay.writer import BagWriter, joint_state_msg, odometry_msg
 
 NAMES = ['joint1', 'joint2']  # the double pendulum's joints
 V = np.array([0.5, -0.25])
@@ -123,7 +123,7 @@ def test_truncated_bag_reports_error_and_keeps_what_was_read(tmp_path):
     assert res.to_dict()['complete'] is False
 
 
-def test_corrupt_compressed_bag_stops_with_error(tmp_path):
+def test_corrupt_compressed_chunk_is_skipped_and_the_rest_replayed(tmp_path):
     from mcap.reader import make_reader
 
     bag = write_bag(tmp_path / 'b', 30_000, compression='zstd')
@@ -136,9 +136,14 @@ def test_corrupt_compressed_bag_stops_with_error(tmp_path):
     bad = tmp_path / 'bad.mcap'
     bad.write_bytes(bytes(data))
     res = replay(bad, cfg(every=100), predictor=ConstantVelocityTestDouble(model()))
-    assert not res.complete
-    assert res.error
-    assert 0 < res.counts['samples'] < 30_000
+    assert not res.complete and 'decompression failed' in res.error
+    # exactly the second chunk's messages are lost (one message per millisecond of log time)
+    lost = (chunks[1].message_end_time - chunks[1].message_start_time) // 1_000_000 + 1
+    assert 0 < lost < 30_000
+    c = res.counts
+    assert c['samples'] == 30_000 - lost and c['damaged_chunks'] == 1
+    # the hole is a gap: no prediction across it (one would be off by |V| x the hole, > 1 rad)
+    assert c['gaps'] == 1
     assert max(res.one_step['position']['max_abs']) < 1e-12
 
 
@@ -146,7 +151,7 @@ def test_corrupt_message_bytes_in_an_uncompressed_bag_are_counted(tmp_path):
     # rosbags writes chunk CRCs of 0 (not computed): damage inside an uncompressed bag can
     # be told only from the structure. 64 zero bytes over one message record (its header and
     # the start of its data): that message is lost and counted, the read goes on past it
-    from dynamic_predictor.replay.bagio import make_typestore
+    from dynamic_predictor.replay.reader import make_typestore
 
     bag = write_bag(tmp_path / 'b', 30_000)
     data = bytearray(mcap_of(bag).read_bytes())
@@ -319,21 +324,25 @@ def test_method_selection():
         make_predictor(m, {'name': 'hop', 'rtol': 1e-8})
 
 
-def test_hop_unavailable_only_when_the_predictor_module_is_missing(monkeypatch):
+def test_a_missing_hop_predictor_is_an_error(monkeypatch, tmp_path):
     import sys
     import types
 
     m = model()
-    # the module itself missing (a partial install): the clear error naming the baseline
+    # the module missing (a partial install): its ImportError, naming it, from make_predictor
+    # and from replay() -- no replay runs without the predictor it was asked for
     monkeypatch.setitem(sys.modules, 'dynamic_predictor.predictor', None)
-    with pytest.raises(PredictorUnavailable, match='not installed.*dop853'):
+    with pytest.raises(ImportError, match='dynamic_predictor.predictor'):
         make_predictor(m, {'name': 'hop'})
+    bag = write_bag(tmp_path / 'b', 20)
+    with pytest.raises(ImportError, match='dynamic_predictor.predictor'):
+        replay(bag, cfg(method={'name': 'hop', 'p': 2, 'q': 3, 'integrals': 0,
+                                'step': 0.001}))
     # the module present but broken (here: no Predictor in it): that import error, unchanged
     monkeypatch.setitem(sys.modules, 'dynamic_predictor.predictor',
                         types.ModuleType('dynamic_predictor.predictor'))
-    with pytest.raises(ImportError, match="cannot import name 'Predictor'") as err:
+    with pytest.raises(ImportError, match="cannot import name 'Predictor'"):
         make_predictor(m, {'name': 'hop'})
-    assert not isinstance(err.value, PredictorUnavailable)
 
 
 def test_config_rejects_unknown_keys(tmp_path):
@@ -350,7 +359,7 @@ def test_config_rejects_unknown_keys(tmp_path):
 def test_sqlite3_rosbag2_directory(tmp_path):
     from rosbags.rosbag2 import StoragePlugin, Writer
 
-    from dynamic_predictor.replay.bagio import make_typestore
+    from dynamic_predictor.replay.reader import make_typestore
 
     store = make_typestore()
     path = tmp_path / 'sq'
