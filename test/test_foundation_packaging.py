@@ -124,9 +124,11 @@ def test_launch_file_starts_the_node_with_a_parameters_file():
 def test_bundled_robots_are_found_through_the_ament_prefix(tmp_path, monkeypatch):
     """example-robot-data under an ament prefix (ros-jazzy-example-robot-data's layout).
 
-    Reproduces: the bundled robots were looked up only in pip's site-packages, so a full
-    ROS install with the ROS package (``<prefix>/share/example-robot-data/robots``) could
-    not load ``ur5``. Here pip's copy is hidden and the robots sit under an ament prefix.
+    The bundled robots are looked up under the ament and CMake prefixes, not only in pip's
+    site-packages: a full ROS install with the ROS package
+    (``<prefix>/share/example-robot-data/robots``) loads ``ur5``. Here pip's copy is hidden
+    and the robots sit under an ament prefix (a lookup in site-packages alone fails), then
+    under a CMake prefix; with neither, the lookup raises FileNotFoundError.
     """
     from dynamic_predictor.model import robot_model
     from dynamic_predictor.model import RobotModel
@@ -156,12 +158,12 @@ def test_colcon_build_of_a_fresh_clone_runs_the_installed_node(tmp_path, ros_con
                                                                 ros_domain_id):
     """colcon build from a fresh clone (no prebuilt kernel), then ~/predict of the installed node.
 
-    Reproduces: the README's colcon build never compiled the C++ kernel, so the installed node
-    exited with "_kernel is not built"; a build from the working tree hid it (a git-ignored
-    ``.so`` was copied into the install space). Here the clone holds no ``.so``: the build
-    must compile ``kernel/*.cpp`` for the interpreter colcon runs, and the installed node,
-    started outside the source tree, answers a prediction request. (The clone is of the
-    committed HEAD: uncommitted changes are not part of this test.)
+    The README's colcon build compiles the C++ kernel (without it the installed node exits with
+    "_kernel is not built"). A build from the working tree would hide a missing compile step (a
+    git-ignored ``.so`` is copied into the install space), so here the clone holds no ``.so``: the
+    build must compile ``kernel/*.cpp`` for the interpreter colcon runs, and the installed node,
+    started outside the source tree, answers a prediction request. (The clone is of the committed
+    HEAD: uncommitted changes are not part of this test.)
     """
     import rclpy
     from dynamic_predictor_interfaces.srv import Predict

@@ -4,7 +4,7 @@ feed-forward, diagnostics, floating base, lifecycle.
 
 Each test drives the node (its own process, its own domain) with exactly the inputs it needs
 and asserts what those inputs determine (counters, stamps, values), never timing outcomes.
-The docstring of each says which shortcoming of an earlier node it reproduces.
+The docstring of each says what it checks and which failure it catches.
 """
 
 import math
@@ -81,15 +81,15 @@ def stop(node, peer):
 
 def test_a_command_stamped_after_its_state_still_applies(tmp_path, ros_context,
                                                          ros_domain_id):
-    """Problem 2: a command newer than the joint state is not stale.
+    """A command newer than the joint state is not stale.
 
-    Reproduces: with a JointCommand per joint state stamped a little after it (a controller
-    stamps the command it computed when it sends it), freshness required state stamp >=
-    command stamp, so those predictions silently fell back to the joint-state effort. Here
-    every command arrives before its state and is stamped 0.3 ms after it: each predicted
-    state must carry the PD torque of the command (the states' own effort is zero), and no
-    command may count as stale. A command stamped beyond the tolerance (5 ms after the
-    state, ``command_tolerance`` 1 ms) does not apply to it (``commands_ahead``).
+    With a JointCommand per joint state stamped a little after it (a controller stamps the command
+    it computed when it sends it), the command applies to the state; a freshness rule of state
+    stamp >= command stamp would silently fall back to the joint-state effort in those predictions.
+    Here every command arrives before its state and is stamped 0.3 ms after it: each predicted
+    state must carry the PD torque of the command (the states' own effort is zero), and no command
+    may count as stale. A command stamped beyond the tolerance (5 ms after the state,
+    ``command_tolerance`` 1 ms) does not apply to it (``commands_ahead``).
     """
     node, peer = start(tmp_path, ros_domain_id, ros_context, {
         'robot': 'ur5', 'publish.predicted_trajectory': False, 'publish.feedforward': False,
@@ -128,12 +128,12 @@ def test_a_command_stamped_after_its_state_still_applies(tmp_path, ros_context,
 
 def test_stamp_outliers_and_loops_keep_the_stream_predicted(tmp_path, ros_context,
                                                             ros_domain_id):
-    """Problem 3: an isolated future stamp is an outlier; a jump back (a bag loop) resets.
+    """An isolated future stamp is an outlier; a jump back (a bag loop) resets.
 
-    Reproduces: a backward stamp was rejected against the largest ever seen, so one stamp
-    0.9 s ahead blanked the following states, and after a 10 s jump back every later
-    message was rejected. Now exactly the two jump candidates go unpredicted: the outlier
-    (the stream goes on past it) and the first state of the loop (the next confirms it).
+    A backward stamp is not judged against the largest ever seen (then one stamp 0.9 s
+    ahead would blank the following states, and after a 10 s jump back every later message
+    would be rejected). Exactly the two jump candidates go unpredicted: the outlier (the
+    stream goes on past it) and the first state of the loop (the next confirms it).
     """
     node, peer = start(tmp_path, ros_domain_id, ros_context, {
         'robot': 'ur5', 'publish.predicted_trajectory': False, 'diagnostics_period': 0.1,
@@ -162,10 +162,10 @@ def test_stamp_outliers_and_loops_keep_the_stream_predicted(tmp_path, ros_contex
 
 
 def test_use_sim_time_with_a_looping_clock(tmp_path, ros_context, ros_domain_id):
-    """Problem 3: ``use_sim_time`` with ``/clock`` looping back starts a new time line.
+    """``use_sim_time`` with ``/clock`` looping back starts a new time line.
 
-    Reproduces: after the simulated clock looped back, every joint state was rejected as
-    going backwards. Here the node follows /clock; a jump of the clock back resets the time
+    After the simulated clock loops back, the joint states are not rejected as going
+    backwards. Here the node follows /clock; a jump of the clock back resets the time
     line at once (``clock_jumps``), so the states of the new loop are all predicted.
     """
     from rosgraph_msgs.msg import Clock
@@ -213,14 +213,15 @@ def test_use_sim_time_with_a_looping_clock(tmp_path, ros_context, ros_domain_id)
 
 
 def test_long_service_calls_do_not_starve_the_commands(tmp_path, ros_context, ros_domain_id):
-    """Problem 4: ~/predict has a thread (and a process) of its own.
+    """~/predict has a thread (and a process) of its own.
 
-    Reproduces: the service ran in the node's single-threaded executor beside ~/command:
-    concurrent long requests were served one after another while the trajectory commands
-    waited, and the predictions meanwhile used stale commands. Here three 2 s requests are
-    in flight while joint states stream with a fresh JointTrajectory command before each
-    (stale 50 ms after its point: a command held up by the executor would be): no prediction
-    may see a stale command, and every request is answered.
+    The service runs beside ~/command without delaying it: long requests do not hold up the
+    trajectory commands (a service in the node's single-threaded executor would serve
+    concurrent long requests one after another while the commands wait, and the predictions
+    meanwhile would use stale commands). Here three 2 s requests are in flight while joint
+    states stream with a fresh JointTrajectory command before each (stale 50 ms after its
+    point: a command held up by the executor would be): no prediction may see a stale
+    command, and every request is answered.
     """
     from dynamic_predictor_interfaces.srv import Predict
     from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
@@ -266,12 +267,13 @@ def test_long_service_calls_do_not_starve_the_commands(tmp_path, ros_context, ro
 
 def test_best_effort_commands_are_accepted_and_incompatible_publishers_logged(
         tmp_path, ros_context, ros_domain_id):
-    """Problem 5: ~/joint_command accepts best-effort publishers; QoS mismatches are logged.
+    """~/joint_command accepts best-effort publishers; QoS mismatches are logged.
 
-    Reproduces: ~/joint_command was subscribed reliable with QoS events off, so a
-    best-effort publisher (what a 1 kHz controller uses) never matched and nothing said so.
-    Here a best-effort JointCommand publisher drives the predictions, and a best-effort
-    publisher on the reliable ~/command is reported (log and ``incompatible_qos``).
+    A best-effort publisher (what a 1 kHz controller uses) matches ~/joint_command, and a publisher
+    that cannot match is reported (a reliable subscription with QoS events off would never match
+    it, and nothing would say so). Here a best-effort JointCommand publisher drives the
+    predictions, and a best-effort publisher on the reliable ~/command is reported (log and
+    ``incompatible_qos``).
     """
     from rclpy.qos import qos_profile_sensor_data
     from dynamic_predictor_interfaces.msg import JointCommand
@@ -301,15 +303,15 @@ def test_best_effort_commands_are_accepted_and_incompatible_publishers_logged(
 
 
 def test_feedforward_for_an_effort_controller(tmp_path, ros_context, ros_domain_id):
-    """Problem 6: ~/feedforward per commanded input, in the controller's joint order.
+    """~/feedforward per commanded input, in the controller's joint order.
 
-    Reproduces: the feed-forward was an unstamped array in URDF order (a controller's joint
-    order could not be chosen), only the torque on top of the PD term (an effort controller
-    applies what it gets as the whole torque), and it stopped when the command went stale (a
-    forward-command controller then holds the last value). Here, in ``total`` mode with the
-    joints reversed: one message per commanded input, stamped with the input (the stamped
-    twin), equal to the solved tau_ff plus the PD term at the state; a stale command gives
-    zeros, counted.
+    The feed-forward has a stamped twin, comes in the joint order the controller chooses (not only
+    URDF order), can be the whole torque rather than the torque on top of the PD term (an effort
+    controller applies what it gets as the whole torque), and goes on as zeros when the command
+    goes stale (were it to stop, a forward-command controller would hold the last value). Here, in
+    ``total`` mode with the joints reversed: one message per commanded input, stamped with the
+    input (the stamped twin), equal to the solved tau_ff plus the PD term at the state; a stale
+    command gives zeros, counted.
     """
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64MultiArray
@@ -366,13 +368,13 @@ def test_feedforward_for_an_effort_controller(tmp_path, ros_context, ros_domain_
 
 
 def test_diagnostics_levels_say_what_happens_now(tmp_path, ros_context, ros_domain_id):
-    """Problem 8: OK, WARN, ERROR and STALE from the last window, and back to OK.
+    """OK, WARN, ERROR and STALE from the last window, and back to OK.
 
-    Reproduces: diagnostics stayed WARN for ever after one bad message, said OK when no input
-    arrived and WARN when nothing could be published, with the last error ever seen as the
-    message. Driven here: good states (OK), then a share of invalid ones (WARN), then only
-    invalid ones (ERROR: inputs, nothing published), then nothing (STALE), then good ones
-    again (OK).
+    The level and message describe the last window: diagnostics do not stay WARN for ever after one
+    bad message, say STALE (not OK) when no input arrives and ERROR (not WARN) when nothing can be
+    published, and the message is not the last error ever seen. Driven here: good states (OK), then
+    a share of invalid ones (WARN), then only invalid ones (ERROR: inputs, nothing published), then
+    nothing (STALE), then good ones again (OK).
     """
     from diagnostic_msgs.msg import DiagnosticStatus
     node, peer = start(tmp_path, ros_domain_id, ros_context, {
@@ -416,13 +418,13 @@ def test_diagnostics_levels_say_what_happens_now(tmp_path, ros_context, ros_doma
 
 
 def test_predicted_stamps_are_exact(tmp_path, ros_context, ros_domain_id):
-    """Problem 9: predicted stamps are the input's plus output_step, to the nanosecond.
+    """Predicted stamps are the input's plus output_step, to the nanosecond.
 
-    Reproduces: stamps went through float seconds, so most predicted stamps differed from
-    input + 5 ms by up to 119 ns and ExactTime synchronisers could not match them. Here
-    inputs carry epoch stamps with arbitrary nanoseconds; every predicted state is stamped
-    exactly input + 5 000 000 ns, every trajectory header exactly the input and its points
-    exactly k * 5 ms after it.
+    Stamps stay integer nanoseconds: through float seconds most predicted stamps would differ from
+    input + 5 ms by up to 119 ns and ExactTime synchronisers could not match them. Here inputs
+    carry epoch stamps with arbitrary nanoseconds; every predicted state is stamped exactly
+    input + 5 000 000 ns, every trajectory header exactly the input and its points exactly
+    k * 5 ms after it.
     """
     node, peer = start(tmp_path, ros_domain_id, ros_context, {
         'robot': 'ur5', 'horizon': 0.02, 'diagnostics_period': 0.1})
@@ -456,8 +458,8 @@ def test_error_estimates_are_published_and_max_error_withholds(tmp_path, ros_con
                                                               ros_domain_id):
     """Every prediction's error estimate, stamped as it; ``max_error`` withholds and counts.
 
-    Reproduces: predictions went out with no error estimate at all, and nothing kept a
-    prediction whose estimate was large from being published. Here (20 ms steps at 2 rad/s:
+    Each prediction goes out with its error estimate, and ``max_error`` keeps a prediction
+    whose estimate is large from being published. Here (20 ms steps at 2 rad/s:
     estimates ~1e-9 rad, growing along the horizon) the node publishes the engine's estimate
     of each predicted state and trajectory with its header, equal to the in-process
     prediction's; with ``max_error`` between the state's estimate and the trajectory's
@@ -545,14 +547,14 @@ def _odometry(t_ns, quat=(0.0, 0.0, 0.0, 1.0), z=0.5, frame='odom', child='base_
 
 
 def test_floating_base_is_served_on_topics_and_service(tmp_path, ros_context, ros_domain_id):
-    """Problem 10: predicted base pose, odometry stamp 0, one validation for topic and service.
+    """Predicted base pose, odometry stamp 0, one validation for topic and service.
 
-    Reproduces: no predicted base pose on any topic, an odometry stamp 0 was not read as
-    "now" (the base state was then 'seconds from the joint state'), and the service silently
-    normalized a quaternion of norm 2 that the topic rejects and took a missing base state as
-    the identity at the origin. Here: ~/predicted_odometry carries the predicted base state
-    (REP 105 frames from the input); stamps 0 are now; the service refuses what the topic
-    refuses, and a request without its base state.
+    The predicted base pose is published, an odometry stamp 0 is read as "now" (not as
+    'seconds from the joint state'), and the service validates as the topic does: it
+    neither normalizes silently a quaternion of norm 2 that the topic rejects nor takes a
+    missing base state as the identity at the origin. Here: ~/predicted_odometry carries the
+    predicted base state (REP 105 frames from the input); stamps 0 are now; the service
+    refuses what the topic refuses, and a request without its base state.
     """
     from dynamic_predictor_interfaces.srv import Predict
     from nav_msgs.msg import Odometry
@@ -610,15 +612,15 @@ def test_floating_base_is_served_on_topics_and_service(tmp_path, ros_context, ro
 @pytest.mark.parametrize('mode', ['interpolate', 'hold'])
 def test_trajectory_commands_follow_the_trajectory_controller(tmp_path, ros_context,
                                                               ros_domain_id, mode):
-    """Problem 7: ~/command as joint_trajectory_controller executes it (hold: an option).
+    """~/command as joint_trajectory_controller executes it (hold: an option).
 
-    Reproduces: a one-point goal at time_from_start = 2 s was applied at once (a predicted
+    A one-point goal at time_from_start = 2 s is not applied at once (that would predict an
     effort of kp * 0.9 in the first milliseconds, as if the arm were told to be there now).
     The controller interpolates from the state at receipt to the point over the 2 s: the
     predicted effort is the PD torque of a set point 1 ms into that ramp. The node's
     prediction equals the in-process one of the same semantics
     (``trajectory_command`` + ``OnlinePredictor``); ``trajectory.mode: hold`` holds the
-    point from receipt (the kp * 0.9 of before, on purpose).
+    point from receipt (the goal at once, kp * 0.9, on purpose).
     """
     from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
     from dynamic_predictor.model import RobotModel
@@ -676,7 +678,7 @@ def _call(peer, client, request, timeout=30.0):
 def test_managed_node_through_the_lifecycle_services(tmp_path, ros_context, ros_domain_id):
     """The lifecycle variant: configure, activate, deactivate, cleanup through its services.
 
-    Reproduces: the node was not a managed node. Unconfigured it has no outputs; configured
+    The node runs as a managed node. Unconfigured it has no outputs; configured
     (inactive) it discards its inputs (the counters after activation count only what came
     later); active it predicts; deactivated its service refuses; cleaned up its outputs go.
     """
@@ -734,7 +736,7 @@ def test_managed_node_through_the_lifecycle_services(tmp_path, ros_context, ros_
 def test_robot_model_from_the_robot_description_topic(tmp_path, ros_context, ros_domain_id):
     """``model_source: topic``: the URDF of /robot_description (transient local) is the model.
 
-    Reproduces: robot_description was accepted only as a parameter, while a Jazzy system
+    robot_description is taken from the topic, not only as a parameter: a Jazzy system
     publishes it on /robot_description (robot_state_publisher, transient local). Here it is
     published before the node starts; the node loads it and predicts with it.
     """
@@ -768,8 +770,9 @@ def test_robot_model_from_the_robot_description_topic(tmp_path, ros_context, ros
 def test_a_urdf_on_the_command_line_is_refused_with_a_message(ros_domain_id):
     """A URDF as ``-p robot_description:=...``: a clear error, no traceback.
 
-    Reproduces: rcl cannot parse an XML document as a parameter override, and
-    ``rclpy.init`` raised out of main() with a traceback.
+    rcl cannot parse an XML document as a parameter override; main() does not let the error
+    of ``rclpy.init`` out as a traceback but exits with code 2 and a short message that
+    points to ``model_source:=topic``.
     """
     from dynamic_predictor.model import example_robot_data_dir
     urdf = (example_robot_data_dir() / 'ur_description' / 'urdf' / 'ur5_robot.urdf').read_text()
@@ -786,9 +789,10 @@ def test_parameters_are_ranged_and_implausible_states_refused(tmp_path, ros_cont
                                                               ros_domain_id):
     """Declared ranges, typed empty lists, refused changes; a joint state at 1e300 rad.
 
-    Reproduces: parameter descriptors carried no ranges although ranges were enforced,
-    ``gains.kp: [0.0]`` meant "the robot config" (a sentinel), and a joint state at 1e300 rad
-    was predicted and published.
+    The parameter descriptors carry the ranges that are enforced, and a change out of range
+    is refused; ``gains.kp`` and ``springs.stiffness`` are typed empty lists by default (no
+    ``[0.0]`` sentinel for "the robot config"); a joint state at 1e300 rad is refused as
+    implausible, not predicted and published.
     """
     from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
     from rcl_interfaces.srv import DescribeParameters, GetParameters, SetParameters
@@ -835,9 +839,9 @@ def test_parameters_are_ranged_and_implausible_states_refused(tmp_path, ros_cont
 def test_shutdown_under_load_is_clean(tmp_path, ros_context, ros_domain_id):
     """SIGINT while joint states and commands stream in: exit 0, nothing published late.
 
-    Reproduces: a SIGINT under load shut the context down while the node's threads were
-    publishing ("publisher's context is invalid" in the log). The node now stops its threads
-    and processes before the context goes.
+    The node stops its threads and processes before the context goes: a SIGINT under load
+    does not shut the context down while the node's threads are publishing (that would log
+    "publisher's context is invalid").
     """
     node, peer = start(tmp_path, ros_domain_id, ros_context, {
         'robot': 'ur5', 'diagnostics_period': 0.1})

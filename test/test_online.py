@@ -135,9 +135,9 @@ def test_held_trajectory_points_take_effect_at_their_times(ur5):
 def test_the_newest_command_stamped_at_or_before_the_state_applies(ur5):
     """Commands newer than the state (a controller's next one) do not make it stale.
 
-    Reproduces: with one command per joint state, a command stamped after the state it was
-    predicted with counted as stale and the prediction fell back to the measured effort.
-    Now the newest command stamped at or before ``stamp + command_tolerance`` applies;
+    With one command per joint state, a command stamped after the state it is predicted
+    with is not counted as stale (the prediction would then fall back to the measured
+    effort): the newest command stamped at or before ``stamp + command_tolerance`` applies;
     commands only stamped later leave the state without one (``commands_ahead``).
     """
     rng = np.random.default_rng(21)
@@ -168,8 +168,10 @@ def test_the_newest_command_stamped_at_or_before_the_state_applies(ur5):
 def test_isolated_stamp_jumps_are_outliers_and_confirmed_ones_reset(ur5):
     """The time line: a jump is taken when the next state confirms it, else it is an outlier.
 
-    Reproduces: stamps were checked against the largest ever seen, so one stamp 0.9 s ahead
-    blanked the following ones and a jump 10 s back (a bag loop) rejected everything after it.
+    Stamps are not checked against the largest ever seen (then one stamp 0.9 s ahead would
+    blank the following ones and a jump 10 s back, a bag loop, would reject everything after
+    it): the stamp 0.9 s ahead is an outlier the stream goes past, and the jump 10 s back,
+    confirmed by the next state, resets the time line.
     """
     rng = np.random.default_rng(22)
     qj, vj = _state(ur5, rng)
@@ -395,9 +397,10 @@ def test_model_process_that_dies_is_reported(ur5, monkeypatch):
 def test_stamps_are_exact_integers_and_the_time_axis_is_relative(ur5, monkeypatch):
     """Predicted stamps are input + k output_step exactly; the solver sees small times.
 
-    Reproduces: stamps went through float epoch seconds (~1.8e9 s): predicted stamps were
-    off the exact input + 5 ms by up to 119 ns, and the grid's steps carried 2.4e-7 s of
-    rounding. Now each rest-of-horizon step is a one-step prediction on an exact 5 ms grid.
+    Stamps stay integer nanoseconds and the solver's time axis starts at the input: through
+    float epoch seconds (~1.8e9 s) predicted stamps would be off the exact input + 5 ms by
+    up to 119 ns, and the grid's steps would carry 2.4e-7 s of rounding. Each
+    rest-of-horizon step is a one-step prediction on an exact 5 ms grid.
     """
     from dynamic_predictor.predictor import Predictor
     rng = np.random.default_rng(12)
@@ -508,9 +511,10 @@ def test_max_error_withholds_states_and_trajectories_on_their_own_points(ur5):
 def test_request_estimate_is_the_engines_against_a_reference():
     """``predict_request``'s estimate: the engine's, calibrated against DOP853.
 
-    Reproduces: the request's estimate was the difference between the prediction at the
-    method's step and at half of it -- on solo12 with 1e4 N m/rad joint springs ~1e-12 rad
-    where the prediction is ~1e-6 rad off (and exactly 0 with adaptive steps).
+    The request's estimate is the engine's, within 10x of the error against the reference,
+    not the difference between the prediction at the method's step and at half of it (on
+    solo12 with 1e4 N m/rad joint springs that gives ~1e-12 rad where the prediction is
+    ~1e-6 rad off, and exactly 0 with adaptive steps).
     """
     import math
     import pinocchio as pin

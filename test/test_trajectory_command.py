@@ -178,7 +178,7 @@ def test_hold_mode_is_the_zero_order_hold_of_the_points():
     for t in np.r_[-1.0, np.linspace(0.0, 3.0, 61), np.array(TFS) / S]:
         for got, want in zip(cmd.command(t), ref(t)):
             np.testing.assert_array_equal(got, want)
-    # positions only: v_des 0 and no feed-forward, as the old hold
+    # positions only: v_des 0 and no feed-forward
     q_des, v_des, tau, *_ = make(('positions',), mode='hold').command(0.8)
     np.testing.assert_array_equal(q_des, POS[0])         # 0.8 s: point 0 (0.5 s) in effect
     assert np.all(v_des == 0.0) and np.all(tau == 0.0)
