@@ -310,7 +310,7 @@ def write_md(args, rows):
         'The bundled bags\' plant held each 500 Hz command for 2 ms, as the replay does: the '
         'errors are the predictors\' own (DOP853 at rtol = atol = 1e-10 here; at 1e-12 it '
         'agrees with such recordings to ~1e-14 rad / 1e-11 rad/s per step, '
-        '`test/test_replay_correctness.py`).',
+        '`test/replay/test_replay_correctness.py`).',
         '',
     ]
     args.out.mkdir(parents=True, exist_ok=True)

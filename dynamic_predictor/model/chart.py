@@ -222,7 +222,7 @@ def base_chart_to_pin_batch(q0_7, x6, xd6, xdd6):
     """:func:`base_chart_to_pin` of N rows at once: ``(q (N, 7), v (N, 6), a (N, 6))``.
 
     For the end states of a batch of one-step predictions (``Predictor.predict_steps``);
-    agrees with the single-row function to rounding (``test/test_chart.py``).
+    agrees with the single-row function to rounding (``test/predictor/test_predict_steps.py``).
     """
     R0 = _rotation_batch(q0_7)
     Rrel = _euler_xyz_batch(x6[:, 3:6])

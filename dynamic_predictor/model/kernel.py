@@ -356,5 +356,5 @@ def _freeflyer_chart_terms_doc():
     * translations leave everything unchanged (uniform gravity).
 
     Implemented in C++ (``_kernel.freeflyer_frozen``); verified against the exact tangents
-    in test/test_kernel_sensitivities.py.
+    in test/kernel/test_kernel_sensitivities.py.
     """

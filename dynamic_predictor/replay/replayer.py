@@ -99,7 +99,7 @@ With a predictor that has ``predict_steps`` (:class:`~dynamic_predictor.predicto
 Predictor`) the one steps of up to ``STEP_BATCH`` samples are predicted in one call (one call
 into C++), in sample order; their errors are taken when the batch returns. Otherwise
 ``predict_step`` (one compiled step, no Trajectory) or ``predict`` + ``Trajectory.at``. The
-numbers are the same (``test/test_replay_one_step.py``); the work counters are those the
+numbers are the same (``test/replay/test_replay_one_step.py``); the work counters are those the
 predictor reports per row; a one step's solve time is then its row's share of the batch.
 With ``overlap`` (the default) a batch is computed in a worker thread while the next samples
 are read and decoded (the compiled stepper releases the GIL); every other prediction waits

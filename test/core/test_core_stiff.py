@@ -14,7 +14,7 @@ import pytest
 from dynamic_predictor.core import solve_ivp
 from dynamic_predictor.core.testproblems import PROBLEMS
 
-REF = np.load(pathlib.Path(__file__).parent / 'data' / 'core_stiff_refs.npz')
+REF = np.load(pathlib.Path(__file__).parents[1] / 'data' / 'core_stiff_refs.npz')
 PROBS = {pr.name: pr for pr in PROBLEMS()}
 
 # (problem, p, q, g, tol): budgets (steps, LU decompositions, Newton iterations),

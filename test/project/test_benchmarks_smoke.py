@@ -14,7 +14,7 @@ import sys
 
 import pytest
 
-ROOT = pathlib.Path(__file__).resolve().parents[1]
+ROOT = pathlib.Path(__file__).resolve().parents[2]
 QUICK_TIMEOUT = 180   # s: the quick runs take 10-40 s on the shared 2-core machine
 
 

@@ -90,7 +90,7 @@ def test_parameters_file_lists_every_parameter_with_its_default():
 
     from dynamic_predictor.ros.parameters import PARAMETERS
 
-    root = pathlib.Path(__file__).resolve().parents[1]
+    root = pathlib.Path(__file__).resolve().parents[2]
     params = yaml.safe_load((root / 'config' / 'dynamic_predictor.yaml').read_text())
 
     def flat(tree, prefix=''):

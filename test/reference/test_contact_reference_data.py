@@ -20,7 +20,7 @@ from dynamic_predictor.reference.contact_cases import (TROT_CYCLES, contact_case
                                                        get_contact_case)
 from dynamic_predictor.reference.contact_reference import held_index
 
-ROOT = pathlib.Path(__file__).resolve().parents[1]
+ROOT = pathlib.Path(__file__).resolve().parents[2]
 DATA = ROOT / 'test' / 'data'
 
 # Stored MuJoCo vs DOP853. DOP853 at rtol = atol = 1e-11 has a global error of order 1e-11

@@ -22,7 +22,7 @@ from dynamic_predictor.replay import BagSource, load_config
 from dynamic_predictor.replay.outputs import PREDICTED_JOINT_STATES, PREDICTED_TRAJECTORY
 from dynamic_predictor.replay.stats import lead_bin_edges
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 EXE = Path(sys.executable).parent / 'dynamic-predictor'
 BAG = ROOT / 'bags' / 'ur5_stiff_pd'
 CONFIG = ROOT / 'config' / 'replay_ur5_stiff_pd.yaml'

@@ -24,7 +24,7 @@ from dynamic_predictor.reference.calibration import calibrate
 from dynamic_predictor.reference.heldout_cases import angles, heldout_case
 from predictor_cases import model_from_case
 
-DATA = pathlib.Path(__file__).parent / 'data'
+DATA = pathlib.Path(__file__).parents[1] / 'data'
 
 
 def _reference_gap(model, ref):

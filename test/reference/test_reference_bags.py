@@ -17,7 +17,7 @@ import pytest
 from dynamic_predictor.reference import (actuated_joints, load_pinocchio, robot_urdf,
                                          simulate_aba)
 
-ROOT = pathlib.Path(__file__).resolve().parents[1]
+ROOT = pathlib.Path(__file__).resolve().parents[2]
 BAGS = ROOT / 'bags'
 NAMES = ['ur5_stiff_pd', 'solo12_float_pd']
 

@@ -17,7 +17,7 @@ import pytest
 
 from dynamic_predictor.reference.contact_cases import get_contact_case
 
-ROOT = pathlib.Path(__file__).resolve().parents[1]
+ROOT = pathlib.Path(__file__).resolve().parents[2]
 BAGS = ROOT / 'bags'
 DATA = ROOT / 'test' / 'data'
 CONFIG = ROOT / 'config' / 'replay_solo12_contact.yaml'

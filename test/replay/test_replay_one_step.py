@@ -19,7 +19,7 @@ import pytest
 from dynamic_predictor.replay import load_config, load_robot, make_predictor, replay
 from dynamic_predictor.replay.batches import STEP_BATCH
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 BAG = ROOT / 'bags' / 'solo12_float_pd'
 CONFIG = ROOT / 'config' / 'replay_solo12_float_pd.yaml'
 # the counters predict_steps reports per row (predict / predict_step report more, all 0 here)

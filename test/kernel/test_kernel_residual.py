@@ -182,7 +182,7 @@ def test_compiled_module_is_not_stale():
     from dynamic_predictor.model import _kernel
 
     so = Path(_kernel.__file__)
-    sources = list((Path(__file__).resolve().parents[1] / "kernel").glob("*.[ch]pp"))
+    sources = list((Path(__file__).resolve().parents[2] / "kernel").glob("*.[ch]pp"))
     assert sources, "kernel sources not found"
     newest = max(p.stat().st_mtime for p in sources)
     assert so.stat().st_mtime >= newest, f"{so.name} is older than kernel/*.cpp: rebuild"

@@ -15,7 +15,7 @@ import pytest
 
 from dynamic_predictor.reference import case_names, get_case, load_reference_data
 
-DATA = pathlib.Path(__file__).resolve().parent / 'data'
+DATA = pathlib.Path(__file__).resolve().parents[1] / 'data'
 
 # DOP853 at rtol = atol = 1e-12: global error measured up to 8e-11 rad / 1.2e-9 rad/s (chaotic
 # double pendulum under gravity, 1 s); allowances 10x above. The MuJoCo reference's error is

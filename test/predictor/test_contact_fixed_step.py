@@ -7,7 +7,7 @@ sigmoid poles at ``x = delta/eps = +-i pi``, regularised friction at ``|v_t| = +
 converges. The engine's error test sees it (the companion method reads two more orders of the
 series, and the tail test rejects a series that does not converge over the step) and takes
 such steps as sub-steps; elsewhere the steps stay whole. References: the MuJoCo/SciPy contact
-references of test/test_contact_predictor.py (test/data; they agree to ~1e-11).
+references of test/predictor/test_contact_predictor.py (test/data; they agree to ~1e-11).
 
 Measured on the code as it is (fixed 1 ms output steps, default tolerances rtol 1e-6, atol
 1e-8), max-norm of ``pin.difference`` at the 100 Hz reference samples:
@@ -36,7 +36,7 @@ from dynamic_predictor.reference.contact_cases import get_contact_case
 from predictor_cases import max_position_error
 
 
-DATA = pathlib.Path(__file__).parent / 'data'
+DATA = pathlib.Path(__file__).parents[1] / 'data'
 STEP = 1e-3     # s: the ROS node's / bag replay's fixed step and the command sample time
 # case -> position tolerance: measured (module docstring) x ~10
 ACCURACY = {'solo12_stand': 4e-9, 'solo12_trot': 6e-8, 'go2_stand': 2e-9,

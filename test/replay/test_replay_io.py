@@ -21,7 +21,7 @@ from dynamic_predictor.replay.outputs import (PREDICTED_JOINT_STATES, PREDICTED_
                                               PREDICTED_TRAJECTORY, PredictionBagSink,
                                               write_summary)
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 T0_NS = 1_767_225_600_000_000_000  # 2026-01-01: float seconds would resolve only 0.24 us
 
 

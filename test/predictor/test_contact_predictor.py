@@ -15,7 +15,7 @@ solo12_trot: the same method with adaptive steps (rtol 1e-9): its touch-downs at
 sweep the softplus argument delta / eps by ~2.2 per 0.25 ms step, close to the series' radius
 of convergence (|x| < sqrt(x0^2 + pi^2) around the step start's argument x0), where the
 estimate, not a fixed step, decides the step size; fixed 1 ms steps through the same
-transitions: test/test_contact_fixed_step.py.
+transitions: test/predictor/test_contact_fixed_step.py.
 
 Tolerances, from measured errors (max-norm of ``pin.difference`` at the 100 Hz reference
 samples, 2026-12-16): stand 5.7e-11 m/rad and 4.0e-8 (velocity), bound 10x (plain fixed
@@ -33,7 +33,7 @@ import pytest
 from dynamic_predictor.reference.contact_cases import get_contact_case
 from predictor_cases import max_position_error
 
-DATA = pathlib.Path(__file__).parent / 'data'
+DATA = pathlib.Path(__file__).parents[1] / 'data'
 
 
 STEP = 2.5e-4   # s, fixed step of the stand case (module docstring)

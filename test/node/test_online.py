@@ -234,7 +234,8 @@ def test_contact_robot_config_through_the_online_predictor():
     case = get_contact_case('solo12_stand')
     model = RobotModel.from_config('solo12_ground')
     assert model.contact is not None and len(model.contact.points) == 4
-    ref = np.load(pathlib.Path(__file__).parent / 'data' / 'contact_reference_solo12_stand.npz')
+    data = pathlib.Path(__file__).parents[1] / 'data'
+    ref = np.load(data / 'contact_reference_solo12_stand.npz')
     i = 100                                     # t = 1 s: standing on four feet
     t0, q0, v0 = float(ref['t'][i]), ref['dop_q'][i], ref['dop_v'][i]
     op = OnlinePredictor(model, PredictorConfig(p=3, q=4, integrals=3, step=2.5e-4),

@@ -13,7 +13,7 @@ import yaml
 from dynamic_predictor.replay.writer import (BagWriter, float64_multi_array_msg, joint_state_msg,
                                               joint_trajectory_msg)
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 EXE = Path(sys.executable).parent / 'dynamic-predictor'
 CONFIGS = sorted((ROOT / 'config').glob('replay*.yaml'))
 BUNDLED = sorted(p for p in (ROOT / 'bags').glob('*') if p.is_dir() or p.suffix == '.mcap')

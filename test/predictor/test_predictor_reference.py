@@ -26,7 +26,7 @@ from dynamic_predictor.reference import get_case
 from dynamic_predictor.reference.calibration import calibrate
 from predictor_cases import max_position_error, model_from_case
 
-DATA = pathlib.Path(__file__).parent / 'data'
+DATA = pathlib.Path(__file__).parents[1] / 'data'
 
 CONFIGS = {
     'default_5ms': PredictorConfig(),

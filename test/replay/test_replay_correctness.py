@@ -254,7 +254,7 @@ def test_hop_replay_of_the_bundled_bag_against_mujoco_and_dop853():
 
     from dynamic_predictor.replay import load_config, load_robot, make_predictor
 
-    root = Path(__file__).resolve().parents[1]
+    root = Path(__file__).resolve().parents[2]
     bag = root / 'bags' / 'ur5_stiff_pd'
     cfg = load_config(root / 'config' / 'replay_ur5_stiff_pd.yaml', max_samples=120)
     model = load_robot(cfg)
