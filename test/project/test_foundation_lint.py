@@ -1,6 +1,7 @@
 # SPDX-License-Identifier: Apache-2.0
 """Code style: ruff (ament-like settings, ruff.toml) and a licence header on each source file."""
 
+import pathlib
 import re
 import subprocess
 
@@ -43,7 +44,7 @@ OUTSIDE_REFERENCES = re.compile(
 #: result tables (Python sources are not scanned)
 REFERENCE_CHECKED = ('.md', '.yaml', '.yml', '.txt', '.in', '.cfg', '.toml', '.xml', '.sh',
                      '.cpp', '.hpp', '.h', '.msg', '.srv', '.json', 'Makefile', 'CMakeLists.txt',
-                     '.ci/run')
+                     '.ci/run', '.py')
 
 
 def _outside_references(paths):
@@ -56,8 +57,9 @@ def _outside_references(paths):
 
 
 def test_no_reference_outside_the_repository():
-    """Docs, configs, build files and results speak of the repository itself, no other files."""
-    hits = _outside_references(source_files(REFERENCE_CHECKED))
+    """Code, docs, configs, build files and results speak of the repository itself."""
+    this = pathlib.Path(__file__).resolve()     # (its patterns and their examples)
+    hits = _outside_references(p for p in source_files(REFERENCE_CHECKED) if p != this)
     assert not hits, 'references to files outside the repository or to issues:\n' + \
         '\n'.join(hits)
 
