@@ -226,11 +226,8 @@ class OnlinePredictor:
                                'held until the next state confirms it')
 
     # ------------------------------------------------------------------ state
-    def configuration(self, stamp_ns, q_joints, v_joints):
-        """Pinocchio ``(q, v, '')`` from joint arrays (+ the stored base state), or a reason."""
-        m = self.model
-        q = np.zeros(m.nq)
-        v = np.zeros(m.nv)
+    def _set_joints(self, q, v, q_joints, v_joints):
+        """Write joint arrays (model order; continuous joints as angles) into Pinocchio q, v."""
         if self._any_cont:
             cont = self._cont
             q[self._iq_lin] = q_joints[~cont]
@@ -239,6 +236,13 @@ class OnlinePredictor:
         else:
             q[self.iq] = q_joints
         v[self.iv] = v_joints
+
+    def configuration(self, stamp_ns, q_joints, v_joints):
+        """Pinocchio ``(q, v, '')`` from joint arrays (+ the stored base state), or a reason."""
+        m = self.model
+        q = np.zeros(m.nq)
+        v = np.zeros(m.nv)
+        self._set_joints(q, v, q_joints, v_joints)
         if m.floating_base:
             if self._odom is None:
                 return None, None, 'no odometry received (floating-base robot)'
@@ -619,14 +623,7 @@ class OnlinePredictor:
             if q_base is None:
                 return None, reason
             q[:7], v[:6] = q_base, v_base
-        if self._any_cont:
-            cont = self._cont
-            q[self._iq_lin] = q_joints[~cont]
-            c = self._iq_cont
-            q[c], q[c + 1] = np.cos(q_joints[cont]), np.sin(q_joints[cont])
-        else:
-            q[self.iq] = q_joints
-        v[self.iv] = v_joints
+        self._set_joints(q, v, q_joints, v_joints)
         ref_ns = stamp_ns if command is None else command.ref_ns
         return PredictionJob(int(stamp_ns), int(ref_ns), (stamp_ns - ref_ns) / NS_PER_S, q, v,
                              q_joints, v_joints, 'command' if command else 'zero', None,
