@@ -6,10 +6,12 @@ import textwrap
 
 from conftest import child_env, PYTHON, ROOT
 
-# Every module of these packages is imported with ROS blocked.
+# Every module of these packages (and these modules) is imported with ROS blocked; the
+# trajectory-command semantics and the inputs are shared by the node and the replay.
 NUMERICAL_PACKAGES = ['dynamic_predictor.core', 'dynamic_predictor.model',
-                      'dynamic_predictor.msgs', 'dynamic_predictor.online',
-                      'dynamic_predictor.reference']
+                      'dynamic_predictor.predictor', 'dynamic_predictor.msgs',
+                      'dynamic_predictor.online', 'dynamic_predictor.reference',
+                      'dynamic_predictor.inputs', 'dynamic_predictor.trajectory_command']
 BLOCKED = ['rclpy', 'rcl_interfaces', 'rosidl_runtime_py', 'builtin_interfaces', 'std_msgs',
            'sensor_msgs', 'trajectory_msgs', 'nav_msgs', 'diagnostic_msgs', 'geometry_msgs',
            'dynamic_predictor_interfaces', 'rosbags', 'mcap_ros2']
@@ -37,7 +39,7 @@ SCRIPT = textwrap.dedent('''
     for pkg_name in {packages!r}:
         pkg = importlib.import_module(pkg_name)
         imported.append(pkg_name)
-        for info in pkgutil.walk_packages(pkg.__path__, pkg_name + '.'):
+        for info in pkgutil.walk_packages(getattr(pkg, '__path__', []), pkg_name + '.'):
             importlib.import_module(info.name)
             imported.append(info.name)
     leaked = sorted(m for m in sys.modules if m.split('.')[0] in BLOCKED)

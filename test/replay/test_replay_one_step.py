@@ -64,8 +64,10 @@ def _assert_same_results(a, b, records_a=None, records_b=None):
                                        rtol=1e-6, atol=atol)
             for ha, hb in zip(a.horizon, b.horizon):
                 np.testing.assert_allclose(ha[key][stat], hb[key][stat], rtol=1e-6, atol=atol)
+    # the traces likewise, to Newton's tolerance on the states: NEWTON_TOL (0.03) of the
+    # scale atol + rtol |x| (rtol 1e-6; |q| up to ~1 rad), 3e-8 (measured up to 1.1e-8)
     for k in ('t', 'q_rec', 'q_pred', 'v_pred', 't_h', 'qh_pred'):
-        np.testing.assert_allclose(a.traces[k], b.traces[k], rtol=0, atol=1e-8)
+        np.testing.assert_allclose(a.traces[k], b.traces[k], rtol=0, atol=3e-8)
     if records_a is None:
         return
     assert len(records_a) == len(records_b)

@@ -1,12 +1,10 @@
 # SPDX-License-Identifier: Apache-2.0
 """JointTrajectory commands as joint_trajectory_controller executes them, against SciPy."""
-import subprocess
 
 import numpy as np
 import pytest
 from scipy.interpolate import BPoly, CubicHermiteSpline
 
-from conftest import child_env, PYTHON, ROOT
 from dynamic_predictor import Predictor, RobotModel
 from dynamic_predictor.inputs import CommandSchedule
 from dynamic_predictor.trajectory_command import (
@@ -381,14 +379,3 @@ def test_predictor_runs_on_the_command_and_a_far_goal_starts_gently(ur5):
     # interpolate: set point 0.25-1.25 ms into a 2 s ramp (kp * <= 5.6e-4 rad = 0.06 N m)
     # plus kd times the ramp rate 0.45 rad/s (2.25 N m): a few N m, under 5 % of the hold
     assert interp.max() < 0.05 * kp * 0.9, interp.max(axis=0)
-
-
-def test_imports_no_ros():
-    """The node and the replay share this module: it must load where ROS is absent."""
-    script = ('import sys; import dynamic_predictor.trajectory_command; '
-              'from test_foundation_no_ros import BLOCKED; '
-              'print([m for m in sys.modules if m.split(".")[0] in BLOCKED])')
-    out = subprocess.run([PYTHON, '-c', script], cwd=ROOT / 'test', env=child_env(),
-                         capture_output=True, text=True, timeout=120)
-    assert out.returncode == 0, out.stderr[-3000:]
-    assert out.stdout.strip() == '[]'
