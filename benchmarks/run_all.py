@@ -92,11 +92,20 @@ def provenance(text):
 # Each headline: (result name, what it measures, function(text) -> (value, meaning)).
 def _engine_hold(text):
     rows = _table(text, '1 kHz held torque', 'HOP/MuJoCo')
-    parts = [f"{r['target']}: {_num(r['HOP/MuJoCo']):.2g}" for r in rows]
-    problem = rows[0]['problem']
-    return (', '.join(parts),
+    parts = []
+    for problem in dict.fromkeys(r['problem'] for r in rows):
+        cells = [f"{r['target']} {_ratio_cell(r['HOP/MuJoCo'], 'MuJoCo missed it')}"
+                 for r in rows if r['problem'] == problem]
+        parts.append(f"{problem}: {', '.join(cells)}")
+    return ('; '.join(parts),
             f'CPU of HOP-best / CPU of the cheapest MuJoCo integrator at equal max position '
-            f'error, {problem}, {rows[0]["T (s)"]} s of 1 kHz held torques; < 1: HOP is cheaper')
+            f'error (per target), {rows[0]["T (s)"]} s of 1 kHz held torques; < 1: HOP is '
+            'cheaper')
+
+
+def _ratio_cell(cell, missed):
+    """A ratio cell as 2 digits, or what a dash in it means."""
+    return missed if cell.strip() in ('–', '-', '') else f'{_num(cell):.2g}'
 
 
 def _engine_scipy(text):
@@ -115,7 +124,8 @@ def _engine_scipy(text):
 
 def _engine_smooth(text):
     rows = _table(text, 'Smooth torques', 'DOP853 / HOP')
-    return (', '.join(f"{r['case']} {_num(r['DOP853 / HOP']):.2g}" for r in rows),
+    return (', '.join(f"{r['case']} {_ratio_cell(r['DOP853 / HOP'], 'neither reached 1e-7')}"
+                      for r in rows),
             'DOP853 CPU / adaptive HOP CPU at equal error with a smooth callable torque; '
             '< 1: DOP853 is cheaper')
 
