@@ -67,7 +67,7 @@ def test_no_reference_outside_the_repository():
 def test_outside_reference_pattern():
     # (the examples are assembled so that this file does not itself hold what it forbids)
     up, work = '/'.join(['..', 'shared']), '/'.join(['', 'work', ''])
-    for text in (f'see {up}/notes/x.md', 'as in ' + 'issue 5', "the " + "issue's criterion",
+    for text in (f'see {up}/notes/x.md', 'as in issue' + ' 5', 'the issue' + "'s criterion",
                  "the " + "team's note", f'{work}main/README.md'):
         assert OUTSIDE_REFERENCES.search(text), text
     for text in ('issue tracking systems', 'a notes.mcap file', 'Apache License'):
