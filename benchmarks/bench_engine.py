@@ -94,8 +94,9 @@ SCIPY_TOLS = (1e-5, 1e-6, 1e-7, 1e-8, 1e-9, 1e-10, 1e-11)  # rtol = atol
 #: the implicit SciPy and SUNDIALS runs cost 10-100x more: enough points to bracket the targets
 RADAU_TOLS = (1e-6, 1e-8, 1e-10)
 CVODE_TOLS = (1e-6, 1e-8, 1e-10, 1e-11)
-#: rtol; atol = HOP_ATOL_RATIO rtol (at 1e-10 HOP's errors are already at round-off, ~1e-15)
-HOP_TOLS = (1e-4, 1e-6, 1e-8, 1e-10)
+#: rtol; atol = HOP_ATOL_RATIO rtol (at 1e-10 HOP's errors are already at round-off, ~1e-15);
+#: a point per decade from 1e-4 to 1e-8, where the errors cross the 1e-8 and 1e-10 targets
+HOP_TOLS = (1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-10)
 HOP_ATOL_RATIO = 1e-2              # the defaults' ratio (rtol 1e-6, atol 1e-8)
 #: HOP configurations: label -> PredictorConfig keywords (the defaults are p2q3g2, 5 ms)
 HOP_CONFIGS = {'HOP default (p2q3g2, 5 ms)': {},

@@ -78,6 +78,8 @@ Engine::Engine(int nv, EngineMethod base, EngineMethod companion, EngineConstant
   Yf_.assign(rows, 0.0);
   Vf_.assign(rows, 0.0);
   guess_.assign(base_.nu, 0.0);
+  sys_.assign(base_.nu, 0.0);
+  sys_new_.assign(base_.nu, 0.0);
   Vprev_.assign(static_cast<std::size_t>(base_.m.D + 1) * n_, 0.0);
   Dq_.assign(Kn * n_, 0.0);
   Dv_.assign(Kn * n_, 0.0);
@@ -217,6 +219,7 @@ Engine::Factors* Engine::refresh(double key) {
     f = cache_.back().get();
     f->key = key;
   }
+  f->rate_age = -1;
   assemble_jacobian(base_);
   lu_factor(base_.nu, base_.J.data(), f->base);
   const auto t_start = std::chrono::steady_clock::now();
@@ -235,6 +238,18 @@ Engine::Newton Engine::newton(Stage& s, const DenseLu* lu, bool full, int max_it
   Newton res;
   const int nu = s.nu;
   const double key = lu_key(h_, c_.lu_key_digits);
+  // A simplified solve with a kept factorisation may stop after its first update when the
+  // contraction rate last measured with that factorisation says the rest is below tol
+  // (RADAU5's carried FACCON = max(rate, eps)^0.8; Hairer & Wanner, Solving ODEs II,
+  // Sec. IV.8). A rate serves at most carried_rate_steps solves before one is measured again.
+  Factors* kept = (!full && lu != nullptr && cur_ != nullptr && lu == &cur_->base) ? cur_
+                                                                                 : nullptr;
+  double carried = std::numeric_limits<double>::infinity();
+  if (kept && kept->rate_age >= 0 && kept->rate_age < c_.carried_rate_steps) {
+    const double r =
+        std::pow(std::max(kept->rate, std::numeric_limits<double>::epsilon()), 0.8);
+    if (r < 1) carried = r / (1 - r);
+  }
   bool have_old = false, have_rate = false;
   double dx_old = 0.0, rate = 0.0;
   res.message = "iteration limit reached";
@@ -294,7 +309,7 @@ Engine::Newton Engine::newton(Stage& s, const DenseLu* lu, bool full, int max_it
       res.converged = true;
       break;
     }
-    if (!have_rate && dxn < tol * c_.first_update_factor) {
+    if (!have_rate && (dxn < tol * c_.first_update_factor || carried * dxn < tol)) {
       res.converged = true;
       break;
     }
@@ -302,6 +317,16 @@ Engine::Newton Engine::newton(Stage& s, const DenseLu* lu, bool full, int max_it
     have_old = true;
   }
   if (res.converged) res.message = "converged";
+  // A rate measured on a kept factorisation serves the next solves on it; one stopped
+  // without measuring ages it. (A solve on partials taken at its own first iterate converges
+  // about quadratically: its rate says nothing of the later solves on the same factorisation,
+  // which sit at other states -- the factorisation starts without a rate.)
+  if (kept && have_rate) {
+    kept->rate = rate;
+    kept->rate_age = 0;
+  } else if (kept && kept->rate_age >= 0) {
+    ++kept->rate_age;
+  }
   res.n_iter = iters;
   res.rate = have_rate ? rate : std::numeric_limits<double>::quiet_NaN();
   w.nnewton += iters;
@@ -389,6 +414,8 @@ bool Engine::solve_base(const PredictRequest& req, EngineCounters& w, std::strin
     for (int i = 0; i < base_.nu; ++i)
       d[i] = (base_.x[i] - guess_[i]) / (scale_[i] + req_rtol_ * std::fabs(base_.x[i]));
     root_distance_ = rms(d.data(), base_.nu);
+    for (int i = 0; i < base_.nu; ++i)
+      sys_new_[i] = (sys_added_ ? sys_[i] : 0.0) + (base_.x[i] - guess_[i]);
   }
   build(base_, base_.x.data());
   return true;
@@ -538,8 +565,11 @@ Engine::Attempt Engine::attempt(const PredictRequest& req, int piece, double t, 
     ds_ = ds;
   }
   cur_piece_ = piece;
+  attempt_cont_ = false;
+  sys_added_ = false;
   if (cont) {
     continue_start(h_prev_, h);
+    attempt_cont_ = true;
   } else {
     std::fill(Yf_.begin(), Yf_.end(), 0.0);
     std::fill(Vf_.begin(), Vf_.end(), 0.0);
@@ -557,8 +587,16 @@ Engine::Attempt Engine::attempt(const PredictRequest& req, int piece, double t, 
         continue_start(h_prev_, h);
         Yf_ = yf;
         Vf_ = vf;
+        attempt_cont_ = true;
       }
     }
+  }
+  // (the same size: a grid step's last sub-step ends on the grid, its size differs from the
+  // others' in the last bits)
+  const auto same = [](double a, double b) { return std::fabs(a - b) <= 1e-9 * std::fabs(b); };
+  if (attempt_cont_ && same(sys_h_, h) && same(h_prev_, h)) {
+    for (int i = 0; i < base_.nu; ++i) guess_[i] += sys_[i];
+    sys_added_ = true;
   }
   std::string m;
   if (!solve_base(req, w, m)) {
@@ -624,6 +662,12 @@ void Engine::accept(const Attempt& at, double t, double h, PredictResult& out) {
   h_prev_ = h;
   have_prev_ = true;
   prev_piece_ = cur_piece_;
+  if (attempt_cont_) {
+    sys_ = sys_new_;
+    sys_h_ = h;
+  } else {
+    sys_h_ = 0.0;
+  }
   out.max_err_norm = std::max(out.max_err_norm, at.err_norm);
   last_err_norm_ = at.err_norm;
   out.max_root_distance = std::max(out.max_root_distance, at.root_distance);
@@ -721,6 +765,8 @@ PredictResult Engine::predict(TaylorRnea& core, const PredictRequest& req) {
   else
     std::fill(e_.begin(), e_.end(), 0.0);
   have_prev_ = false;
+  sys_h_ = 0.0;
+  for (auto& f : cache_) f->rate_age = -1;
   prev_piece_ = -1;
   max_eq_ = max_ev_ = 0.0;
   lost_eq_ = 0.0;

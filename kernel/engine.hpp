@@ -74,6 +74,7 @@ struct EngineConstants {
   int max_iter = 7;                  ///< Newton iterations of a simplified solve
   double max_rate = 0.9;             ///< a contraction rate above this is divergence
   double first_update_factor = 1e-3;  ///< converged at once below this x tol
+  int carried_rate_steps = 8;        ///< a simplified solve's rate serves this many steps
   int full_iter_factor = 2;          ///< exact Newton's iteration limit factor
   double recompute_rate = 1e-3;      ///< drop a cached factorisation above this rate
   double newton_local_fraction = 0.1;  ///< Newton's tolerance at most this x the local error
@@ -232,6 +233,8 @@ class Engine {
     DenseLu base, comp;
     std::vector<double> T;   // (q nv, 2 nv)
     std::vector<double> Ex;  // (2 nv, 2 nv)
+    double rate = 0.0;       // contraction rate last measured with this factorisation
+    int rate_age = -1;       // simplified solves since (-1: none measured)
   };
   // Buffers of one method.
   struct Stage {
@@ -310,6 +313,13 @@ class Engine {
   int cur_piece_ = -1;                 // ... of the current attempt
   std::vector<double> Yf_, Vf_;        // start data (pp + 1, nv)
   std::vector<double> guess_;          // base free parameters' first iterate
+  // What Newton added to the continued guess (the guess's systematic error), of the last
+  // accepted step (sys_) and of the current attempt (sys_new_); it extrapolates into the
+  // next continued step of the same size.
+  std::vector<double> sys_, sys_new_;
+  double sys_h_ = 0.0;                 // step size sys_ was measured at (0: none)
+  bool sys_added_ = false;             // the current guess includes sys_
+  bool attempt_cont_ = false;          // the current guess is a continued one
   bool have_prev_ = false;             // the last accepted step continues into this one
   double h_prev_ = 0.0;
   std::vector<double> Vprev_;          // last accepted base V (D + 1, nv)

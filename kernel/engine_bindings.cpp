@@ -142,6 +142,7 @@ EngineConstants constants_of(const py::dict& constants) {
   geti("max_iter", c.max_iter);
   getd("max_rate", c.max_rate);
   getd("first_update_factor", c.first_update_factor);
+  geti("carried_rate_steps", c.carried_rate_steps);
   geti("full_iter_factor", c.full_iter_factor);
   getd("recompute_rate", c.recompute_rate);
   getd("newton_local_fraction", c.newton_local_fraction);

@@ -147,16 +147,18 @@ def test_stiff_double_pendulum_without_sub_steps_fails_loudly():
 def test_light_wrist_link():
     """TIAGo's 4e-6 kg m^2 wrist under a smooth torque: spins up to 1.4e4 rad/s in 0.4 s.
 
-    Fixed 5 ms steps (the default) are cut down to h/1024 and still cannot follow it: the
-    prediction stops where its estimate passes ``max_error`` (measured: 1.1 rad at 0.36 s),
-    with what it published before that within its estimate. Adaptive steps follow it.
+    Fixed 5 ms steps (the default) follow it only by cutting steps into sub-steps (measured:
+    80 of the 200 steps split, 3082 sub-steps, down to h/1024); the error stays within its
+    estimate (measured: 0.065 rad at most, estimated 0.11) and below ``max_error``. Adaptive
+    steps follow it too.
     """
     case = heldout_case('tiago_light_wrist')
     ref = _heldout('tiago_light_wrist')
     assert np.abs(ref['dop_v']).max() > 1e4
     fixed = Predictor(case.model).predict(case.q0, case.v0, case.duration,
                                           torque=case.torque_nv())
-    assert not fixed.success and 'max_error' in fixed.message, fixed.message
+    assert fixed.success, fixed.message
+    assert fixed.info['split_steps'] > 0 and fixed.info['steps'] > 10 * 200
     assert np.all(fixed.error_q <= 1.0)
     actual, est, gap = _heldout_errors(case, fixed, ref)
     judged = (actual > 1e-12) & (actual > 10 * gap)
