@@ -34,6 +34,8 @@ import time
 
 import numpy as np
 
+from common import command_line, git_commit
+
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 PYTHON = sys.executable
 BLOCK = 0.5        # s fed to one process before the next one's turn
@@ -403,10 +405,9 @@ def main():
         print(c, flush=True)
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    commit = subprocess.run(['git', 'rev-parse', '--short', 'HEAD'], cwd=ROOT,
-                            capture_output=True, text=True).stdout.strip()
+    commit = git_commit()
     lines = [
-        '## ROS node latency (`python benchmarks/bench_node.py`)', '',
+        f'## ROS node latency (`{command_line("bench_node.py", args.quick)}`)', '',
         f'Run {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC on commit '
         f'`{commit}`, {os.cpu_count()} cores, {duration:.0f} s of input per process and '
         'configuration. Latency: joint_states published -> prediction (or republished '
