@@ -242,8 +242,9 @@ Engine::Newton Engine::newton(Stage& s, const DenseLu* lu, bool full, int max_it
   // contraction rate last measured with that factorisation says the rest is below tol
   // (RADAU5's carried FACCON = max(rate, eps)^0.8; Hairer & Wanner, Solving ODEs II,
   // Sec. IV.8). A rate serves at most carried_rate_steps solves before one is measured again.
-  Factors* kept = (!full && lu != nullptr && cur_ != nullptr && lu == &cur_->base) ? cur_
-                                                                                 : nullptr;
+  Factors* kept =
+      (!full && !fresh_here_ && lu != nullptr && cur_ != nullptr && lu == &cur_->base) ? cur_
+                                                                                        : nullptr;
   double carried = std::numeric_limits<double>::infinity();
   if (kept && kept->rate_age >= 0 && kept->rate_age < c_.carried_rate_steps) {
     const double r =
@@ -275,6 +276,7 @@ Engine::Newton Engine::newton(Stage& s, const DenseLu* lu, bool full, int max_it
       cur_ = refresh(key);
       lu = &cur_->base;
       w.nlu += 2;
+      fresh_here_ = true;
       have_partials_ = true;
       partials_fresh_ = true;
       drift_ = 0.0;
@@ -318,9 +320,9 @@ Engine::Newton Engine::newton(Stage& s, const DenseLu* lu, bool full, int max_it
   }
   if (res.converged) res.message = "converged";
   // A rate measured on a kept factorisation serves the next solves on it; one stopped
-  // without measuring ages it. (A solve on partials taken at its own first iterate converges
-  // about quadratically: its rate says nothing of the later solves on the same factorisation,
-  // which sit at other states -- the factorisation starts without a rate.)
+  // without measuring ages it. (A solve on partials taken in the same attempt -- at its
+  // first iterate, or the polish after it -- converges about quadratically: its rate says
+  // nothing of the later solves on that factorisation, which sit at other states.)
   if (kept && have_rate) {
     kept->rate = rate;
     kept->rate_age = 0;
@@ -375,8 +377,10 @@ bool Engine::solve_base(const PredictRequest& req, EngineCounters& w, std::strin
           for (int i = 0; i < n; ++i) r[k * n + i] += l * dB_[mm * n + i];
         }
       lu_solve(f->base, r.data());
-      if (all_finite(r.data(), r.size()))
+      if (all_finite(r.data(), r.size())) {
         for (int i = 0; i < base_.nu; ++i) guess_[i] += r[i];
+        jump_applied_ = true;
+      }
     }
     if (f) {
       cur_ = f;
@@ -410,12 +414,13 @@ bool Engine::solve_base(const PredictRequest& req, EngineCounters& w, std::strin
     cache_.clear();
   }
   {
+    // (from the explicit prediction: the guess without the extrapolated correction sys_)
     std::vector<double> d(base_.nu);
-    for (int i = 0; i < base_.nu; ++i)
-      d[i] = (base_.x[i] - guess_[i]) / (scale_[i] + req_rtol_ * std::fabs(base_.x[i]));
-    root_distance_ = rms(d.data(), base_.nu);
-    for (int i = 0; i < base_.nu; ++i)
+    for (int i = 0; i < base_.nu; ++i) {
       sys_new_[i] = (sys_added_ ? sys_[i] : 0.0) + (base_.x[i] - guess_[i]);
+      d[i] = sys_new_[i] / (scale_[i] + req_rtol_ * std::fabs(base_.x[i]));
+    }
+    root_distance_ = rms(d.data(), base_.nu);
   }
   build(base_, base_.x.data());
   return true;
@@ -555,6 +560,9 @@ Engine::Attempt Engine::attempt(const PredictRequest& req, int piece, double t, 
   const bool cont = have_prev_ && pp == 0;
   // the inputs jump here: the continued guess gets the linear response to the jump
   jump_ = have_prev_ && at_break && prev_piece_ >= 0 && prev_piece_ != piece;
+  input_jump_ = jump_;
+  jump_applied_ = false;
+  fresh_here_ = false;
   if (jump_) {
     const std::vector<double> Bnew = Bk_, ks = ks_, ds = ds_;
     step_inputs(req, prev_piece_, t, h, comp_.m.K);
@@ -567,6 +575,8 @@ Engine::Attempt Engine::attempt(const PredictRequest& req, int piece, double t, 
   cur_piece_ = piece;
   attempt_cont_ = false;
   sys_added_ = false;
+  const auto same = [](double a, double b) { return std::fabs(a - b) <= 1e-9 * std::fabs(b); };
+  attempt_rho1_ = have_prev_ && same(h_prev_, h);
   if (cont) {
     continue_start(h_prev_, h);
     attempt_cont_ = true;
@@ -593,8 +603,7 @@ Engine::Attempt Engine::attempt(const PredictRequest& req, int piece, double t, 
   }
   // (the same size: a grid step's last sub-step ends on the grid, its size differs from the
   // others' in the last bits)
-  const auto same = [](double a, double b) { return std::fabs(a - b) <= 1e-9 * std::fabs(b); };
-  if (attempt_cont_ && same(sys_h_, h) && same(h_prev_, h)) {
+  if (attempt_cont_ && attempt_rho1_ && same(sys_h_, h)) {
     for (int i = 0; i < base_.nu; ++i) guess_[i] += sys_[i];
     sys_added_ = true;
   }
@@ -662,7 +671,10 @@ void Engine::accept(const Attempt& at, double t, double h, PredictResult& out) {
   h_prev_ = h;
   have_prev_ = true;
   prev_piece_ = cur_piece_;
-  if (attempt_cont_) {
+  // sys_ is the continuation's error of a same-size step: not of a step whose size changed
+  // (another continuation), nor one whose input jump the guess did not anticipate (what
+  // Newton added holds that jump's whole response, not repeated at the next step)
+  if (attempt_cont_ && attempt_rho1_ && (!input_jump_ || jump_applied_)) {
     sys_ = sys_new_;
     sys_h_ = h;
   } else {
@@ -744,6 +756,15 @@ void Engine::output(const PredictRequest& req, int piece, double t, PredictResul
   out.err_v.push_back(std::max(ev, c_.estimate_floor * max_ev_));
 }
 
+// What one prediction must not inherit from the last: its continuation, the extrapolated
+// Newton correction, the kept factorisations' measured rates (taken at other states).
+void Engine::reset_prediction() {
+  have_prev_ = false;
+  prev_piece_ = -1;
+  sys_h_ = 0.0;
+  for (auto& f : cache_) f->rate_age = -1;
+}
+
 PredictResult Engine::predict(TaylorRnea& core, const PredictRequest& req) {
   if (core.nv() != n_) throw std::invalid_argument("Engine.predict: kernel nv mismatch");
   const InputPieces& in = req.in;
@@ -764,10 +785,7 @@ PredictResult Engine::predict(TaylorRnea& core, const PredictRequest& req) {
     std::copy(req.e0, req.e0 + 2 * n, e_.begin());
   else
     std::fill(e_.begin(), e_.end(), 0.0);
-  have_prev_ = false;
-  sys_h_ = 0.0;
-  for (auto& f : cache_) f->rate_age = -1;
-  prev_piece_ = -1;
+  reset_prediction();
   max_eq_ = max_ev_ = 0.0;
   lost_eq_ = 0.0;
   t_estimate_ = 0.0;

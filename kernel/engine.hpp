@@ -271,6 +271,7 @@ class Engine {
                           std::vector<double>& y_end, EngineCounters& w);
   void assemble_jacobian(Stage& s);
   void assemble_start_sensitivities(Factors& f);
+  void reset_prediction();
   Newton newton(Stage& s, const DenseLu* lu, bool full, int max_iter, double tol,
                 EngineCounters& w);
   bool solve_base(const PredictRequest& req, EngineCounters& w, std::string& msg);
@@ -320,6 +321,10 @@ class Engine {
   double sys_h_ = 0.0;                 // step size sys_ was measured at (0: none)
   bool sys_added_ = false;             // the current guess includes sys_
   bool attempt_cont_ = false;          // the current guess is a continued one
+  bool attempt_rho1_ = false;          // ... continued from a step of the same size
+  bool input_jump_ = false;            // the inputs jump at the current attempt's start
+  bool jump_applied_ = false;          // ... and the guess got the linear response to it
+  bool fresh_here_ = false;            // the current attempt took fresh partials
   bool have_prev_ = false;             // the last accepted step continues into this one
   double h_prev_ = 0.0;
   std::vector<double> Vprev_;          // last accepted base V (D + 1, nv)

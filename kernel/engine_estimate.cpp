@@ -244,8 +244,7 @@ std::vector<double> Engine::step_map(TaylorRnea& core, const PredictRequest& req
   std::copy(req.q0, req.q0 + nq_, qc_.begin());
   std::copy(req.v0, req.v0 + n, vc_.begin());
   core.centre_chart(qc_.data(), theta0_.data());
-  have_prev_ = false;
-  prev_piece_ = -1;
+  reset_prediction();
   EngineCounters w;
   Attempt at = attempt(req, 0, req.t0, req.h, false, w);
   std::vector<double> phi;

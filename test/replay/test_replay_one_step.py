@@ -58,10 +58,9 @@ def _assert_same_results(a, b, records_a=None, records_b=None):
     # The paths run the same engine, but which predictions came before decides the kept
     # partial series and factorisations, hence the iterate where Newton stops (a simplified
     # solve may stop after one update on the rate its factorisation last showed): the
-    # statistics are of errors of states that agree to Newton's tolerance, so they agree to
-    # it too -- the traces' 3e-8 on positions, the records' 1e-6 on velocities (below;
-    # measured: 1.7e-10 on a 8.9e-9 position error)
-    for key, atol in (('position', 3e-8), ('velocity', 1e-6)):
+    # statistics agree to what Newton leaves of the states (measured: up to 1.2e-11 rad on
+    # the position statistics, 3.6e-9 rad/s on the velocity ones)
+    for key, atol in (('position', 1e-10), ('velocity', 1e-8)):
         for stat in ('max_abs', 'rmse', 'mean_abs', 'bias'):
             np.testing.assert_allclose(a.one_step[key][stat], b.one_step[key][stat],
                                        rtol=1e-6, atol=atol)
