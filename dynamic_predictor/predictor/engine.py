@@ -63,8 +63,11 @@ PARTIALS_DRIFT = 0.02
 #: its zero crossings fall near, not at, the actual ones: on the stiff double pendulum with
 #: adaptive steps the estimate crossed zero one sample (0.1 s) after the actual error, 4 % of
 #: its peak there against an actual error at 56 % of it (13x too small); the estimate's own
-#: relative error is of this order, so the floor is too.
-ESTIMATE_FLOOR = 0.1
+#: relative error is of this order, so the floor is too. Where the actual error peaks as the
+#: estimate crosses zero, actual/estimated is about 1/floor: at 0.1 the double pendulum with
+#: k = 1e4 springs, adaptive at rtol 1e-6 over 2 s, reached 10.1 (the calibration bound is
+#: 10); 0.15 keeps such samples near 6.7.
+ESTIMATE_FLOOR = 0.15
 
 
 def _kernel_module():
